@@ -1,0 +1,435 @@
+"""Gimbal parameter tables: TOML in table units (mm, kg, kg m^2, deg) -> validated SI objects.
+
+This module is the one place where parameters enter the code base. A table is a TOML file
+under ``codegen/tables/`` (named by its stem) or any path. Every key is required, unknown keys
+are errors, and each error names the file, the field, the value and the allowed range.
+
+Table layout (units as written in the file)::
+
+    description = "..."
+    allow_nonphysical_inertia = false   # true lets Example 2's Jxy = 0.02 through, with a warning
+
+    [environment]
+    g = 9.80665                         # gravity [m/s^2], >= 0
+
+    [geometry]                          # Table I [mm]
+    r_ab = [31.625, 0.0, -57.5]         # r_a/b: A from B, in b
+    r_ma = [0.0, 44.5, 57.5]            # r_m/a: M from A, in a
+    r_Ga = [0.0, 0.0, 57.5]             # r_Ga/a: CoG of a from A, in a
+    r_Gm = [0.0, -44.5, 0.0]            # r_Gm/m: CoG of m from M, in m
+
+    [azimuth]                           # body a, Table II "yaw gimbal"
+    mass = 0.55                         # [kg]
+    for_limit_deg = 45.0                # field-of-regard half range [deg]
+    inertia = { xx = 0.002, yy = 0.004, zz = 0.002, xy = 0.0, xz = 0.0, yz = 0.0 }  # [kg m^2]
+
+    [elevation]                         # body m, Table II "pitch gimbal"
+    ...
+
+A second table (``overrides``) or a dict may replace any subset of these entries; it is
+merged key by key and the result is validated as a whole.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+import tomllib
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "GimbalParams",
+    "ParameterError",
+    "NonphysicalInertiaWarning",
+    "load_params",
+    "table_path",
+    "available_tables",
+    "PARAM_NAMES",
+]
+
+TABLE_DIR = Path(__file__).resolve().parent / "tables"
+
+#: Order of the entries of ``GimbalParams.to_vector()``: the CasADi functions' input ``p``.
+PARAM_NAMES: tuple[str, ...] = (
+    "g",
+    "m_a",
+    "m_m",
+    *(f"r_ab_{c}" for c in "xyz"),
+    *(f"r_ma_{c}" for c in "xyz"),
+    *(f"r_Ga_{c}" for c in "xyz"),
+    *(f"r_Gm_{c}" for c in "xyz"),
+    *(f"J_a_{c}" for c in ("xx", "yy", "zz", "xy", "xz", "yz")),
+    *(f"J_m_{c}" for c in ("xx", "yy", "zz", "xy", "xz", "yz")),
+)
+
+_INERTIA_KEYS = ("xx", "yy", "zz", "xy", "xz", "yz")
+_BODY_KEYS = {"mass", "for_limit_deg", "inertia"}
+_TOP_KEYS = {"description", "allow_nonphysical_inertia", "environment", "geometry", "azimuth",
+             "elevation"}
+_GEOMETRY_KEYS = ("r_ab", "r_ma", "r_Ga", "r_Gm")
+#: Tables print inertias to one significant figure, so a principal-moment triangle that is
+#: closed on paper (Jxx + Jzz = Jyy for the azimuth ring) opens by O(off-diagonal^2) once the
+#: small products of inertia are added. This relative slack (of the trace) absorbs that.
+TRIANGLE_SLACK = 1e-3
+#: Largest CoG offset or joint distance accepted [m]: the bodies are camera gimbals.
+MAX_DISTANCE_M = 2.0
+
+
+#: Non-physical-inertia messages already shown in this process (the warning is given once).
+_WARNED: set[str] = set()
+
+
+class ParameterError(ValueError):
+    """A parameter table is malformed or physically invalid (message names file and field)."""
+
+
+class NonphysicalInertiaWarning(UserWarning):
+    """An inertia tensor no rigid body can have was accepted because the table allows it."""
+
+
+@dataclass(frozen=True)
+class GimbalParams:
+    """Rigid-body parameters of the two-axis gimbal, in SI (see MODEL.md).
+
+    Build it with :func:`load_params`; derive variants with :meth:`replace`, which validates
+    the result again. Arrays are read-only copies.
+    """
+
+    g: float
+    """Gravity magnitude [m/s^2]; gravity is ``[0, 0, +g]`` in the NED frame o."""
+    m_a: float
+    """Mass of the outer (azimuth) gimbal a [kg]."""
+    m_m: float
+    """Mass of the inner (elevation) gimbal m [kg]."""
+    r_ab: NDArray[np.float64]
+    """Joint point A from base point B, in b [m] (Table I, r_a/b)."""
+    r_ma: NDArray[np.float64]
+    """Joint point M from A, in a [m] (Table I, r_m/a)."""
+    r_Ga: NDArray[np.float64]
+    """CoG of a from A, in a [m] (Table I, r_Ga/a)."""
+    r_Gm: NDArray[np.float64]
+    """CoG of m from M, in m [m] (Table I, r_Gm/m)."""
+    J_a: NDArray[np.float64]
+    """Inertia tensor of a about its CoG, in a [kg m^2] (3x3, symmetric)."""
+    J_m: NDArray[np.float64]
+    """Inertia tensor of m about its CoG, in m [kg m^2] (3x3, symmetric)."""
+    for_limits: NDArray[np.float64]
+    """Field-of-regard half ranges ``[azimuth, elevation]`` [rad] (Table II)."""
+    allow_nonphysical_inertia: bool = False
+    """Accept inertia tensors that are not positive definite or break the triangle inequality."""
+    source: str = "<dict>"
+    """Where the parameters came from (file names), used in error messages."""
+
+    def __post_init__(self) -> None:
+        for name in ("r_ab", "r_ma", "r_Ga", "r_Gm", "J_a", "J_m", "for_limits"):
+            arr = np.array(getattr(self, name), dtype=np.float64)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        _validate(self)
+
+    def replace(self, **changes: Any) -> GimbalParams:
+        """Return a new, validated object with the given fields changed (SI units).
+
+        Parameters
+        ----------
+        **changes
+            Field names of this class and their new values, e.g. ``r_Ga=[0, -0.01, 0.0575]``.
+
+        Raises
+        ------
+        ParameterError
+            If a name is not a field or the result fails validation.
+        """
+        fields = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(changes) - fields)
+        if unknown:
+            raise ParameterError(
+                f"{self.source}: unknown parameter(s) {unknown}; allowed: {sorted(fields)}")
+        changes.setdefault("source", f"{self.source} (replaced {sorted(changes)})")
+        return dataclasses.replace(self, **changes)
+
+    def ideal(self) -> GimbalParams:
+        """The nominal model of the paper's ideal CTM: the same table without products of inertia.
+
+        Returns
+        -------
+        GimbalParams
+            A copy whose inertia tensors keep only their diagonals.
+        """
+        return self.replace(J_a=np.diag(np.diag(self.J_a)), J_m=np.diag(np.diag(self.J_m)),
+                            source=f"{self.source} (ideal: diagonal inertia)")
+
+    def to_vector(self) -> NDArray[np.float64]:
+        """Parameter vector ``p`` in the order of :data:`PARAM_NAMES` (the CasADi input)."""
+        def sym6(J: NDArray[np.float64]) -> list[float]:
+            return [J[0, 0], J[1, 1], J[2, 2], J[0, 1], J[0, 2], J[1, 2]]
+
+        return np.array([self.g, self.m_a, self.m_m, *self.r_ab, *self.r_ma, *self.r_Ga,
+                         *self.r_Gm, *sym6(self.J_a), *sym6(self.J_m)], dtype=np.float64)
+
+    def digest(self) -> str:
+        """Short SHA-256 of the parameter vector and limits (identifies a parameter set)."""
+        data = np.concatenate([self.to_vector(), self.for_limits]).tobytes()
+        return hashlib.sha256(data).hexdigest()[:16]
+
+
+def available_tables() -> list[str]:
+    """Names of the tables shipped in ``codegen/tables``."""
+    return sorted(p.stem for p in TABLE_DIR.glob("*.toml"))
+
+
+def table_path(table: str | Path) -> Path:
+    """Resolve a shipped table name (``"paper"``) or a path to an existing ``.toml`` file.
+
+    Raises
+    ------
+    ParameterError
+        If neither a shipped table nor an existing file has that name.
+    """
+    path = Path(table)
+    if path.suffix == ".toml" and path.is_file():
+        return path.resolve()
+    shipped = TABLE_DIR / f"{table}.toml"
+    if shipped.is_file():
+        return shipped
+    raise ParameterError(
+        f"no parameter table {str(table)!r}: not a file and not one of the shipped tables "
+        f"{available_tables()}")
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{path}: not valid TOML: {exc}") from exc
+
+
+def _merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in extra.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def load_params(table: str | Path = "paper",
+                overrides: str | Path | Mapping[str, Any] | None = None) -> GimbalParams:
+    """Load a parameter table, apply optional overrides, validate and convert to SI.
+
+    Parameters
+    ----------
+    table : str or Path
+        A shipped table name (see :func:`available_tables`) or a path to a ``.toml`` file.
+    overrides : str, Path, mapping or None
+        A second table (name or path) or a dict in the same layout and units as the table;
+        its entries replace those of ``table`` key by key (e.g. Example 2's distortions).
+
+    Returns
+    -------
+    GimbalParams
+        Frozen, validated parameters in SI units.
+
+    Raises
+    ------
+    ParameterError
+        On a missing or unknown key, a wrong type or shape, or an out-of-range value; the
+        message names the file, the field, the value and the allowed range.
+
+    Examples
+    --------
+    >>> p = load_params("paper")
+    >>> float(p.r_Ga[2])
+    0.0575
+    """
+    path = table_path(table)
+    raw = _read_toml(path)
+    source = path.name
+    if overrides is not None:
+        if isinstance(overrides, Mapping):
+            extra, extra_src = dict(overrides), "<overrides dict>"
+        else:
+            opath = table_path(overrides)
+            extra, extra_src = _read_toml(opath), opath.name
+        _check_keys(extra, extra_src, partial=True)
+        raw = _merge(raw, extra)
+        source = f"{source} + {extra_src}"
+    return _from_table(raw, source)
+
+
+def _check_keys(raw: Mapping[str, Any], source: str, partial: bool) -> None:
+    expected: dict[str, set[str]] = {
+        "environment": {"g"}, "geometry": set(_GEOMETRY_KEYS),
+        "azimuth": _BODY_KEYS, "elevation": _BODY_KEYS,
+    }
+    _unknown_or_missing(raw, _TOP_KEYS, source, "", partial)
+    for section, keys in expected.items():
+        if section not in raw:
+            continue
+        sub = raw[section]
+        if not isinstance(sub, Mapping):
+            raise ParameterError(f"{source}: [{section}] must be a table, got {sub!r}")
+        _unknown_or_missing(sub, keys, source, f"{section}.", partial)
+        inertia = sub.get("inertia")
+        if section in ("azimuth", "elevation") and inertia is not None:
+            if not isinstance(inertia, Mapping):
+                raise ParameterError(
+                    f"{source}: {section}.inertia must be a table with keys {_INERTIA_KEYS}, "
+                    f"got {inertia!r}")
+            _unknown_or_missing(inertia, set(_INERTIA_KEYS), source, f"{section}.inertia.",
+                                partial)
+
+
+def _unknown_or_missing(sub: Mapping[str, Any], keys: set[str], source: str, prefix: str,
+                        partial: bool) -> None:
+    unknown = sorted(set(sub) - keys)
+    if unknown:
+        raise ParameterError(
+            f"{source}: unknown field(s) {[prefix + k for k in unknown]}; allowed: "
+            f"{sorted(prefix + k for k in keys)}")
+    missing = sorted(keys - set(sub))
+    if missing and not partial:
+        raise ParameterError(f"{source}: missing field(s) {[prefix + k for k in missing]}")
+
+
+def _number(value: Any, source: str, field: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ParameterError(f"{source}: {field} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ParameterError(f"{source}: {field} = {value!r} must be finite")
+    return float(value)
+
+
+def _vector3(value: Any, source: str, field: str, scale: float) -> NDArray[np.float64]:
+    if not isinstance(value, list | tuple) or len(value) != 3:
+        raise ParameterError(
+            f"{source}: {field} must be a list of 3 numbers [x, y, z], got {value!r}")
+    return np.array([_number(v, source, f"{field}[{i}]") for i, v in enumerate(value)]) * scale
+
+
+def _from_table(raw: dict[str, Any], source: str) -> GimbalParams:
+    _check_keys(raw, source, partial=False)
+    allow = raw["allow_nonphysical_inertia"]
+    if not isinstance(allow, bool):
+        raise ParameterError(
+            f"{source}: allow_nonphysical_inertia must be true or false, got {allow!r}")
+    if not isinstance(raw["description"], str):
+        raise ParameterError(f"{source}: description must be a string")
+    geo = raw["geometry"]
+    vectors = {k: _vector3(geo[k], source, f"geometry.{k}", 1e-3) for k in _GEOMETRY_KEYS}
+    bodies = {}
+    for section in ("azimuth", "elevation"):
+        body = raw[section]
+        inertia = {k: _number(body["inertia"][k], source, f"{section}.inertia.{k}")
+                   for k in _INERTIA_KEYS}
+        J = np.array([[inertia["xx"], inertia["xy"], inertia["xz"]],
+                      [inertia["xy"], inertia["yy"], inertia["yz"]],
+                      [inertia["xz"], inertia["yz"], inertia["zz"]]])
+        bodies[section] = (
+            _number(body["mass"], source, f"{section}.mass"),
+            J,
+            _number(body["for_limit_deg"], source, f"{section}.for_limit_deg"),
+        )
+    for section, (_, _, lim) in bodies.items():
+        hi = 180.0 if section == "azimuth" else 90.0
+        if not 0.0 < lim <= hi:
+            raise ParameterError(
+                f"{source}: {section}.for_limit_deg = {lim!r} out of range (0, {hi}] deg")
+    return GimbalParams(
+        g=_number(raw["environment"]["g"], source, "environment.g"),
+        m_a=bodies["azimuth"][0], m_m=bodies["elevation"][0],
+        r_ab=vectors["r_ab"], r_ma=vectors["r_ma"], r_Ga=vectors["r_Ga"], r_Gm=vectors["r_Gm"],
+        J_a=bodies["azimuth"][1], J_m=bodies["elevation"][1],
+        for_limits=np.deg2rad([bodies["azimuth"][2], bodies["elevation"][2]]),
+        allow_nonphysical_inertia=allow, source=source,
+    )
+
+
+_FIELD_IN_TABLE = {"m_a": "azimuth.mass", "m_m": "elevation.mass", "J_a": "azimuth.inertia",
+                   "J_m": "elevation.inertia", "g": "environment.g"}
+
+
+def _validate(p: GimbalParams) -> None:
+    src = p.source
+    for name in ("g", "m_a", "m_m"):
+        value = getattr(p, name)
+        if not isinstance(value, int | float) or isinstance(value, bool) \
+                or not math.isfinite(value):
+            raise ParameterError(f"{src}: {_FIELD_IN_TABLE[name]} = {value!r} must be finite")
+    if not 0.0 <= p.g <= 100.0:
+        raise ParameterError(f"{src}: environment.g = {p.g!r} out of range [0, 100] m/s^2")
+    for name in ("m_a", "m_m"):
+        if getattr(p, name) <= 0.0:
+            raise ParameterError(
+                f"{src}: {_FIELD_IN_TABLE[name]} = {getattr(p, name)!r} kg must be > 0")
+    for name in _GEOMETRY_KEYS:
+        vec = getattr(p, name)
+        if vec.shape != (3,) or not np.all(np.isfinite(vec)):
+            raise ParameterError(f"{src}: geometry.{name} must be 3 finite numbers, got {vec}")
+        if np.max(np.abs(vec)) > MAX_DISTANCE_M:
+            raise ParameterError(
+                f"{src}: geometry.{name} = {vec * 1e3} mm out of range |x| <= "
+                f"{MAX_DISTANCE_M * 1e3:g} mm (were metres entered as mm?)")
+    if p.for_limits.shape != (2,) or not np.all((p.for_limits > 0) & (p.for_limits <= np.pi)):
+        raise ParameterError(
+            f"{src}: for_limits = {p.for_limits} rad must be 2 values in (0, pi]")
+    for name in ("J_a", "J_m"):
+        _validate_inertia(getattr(p, name), src, _FIELD_IN_TABLE[name],
+                          p.allow_nonphysical_inertia)
+
+
+def _validate_inertia(J: NDArray[np.float64], src: str, field: str, allow: bool) -> None:
+    if J.shape != (3, 3) or not np.all(np.isfinite(J)):
+        raise ParameterError(f"{src}: {field} must be a finite 3x3 tensor, got {J}")
+    if not np.allclose(J, J.T, rtol=0.0, atol=1e-15):
+        raise ParameterError(f"{src}: {field} must be symmetric, got {J.tolist()}")
+    if np.any(np.diag(J) <= 0):
+        raise ParameterError(
+            f"{src}: {field} diagonal {np.diag(J).tolist()} kg m^2 must be > 0")
+    eig = np.linalg.eigvalsh(J)
+    problems = []
+    if eig[0] <= 0:
+        problems.append(f"not positive definite (principal moments {eig.tolist()} kg m^2)")
+    slack = TRIANGLE_SLACK * float(np.trace(J))
+    for k in range(3):
+        i, j = (k + 1) % 3, (k + 2) % 3
+        if eig[i] + eig[j] < eig[k] - slack:
+            problems.append(
+                f"breaks the triangle inequality: principal moments {eig[i]:.6g} + "
+                f"{eig[j]:.6g} < {eig[k]:.6g} kg m^2")
+            break
+    if not problems:
+        return
+    text = f"{src}: {field} = {J.tolist()} " + " and ".join(problems)
+    if not allow:
+        raise ParameterError(
+            text + "; allowed: a positive definite tensor with principal moments satisfying "
+            "J1 + J2 >= J3 (set allow_nonphysical_inertia = true to run it anyway)")
+    if text in _WARNED:
+        return
+    _WARNED.add(text)
+    warnings.warn(
+        f"NON-PHYSICAL INERTIA accepted because allow_nonphysical_inertia = true: {text}",
+        NonphysicalInertiaWarning, stacklevel=4)
+
+
+def as_vector(params: GimbalParams | ArrayLike) -> NDArray[np.float64]:
+    """Parameter vector of a :class:`GimbalParams` or an array already in that order."""
+    if isinstance(params, GimbalParams):
+        return params.to_vector()
+    vec = np.asarray(params, dtype=np.float64)
+    if vec.shape[0] != len(PARAM_NAMES):
+        raise ParameterError(
+            f"parameter vector must have {len(PARAM_NAMES)} rows ({PARAM_NAMES}), got "
+            f"shape {vec.shape}")
+    return vec
