@@ -1,5 +1,18 @@
-"""Stage 1-2: parameter tables -> symbolic Eq. 1 -> CasADi model functions (MODEL.md interface)."""
+"""Stage 1-2: parameter tables -> symbolic Eq. 1 -> CasADi model functions.
 
+The public interface is the one MODEL.md fixes::
+
+    from codegen import load_params, build_model
+    params = load_params("paper")
+    model = build_model()
+    qdd, reactions = model.forward(q, qd, tau, base, params)
+    tau, reactions = model.inverse(q, qd, qdd, base, params)
+    F, R, D, G = model.matrices(q, qd, base, params)
+"""
+
+from .cache import cache_root
+from .eom import BASE_NAMES, EOM, REACTION_NAMES, derive_eom
+from .model import CompilerMissingWarning, GimbalModel, build_model
 from .params import (
     PARAM_NAMES,
     GimbalParams,
@@ -10,10 +23,18 @@ from .params import (
 )
 
 __all__ = [
+    "BASE_NAMES",
+    "EOM",
     "PARAM_NAMES",
+    "REACTION_NAMES",
+    "CompilerMissingWarning",
+    "GimbalModel",
     "GimbalParams",
     "NonphysicalInertiaWarning",
     "ParameterError",
     "available_tables",
+    "build_model",
+    "cache_root",
+    "derive_eom",
     "load_params",
 ]

@@ -22,6 +22,7 @@ Table layout (units as written in the file)::
     mass = 0.55                         # [kg]
     for_limit_deg = 45.0                # field-of-regard half range [deg]
     inertia = { xx = 0.002, yy = 0.004, zz = 0.002, xy = 0.0, xz = 0.0, yz = 0.0 }  # [kg m^2]
+    # or the full tensor: inertia = [[Jxx, Jxy, Jxz], [Jyx, Jyy, Jyz], [Jzx, Jzy, Jzz]]
 
     [elevation]                         # body m, Table II "pitch gimbal"
     ...
@@ -83,8 +84,8 @@ TRIANGLE_SLACK = 1e-3
 MAX_DISTANCE_M = 2.0
 
 
-#: Non-physical-inertia messages already shown in this process (the warning is given once).
-_WARNED: set[str] = set()
+#: (field, tensor) pairs already warned about: the non-physical warning is given once.
+_WARNED: set[tuple[str, bytes]] = set()
 
 
 class ParameterError(ValueError):
@@ -281,11 +282,7 @@ def _check_keys(raw: Mapping[str, Any], source: str, partial: bool) -> None:
             raise ParameterError(f"{source}: [{section}] must be a table, got {sub!r}")
         _unknown_or_missing(sub, keys, source, f"{section}.", partial)
         inertia = sub.get("inertia")
-        if section in ("azimuth", "elevation") and inertia is not None:
-            if not isinstance(inertia, Mapping):
-                raise ParameterError(
-                    f"{source}: {section}.inertia must be a table with keys {_INERTIA_KEYS}, "
-                    f"got {inertia!r}")
+        if section in ("azimuth", "elevation") and isinstance(inertia, Mapping):
             _unknown_or_missing(inertia, set(_INERTIA_KEYS), source, f"{section}.inertia.",
                                 partial)
 
@@ -317,6 +314,23 @@ def _vector3(value: Any, source: str, field: str, scale: float) -> NDArray[np.fl
     return np.array([_number(v, source, f"{field}[{i}]") for i, v in enumerate(value)]) * scale
 
 
+def _inertia(value: Any, source: str, field: str) -> NDArray[np.float64]:
+    """An inertia entry: the six entries ``{xx, yy, zz, xy, xz, yz}`` or a full 3x3 list."""
+    if isinstance(value, Mapping):
+        _unknown_or_missing(value, set(_INERTIA_KEYS), source, f"{field}.", partial=False)
+        e = {k: _number(value[k], source, f"{field}.{k}") for k in _INERTIA_KEYS}
+        return np.array([[e["xx"], e["xy"], e["xz"]],
+                         [e["xy"], e["yy"], e["yz"]],
+                         [e["xz"], e["yz"], e["zz"]]])
+    if not isinstance(value, list) or len(value) != 3 or any(
+            not isinstance(row, list) or len(row) != 3 for row in value):
+        raise ParameterError(
+            f"{source}: {field} must be a table {{xx, yy, zz, xy, xz, yz}} or a 3x3 list of "
+            f"numbers, got {value!r}")
+    return np.array([[_number(v, source, f"{field}[{i}][{j}]") for j, v in enumerate(row)]
+                     for i, row in enumerate(value)])
+
+
 def _from_table(raw: dict[str, Any], source: str) -> GimbalParams:
     _check_keys(raw, source, partial=False)
     allow = raw["allow_nonphysical_inertia"]
@@ -330,11 +344,7 @@ def _from_table(raw: dict[str, Any], source: str) -> GimbalParams:
     bodies = {}
     for section in ("azimuth", "elevation"):
         body = raw[section]
-        inertia = {k: _number(body["inertia"][k], source, f"{section}.inertia.{k}")
-                   for k in _INERTIA_KEYS}
-        J = np.array([[inertia["xx"], inertia["xy"], inertia["xz"]],
-                      [inertia["xy"], inertia["yy"], inertia["yz"]],
-                      [inertia["xz"], inertia["yz"], inertia["zz"]]])
+        J = _inertia(body["inertia"], source, f"{section}.inertia")
         bodies[section] = (
             _number(body["mass"], source, f"{section}.mass"),
             J,
@@ -344,7 +354,7 @@ def _from_table(raw: dict[str, Any], source: str) -> GimbalParams:
         hi = 180.0 if section == "azimuth" else 90.0
         if not 0.0 < lim <= hi:
             raise ParameterError(
-                f"{source}: {section}.for_limit_deg = {lim!r} out of range (0, {hi}] deg")
+                f"{source}: {section}.for_limit_deg = {lim!r} out of range (0, {hi:g}] deg")
     return GimbalParams(
         g=_number(raw["environment"]["g"], source, "environment.g"),
         m_a=bodies["azimuth"][0], m_m=bodies["elevation"][0],
@@ -415,9 +425,10 @@ def _validate_inertia(J: NDArray[np.float64], src: str, field: str, allow: bool)
         raise ParameterError(
             text + "; allowed: a positive definite tensor with principal moments satisfying "
             "J1 + J2 >= J3 (set allow_nonphysical_inertia = true to run it anyway)")
-    if text in _WARNED:
+    key = (field, J.tobytes())
+    if key in _WARNED:
         return
-    _WARNED.add(text)
+    _WARNED.add(key)
     warnings.warn(
         f"NON-PHYSICAL INERTIA accepted because allow_nonphysical_inertia = true: {text}",
         NonphysicalInertiaWarning, stacklevel=4)

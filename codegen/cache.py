@@ -1,0 +1,132 @@
+"""Content-addressed cache of the generated model: serialized CasADi functions and compiled C.
+
+An entry lives in ``<cache root>/codegen/<digest>/``; the digest hashes the derivation's source
+files, the build options and the CasADi and sympy versions, so any change to them makes a new
+entry. ``manifest.json`` is written last and lists the SHA-256 of every artifact: an entry
+whose manifest is missing, unreadable or does not match its files (an interrupted build, a
+truncated or edited file) is rebuilt, never used.
+
+The cache root is ``$GIMBAL_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/gimbal-adrc`` (by default
+``~/.cache/gimbal-adrc``): outside the source tree.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Iterable, Mapping
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+__all__ = ["cache_root", "source_digest", "CacheEntry", "load_or_build"]
+
+log = logging.getLogger(__name__)
+MANIFEST = "manifest.json"
+
+
+def cache_root() -> Path:
+    """Root folder of all caches (``$GIMBAL_CACHE_DIR`` or the user cache folder)."""
+    env = os.environ.get("GIMBAL_CACHE_DIR")
+    if env:
+        return Path(env).expanduser().resolve()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
+    return (base / "gimbal-adrc").resolve()
+
+
+def source_digest(files: Iterable[Path], options: Mapping[str, Any]) -> str:
+    """SHA-256 (first 16 hex digits) of source files, options and tool versions."""
+    h = hashlib.sha256()
+    for path in sorted(files):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    h.update(json.dumps(dict(options), sort_keys=True).encode())
+    versions = f"casadi {metadata.version('casadi')} sympy {metadata.version('sympy')}"
+    h.update(versions.encode())
+    return h.hexdigest()[:16]
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+class CacheEntry:
+    """One verified cache folder: artifact paths and the manifest's metadata."""
+
+    def __init__(self, folder: Path, manifest: dict[str, Any]) -> None:
+        self.folder = folder
+        self.manifest = manifest
+
+    def path(self, name: str) -> Path:
+        """Absolute path of artifact ``name`` (raises KeyError if the entry has none)."""
+        if name not in self.manifest["files"]:
+            raise KeyError(f"cache entry {self.folder} has no artifact {name!r}")
+        return self.folder / name
+
+
+def _verify(folder: Path) -> CacheEntry | None:
+    try:
+        manifest = json.loads((folder / MANIFEST).read_text())
+        files = manifest["files"]
+        for name, digest in files.items():
+            if _sha256(folder / name) != digest:
+                log.warning("cache entry %s: %s does not match its manifest; rebuilding",
+                            folder, name)
+                return None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        if folder.exists():
+            log.warning("cache entry %s is incomplete or unreadable (%s); rebuilding",
+                        folder, exc)
+        return None
+    return CacheEntry(folder, manifest)
+
+
+def load_or_build(digest: str, build: Callable[[Path], dict[str, Any]],
+                  force: bool = False) -> tuple[CacheEntry, bool]:
+    """Return the verified entry for ``digest``, building it first if needed.
+
+    Parameters
+    ----------
+    digest : str
+        Key of the entry (see :func:`source_digest`).
+    build : callable
+        ``build(folder) -> metadata``: writes the artifacts into the empty ``folder`` and returns
+        JSON-serialisable metadata. The manifest (hashes and metadata) is added afterwards and
+        the folder is moved into place atomically.
+    force : bool
+        Rebuild even if a valid entry exists.
+
+    Returns
+    -------
+    entry : CacheEntry
+    built : bool
+        True if this call built the entry.
+    """
+    root = cache_root() / "codegen"
+    folder = root / digest
+    if not force:
+        entry = _verify(folder)
+        if entry is not None:
+            return entry, False
+    root.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{digest}-", dir=root))
+    try:
+        meta = build(tmp)
+        files = {p.name: _sha256(p) for p in sorted(tmp.iterdir()) if p.is_file()}
+        manifest = {"digest": digest, "files": files, **meta}
+        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
+        if folder.exists():
+            shutil.rmtree(folder)
+        os.replace(tmp, folder)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    entry = _verify(folder)
+    if entry is None:
+        raise RuntimeError(f"cache entry {folder} failed verification right after its build")
+    return entry, True

@@ -1,0 +1,62 @@
+"""The model cache: hit, rebuild after truncation or a broken manifest, key changes."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import numpy as np
+import pytest
+
+from codegen import build_model, cache, load_params
+from codegen.model import DERIVATION_SOURCES
+
+
+@pytest.fixture
+def fresh_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("GIMBAL_CACHE_DIR", str(tmp_path / "cache"))
+    return tmp_path / "cache"
+
+
+def _probe(model) -> np.ndarray:
+    return model.forward([0.3, -0.1], [1.0, 2.0], [0.01, -0.02], np.linspace(-1, 1, 12),
+                         load_params("paper"))[0]
+
+
+def test_rebuilds_truncated_and_unlisted_entries(fresh_cache, caplog) -> None:
+    first = build_model()
+    assert first.info["built_now"]
+    reference = _probe(first)
+    folder = fresh_cache / "codegen" / first.info["digest"]
+    assert folder.is_dir() and (folder / "manifest.json").is_file()
+    assert build_model().info["built_now"] is False        # valid entry: a hit
+
+    target = folder / "forward.casadi"
+    target.write_bytes(target.read_bytes()[:100])           # truncated artifact
+    with caplog.at_level(logging.WARNING, logger="codegen.cache"):
+        again = build_model()
+    assert again.info["built_now"]
+    assert "does not match its manifest" in caplog.text
+    np.testing.assert_array_equal(_probe(again), reference)
+
+    (folder / "manifest.json").write_text("{not json")       # interrupted write
+    assert build_model().info["built_now"]
+    (folder / "manifest.json").unlink()                     # no manifest at all
+    assert build_model().info["built_now"]
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert set(manifest["files"]) >= {"forward.casadi", "gimbal_model.c", "gimbal_model.so"}
+
+
+def test_key_depends_on_sources_and_options(tmp_path) -> None:
+    base = cache.source_digest(DERIVATION_SOURCES, {"cflags": ["-O2"]})
+    assert cache.source_digest(DERIVATION_SOURCES, {"cflags": ["-O2"]}) == base
+    assert cache.source_digest(DERIVATION_SOURCES, {"cflags": ["-O3"]}) != base
+    copy = tmp_path / "eom.py"
+    copy.write_text(DERIVATION_SOURCES[1].read_text() + "\n# edited\n")
+    edited = [copy if p.name == "eom.py" else p for p in DERIVATION_SOURCES]
+    assert cache.source_digest(edited, {"cflags": ["-O2"]}) != cache.source_digest(
+        [p for p in DERIVATION_SOURCES], {"cflags": ["-O2"]})
+
+
+def test_cache_root_from_environment(fresh_cache) -> None:
+    assert cache.cache_root() == fresh_cache.resolve()
