@@ -1,0 +1,494 @@
+"""Classical ADRC building blocks for one gimbal axis as pure functions (paper Sec. III-A).
+
+Every signal function is written with CasADi operations only (``ca.if_else``, ``ca.fabs``,
+``ca.sign``, ``ca.sqrt``, ``ca.fmax``), so the same code accepts Python floats, ``ca.DM``,
+``ca.SX`` and ``ca.MX``. Gains are plain Python floats held by :class:`AdrcGains`; they are
+baked into any CasADi Function built from these blocks as constants. With float inputs a
+result may come back as a float or as a 1x1 ``ca.DM`` (``ca.if_else`` returns ``DM``); use
+``float(...)`` when a Python float is needed.
+
+Blocks (paper equation numbers):
+
+- :func:`fal`: Eq. (5); :func:`fhan`: Han's discrete time-optimal synthesis function [1]_.
+- :func:`td_rhs`, :func:`td_step`: tracking differentiator (TG), Eq. (2), continuous / discrete.
+- :func:`eso_rhs`, :func:`eso_step`: extended state observer, Eq. (4), continuous / discrete.
+- :func:`wsef`: weighted state error feedback, Eq. (6).
+- :func:`eso_linear_matrices`, :func:`eso_poles`: Eq. (4) linearised in the fal linear zone.
+
+References
+----------
+.. [1] J. Han, "From PID to active disturbance rejection control," IEEE Transactions on
+   Industrial Electronics, vol. 56, no. 3, pp. 900-906, 2009.
+.. [2] Z. Gao, "Scaling and bandwidth-parameterization based controller tuning," Proc.
+   American Control Conference, pp. 4989-4996, 2003.
+"""
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from numbers import Real
+from typing import Any, Self, TypeAlias, TypeVar, cast
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "AdrcGains",
+    "Signal",
+    "fal",
+    "fhan",
+    "td_rhs",
+    "td_step",
+    "eso_rhs",
+    "eso_step",
+    "wsef",
+    "eso_linear_matrices",
+    "eso_poles",
+]
+
+Signal: TypeAlias = float | ca.DM | ca.SX | ca.MX
+"""A scalar signal: a Python float, or a 1x1 CasADi ``DM``, ``SX`` or ``MX``."""
+S = TypeVar("S", float, ca.DM, ca.SX, ca.MX)  # the Signal of one call: SX and MX never mix
+
+_POSITIVE = ("r", "h0", "beta01", "beta02", "beta03", "delta", "b0", "k1", "k2")
+_EXPONENTS = ("alpha1", "alpha2")
+
+
+def _check_real(name: str, value: Any, owner: str) -> float:
+    """Return ``value`` as a finite float or raise naming ``owner.name``."""
+    if isinstance(value, bool) or not isinstance(value, Real):
+        raise TypeError(f"{owner}.{name} must be a real number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{owner}.{name} must be finite, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True, kw_only=True)
+class AdrcGains:
+    """ADRC gains for one axis (paper Sec. III-A, Eqs. 2-6), in SI units.
+
+    All fields are keyword-only. ``alpha1`` and ``alpha2`` default to the paper's values
+    (0.5 and 0.25, following Han [1]_); :meth:`from_dict` nevertheless requires every key.
+
+    Raises
+    ------
+    TypeError
+        If a field is not a real number.
+    ValueError
+        If a field is not finite or lies outside its allowed range.
+    """
+
+    r: float
+    """TD speed factor [rad/s^2]: the acceleration bound of the transient profile, Eq. (2)."""
+    h0: float
+    """TD filter factor [s]: the ``h`` of :func:`fhan` (usually >= the step ``h``), Eq. (2)."""
+    beta01: float
+    """ESO gain on the linear error ``e = z1 - y`` [1/s], Eq. (4)."""
+    beta02: float
+    """ESO gain on ``fal(e, alpha1, delta)`` [rad^(1-alpha1)/s^2], Eq. (4)."""
+    beta03: float
+    """ESO gain on ``fal(e, alpha2, delta)`` [rad^(1-alpha2)/s^3], Eq. (4)."""
+    alpha1: float = 0.5
+    """fal exponent of the ``z2`` channel [-], in (0, 1], Eqs. (4)-(5)."""
+    alpha2: float = 0.25
+    """fal exponent of the ``z3`` channel [-], in (0, 1], Eqs. (4)-(5)."""
+    delta: float
+    """Half width of the fal linear zone [rad], > 0, Eq. (5)."""
+    b0: float
+    """Control gain scale [-] from ``u`` [rad/s^2] to the plant acceleration, Eqs. (4), (6)."""
+    k1: float
+    """WSEF position-error gain [1/s^2], Eq. (6)."""
+    k2: float
+    """WSEF velocity-error gain [1/s], Eq. (6)."""
+
+    def __post_init__(self) -> None:
+        """Coerce every field to float and check its range."""
+        for f in fields(self):
+            value = _check_real(f.name, getattr(self, f.name), "AdrcGains")
+            object.__setattr__(self, f.name, value)
+            if f.name in _POSITIVE and not value > 0.0:
+                raise ValueError(
+                    f"AdrcGains.{f.name} must be > 0 (allowed range (0, inf)), got {value!r}"
+                )
+            if f.name in _EXPONENTS and not 0.0 < value <= 1.0:
+                raise ValueError(f"AdrcGains.{f.name} must lie in (0, 1], got {value!r}")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str) -> Self:
+        """Build gains from a mapping (e.g. a TOML table) holding exactly the field names.
+
+        Parameters
+        ----------
+        d : Mapping[str, Any]
+            One value per field of :class:`AdrcGains`, in SI units. Every field, including
+            ``alpha1`` and ``alpha2``, must be present: nothing defaults silently.
+        source : str
+            Where ``d`` came from (file and table name), quoted in error messages.
+
+        Returns
+        -------
+        AdrcGains
+            The validated gains.
+
+        Raises
+        ------
+        ValueError
+            On a missing or unknown key (naming ``source`` and the key), or a bad value.
+        TypeError
+            If a value is not a real number.
+        """
+        names = [f.name for f in fields(cls)]
+        unknown = sorted(set(d) - set(names))
+        if unknown:
+            raise ValueError(
+                f"{source}: unknown AdrcGains key(s) {unknown}; allowed keys are {names}"
+            )
+        missing = [n for n in names if n not in d]
+        if missing:
+            raise ValueError(f"{source}: missing AdrcGains key(s) {missing}")
+        try:
+            return cls(**{n: d[n] for n in names})
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"{source}: {exc}") from exc
+
+    def to_dict(self) -> dict[str, float]:
+        """Return the gains as a plain ``dict`` (the inverse of :meth:`from_dict`)."""
+        return asdict(self)
+
+    @classmethod
+    def from_bandwidth(
+        cls,
+        omega_o: float,
+        omega_c: float,
+        r: float,
+        h0: float,
+        delta: float,
+        b0: float,
+        *,
+        alpha1: float = 0.5,
+        alpha2: float = 0.25,
+    ) -> Self:
+        """Bandwidth parameterisation (Gao [2]_) adapted to the fal-ESO of Eq. (4).
+
+        Gao's linear ESO puts its three poles at ``-omega_o`` with ``l1 = 3 omega_o``,
+        ``l2 = 3 omega_o^2``, ``l3 = omega_o^3``, and the PD law puts both closed-loop poles at
+        ``-omega_c`` with ``k1 = omega_c^2``, ``k2 = 2 omega_c``. In the fal linear zone
+        ``|e| <= delta`` Eq. (5) gives ``fal(e, alpha, delta) = e / delta^(1 - alpha)``, so the
+        effective linear gains of Eq. (4) are ``beta01``, ``beta02 / delta^(1 - alpha1)`` and
+        ``beta03 / delta^(1 - alpha2)``. This method compensates that scaling:
+
+        - ``beta01 = 3 omega_o``
+        - ``beta02 = 3 omega_o^2 delta^(1 - alpha1)``
+        - ``beta03 = omega_o^3 delta^(1 - alpha2)``
+
+        so the ESO linearised in its linear zone (:func:`eso_linear_matrices`) has a triple
+        pole at ``-omega_o``. Outside the zone the fal gains are lower (``|e|^alpha <
+        |e| / delta^(1 - alpha)`` for ``|e| > delta``), so large errors converge more gently.
+
+        Parameters
+        ----------
+        omega_o : float
+            Observer bandwidth [rad/s], > 0.
+        omega_c : float
+            Controller (WSEF) bandwidth [rad/s], > 0.
+        r, h0, delta, b0 : float
+            TD speed factor [rad/s^2] and filter factor [s] (Eq. 2), fal linear-zone half width
+            [rad] (Eq. 5) and control gain scale [-] (Eqs. 4, 6), as the fields.
+        alpha1, alpha2 : float, optional
+            fal exponents [-], the paper's 0.5 and 0.25 by default.
+
+        Returns
+        -------
+        AdrcGains
+            The validated gains.
+
+        Raises
+        ------
+        ValueError
+            If ``omega_o`` or ``omega_c`` is not > 0, or a resulting gain is out of range.
+
+        Examples
+        --------
+        >>> g = AdrcGains.from_bandwidth(100.0, 20.0, r=400.0, h0=1e-3, delta=0.01, b0=1.0)
+        >>> g.beta01, g.k1, g.k2
+        (300.0, 400.0, 40.0)
+        """
+        owner = "AdrcGains.from_bandwidth"
+        for name, value in (("omega_o", omega_o), ("omega_c", omega_c), ("delta", delta)):
+            if not _check_real(name, value, owner) > 0.0:
+                raise ValueError(
+                    f"{owner}.{name} must be > 0 (allowed range (0, inf)), got {value!r}"
+                )
+        for name, value in (("alpha1", alpha1), ("alpha2", alpha2)):
+            if not 0.0 < _check_real(name, value, owner) <= 1.0:
+                raise ValueError(f"{owner}.{name} must lie in (0, 1], got {value!r}")
+        return cls(
+            r=r,
+            h0=h0,
+            beta01=3.0 * omega_o,
+            beta02=3.0 * omega_o**2 * delta ** (1.0 - alpha1),
+            beta03=omega_o**3 * delta ** (1.0 - alpha2),
+            alpha1=alpha1,
+            alpha2=alpha2,
+            delta=delta,
+            b0=b0,
+            k1=omega_c**2,
+            k2=2.0 * omega_c,
+        )
+
+
+def fal(e: S, alpha: float, delta: float) -> S:
+    """Han's nonlinear gain function ``fal``, Eq. (5).
+
+    ``fal(e) = e / delta^(1 - alpha)`` for ``|e| <= delta`` and ``|e|^alpha sign(e)`` otherwise.
+    It is odd and continuous (both branches equal ``delta^alpha`` at ``|e| = delta``). The outer
+    branch is evaluated on ``max(|e|, delta)`` so that neither branch nor its derivative is
+    singular at ``e = 0`` (``ca.if_else`` evaluates both branches).
+
+    Parameters
+    ----------
+    e : Signal
+        Error [rad].
+    alpha, delta : float
+        Exponent [-], in (0, 1], and linear-zone half width [rad], > 0.
+
+    Returns
+    -------
+    Signal
+        ``fal(e, alpha, delta)`` [rad^alpha].
+
+    Examples
+    --------
+    >>> float(fal(0.25, 0.5, 0.01))
+    0.5
+    """
+    inner = e / delta ** (1.0 - alpha)
+    outer = ca.sign(e) * ca.fmax(ca.fabs(e), delta) ** alpha
+    return cast(S, ca.if_else(ca.fabs(e) <= delta, inner, outer))
+
+
+def fhan(x1: S, x2: S, r: float, h: float) -> S:
+    """Han's discrete time-optimal synthesis function ``fhan`` [1]_.
+
+    With ``d = r h``, ``d0 = h d``, ``y = x1 + h x2``, ``a0 = sqrt(d^2 + 8 r |y|)``::
+
+        a    = x2 + (a0 - d)/2 sign(y)   if |y| > d0   else   x2 + y/h
+        fhan = -r sign(a)                if |a| > d    else   -r a/d
+
+    Used as ``v2+ = v2 + h fhan(v1 - v, v2, r, h)`` with ``v1+ = v1 + h v2``, it drives the
+    discrete double integrator to ``(v, 0)`` in (close to) the minimum number of steps with
+    ``|fhan| <= r``, ending with a two-step deadbeat in its linear zone ``|a| <= d``; it is the
+    discrete counterpart of ``-r sign(x1 + x2 |x2| / (2 r))`` in Eq. (2). The deadbeat ending
+    can cross the target by a small fraction of ``r h^2`` (at most ``r h^2 / 8`` in the tests'
+    sweep); the continuous Eq. (2) has no overshoot.
+
+    Parameters
+    ----------
+    x1, x2 : Signal
+        Position error ``v1 - v`` [rad] and velocity ``v2`` [rad/s].
+    r, h : float
+        Acceleration bound (speed factor) [rad/s^2] and filter factor [s], both > 0.
+
+    Returns
+    -------
+    Signal
+        Acceleration [rad/s^2], bounded by ``r`` in magnitude.
+    """
+    d = r * h
+    d0 = h * d
+    y = x1 + h * x2
+    a0 = ca.sqrt(d * d + 8.0 * r * ca.fabs(y))
+    a = ca.if_else(ca.fabs(y) > d0, x2 + 0.5 * (a0 - d) * ca.sign(y), x2 + y / h)
+    return cast(S, ca.if_else(ca.fabs(a) > d, -r * ca.sign(a), -r * a / d))
+
+
+def td_rhs(v1: S, v2: S, v: S, gains: AdrcGains) -> tuple[S, S]:
+    """Tracking differentiator right-hand side (continuous mode), Eq. (2) with :func:`fhan`.
+
+    ``v1' = v2``, ``v2' = fhan(v1 - v, v2, r, h0)``; integrate it together with the plant
+    (e.g. RK4).
+
+    Parameters
+    ----------
+    v1, v2 : Signal
+        Transient profile (filtered reference) [rad] and its derivative [rad/s].
+    v : Signal
+        Reference input (``psi_ac`` or ``theta_mc``) [rad].
+    gains : AdrcGains
+        Uses ``r`` [rad/s^2] and ``h0`` [s].
+
+    Returns
+    -------
+    v1_dot, v2_dot : Signal
+        [rad/s], [rad/s^2].
+    """
+    return v2, fhan(v1 - v, v2, gains.r, gains.h0)
+
+
+def td_step(v1: S, v2: S, v: S, gains: AdrcGains, h: float) -> tuple[S, S]:
+    """Tracking differentiator, Han's discrete form of Eq. (2) [1]_.
+
+    ``v1+ = v1 + h v2``, ``v2+ = v2 + h fhan(v1 - v, v2, r, h0)``. With ``h0 = h`` a step of
+    size ``A`` from rest settles exactly (to rounding) within about ``2 sqrt(A / r) + 2 h``,
+    with ``|v2| <= sqrt(A r)`` and an overshoot of at most ``r h^2 / 8`` (see :func:`fhan`);
+    ``h0 > h`` gives a smoother, slower profile.
+
+    Parameters
+    ----------
+    v1, v2 : Signal
+        Profile [rad] and its derivative [rad/s] at step ``k``.
+    v : Signal
+        Reference input [rad].
+    gains : AdrcGains
+        Uses ``r`` [rad/s^2] and ``h0`` [s].
+    h : float
+        Sampling period [s].
+
+    Returns
+    -------
+    v1_next, v2_next : Signal
+        [rad], [rad/s].
+    """
+    return v1 + h * v2, v2 + h * fhan(v1 - v, v2, gains.r, gains.h0)
+
+
+def eso_rhs(z1: S, z2: S, z3: S, y: S, u: S, gains: AdrcGains) -> tuple[S, S, S]:
+    """Extended state observer right-hand side, Eq. (4) exactly as printed, ``e = z1 - y``::
+
+        z1' = z2 - beta01 e                                  (linear in e, as printed)
+        z2' = z3 + b0 u - beta02 fal(e, alpha1, delta)
+        z3' = -beta03 fal(e, alpha2, delta)
+
+    Parameters
+    ----------
+    z1, z2, z3 : Signal
+        Estimated position [rad], velocity [rad/s] and total disturbance [rad/s^2].
+    y, u : Signal
+        Measured plant output (``psi_a`` or ``theta_m``) [rad], control input [rad/s^2].
+    gains : AdrcGains
+        Uses ``beta01..03``, ``alpha1``, ``alpha2``, ``delta``, ``b0``.
+
+    Returns
+    -------
+    z1_dot, z2_dot, z3_dot : Signal
+        [rad/s], [rad/s^2], [rad/s^3].
+    """
+    e = z1 - y
+    fe = fal(e, gains.alpha1, gains.delta)
+    fe1 = fal(e, gains.alpha2, gains.delta)
+    return (
+        z2 - gains.beta01 * e,
+        z3 + gains.b0 * u - gains.beta02 * fe,
+        -gains.beta03 * fe1,
+    )
+
+
+def eso_step(z1: S, z2: S, z3: S, y: S, u: S, gains: AdrcGains, h: float) -> tuple[S, S, S]:
+    """Discrete ESO: forward Euler of Eq. (4) (Han's discrete ESO [1]_).
+
+    ``z+ = z + h eso_rhs(z, y, u)``. In the linear zone the discrete poles are ``1 + h p``
+    for the continuous poles ``p``, so for :meth:`AdrcGains.from_bandwidth` gains the step is
+    stable when ``h omega_o < 2`` (well damped for ``h omega_o << 1``).
+
+    Parameters
+    ----------
+    z1, z2, z3 : Signal
+        Estimates at step ``k``: position [rad], velocity [rad/s], total disturbance [rad/s^2].
+    y, u : Signal
+        Measured output at step ``k`` [rad], control input over the step [rad/s^2].
+    gains : AdrcGains
+        ESO gains, Eq. (4).
+    h : float
+        Sampling period [s].
+
+    Returns
+    -------
+    z1_next, z2_next, z3_next : Signal
+        Estimates at step ``k + 1``.
+    """
+    d1, d2, d3 = eso_rhs(z1, z2, z3, y, u, gains)
+    return z1 + h * d1, z2 + h * d2, z3 + h * d3
+
+
+def wsef(v1: S, v2: S, z1: S, z2: S, z3: S, gains: AdrcGains) -> tuple[S, S]:
+    """Weighted state error feedback with disturbance rejection, Eq. (6).
+
+    ``e1 = v1 - z1``, ``e2 = v2 - z2``, ``u0 = k1 e1 + k2 e2``, ``u = (u0 - z3) / b0``.
+
+    Parameters
+    ----------
+    v1, v2 : Signal
+        TD profile [rad] and its derivative [rad/s], Eq. (2).
+    z1, z2, z3 : Signal
+        ESO estimates [rad], [rad/s], [rad/s^2], Eq. (4).
+    gains : AdrcGains
+        Uses ``k1`` [1/s^2], ``k2`` [1/s], ``b0`` [-].
+
+    Returns
+    -------
+    u0, u : Signal
+        PD acceleration (the CTM's reference acceleration) and the disturbance-compensated
+        control, both [rad/s^2].
+    """
+    u0 = gains.k1 * (v1 - z1) + gains.k2 * (v2 - z2)
+    return u0, (u0 - z3) / gains.b0
+
+
+def eso_linear_matrices(
+    gains: AdrcGains,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """State-space model of Eq. (4) linearised in the fal linear zone ``|e| <= delta``.
+
+    There ``fal(e, alpha, delta) = e / delta^(1 - alpha)`` (Eq. 5) and Eq. (4) is exactly
+    linear: ``z' = A z + B [y, u]^T``, output ``z = C z`` (all three estimates, ``D = 0``), with
+    ``l1 = beta01``, ``l2 = beta02 / delta^(1 - alpha1)``, ``l3 = beta03 / delta^(1 - alpha2)``::
+
+        A = [[-l1, 1, 0], [-l2, 0, 1], [-l3, 0, 0]]
+        B = [[l1, 0], [l2, b0], [l3, 0]]
+        C = I3
+
+    The characteristic polynomial is ``s^3 + l1 s^2 + l2 s + l3``.
+
+    Parameters
+    ----------
+    gains : AdrcGains
+        ESO gains.
+
+    Returns
+    -------
+    A, B, C : NDArray[np.float64]
+        3x3 state matrix, 3x2 input matrix for inputs ``(y [rad], u [rad/s^2])`` and the
+        3x3 identity output matrix (outputs ``z1, z2, z3``).
+    """
+    l1 = gains.beta01
+    l2 = gains.beta02 / gains.delta ** (1.0 - gains.alpha1)
+    l3 = gains.beta03 / gains.delta ** (1.0 - gains.alpha2)
+    a = np.array([[-l1, 1.0, 0.0], [-l2, 0.0, 1.0], [-l3, 0.0, 0.0]])
+    b = np.array([[l1, 0.0], [l2, gains.b0], [l3, 0.0]])
+    return a, b, np.eye(3)
+
+
+def eso_poles(gains: AdrcGains) -> NDArray[np.complex128]:
+    """Poles [rad/s] of the ESO linearised in its linear zone (:func:`eso_linear_matrices`).
+
+    Computed as the roots of ``s^3 + l1 s^2 + l2 s + l3``, sorted by real part. A triple pole
+    (bandwidth parameterisation) is recovered only to about ``1e-5`` relative, the
+    ``eps^(1/3)`` conditioning limit of a multiple root; its characteristic polynomial is
+    exact to rounding.
+
+    Parameters
+    ----------
+    gains : AdrcGains
+        ESO gains.
+
+    Returns
+    -------
+    NDArray[np.complex128]
+        The three poles [rad/s].
+    """
+    a, _, _ = eso_linear_matrices(gains)
+    coeffs = np.array([1.0, -a[0, 0], -a[1, 0], -a[2, 0]])
+    poles = np.roots(coeffs).astype(np.complex128)
+    return poles[np.argsort(poles.real, kind="stable")]
