@@ -1,0 +1,391 @@
+"""Joint disturbance torques of Eq. 7: friction and cable torques as a 37-term regression.
+
+Eq. 7 (Sec. IV) gives, for each joint x in {a, m} (azimuth, elevation)::
+
+    T_dx = k1_x theta_m_dot + k2_x theta_m + ... + k34_x psi_a_dot^2 theta_m^2
+           + k35_x psi_a_dot^2 theta_m_dot^2 + k36_x theta_m_dot^2 theta_m^2 + k37_x
+
+whose terms are "single and dual combinations of theta_m, theta_m_dot, psi_a, psi_a_dot,
+theta_m^2, psi_a^2, theta_m_dot^2, psi_a_dot^2" plus a state-independent bias k37.
+
+Term order (k index = position + 1; :data:`EQ7_TERM_NAMES`)
+----------------------------------------------------------
+Singles, k1..k8 (``s1..s8``)::
+
+    k1 theta_m_dot   k2 theta_m   k3 psi_a_dot     k4 psi_a
+    k5 psi_a^2       k6 psi_a_dot^2   k7 theta_m^2   k8 theta_m_dot^2
+
+Pairs, k9..k36: all 28 unordered pairs ``s_i s_j`` (i < j) in lexicographic order of (i, j),
+i.e. ``itertools.combinations(singles, 2)``: k9 = s1 s2, k10 = s1 s3, ..., k15 = s1 s8,
+k16 = s2 s3, ..., k34 = s6 s7, k35 = s6 s8, k36 = s7 s8. Bias: k37 = 1.
+
+This order reproduces every position the paper prints: k1 = theta_m_dot, k2 = theta_m,
+k34 = psi_a_dot^2 theta_m^2, k35 = psi_a_dot^2 theta_m_dot^2, k36 = theta_m_dot^2 theta_m^2
+(the same product as s7 s8), k37 = bias. The last three pairs of a lexicographic enumeration
+are (s6, s7), (s6, s8), (s7, s8), which forces s6 = psi_a_dot^2, s7 = theta_m^2,
+s8 = theta_m_dot^2; s3..s5 are not printed and are our choice (rate before angle, as k1/k2).
+A pair name joins the two single names with ``__`` (e.g. ``psi_a_dot_sq__theta_m_sq``), so each
+name is a bare TOML key.
+
+Pairs include the cubic terms ``psi_a psi_a^2 = psi_a^3`` (hardening cable spring) and
+``theta_m_dot theta_m_dot^2`` (rate-cubed drag), the odd terms a friction/cable model needs.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "AXES",
+    "EQ7_SINGLE_NAMES",
+    "EQ7_TERM_NAMES",
+    "N_TERMS",
+    "DisturbanceParams",
+    "default_disturbance_table",
+    "eq7_basis",
+    "eq7_basis_numpy",
+    "joint_disturbance",
+]
+
+#: Axis names of the coefficient tables, in the order ``[azimuth, elevation]`` (MODEL.md).
+AXES: tuple[str, str] = ("azimuth", "elevation")
+
+#: Names of the eight single terms s1..s8 (k1..k8).
+EQ7_SINGLE_NAMES: tuple[str, ...] = (
+    "theta_m_dot", "theta_m", "psi_a_dot", "psi_a",
+    "psi_a_sq", "psi_a_dot_sq", "theta_m_sq", "theta_m_dot_sq",
+)
+
+#: The 37 Eq. 7 term names; ``EQ7_TERM_NAMES[j]`` multiplies coefficient ``k(j+1)``.
+EQ7_TERM_NAMES: tuple[str, ...] = (
+    *EQ7_SINGLE_NAMES,
+    *(f"{a}__{b}" for a, b in itertools.combinations(EQ7_SINGLE_NAMES, 2)),
+    "bias",
+)
+
+#: Number of Eq. 7 terms per axis.
+N_TERMS = len(EQ7_TERM_NAMES)
+
+_TERM_INDEX = {name: j for j, name in enumerate(EQ7_TERM_NAMES)}
+_PAIRS = tuple(itertools.combinations(range(len(EQ7_SINGLE_NAMES)), 2))
+
+
+def _is_casadi(*values: Any) -> bool:
+    return any(isinstance(v, ca.SX | ca.MX | ca.DM) for v in values)
+
+
+def _to_casadi(value: Any) -> Any:
+    """CasADi types pass through; numbers and arrays become ``ca.DM``."""
+    if _is_casadi(value):
+        return value
+    return ca.DM(np.asarray(value, dtype=np.float64))
+
+
+def _terms(psi_a: Any, theta_m: Any, psi_a_dot: Any, theta_m_dot: Any, one: Any) -> list[Any]:
+    """The 37 terms as a list (works for CasADi scalars and numpy arrays alike)."""
+    singles = [theta_m_dot, theta_m, psi_a_dot, psi_a,
+               psi_a * psi_a, psi_a_dot * psi_a_dot, theta_m * theta_m, theta_m_dot * theta_m_dot]
+    return [*singles, *(singles[i] * singles[j] for i, j in _PAIRS), one]
+
+
+def eq7_basis(psi_a: Any, theta_m: Any, psi_a_dot: Any, theta_m_dot: Any) -> Any:
+    """Eq. 7 regressor: the 37 terms at one state, in the order of :data:`EQ7_TERM_NAMES`.
+
+    Parameters
+    ----------
+    psi_a : float or ca.SX or ca.MX
+        Azimuth angle [rad].
+    theta_m : float or ca.SX or ca.MX
+        Elevation angle [rad].
+    psi_a_dot : float or ca.SX or ca.MX
+        Azimuth rate [rad/s].
+    theta_m_dot : float or ca.SX or ca.MX
+        Elevation rate [rad/s].
+
+    Returns
+    -------
+    ca.SX or ca.MX or ca.DM, shape (37, 1); or NDArray[np.float64], shape (37,)
+        A CasADi column (``ca.vertcat``) if any input is a CasADi type, else a numpy vector.
+        Term units are products of rad and rad/s; the bias entry is 1.
+    """
+    if _is_casadi(psi_a, theta_m, psi_a_dot, theta_m_dot):
+        return ca.vertcat(*_terms(psi_a, theta_m, psi_a_dot, theta_m_dot, 1.0))
+    return np.array(_terms(float(psi_a), float(theta_m), float(psi_a_dot), float(theta_m_dot),
+                           1.0), dtype=np.float64)
+
+
+def eq7_basis_numpy(q: ArrayLike, qd: ArrayLike) -> NDArray[np.float64]:
+    """Eq. 7 regressor for many samples (vectorised; the fitting matrix).
+
+    Parameters
+    ----------
+    q : ArrayLike, shape (N, 2) or (2,)
+        Joint angles ``[psi_a, theta_m]`` per sample [rad].
+    qd : ArrayLike, shape (N, 2) or (2,)
+        Joint rates ``[psi_a_dot, theta_m_dot]`` per sample [rad/s].
+
+    Returns
+    -------
+    NDArray[np.float64], shape (N, 37) or (37,)
+        Row n holds the 37 terms at sample n (columns in :data:`EQ7_TERM_NAMES` order).
+
+    Raises
+    ------
+    ValueError
+        If the shapes are not (N, 2) / (2,) or differ between ``q`` and ``qd``.
+    """
+    q_arr = np.asarray(q, dtype=np.float64)
+    qd_arr = np.asarray(qd, dtype=np.float64)
+    if q_arr.shape != qd_arr.shape or q_arr.shape[-1:] != (2,) or q_arr.ndim > 2:
+        raise ValueError(f"eq7_basis_numpy: q and qd must both have shape (N, 2) or (2,), "
+                         f"got {q_arr.shape} and {qd_arr.shape}")
+    terms = _terms(q_arr[..., 0], q_arr[..., 1], qd_arr[..., 0], qd_arr[..., 1],
+                   np.ones(q_arr.shape[:-1]))
+    return np.stack(terms, axis=-1)
+
+
+def joint_disturbance(q: Any, qd: Any, k_az: Any, k_el: Any, scale: Any) -> tuple[Any, Any]:
+    """Joint disturbance torques ``T_da``, ``T_dm`` of Eq. 7.
+
+    ``T_da = scale[0] * k_az . phi(q, qd)`` and ``T_dm = scale[1] * k_el . phi(q, qd)``, with
+    ``phi`` from :func:`eq7_basis`. They add to the motor torques ``T_a``, ``T_e`` (MODEL.md).
+
+    Parameters
+    ----------
+    q : ArrayLike or ca.SX or ca.MX, shape (2,)
+        ``[psi_a, theta_m]`` [rad].
+    qd : ArrayLike or ca.SX or ca.MX, shape (2,)
+        ``[psi_a_dot, theta_m_dot]`` [rad/s].
+    k_az, k_el : ArrayLike or ca.SX or ca.MX, shape (37,)
+        Coefficients ``k1_a..k37_a`` and ``k1_m..k37_m`` [N m per unit of each term].
+    scale : ArrayLike or ca.SX or ca.MX, shape (2,)
+        Per-axis factors ``[azimuth, elevation]`` [-] (Example 2: ``[2, 3]``).
+
+    Returns
+    -------
+    T_da, T_dm : float, or CasADi scalars if any input is symbolic
+        Azimuth and elevation disturbance torques [N m].
+    """
+    if _is_casadi(q, qd, k_az, k_el, scale):
+        q_c, qd_c, k_a, k_m, s_c = (ca.vec(_to_casadi(v)) for v in (q, qd, k_az, k_el, scale))
+        phi = eq7_basis(q_c[0], q_c[1], qd_c[0], qd_c[1])
+        return s_c[0] * ca.dot(k_a, phi), s_c[1] * ca.dot(k_m, phi)
+    phi = eq7_basis_numpy(q, qd)
+    s = np.asarray(scale, dtype=np.float64).reshape(2)
+    return (float(s[0] * np.dot(np.asarray(k_az, dtype=np.float64).reshape(N_TERMS), phi)),
+            float(s[1] * np.dot(np.asarray(k_el, dtype=np.float64).reshape(N_TERMS), phi)))
+
+
+@dataclass(frozen=True)
+class DisturbanceParams:
+    """Eq. 7 coefficients of both joints and their scale factors, in SI.
+
+    Table form (:meth:`from_dict` / :meth:`to_dict`; TOML under e.g. ``[disturbance]``)::
+
+        unlisted_terms_zero = true           # required: terms not listed are 0 (sparse)
+        scale = { azimuth = 1.0, elevation = 1.0 }
+
+        [disturbance.azimuth]                # term name -> coefficient [N m per term unit]
+        psi_a_dot = 0.02
+        psi_a = 0.03
+        bias = 0.005
+
+        [disturbance.elevation]
+        ...
+
+    With ``unlisted_terms_zero = false`` all 37 terms must be listed for both axes; with
+    ``true`` omitted terms are zero. The key is required either way, so a table can never
+    drop a term by accident. Term names are those of :data:`EQ7_TERM_NAMES`.
+
+    Raises
+    ------
+    ValueError
+        If a coefficient vector is not shape (37,) and finite, or ``scale`` not shape (2,),
+        finite and >= 0 (the message names the field).
+    """
+
+    k_azimuth: NDArray[np.float64]
+    """Coefficients k1_a..k37_a of T_da, shape (37,) [N m per unit of each term]."""
+    k_elevation: NDArray[np.float64]
+    """Coefficients k1_m..k37_m of T_dm, shape (37,) [N m per unit of each term]."""
+    scale: NDArray[np.float64]
+    """Factors ``[azimuth, elevation]`` multiplying T_da, T_dm [-] (Example 2: [2, 3])."""
+
+    def __post_init__(self) -> None:
+        for name, shape in (("k_azimuth", (N_TERMS,)), ("k_elevation", (N_TERMS,)),
+                            ("scale", (2,))):
+            try:
+                arr = np.array(getattr(self, name), dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"DisturbanceParams.{name} must be numeric, got "
+                                 f"{getattr(self, name)!r}") from None
+            if arr.shape != shape:
+                raise ValueError(f"DisturbanceParams.{name} has shape {arr.shape}; "
+                                 f"expected {shape}")
+            bad = np.flatnonzero(~np.isfinite(arr))
+            if bad.size:
+                raise ValueError(f"DisturbanceParams.{name}[{bad[0]}] = {float(arr[bad[0]])!r} "
+                                 f"is not finite")
+            if name == "scale" and np.any(arr < 0):
+                raise ValueError(f"DisturbanceParams.scale = {arr.tolist()} must be >= 0")
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    def coefficients(self, axis: str) -> NDArray[np.float64]:
+        """Coefficient vector (37,) of ``axis`` ("azimuth" or "elevation")."""
+        if axis not in AXES:
+            raise ValueError(f"axis {axis!r} is not one of {AXES}")
+        return self.k_azimuth if axis == "azimuth" else self.k_elevation
+
+    def to_vector(self) -> NDArray[np.float64]:
+        """``[k_azimuth (37), k_elevation (37), scale (2)]``, shape (76,): a CasADi input."""
+        return np.concatenate([self.k_azimuth, self.k_elevation, self.scale])
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = "<dict>") -> DisturbanceParams:
+        """Build from the table form described in the class docstring.
+
+        Parameters
+        ----------
+        d : Mapping[str, Any]
+            The table (keys ``unlisted_terms_zero``, ``scale``, ``azimuth``, ``elevation``).
+        source : str
+            Where the table came from (file and table name), used in error messages.
+
+        Raises
+        ------
+        ValueError
+            On a missing or unknown key, an unknown term name, a missing term when
+            ``unlisted_terms_zero`` is false, or a non-numeric value; the message names the
+            source and the field.
+        """
+        keys = {"unlisted_terms_zero", "scale", *AXES}
+        missing = sorted(keys - set(d))
+        unknown = sorted(set(d) - keys)
+        if missing:
+            raise ValueError(f"{source}: missing disturbance key(s) {missing}")
+        if unknown:
+            raise ValueError(f"{source}: unknown disturbance key(s) {unknown}; "
+                             f"allowed: {sorted(keys)}")
+        sparse = d["unlisted_terms_zero"]
+        if not isinstance(sparse, bool):
+            raise ValueError(f"{source}: unlisted_terms_zero = {sparse!r} must be true or false")
+        scale_tab = d["scale"]
+        if not isinstance(scale_tab, Mapping) or set(scale_tab) != set(AXES):
+            raise ValueError(f"{source}: scale = {scale_tab!r} must be a table with exactly "
+                             f"the keys {list(AXES)}")
+        scale = [_number(scale_tab[a], f"{source}: scale.{a}") for a in AXES]
+        coeffs = {a: _coefficients(d[a], sparse, f"{source}: {a}") for a in AXES}
+        try:
+            return cls(coeffs["azimuth"], coeffs["elevation"], np.array(scale))
+        except ValueError as exc:
+            raise ValueError(f"{source}: {exc}") from None
+
+    def to_dict(self, sparse: bool = True) -> dict[str, Any]:
+        """Table form; ``from_dict(to_dict())`` reproduces the object exactly.
+
+        Parameters
+        ----------
+        sparse : bool
+            True (default) lists only the nonzero coefficients, with
+            ``unlisted_terms_zero = true``; False lists all 37 per axis.
+        """
+        out: dict[str, Any] = {
+            "unlisted_terms_zero": sparse,
+            "scale": {a: float(s) for a, s in zip(AXES, self.scale, strict=True)},
+        }
+        for axis in AXES:
+            k = self.coefficients(axis)
+            out[axis] = {n: float(v) for n, v in zip(EQ7_TERM_NAMES, k, strict=True)
+                         if not sparse or v != 0.0}
+        return out
+
+
+def _number(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ValueError(f"{where} = {value!r} must be a finite number")
+    return float(value)
+
+
+def _coefficients(table: Any, sparse: bool, where: str) -> NDArray[np.float64]:
+    if not isinstance(table, Mapping):
+        raise ValueError(f"{where} must be a table of term name -> coefficient, got {table!r}")
+    unknown = sorted(set(table) - set(EQ7_TERM_NAMES))
+    if unknown:
+        raise ValueError(f"{where}: unknown Eq. 7 term(s) {unknown}; allowed names are "
+                         f"adaptive.disturbance.EQ7_TERM_NAMES, e.g. {EQ7_TERM_NAMES[:4]}")
+    missing = [n for n in EQ7_TERM_NAMES if n not in table]
+    if missing and not sparse:
+        raise ValueError(f"{where}: missing Eq. 7 term(s) {missing} (all 37 are required "
+                         f"unless unlisted_terms_zero = true)")
+    k = np.zeros(N_TERMS)
+    for name, value in table.items():
+        k[_TERM_INDEX[name]] = _number(value, f"{where}.{name}")
+    return k
+
+
+def default_disturbance_table() -> dict[str, Any]:
+    """Plausible default Eq. 7 coefficients (TOML-ready, sparse, SI); scale 1 on both axes.
+
+    Operating point of Example 1 (5 deg at 1 Hz): angles 0.087 rad, rates 0.55 rad/s; the FOR
+    training sweep reaches 0.79 rad and 11 rad/s on azimuth (0.31 rad, 7.9 rad/s on elevation).
+    Coefficients are sized so each axis sees 0.01-0.05 N m at Example 1 and about 0.1-0.3 N m
+    at the corners of the sweep (mostly viscous):
+
+    - viscous friction (bearings, seals): ``psi_a_dot`` 0.02 N m s/rad on azimuth,
+      ``theta_m_dot`` 0.015 N m s/rad on elevation, the largest rate terms;
+    - cable springs: ``psi_a`` 0.03 and ``theta_m`` 0.04 N m/rad (the flex harness of motors,
+      encoders, gyroscope and camera), hardening with the cubic pair terms ``psi_a__psi_a_sq``
+      0.05 and ``theta_m__theta_m_sq`` 0.08 N m/rad^3;
+    - rate-cubed drag ``psi_a_dot__psi_a_dot_sq`` 2e-5, ``theta_m_dot__theta_m_dot_sq``
+      1e-5 N m s^3/rad^3 (0.027 / 0.013 N m at 11 rad/s, negligible at Example 1);
+    - cross-axis coupling through the cables: the other axis's rate and angle, about a tenth of
+      the own-axis terms, and small products (cable drag that depends on the other angle);
+    - small even terms (``psi_a_sq``, ``theta_m_sq``: asymmetric cable routing);
+    - bias ``k37``: 0.005 N m (azimuth), 0.008 N m (elevation): residual unbalance and
+      model error, item (iii) of Sec. III.A.
+
+    These are structure-right guesses, not identified values: calibrate them (overall factor
+    per axis, or a refit with :mod:`analysis.disturbance_fit`) to the paper's MTE.
+
+    Returns
+    -------
+    dict[str, Any]
+        The table form of :class:`DisturbanceParams` (``unlisted_terms_zero = true``).
+    """
+    return {
+        "unlisted_terms_zero": True,
+        "scale": {"azimuth": 1.0, "elevation": 1.0},
+        "azimuth": {
+            "psi_a_dot": 0.02,
+            "psi_a": 0.03,
+            "psi_a__psi_a_sq": 0.05,
+            "psi_a_dot__psi_a_dot_sq": 2.0e-5,
+            "psi_a_sq": 0.01,
+            "theta_m_dot": 0.002,
+            "theta_m": 0.004,
+            "psi_a_dot__theta_m_sq": 0.01,
+            "theta_m_dot__psi_a_dot": 2.0e-4,
+            "bias": 0.005,
+        },
+        "elevation": {
+            "theta_m_dot": 0.015,
+            "theta_m": 0.04,
+            "theta_m__theta_m_sq": 0.08,
+            "theta_m_dot__theta_m_dot_sq": 1.0e-5,
+            "theta_m_sq": 0.01,
+            "psi_a_dot": 0.0015,
+            "psi_a": 0.003,
+            "theta_m_dot__psi_a_sq": 0.005,
+            "theta_m_dot__psi_a_dot": 2.0e-4,
+            "bias": 0.008,
+        },
+    }

@@ -1,0 +1,376 @@
+"""Per-axis DC (brushless, torque-mode) motor with a PI current loop, as pure CasADi functions.
+
+The paper's plant block is "composed of *Gimbal Dynamics* and the DC motor model" (Sec. III.A,
+Fig. 5). This module is that motor model for one axis: an RL armature with back-emf driven by a
+PI current controller whose output voltage is limited by the supply, behind a torque-to-current
+command with a current limit::
+
+    tau_cmd --current_command--> i_cmd (|i_cmd| <= i_max)
+    V_u = kp (i_cmd - i) + ki xi,   V = clip(V_u, -v_max, v_max)
+    L di/dt = V - R i - k_e omega,  dxi/dt = i_cmd - i  (frozen while V saturates with the error)
+    tau = k_t i                     (motor_torque)
+
+PI gains by pole-zero cancellation, ``kp = L w_c``, ``ki = R w_c``: the PI zero ``-ki/kp = -R/L``
+cancels the armature pole, so the unsaturated loop is ``i/i_cmd = w_c / (s + w_c)`` from rest.
+The functions take and return CasADi ``SX``/``MX`` scalars or plain floats (no Python ``if`` on a
+signal), so they compose into the closed-loop ``ca.Function`` that RK4 integrates together with
+the mechanics; :func:`stable_substeps` gives the RK4 sub-step count that the electrical poles need.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+import casadi as ca
+
+__all__ = [
+    "MotorParams",
+    "RK4_STABILITY_LIMIT",
+    "current_command",
+    "default_motor_table",
+    "motor_rhs",
+    "motor_torque",
+    "motor_voltage",
+    "motors_from_table",
+    "stable_substeps",
+]
+
+#: Where the classical RK4 stability region crosses the negative real axis: |R(z)| = 1 at
+#: z = -2.785293563... for R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24.
+RK4_STABILITY_LIMIT = 2.785293563405282
+
+Signal = TypeVar("Signal", float, ca.SX, ca.MX, ca.DM)
+
+#: Allowed (exclusive lower, inclusive upper) range of each field, in SI.
+_RANGES: dict[str, tuple[float, float]] = {
+    "resistance": (0.0, 1.0e3),
+    "inductance": (0.0, 1.0),
+    "k_t": (0.0, 100.0),
+    "k_e": (0.0, 100.0),
+    "v_max": (0.0, 1.0e3),
+    "i_max": (0.0, 1.0e3),
+    "current_bandwidth": (0.0, 1.0e6),
+}
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    """Electrical parameters and limits of one joint motor with its PI current loop, in SI.
+
+    Raises
+    ------
+    ValueError
+        If a field is not a finite number in its allowed range (the message names the field,
+        the value and the range).
+    """
+
+    resistance: float
+    """Armature (phase-to-phase equivalent) resistance R [ohm], in (0, 1e3]."""
+    inductance: float
+    """Armature inductance L [H], in (0, 1]."""
+    k_t: float
+    """Torque constant [N m/A]: motor torque ``tau = k_t i``; in (0, 100]."""
+    k_e: float
+    """Back-emf constant [V s/rad]: emf ``k_e omega`` at joint rate omega; in (0, 100]."""
+    v_max: float
+    """Voltage limit of the drive (supply) [V]: ``|V| <= v_max``; in (0, 1e3]."""
+    i_max: float
+    """Current limit [A]: ``|i_cmd| <= i_max``; in (0, 1e3]."""
+    current_bandwidth: float
+    """Current-loop bandwidth w_c [rad/s]: unsaturated ``i/i_cmd = w_c/(s + w_c)``; (0, 1e6]."""
+
+    def __post_init__(self) -> None:
+        for name, (low, high) in _RANGES.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"MotorParams.{name} must be a number, got {value!r}")
+            if not (math.isfinite(value) and low < value <= high):
+                raise ValueError(
+                    f"MotorParams.{name} = {value!r} is outside the allowed range ({low}, {high}]")
+            object.__setattr__(self, name, float(value))
+
+    @property
+    def kp(self) -> float:
+        """Proportional gain of the current PI ``kp = L w_c`` [V/A]."""
+        return self.inductance * self.current_bandwidth
+
+    @property
+    def ki(self) -> float:
+        """Integral gain of the current PI ``ki = R w_c`` [V/(A s)]."""
+        return self.resistance * self.current_bandwidth
+
+    @property
+    def torque_limit(self) -> float:
+        """Largest torque the current limit allows, ``k_t i_max`` [N m]."""
+        return self.k_t * self.i_max
+
+    @property
+    def electrical_time_constant(self) -> float:
+        """Open-loop armature time constant ``L/R`` [s]."""
+        return self.inductance / self.resistance
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = "<dict>") -> MotorParams:
+        """Build from a table (SI values keyed by field name); every field is required.
+
+        Parameters
+        ----------
+        d : Mapping[str, Any]
+            One axis's table, e.g. ``default_motor_table()["azimuth"]``.
+        source : str
+            Where the table came from (file and table name), used in error messages.
+
+        Raises
+        ------
+        ValueError
+            On a missing or unknown key or an invalid value; the message names source and field.
+        """
+        fields = [f.name for f in dataclasses.fields(cls)]
+        missing = [k for k in fields if k not in d]
+        unknown = sorted(set(d) - set(fields))
+        if missing:
+            raise ValueError(f"{source}: missing motor parameter(s) {missing}")
+        if unknown:
+            raise ValueError(f"{source}: unknown motor parameter(s) {unknown}; allowed: {fields}")
+        try:
+            return cls(**{k: d[k] for k in fields})
+        except ValueError as exc:
+            raise ValueError(f"{source}: {exc}") from None
+
+    def to_dict(self) -> dict[str, float]:
+        """Table form (field name -> SI value); ``from_dict(to_dict())`` round-trips exactly."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+def default_motor_table() -> dict[str, dict[str, float]]:
+    """Default motor parameters of both axes (TOML-ready, SI): small frameless torque motors.
+
+    Sizing (gimbal of Tables I/II: azimuth axis inertia about 0.006-0.01 kg m^2 with the
+    elevation assembly, elevation about 0.003-0.005 kg m^2):
+
+    - Torque need: 5 deg at 1 Hz takes ``J w^2 A`` = 0.01 * 39.5 * 0.087 = 0.03 N m of inertial
+      torque, plus 0.01-0.05 N m of friction and cable torque (Eq. 7); the FOR sweep of the
+      training data and Example 2's x2/x3 disturbances peak near 0.3 N m. The current limits give
+      ``k_t i_max`` = 0.50 N m (azimuth) and 0.375 N m (elevation): margin over the peak, while
+      the Example-1 operating point needs only 0.2-0.4 A (copper loss below 0.5 W).
+    - ``k_t`` = 0.20 / 0.15 N m/A and ``R`` = 2.5 / 3.0 ohm (motor constant
+      ``k_t/sqrt(R)`` of about 0.13 / 0.09 N m/sqrt(W)) are typical of 50-70 mm frameless
+      brushless torque motors wound for a 24 V bus. ``k_e = k_t`` numerically, as it is for a
+      brushless motor in SI units.
+    - ``L`` = 1.0 / 1.2 mH gives ``L/R`` = 0.4 ms, usual for such slotted windings.
+    - Voltage: at ``i_max`` and the fastest FOR-sweep rate (25 deg at 4 Hz, 11 rad/s) the drive
+      needs ``R i_max + k_e omega`` = 6.25 + 2.2 V (azimuth), well below ``v_max`` = 24 V, which
+      leaves headroom for ``L di/dt`` of the current loop.
+    - ``current_bandwidth`` = 2 pi 500 rad/s: a typical drive current loop, 50-100 times faster
+      than the position loop, so the motor is almost a pure torque source for the ADRC. It sets
+      the stiffest pole, 3142 rad/s: with the paper's ``dt = 1e-3`` s, :func:`stable_substeps`
+      asks for 4 RK4 sub-steps.
+
+    Returns
+    -------
+    dict[str, dict[str, float]]
+        ``{"azimuth": {...}, "elevation": {...}}`` with the :class:`MotorParams` field names.
+    """
+    bandwidth = 2.0 * math.pi * 500.0
+    return {
+        "azimuth": {"resistance": 2.5, "inductance": 1.0e-3, "k_t": 0.20, "k_e": 0.20,
+                    "v_max": 24.0, "i_max": 2.5, "current_bandwidth": bandwidth},
+        "elevation": {"resistance": 3.0, "inductance": 1.2e-3, "k_t": 0.15, "k_e": 0.15,
+                      "v_max": 24.0, "i_max": 2.5, "current_bandwidth": bandwidth},
+    }
+
+
+def motors_from_table(table: Mapping[str, Any], source: str = "<dict>") -> dict[str, MotorParams]:
+    """Both axes' motors from a ``{"azimuth": {...}, "elevation": {...}}`` table.
+
+    Raises
+    ------
+    ValueError
+        On a missing or unknown axis or any invalid motor table (message names source and field).
+    """
+    axes = ("azimuth", "elevation")
+    missing = [a for a in axes if a not in table]
+    unknown = sorted(set(table) - set(axes))
+    if missing or unknown:
+        raise ValueError(f"{source}: motor table needs exactly the axes {list(axes)}; "
+                         f"missing {missing}, unknown {unknown}")
+    return {a: MotorParams.from_dict(table[a], f"{source} [{a}]") for a in axes}
+
+
+def _clip(x: Signal, limit: float) -> Signal:
+    """``x`` limited to ``[-limit, limit]`` with CasADi operations (float in, float out)."""
+    return ca.fmax(ca.fmin(x, limit), -limit)
+
+
+def _select(cond: Any, if_true: Any, if_false: Any) -> Any:
+    """``ca.if_else`` that gives a float back when every input is a number."""
+    out = ca.if_else(cond, if_true, if_false)
+    if isinstance(out, ca.DM) and not any(isinstance(v, ca.SX | ca.MX | ca.DM)
+                                          for v in (if_true, if_false)):
+        return float(out)
+    return out
+
+
+def current_command(tau_cmd: Signal, motor: MotorParams) -> tuple[Signal, Signal]:
+    """Torque command to current command, clipped to the current limit.
+
+    Parameters
+    ----------
+    tau_cmd : float or ca.SX or ca.MX
+        Commanded joint torque [N m] (e.g. the CTM output ``T_ac`` or ``T_ec``, Fig. 5).
+    motor : MotorParams
+        The axis's motor.
+
+    Returns
+    -------
+    i_cmd : same type as ``tau_cmd``
+        Current command ``clip(tau_cmd / k_t, -i_max, i_max)`` [A].
+    tau_sat : same type as ``tau_cmd``
+        Torque actually commanded after saturation, ``k_t i_cmd`` [N m].
+    """
+    i_cmd = _clip(tau_cmd / motor.k_t, motor.i_max)
+    return i_cmd, motor.k_t * i_cmd
+
+
+def motor_voltage(i: Signal, xi: Signal, i_cmd: Signal, motor: MotorParams
+                  ) -> tuple[Signal, Signal]:
+    """PI current-controller voltage, before and after the supply limit.
+
+    Parameters
+    ----------
+    i : float or ca.SX or ca.MX
+        Armature current [A].
+    xi : float or ca.SX or ca.MX
+        PI integrator state, the integral of the current error [A s].
+    i_cmd : float or ca.SX or ca.MX
+        Current command [A].
+    motor : MotorParams
+        The axis's motor.
+
+    Returns
+    -------
+    v : same type as the inputs
+        Applied voltage ``clip(v_unsat, -v_max, v_max)`` [V].
+    v_unsat : same type as the inputs
+        Unlimited PI output ``kp (i_cmd - i) + ki xi`` [V].
+    """
+    v_unsat = motor.kp * (i_cmd - i) + motor.ki * xi
+    return _clip(v_unsat, motor.v_max), v_unsat
+
+
+def motor_rhs(i: Signal, xi: Signal, i_cmd: Signal, omega: Signal, motor: MotorParams,
+              anti_windup: bool = True) -> tuple[Signal, Signal]:
+    """Time derivatives of the armature current and the PI integrator.
+
+    ``L di/dt = V - R i - k_e omega`` with ``V`` from :func:`motor_voltage`, and
+    ``dxi/dt = i_cmd - i``, except that (conditional integration) the integrator stops while
+    the voltage is saturated in the direction of the error (``V_u > v_max`` and error > 0, or
+    ``V_u < -v_max`` and error < 0). Integration therefore only raises ``ki xi`` while
+    ``ki xi < v_max - kp e <= v_max``, so ``|ki xi| <= max(v_max, |ki xi(0)|)`` (up to one step's
+    worth of integration in a discrete scheme) however long the saturation lasts.
+
+    Parameters
+    ----------
+    i : float or ca.SX or ca.MX
+        Armature current [A].
+    xi : float or ca.SX or ca.MX
+        PI integrator state [A s].
+    i_cmd : float or ca.SX or ca.MX
+        Current command [A], normally from :func:`current_command`.
+    omega : float or ca.SX or ca.MX
+        Joint rate (``psi_a_dot`` or ``theta_m_dot``) [rad/s]; direct drive, no gearbox.
+    motor : MotorParams
+        The axis's motor.
+    anti_windup : bool
+        Conditional integration on (default). ``False`` integrates the error always (the
+        plain PI, kept for comparison in tests).
+
+    Returns
+    -------
+    di_dt : same type as the inputs
+        Current derivative [A/s].
+    dxi_dt : same type as the inputs
+        Integrator derivative [A].
+    """
+    error = i_cmd - i
+    v, v_unsat = motor_voltage(i, xi, i_cmd, motor)
+    di_dt = (v - motor.resistance * i - motor.k_e * omega) / motor.inductance
+    if not anti_windup:
+        return di_dt, error
+    winding_up = ca.logic_or(ca.logic_and(v_unsat > motor.v_max, error > 0),
+                             ca.logic_and(v_unsat < -motor.v_max, error < 0))
+    dxi_dt = _select(winding_up, 0.0 * error, error)
+    return di_dt, dxi_dt
+
+
+def motor_torque(i: Signal, motor: MotorParams) -> Signal:
+    """Motor torque on the joint, ``k_t i`` [N m] (``T_a`` or ``T_e`` in MODEL.md).
+
+    Parameters
+    ----------
+    i : float or ca.SX or ca.MX
+        Armature current [A].
+    motor : MotorParams
+        The axis's motor.
+    """
+    return motor.k_t * i
+
+
+def stable_substeps(motor_list: Sequence[MotorParams], dt: float, target: float = 1.0) -> int:
+    """Number of RK4 sub-steps per control step that resolves the electrical poles.
+
+    Each motor adds two states whose linearisation has the real eigenvalues ``-w_c`` (closed
+    current loop; the PI zero cancels ``-R/L`` only in the transfer function, the mode stays)
+    and ``-R/L`` (the open armature, which is what is left while the voltage saturates). The
+    electromechanical coupling ``k_t k_e / (J R)`` (a few rad/s here) and the gimbal mechanics
+    are far slower, so ``lam = max(w_c, R/L)`` over all motors is the stiffest eigenvalue of
+    the closed loop. Classical RK4 is stable on the real axis only for
+    ``lam h <= 2.785`` (:data:`RK4_STABILITY_LIMIT`), and accurate for the decaying
+    mode only well inside that (at ``lam h = 1`` the one-step factor is 0.375 against
+    ``exp(-1)`` = 0.368). The returned ``n`` is the smallest with ``lam (dt/n) <= target``.
+
+    Parameters
+    ----------
+    motor_list : Sequence[MotorParams]
+        All motors integrated together (both axes).
+    dt : float
+        Control (sample) period [s]; the paper uses 1e-3 s (ODE4).
+    target : float
+        Largest allowed ``lam h_sub`` [-], in (0, 2.785]; default 1.0.
+
+    Returns
+    -------
+    int
+        Sub-steps per control step, >= 1.
+
+    Raises
+    ------
+    ValueError
+        If ``motor_list`` is empty, ``dt`` is not positive and finite, or ``target`` is out of
+        range.
+
+    Examples
+    --------
+    >>> m = MotorParams.from_dict(default_motor_table()["azimuth"])
+    >>> stable_substeps([m], 1e-3)
+    4
+    """
+    motors = list(motor_list)
+    if not motors:
+        raise ValueError("stable_substeps: motor_list is empty; expected at least one motor")
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"stable_substeps: dt = {dt!r} must be positive and finite [s]")
+    if not (0.0 < target <= RK4_STABILITY_LIMIT):
+        raise ValueError(f"stable_substeps: target = {target!r} must be in "
+                         f"(0, {RK4_STABILITY_LIMIT}]")
+    lam = max(max(m.current_bandwidth, m.resistance / m.inductance) for m in motors)
+    n = max(1, math.ceil(lam * dt / target))
+    while n > 1 and lam * dt / (n - 1) <= target:  # guard against round-up of an exact ratio
+        n -= 1
+    while lam * dt / n > target:
+        n += 1
+    return n
