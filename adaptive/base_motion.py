@@ -1,0 +1,500 @@
+"""Base-motion input of the simulator: the 12-signal motion of the base platform b.
+
+A :class:`BaseMotion` holds, on a uniform grid ``t = k dt``, the MODEL.md ``base`` rows
+``[phi, theta, psi, p, q, r, p_dot, q_dot, r_dot, a_x, a_y, a_z]``: Z-Y-X Euler angles of b
+w.r.t. NED o [rad] (``R_ob = Rz(psi) Ry(theta) Rx(phi)``), angular velocity of b w.r.t. o in b
+[rad/s], its derivative [rad/s^2], acceleration of B w.r.t. o in b without gravity [m/s^2].
+Sources: :func:`at_rest`, :func:`synthetic_flight`, :func:`load_flight_csv`, a TOML table.
+
+Statistics of ``shared/data/px4_sample_flight.csv`` (17 070 rows, 68.9 s) behind the numbers
+used here: spacing median 4.0 ms, 8 gaps over 8 ms (12, 12, 24.8, 24.8, 32, 32.8, 36, 64.8 ms;
+the longest at t = 41.24 s). The vehicle moves only for t = 2-6 s (roll manoeuvre, peak 0.43
+rad), with RMS phi 0.176, theta 0.088, psi 0.111 rad; p 1.15, q 0.49, r 0.65 rad/s (peaks 2.78,
+1.22, 1.84); a_x 0.28, a_y 0.41, a_z 0.62 m/s^2 (peaks 1.3, 1.8, 4.5). 99 % of the attitude
+variance lies below 2 Hz (median 0.7-1 Hz); the acceleration has median 8-13 Hz, 90 % below
+24-38 Hz. At rest (t > 15 s) the converted acceleration is [-0.019, 0.007, 0.101] m/s^2 (bias).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal
+
+__all__ = ["BASE_NAMES", "CSV_COLUMNS", "CUTOFF_HZ", "BaseMotion", "at_rest", "synthetic_flight",
+           "load_flight_csv", "filtered_derivative", "base_motion_from_config"]
+
+#: Column order of ``BaseMotion.values`` (MODEL.md ``base`` vector).
+BASE_NAMES: tuple[str, ...] = ("phi", "theta", "psi", "p", "q", "r", "p_dot", "q_dot",
+                               "r_dot", "a_x", "a_y", "a_z")
+#: Columns a flight log must hold (any order, no others).
+CSV_COLUMNS: tuple[str, ...] = ("t_s", "phi_rad", "theta_rad", "psi_rad", "p_rad_s", "q_rad_s",
+                                "r_rad_s", "fx_m_s2", "fy_m_s2", "fz_m_s2")
+
+#: Bounds of the log columns: Z-Y-X Euler ranges (yaw wrapped to (-pi, pi] or [0, 2 pi)),
+#: full scale of small-UAV IMUs (2000 deg/s, 16 g).
+_CSV_BOUNDS: dict[str, tuple[float, str]] = {
+    "phi_rad": (math.pi, "rad; degrees entered as radians?"),
+    "theta_rad": (math.pi / 2, "rad; degrees entered as radians?"),
+    "psi_rad": (2 * math.pi, "rad; degrees entered as radians?"),
+    **{c: (35.0, "rad/s; degrees/s entered as rad/s?") for c in ("p_rad_s", "q_rad_s", "r_rad_s")},
+    **{c: (16 * 9.80665, "m/s^2 (16 g); wrong unit?") for c in ("fx_m_s2", "fy_m_s2", "fz_m_s2")},
+}
+_MIN_ROWS = 10
+#: A sample spacing above this multiple of the median spacing counts as a gap.
+_GAP_FACTOR = 2.0
+#: Low-pass cutoff of the filtered differentiation [Hz].
+CUTOFF_HZ = 20.0
+_FILTER_ORDER = 4
+
+#: Synthetic flight, intensity 1 (see :func:`synthetic_flight`).
+_ATT_RMS = {"phi": 0.050, "theta": 0.035, "psi": 0.035}  # [rad]
+_ACC_RMS = (0.25, 0.25, 0.40)  # [m/s^2]
+_ATT_BAND_HZ, _ATT_COMPONENTS = (0.05, 2.0), 24
+_ACC_BAND_HZ, _ACC_COMPONENTS = (1.0, 60.0), 32
+_YAW_DRIFT_MAX = 0.005  # [rad/s]
+
+
+@dataclass(frozen=True, eq=False)
+class BaseMotion:
+    """Base motion sampled on a uniform time grid (read-only arrays, validated).
+
+    Examples
+    --------
+    >>> bm = at_rest(duration=1.0, dt=1e-3)
+    >>> bm.values.shape, bm.at(10).shape
+    ((1001, 12), (12,))
+    """
+
+    t: NDArray[np.float64]
+    """Time grid ``k dt``, starting at 0 [s], shape (N,)."""
+    values: NDArray[np.float64]
+    """Base signals in :data:`BASE_NAMES` order (units of MODEL.md), shape (N, 12)."""
+    dt: float
+    """Grid step [s]."""
+    source: str
+    """Where the motion comes from (``"rest"``, ``"synthetic(...)"``, ``"flight_csv:<path>"``)."""
+    gaps: tuple[tuple[float, float], ...] = ()
+    """Interpolated gaps of the source log, ``(t_before, t_after)`` in the log's time [s]."""
+    t_offset: float = 0.0
+    """Time in the source (e.g. the log's ``t_s``) at which ``t = 0`` [s]."""
+
+    def __post_init__(self) -> None:
+        t = np.array(self.t, dtype=np.float64)
+        v = np.array(self.values, dtype=np.float64)
+        dt = float(self.dt)
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"BaseMotion: dt must be a positive finite step [s], got {dt!r}")
+        if t.ndim != 1 or t.size < 2:
+            raise ValueError(f"BaseMotion: t must have shape (N,) with N >= 2, got {t.shape}")
+        if v.shape != (t.size, len(BASE_NAMES)):
+            raise ValueError(f"BaseMotion: values must have shape ({t.size}, 12), got {v.shape}")
+        if not np.all(np.isfinite(t)) or abs(t[0]) > 1e-12 * dt or not np.allclose(
+                np.diff(t), dt, rtol=1e-9, atol=1e-12):
+            raise ValueError(f"BaseMotion: t must be the uniform grid k*dt from 0 (dt={dt})")
+        if not np.all(np.isfinite(v)):
+            k, j = np.argwhere(~np.isfinite(v))[0]
+            raise ValueError(f"BaseMotion ({self.source}): non-finite {BASE_NAMES[j]} at t={t[k]}")
+        if not isinstance(self.source, str) or not self.source:
+            raise ValueError(f"BaseMotion: source must be a non-empty str, got {self.source!r}")
+        gaps = tuple((float(a), float(b)) for a, b in self.gaps)
+        if any(not a < b for a, b in gaps):
+            raise ValueError(f"BaseMotion: each gap must be (start, end) with start < end: {gaps}")
+        for arr in (t, v):
+            arr.setflags(write=False)
+        for name, val in (("t", t), ("values", v), ("dt", dt), ("gaps", gaps),
+                          ("t_offset", float(self.t_offset))):
+            object.__setattr__(self, name, val)
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+    @property
+    def duration(self) -> float:
+        """Last grid time [s]."""
+        return float(self.t[-1])
+
+    def at(self, k: int) -> NDArray[np.float64]:
+        """Base vector of sample ``k`` (MODEL.md order), shape (12,)."""
+        return self.values[k]
+
+    def interp(self, time: float) -> NDArray[np.float64]:
+        """Base vector (12,) at ``time`` in ``[0, duration]`` [s], linearly interpolated."""
+        x = float(time) / self.dt
+        if not -1e-9 <= x <= self.t.size - 1 + 1e-9:
+            raise ValueError(f"BaseMotion: time {time} s outside [0, {self.duration}] s")
+        i = min(max(int(math.floor(x)), 0), self.t.size - 2)
+        w = min(max(x - i, 0.0), 1.0)
+        return (1.0 - w) * self.values[i] + w * self.values[i + 1]
+
+    def slice(self, duration: float, *, t0: float = 0.0) -> BaseMotion:
+        """Part ``[t0, t0 + duration]`` [s] of this motion, re-based to start at ``t = 0``.
+
+        ``t0`` must be a multiple of ``dt``; gaps outside the part are dropped.
+        """
+        k0 = round(t0 / self.dt)
+        n = _n_samples(duration, self.dt, "slice duration")
+        if t0 < 0 or abs(k0 * self.dt - t0) > 1e-9 * max(1.0, abs(t0)) or k0 + n > len(self):
+            raise ValueError(f"BaseMotion.slice: [t0={t0}, t0+{duration}] s is not a grid-aligned "
+                             f"part of [0, {self.duration}] s (dt={self.dt})")
+        off = self.t_offset + k0 * self.dt
+        end = off + (n - 1) * self.dt
+        return BaseMotion(t=self.t[:n], values=self.values[k0:k0 + n], dt=self.dt,
+                          source=self.source, t_offset=off,
+                          gaps=tuple(g for g in self.gaps if g[1] > off and g[0] < end))
+
+    def to_array(self) -> NDArray[np.float64]:
+        """A writable copy of :attr:`values`, shape (N, 12)."""
+        return np.array(self.values)
+
+
+def _n_samples(duration: float, dt: float, what: str) -> int:
+    if not (math.isfinite(duration) and math.isfinite(dt) and duration > 0 and dt > 0):
+        raise ValueError(f"{what}: duration and dt must be positive [s], got {duration}, {dt}")
+    return int(math.floor(duration / dt + 1e-9)) + 1
+
+
+def at_rest(duration: float, dt: float) -> BaseMotion:
+    """Base at rest and level: all 12 signals zero on ``[0, duration]`` [s] with step ``dt`` [s]."""
+    n = _n_samples(duration, dt, "at_rest")
+    return BaseMotion(t=dt * np.arange(n, dtype=np.float64), values=np.zeros((n, 12)), dt=dt,
+                      source="rest")
+
+
+def _sum_of_sines(rng: np.random.Generator, t: NDArray[np.float64], rms: float,
+                  band: tuple[float, float], n: int) -> tuple[NDArray[np.float64], ...]:
+    """Value, first and second derivative of a random-phase sum of ``n`` sines of RMS ``rms``."""
+    freq = band[0] * (band[1] / band[0]) ** ((np.arange(n) + rng.uniform(size=n)) / n)
+    phase = rng.uniform(0.0, 2 * np.pi, size=n)
+    w, amp = 2 * np.pi * freq, rms * math.sqrt(2.0 / n)
+    arg = np.outer(t, w) + phase
+    s, c = np.sin(arg), np.cos(arg)
+    return amp * s.sum(axis=1), amp * (c @ w), -amp * (s @ w**2)
+
+
+def _euler_body_rates(ang: NDArray[np.float64], d1: NDArray[np.float64],
+                      d2: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Z-Y-X kinematics: body rates (N,3) and their time derivatives (N,3) from Euler angles."""
+    sf, cf, st, ct = np.sin(ang[:, 0]), np.cos(ang[:, 0]), np.sin(ang[:, 1]), np.cos(ang[:, 1])
+    fd, td, sd = d1.T
+    fdd, tdd, sdd = d2.T
+    p = fd - sd * st
+    q = td * cf + sd * sf * ct
+    r = -td * sf + sd * cf * ct
+    p_dot = fdd - sdd * st - sd * ct * td
+    q_dot = tdd * cf - td * sf * fd + sdd * sf * ct + sd * (cf * ct * fd - sf * st * td)
+    r_dot = -tdd * sf - td * cf * fd + sdd * cf * ct - sd * (sf * ct * fd + cf * st * td)
+    return np.stack([p, q, r], axis=1), np.stack([p_dot, q_dot, r_dot], axis=1)
+
+
+def synthetic_flight(duration: float, dt: float, seed: int, intensity: float = 1.0) -> BaseMotion:
+    """Seeded synthetic small-multirotor flight in light turbulence.
+
+    Each Euler angle is a sum of 24 sines with random phases and frequencies log-uniformly
+    spread (one per log bin, jittered) over 0.05-2 Hz, equal amplitudes (a 1/f spectrum); yaw
+    adds a constant drift. The RMS values at ``intensity = 1`` are phi 0.050 rad (2.9 deg),
+    theta 0.035 rad (2.0 deg), psi 0.035 rad plus a drift drawn uniformly in +-0.005 rad/s:
+    about a third of the PX4 log's manoeuvre segment (phi 0.176, theta 0.088, psi 0.111 rad
+    RMS), whose 99 % attitude band (< 2 Hz) sets the band. Body rates follow from the exact
+    Z-Y-X kinematics, ``p = phi_dot - psi_dot sin(theta)``, ``q = theta_dot cos(phi) + psi_dot
+    sin(phi) cos(theta)``, ``r = -theta_dot sin(phi) + psi_dot cos(phi) cos(theta)``, and the
+    angular accelerations are their analytic derivatives; this gives p, q, r about 0.23, 0.16,
+    0.16 rad/s RMS (peaks 0.5-0.8 rad/s) and p_dot, q_dot, r_dot 1.4-2.2 rad/s^2 RMS. The
+    translational acceleration (in b, no gravity) is a sum of 32 sines over 1-60 Hz (log
+    median 8-13 Hz, 90 % below 24-38 Hz) with RMS a_x = a_y = 0.25, a_z = 0.40 m/s^2 (peaks
+    1.0-1.8 m/s^2): about 2/3 of the log segment's 0.28, 0.41, 0.62 m/s^2. The flight starts
+    heading north; attitude and acceleration have zero mean.
+
+    Parameters
+    ----------
+    duration, dt : float
+        Length and grid step [s]: the grid is ``k dt``, ``k = 0 .. floor(duration/dt)``;
+        ``dt < 1/120`` s resolves 60 Hz.
+    seed : int
+        Seed of ``np.random.default_rng``: the same seed gives the same motion.
+    intensity : float
+        Scale of all amplitudes and the drift [-], >= 0; 3 is about the log's manoeuvre level.
+
+    Returns
+    -------
+    BaseMotion
+    """
+    n = _n_samples(duration, dt, "synthetic_flight")
+    if dt >= 0.5 / _ACC_BAND_HZ[1]:
+        raise ValueError(f"synthetic_flight: dt={dt} s does not resolve {_ACC_BAND_HZ[1]} Hz; "
+                         f"expected dt < {0.5 / _ACC_BAND_HZ[1]} s")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or isinstance(
+            intensity, bool) or not (math.isfinite(intensity) and intensity >= 0):
+        raise ValueError(f"synthetic_flight: need an int seed and a finite intensity >= 0, got "
+                         f"seed={seed!r}, intensity={intensity!r}")
+    rng = np.random.default_rng(seed)
+    t = dt * np.arange(n, dtype=np.float64)
+    ang, d1, d2 = (np.empty((n, 3)) for _ in range(3))
+    for j, name in enumerate(("phi", "theta", "psi")):
+        ang[:, j], d1[:, j], d2[:, j] = _sum_of_sines(rng, t, intensity * _ATT_RMS[name],
+                                                      _ATT_BAND_HZ, _ATT_COMPONENTS)
+    drift = intensity * _YAW_DRIFT_MAX * rng.uniform(-1.0, 1.0)
+    ang[:, 2] += drift * t
+    d1[:, 2] += drift
+    acc = np.stack([_sum_of_sines(rng, t, intensity * rms, _ACC_BAND_HZ, _ACC_COMPONENTS)[0]
+                    for rms in _ACC_RMS], axis=1)
+    rates, rates_dot = _euler_body_rates(ang, d1, d2)
+    return BaseMotion(t=t, values=np.hstack([ang, rates, rates_dot, acc]), dt=dt,
+                      source=f"synthetic(seed={seed}, intensity={intensity})")
+
+
+def filtered_derivative(x: NDArray[np.float64], dt: float, cutoff_hz: float
+                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Zero-phase low-pass, then second-order central differences, along axis 0.
+
+    The filter is a 4th-order Butterworth run forward and backward (``scipy.signal.sosfiltfilt``:
+    no phase lag, gain 0.5 at ``cutoff_hz``, 8th-order roll-off) on the signal extended oddly by
+    ``3 / cutoff_hz`` seconds at each end; ``np.gradient`` then differentiates (second order).
+    Within about ``1 / cutoff_hz`` of the ends the derivative may be off by a few per cent.
+
+    Parameters
+    ----------
+    x : NDArray[np.float64]
+        Uniformly sampled signal(s), shape (N,) or (N, m).
+    dt, cutoff_hz : float
+        Sample step [s] and cutoff [Hz], below the Nyquist frequency ``0.5/dt``.
+
+    Returns
+    -------
+    x_filt, x_dot : NDArray[np.float64]
+        The filtered signal [unit of x] and its derivative [unit of x / s], shape of ``x``.
+    """
+    if not 0 < cutoff_hz < 0.5 / dt:
+        raise ValueError(f"filtered_derivative: cutoff_hz={cutoff_hz} must lie in (0, {0.5 / dt})"
+                         f" Hz for dt={dt} s")
+    sos = signal.butter(_FILTER_ORDER, cutoff_hz, fs=1.0 / dt, output="sos")
+    short = 3 * (2 * len(sos) + 1)  # scipy's own minimum padding
+    if x.shape[0] <= short:
+        raise ValueError(f"filtered_derivative: {x.shape[0]} samples, need more than {short}")
+    pad = min(x.shape[0] - 1, max(short, round(3.0 / (cutoff_hz * dt))))
+    xf = signal.sosfiltfilt(sos, x, axis=0, padlen=pad)
+    return xf, np.gradient(xf, dt, axis=0, edge_order=2)
+
+
+def _read_log(path: Path) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Parse and validate a log: data (n, 10) in CSV_COLUMNS order and each row's line number."""
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        reader = csv.reader(fh)
+        header = [h.strip() for h in next(reader, [])]
+        missing = [c for c in CSV_COLUMNS if c not in header]
+        extra = [f"{h!r} (column {j + 1})" for j, h in enumerate(header) if h not in CSV_COLUMNS]
+        if missing or extra or len(set(header)) != len(header):
+            raise ValueError(f"{path}: line 1 (header): missing columns {missing}, unexpected or "
+                             f"duplicate columns {extra or header}; expected exactly the columns "
+                             f"{', '.join(CSV_COLUMNS)}")
+        order = [header.index(c) for c in CSV_COLUMNS]
+        rows, lines = [], []
+        for row in reader:
+            if not any(field.strip() for field in row):
+                continue
+            line = reader.line_num
+            if len(row) != len(header):
+                raise ValueError(f"{path}: line {line}: {len(row)} fields, expected {len(header)}")
+            vals = []
+            for j in order:
+                try:
+                    vals.append(float(row[j]))
+                except ValueError:
+                    raise ValueError(f"{path}: line {line}, column '{header[j]}': non-numeric "
+                                     f"value {row[j]!r}") from None
+            rows.append(vals)
+            lines.append(line)
+    if len(rows) < _MIN_ROWS:
+        raise ValueError(f"{path}: {len(rows)} data rows, need at least {_MIN_ROWS}")
+    data, line_no = np.array(rows), np.array(lines)
+    if not np.all(np.isfinite(data)):
+        i, j = np.argwhere(~np.isfinite(data))[0]
+        raise ValueError(f"{path}: line {line_no[i]}, column '{CSV_COLUMNS[j]}': non-finite value "
+                         f"{data[i, j]}")
+    for j, col in enumerate(CSV_COLUMNS[1:], start=1):
+        bound, unit = _CSV_BOUNDS[col]
+        out = np.flatnonzero(np.abs(data[:, j]) > bound)
+        if out.size:
+            i = out[0]
+            raise ValueError(f"{path}: line {line_no[i]}, column '{col}': value {data[i, j]} "
+                             f"outside [-{bound:.4g}, {bound:.4g}] ({unit}); {out.size} such rows")
+    bad_t = np.flatnonzero(np.diff(data[:, 0]) <= 0)
+    if bad_t.size:
+        i = bad_t[0]
+        raise ValueError(f"{path}: line {line_no[i + 1]}, column 't_s': time "
+                         f"{data[i + 1, 0]:.9g} s not after {data[i, 0]:.9g} s at line "
+                         f"{line_no[i]} (must strictly increase)")
+    return data, line_no
+
+
+def load_flight_csv(path: str | os.PathLike[str], dt: float, g: float, max_gap: float = 0.1, *,
+                    start: float = 0.0, duration: float | None = None,
+                    cutoff_hz: float = CUTOFF_HZ) -> BaseMotion:
+    """Load an IMU flight log, check it, and resample it to the uniform grid ``dt``.
+
+    The CSV has a header line and exactly these columns (any order): ``t_s`` time [s]
+    (strictly increasing), ``phi_rad, theta_rad, psi_rad`` Z-Y-X Euler angles of b in NED
+    [rad], ``p_rad_s, q_rad_s, r_rad_s`` gyroscope, body rates in b [rad/s], ``fx_m_s2,
+    fy_m_s2, fz_m_s2`` accelerometer specific force in b [m/s^2] (about -g on z at rest).
+    Bounds: abs(phi) <= pi, abs(theta) <= pi/2, abs(psi) <= 2 pi, abs(rate) <= 35 rad/s,
+    abs(f) <= 16 g per axis; at least 10 rows.
+
+    Processing: yaw is unwrapped, then all columns are linearly interpolated to the grid
+    ``t_s[0] + start + k dt``. Body rates pass the zero-phase 20 Hz low-pass of
+    :func:`filtered_derivative` (removing 0.018-0.038 rad/s RMS from the log) and their central
+    differences give p_dot, q_dot, r_dot; the filter runs over the whole log, so a window equals
+    the same rows of a full load. The acceleration is ``a = f + R_ob^T [0, 0, g]`` with the
+    interpolated attitude (MODEL.md). Gap policy: a spacing above twice the median spacing is a
+    gap; a gap up to ``max_gap`` is interpolated and recorded in ``BaseMotion.gaps`` as
+    ``(t_before, t_after)`` in ``t_s``; any spacing above ``max_gap`` is an error. Both apply to
+    gaps that overlap the window.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The CSV file.
+    dt : float
+        Grid step [s], e.g. 1e-3; at most the log's spacing to avoid aliasing.
+    g : float
+        Gravity [m/s^2] (MODEL.md: 9.80665), passed by the caller.
+    max_gap : float
+        Longest sample spacing that is interpolated [s].
+    start, duration : float
+        Window start after the first sample and window length [s]; ``duration=None`` takes
+        the log to its end.
+    cutoff_hz : float
+        Low-pass cutoff of the differentiation [Hz].
+
+    Returns
+    -------
+    BaseMotion
+        With ``source = "flight_csv:<path>"`` and ``t_offset = t_s[0] + start``.
+
+    Raises
+    ------
+    ValueError
+        Naming the file and line or column: bad columns, non-numeric or non-finite values, time
+        not increasing, values out of bounds, too few rows, gaps over ``max_gap``, bad window.
+    """
+    path = Path(path)
+    if not (math.isfinite(g) and g >= 0 and max_gap > 0 and start >= 0):
+        raise ValueError(f"{path}: need g >= 0 [m/s^2], max_gap > 0 [s], start >= 0 [s]; got "
+                         f"g={g}, max_gap={max_gap}, start={start}")
+    data, line_no = _read_log(path)
+    ts = data[:, 0]
+    span = ts[-1] - ts[0]
+    if duration is None:
+        duration = span - start
+    n = _n_samples(duration, dt, f"{path}: window")
+    if start + (n - 1) * dt > span + 1e-9:
+        raise ValueError(f"{path}: window start={start} s + duration={duration} s exceeds the "
+                         f"log's {span:.6g} s")
+    t_win0, t_win1 = ts[0] + start, ts[0] + start + (n - 1) * dt
+    step = np.diff(ts)
+    in_win = (ts[1:] > t_win0) & (ts[:-1] < t_win1)
+    too_long = np.flatnonzero(in_win & (step > max_gap))
+    if too_long.size:
+        listed = "; ".join(f"line {line_no[i + 1]} (t_s {ts[i]:.6f} -> {ts[i + 1]:.6f} s, "
+                           f"{1e3 * step[i]:.1f} ms)" for i in too_long[:10])
+        raise ValueError(f"{path}: {too_long.size} sample gap(s) longer than max_gap={max_gap} s: "
+                         f"{listed}")
+    is_gap = in_win & (step > _GAP_FACTOR * np.median(step))
+    gaps = tuple((float(ts[i]), float(ts[i + 1])) for i in np.flatnonzero(is_gap))
+
+    k_min = -int(math.floor(start / dt + 1e-9))
+    k_max = int(math.floor((span - start) / dt + 1e-9))
+    grid = np.clip(t_win0 + dt * np.arange(k_min, k_max + 1), ts[0], ts[-1])
+    cols = data[:, 1:].copy()
+    cols[:, 2] = np.unwrap(cols[:, 2])
+    u = np.stack([np.interp(grid, ts, cols[:, j]) for j in range(cols.shape[1])], axis=1)
+    rates, rates_dot = filtered_derivative(u[:, 3:6], dt, cutoff_hz)
+    sf, cf, st, ct = np.sin(u[:, 0]), np.cos(u[:, 0]), np.sin(u[:, 1]), np.cos(u[:, 1])
+    g_b = g * np.stack([-st, sf * ct, cf * ct], axis=1)  # R_ob^T [0, 0, g]
+    values = np.hstack([u[:, 0:3], rates, rates_dot, u[:, 6:9] + g_b])[-k_min:-k_min + n]
+    return BaseMotion(t=dt * np.arange(n, dtype=np.float64), values=values, dt=dt,
+                      source=f"flight_csv:{path}", gaps=gaps, t_offset=float(t_win0))
+
+
+_CONFIG_KEYS: dict[str, tuple[str, ...]] = {
+    "rest": ("kind",), "synthetic": ("kind", "seed", "intensity"),
+    "flight_csv": ("kind", "path", "start_s", "max_gap_s")}
+
+
+def _number(cfg: Mapping[str, Any], key: str, source: str, lo: float, strict: bool) -> float:
+    val = cfg[key]
+    ok = isinstance(val, int | float) and not isinstance(val, bool) and math.isfinite(val)
+    if not ok or val < lo or (strict and val == lo):
+        raise ValueError(f"{source}: base motion field '{key}': expected a number "
+                         f"{'>' if strict else '>='} {lo}, got {val!r}")
+    return float(val)
+
+
+def base_motion_from_config(cfg: Mapping[str, Any], dt: float, duration: float, g: float,
+                            source: str, base_dir: str | os.PathLike[str] | None = None
+                            ) -> BaseMotion:
+    """Build a base motion from a scenario's TOML table; every key is required, none unknown.
+
+    Tables (one per kind)::
+
+        {kind = "rest"}
+        {kind = "synthetic", seed = 1, intensity = 1.0}      # see synthetic_flight
+        {kind = "flight_csv", path = "logs/f.csv", start_s = 0.0, max_gap_s = 0.1}
+
+    Parameters
+    ----------
+    cfg : Mapping
+        The table.
+    dt, duration : float
+        Scenario grid step and length [s].
+    g : float
+        Gravity [m/s^2], for the specific-force conversion.
+    source : str
+        Name used in errors (e.g. the scenario file and its table).
+    base_dir : str, os.PathLike or None
+        Directory that relative ``path`` values are resolved against (the scenario file's).
+
+    Returns
+    -------
+    BaseMotion
+
+    Raises
+    ------
+    ValueError
+        For an unknown kind, missing or unknown keys, or a bad value, naming source and field.
+    """
+    kind = cfg.get("kind")
+    if not isinstance(kind, str) or kind not in _CONFIG_KEYS:
+        raise ValueError(f"{source}: base motion field 'kind': expected one of "
+                         f"{sorted(_CONFIG_KEYS)}, got {kind!r}")
+    expected = _CONFIG_KEYS[kind]
+    missing = [k for k in expected if k not in cfg]
+    unknown = sorted(set(cfg) - set(expected))
+    if missing or unknown:
+        raise ValueError(f"{source}: base motion (kind {kind!r}): missing field(s) {missing}, "
+                         f"unknown field(s) {unknown}; expected exactly {list(expected)}")
+    if kind == "rest":
+        return at_rest(duration, dt)
+    if kind == "synthetic":
+        seed = cfg["seed"]
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise ValueError(f"{source}: base motion field 'seed': expected an int, got {seed!r}")
+        return synthetic_flight(duration, dt, seed, _number(cfg, "intensity", source, 0.0, False))
+    raw = cfg["path"]
+    if not isinstance(raw, str) or not raw:
+        raise ValueError(f"{source}: base motion field 'path': expected a file path, got {raw!r}")
+    if not Path(raw).is_absolute() and base_dir is None:
+        raise ValueError(f"{source}: base motion field 'path': relative path {raw!r} needs "
+                         f"base_dir (the scenario file's directory)")
+    path = Path(raw) if base_dir is None else Path(base_dir) / raw  # an absolute raw wins
+    if not path.is_file():
+        raise ValueError(f"{source}: base motion field 'path': no such file {str(path)!r}")
+    return load_flight_csv(path, dt, g, _number(cfg, "max_gap_s", source, 0.0, True),
+                           start=_number(cfg, "start_s", source, 0.0, False), duration=duration)
