@@ -1,0 +1,260 @@
+"""Figure-returning plots of closed-loop runs: tracking, tracking error and torques.
+
+Every function builds its figure with the object-oriented API and returns the
+:class:`matplotlib.figure.Figure`; none calls ``plt.show()``. Close figures with
+``plt.close(fig)`` when done. Angles are drawn in degrees, torques in N m, time in s.
+
+Line order (useful when inspecting ``ax.lines``):
+
+* :func:`plot_tracking` -- per subplot, the reference first (once per distinct reference
+  signal, normally once), then one angle line per controller in the order given;
+* :func:`plot_error` -- one error line per controller, in the order given;
+* :func:`plot_torques` -- motor, disturbance and stop torque.
+
+End-stop contact onsets are marked with ``x`` markers on each controller's curve (a scatter
+collection, so they do not appear in ``ax.lines``); in :func:`plot_torques` the contact
+intervals are shaded.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.typing import ColorType
+from numpy.typing import NDArray
+
+from adaptive.results import AXES, SimResult
+
+__all__ = ["plot_error", "plot_torques", "plot_tracking"]
+
+#: Torque channels drawn by :func:`plot_torques`, with their legend labels.
+_TORQUES: tuple[tuple[str, str], ...] = (("tau_motor", "motor"), ("tau_dist", "disturbance"),
+                                         ("tau_stop", "end stop"))
+
+
+def _as_mapping(results: Mapping[str, SimResult] | SimResult) -> dict[str, SimResult]:
+    """Accept one result (named after its controller) or a name -> result mapping."""
+    if isinstance(results, SimResult):
+        name = str(results.meta.get("controller", "result"))
+        return {name: results}
+    if not isinstance(results, Mapping) or not results:
+        raise TypeError(f"results must be a SimResult or a non-empty mapping of controller "
+                        f"name to SimResult, got {results!r:.80}")
+    for name, res in results.items():
+        if not isinstance(res, SimResult):
+            raise TypeError(f"results[{name!r}] is a {type(res).__name__}, expected SimResult")
+    return dict(results)
+
+
+def _axis_indices(axis: str | None) -> list[int]:
+    """Column indices of the requested gimbal axis, or of both."""
+    if axis is None:
+        return list(range(len(AXES)))
+    if axis not in AXES:
+        raise ValueError(f"axis must be one of {AXES} or None, got {axis!r}")
+    return [AXES.index(axis)]
+
+
+def _axes_for(n: int, ax: Axes | Sequence[Axes] | None, ylabel_hint: str) -> tuple[Figure,
+                                                                                  list[Axes]]:
+    """Create ``n`` stacked subplots sharing time, or validate the caller's axes."""
+    if ax is None:
+        fig, grid = plt.subplots(n, 1, sharex=True, squeeze=False,
+                                 figsize=(8.0, 3.0 * n), layout="constrained")
+        return fig, [a for a in grid[:, 0]]
+    axes = [ax] if isinstance(ax, Axes) else list(ax)
+    if len(axes) != n or not all(isinstance(a, Axes) for a in axes):
+        raise ValueError(f"{ylabel_hint} needs {n} Axes for the requested axis selection, "
+                         f"got {ax!r}")
+    root = axes[0].get_figure(root=True)
+    if not isinstance(root, Figure):
+        raise ValueError("the given Axes do not belong to a Figure")
+    return root, axes
+
+
+def _label(name: str, result: SimResult) -> str:
+    """Legend label: the controller name, flagged if the run diverged."""
+    return f"{name} (diverged)" if result.diverged else name
+
+
+def _onsets(result: SimResult, col: int) -> NDArray[np.intp]:
+    """Sample indices of end-stop contact onsets on axis ``col``.
+
+    From the 0 -> 1 transitions of the ``contact`` channel if present (a contact at the first
+    sample counts), otherwise from ``end_stop`` events (nearest sample at or after the time).
+    """
+    if "contact" in result.signals:
+        c = np.asarray(result.signals["contact"])[:, col] > 0.5
+        prev = np.concatenate([[False], c[:-1]])
+        return np.flatnonzero(c & ~prev)
+    times = [float(e["t"]) for e in result.events
+             if e.get("kind") == "end_stop" and e.get("axis") == AXES[col] and "t" in e]
+    idx = np.searchsorted(result.t, np.asarray(times, dtype=np.float64))
+    return idx[idx < result.t.size].astype(np.intp)
+
+
+def _mark_contacts(ax: Axes, t: NDArray[np.float64], y: NDArray[np.float64],
+                   idx: NDArray[np.intp], color: ColorType, labelled: bool) -> bool:
+    """Put ``x`` markers at the contact onsets; return True once the legend entry exists."""
+    if idx.size == 0:
+        return labelled
+    ax.scatter(t[idx], y[idx], marker="x", s=40, color=color, zorder=3,
+               label=None if labelled else "end-stop contact")
+    return True
+
+
+def _channel_deg(result: SimResult, name: str, col: int) -> NDArray[np.float64]:
+    """One axis of an angle channel, converted to degrees."""
+    if name not in result.signals:
+        raise ValueError(f"result has no {name!r} channel; present: {sorted(result.signals)}")
+    return np.rad2deg(np.asarray(result.signals[name], dtype=np.float64)[:, col])
+
+
+def plot_tracking(results: Mapping[str, SimResult] | SimResult, axis: str | None = None,
+                  ax: Axes | Sequence[Axes] | None = None) -> Figure:
+    """Reference and true angle against time, for one or several controllers.
+
+    Parameters
+    ----------
+    results : mapping of str to SimResult, or SimResult
+        Controller name to run (legend labels); a single result is named after
+        ``meta["controller"]``.
+    axis : {"azimuth", "elevation"} or None, optional
+        The gimbal axis to draw; None (default) draws both, in two subplots.
+    ax : Axes or sequence of Axes, optional
+        Axes to draw into: one for a single gimbal axis, two for both. New ones by default.
+
+    Returns
+    -------
+    Figure
+        The figure; y in [deg], x in [s].
+
+    Raises
+    ------
+    ValueError
+        For an unknown axis, a wrong number of Axes, or a missing ``ref``/``q`` channel.
+    TypeError
+        If ``results`` is not a SimResult or a mapping of them.
+    """
+    runs = _as_mapping(results)
+    cols = _axis_indices(axis)
+    fig, axes = _axes_for(len(cols), ax, "plot_tracking")
+    for a, col in zip(axes, cols, strict=True):
+        drawn: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []
+        for name, res in runs.items():
+            ref = _channel_deg(res, "ref", col)
+            if not any(t.shape == res.t.shape and np.array_equal(t, res.t)
+                       and np.array_equal(r, ref) for t, r in drawn):
+                label = "reference" if not drawn else f"reference ({name})"
+                a.plot(res.t, ref, color="k", linestyle="--", linewidth=1.0, label=label)
+                drawn.append((res.t, ref))
+        labelled = False
+        for name, res in runs.items():
+            q = _channel_deg(res, "q", col)
+            (line,) = a.plot(res.t, q, label=_label(name, res))
+            labelled = _mark_contacts(a, res.t, q, _onsets(res, col), line.get_color(),
+                                      labelled)
+        a.set_title(AXES[col])
+        a.set_ylabel(f"{AXES[col]} angle [deg]")
+        a.grid(True, alpha=0.3)
+        a.legend(loc="best")
+    axes[-1].set_xlabel("time [s]")
+    return fig
+
+
+def plot_error(results: Mapping[str, SimResult] | SimResult, axis: str | None = None,
+               ax: Axes | Sequence[Axes] | None = None) -> Figure:
+    """Tracking error ``ref - q`` against time, for one or several controllers.
+
+    Parameters
+    ----------
+    results : mapping of str to SimResult, or SimResult
+        Controller name to run (legend labels); a single result is named after
+        ``meta["controller"]``.
+    axis : {"azimuth", "elevation"} or None, optional
+        The gimbal axis to draw; None (default) draws both, in two subplots.
+    ax : Axes or sequence of Axes, optional
+        Axes to draw into: one for a single gimbal axis, two for both. New ones by default.
+
+    Returns
+    -------
+    Figure
+        The figure; error in [deg], time in [s].
+
+    Raises
+    ------
+    ValueError
+        For an unknown axis, a wrong number of Axes, or a missing ``ref``/``q`` channel.
+    TypeError
+        If ``results`` is not a SimResult or a mapping of them.
+    """
+    runs = _as_mapping(results)
+    cols = _axis_indices(axis)
+    fig, axes = _axes_for(len(cols), ax, "plot_error")
+    for a, col in zip(axes, cols, strict=True):
+        labelled = False
+        for name, res in runs.items():
+            err = _channel_deg(res, "ref", col) - _channel_deg(res, "q", col)
+            (line,) = a.plot(res.t, err, label=_label(name, res))
+            labelled = _mark_contacts(a, res.t, err, _onsets(res, col), line.get_color(),
+                                      labelled)
+        a.set_title(AXES[col])
+        a.set_ylabel(f"{AXES[col]} error [deg]")
+        a.grid(True, alpha=0.3)
+        a.legend(loc="best")
+    axes[-1].set_xlabel("time [s]")
+    return fig
+
+
+def plot_torques(result: SimResult, ax: Sequence[Axes] | None = None) -> Figure:
+    """Motor, disturbance (Eq. 7) and end-stop torques of one run, per gimbal axis.
+
+    Parameters
+    ----------
+    result : SimResult
+        The run, with ``tau_motor``, ``tau_dist`` and ``tau_stop`` channels [N m]; contact
+        intervals are shaded when a ``contact`` channel is present.
+    ax : sequence of two Axes, optional
+        Axes for azimuth and elevation; new ones by default.
+
+    Returns
+    -------
+    Figure
+        Two subplots (azimuth, elevation); torque in [N m], time in [s].
+
+    Raises
+    ------
+    ValueError
+        If a torque channel is missing or ``ax`` does not hold two Axes.
+    TypeError
+        If ``result`` is not a SimResult.
+    """
+    if not isinstance(result, SimResult):
+        raise TypeError(f"result must be a SimResult, got {type(result).__name__}")
+    for name, _ in _TORQUES:
+        if name not in result.signals:
+            raise ValueError(f"result has no {name!r} channel; present: "
+                             f"{sorted(result.signals)}")
+    fig, axes = _axes_for(len(AXES), ax, "plot_torques")
+    t = np.asarray(result.t, dtype=np.float64)
+    for col, a in enumerate(axes):
+        for name, label in _TORQUES:
+            a.plot(t, np.asarray(result.signals[name], dtype=np.float64)[:, col], label=label)
+        if "contact" in result.signals:
+            c = np.asarray(result.signals["contact"])[:, col] > 0.5
+            edges = np.diff(np.concatenate([[0], c.astype(np.int8), [0]]))
+            starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+            for k, (i0, i1) in enumerate(zip(starts, stops, strict=True)):
+                t1 = t[i1] if i1 < t.size else t[-1]
+                a.axvspan(t[i0], t1, color="tab:red", alpha=0.15,
+                          label="end-stop contact" if k == 0 else None)
+        a.set_title(AXES[col])
+        a.set_ylabel(f"{AXES[col]} torque [N m]")
+        a.grid(True, alpha=0.3)
+        a.legend(loc="best")
+    axes[-1].set_xlabel("time [s]")
+    return fig
