@@ -49,7 +49,6 @@ __all__ = [
     "EQ7_TERM_NAMES",
     "N_TERMS",
     "DisturbanceParams",
-    "default_disturbance_table",
     "eq7_basis",
     "eq7_basis_numpy",
     "joint_disturbance",
@@ -332,60 +331,3 @@ def _coefficients(table: Any, sparse: bool, where: str) -> NDArray[np.float64]:
     return k
 
 
-def default_disturbance_table() -> dict[str, Any]:
-    """Plausible default Eq. 7 coefficients (TOML-ready, sparse, SI); scale 1 on both axes.
-
-    Operating point of Example 1 (5 deg at 1 Hz): angles 0.087 rad, rates 0.55 rad/s; the FOR
-    training sweep reaches 0.79 rad and 11 rad/s on azimuth (0.31 rad, 7.9 rad/s on elevation).
-    Coefficients are sized so each axis sees 0.01-0.05 N m at Example 1 and about 0.1-0.3 N m
-    at the corners of the sweep (mostly viscous):
-
-    - viscous friction (bearings, seals): ``psi_a_dot`` 0.02 N m s/rad on azimuth,
-      ``theta_m_dot`` 0.015 N m s/rad on elevation, the largest rate terms;
-    - cable springs: ``psi_a`` 0.03 and ``theta_m`` 0.04 N m/rad (the flex harness of motors,
-      encoders, gyroscope and camera), hardening with the cubic pair terms ``psi_a__psi_a_sq``
-      0.05 and ``theta_m__theta_m_sq`` 0.08 N m/rad^3;
-    - rate-cubed drag ``psi_a_dot__psi_a_dot_sq`` 2e-5, ``theta_m_dot__theta_m_dot_sq``
-      1e-5 N m s^3/rad^3 (0.027 / 0.013 N m at 11 rad/s, negligible at Example 1);
-    - cross-axis coupling through the cables: the other axis's rate and angle, about a tenth of
-      the own-axis terms, and small products (cable drag that depends on the other angle);
-    - small even terms (``psi_a_sq``, ``theta_m_sq``: asymmetric cable routing);
-    - bias ``k37``: 0.005 N m (azimuth), 0.008 N m (elevation): residual unbalance and
-      model error, item (iii) of Sec. III.A.
-
-    These are structure-right guesses, not identified values: calibrate them (overall factor
-    per axis, or a refit with :mod:`analysis.disturbance_fit`) to the paper's MTE.
-
-    Returns
-    -------
-    dict[str, Any]
-        The table form of :class:`DisturbanceParams` (``unlisted_terms_zero = true``).
-    """
-    return {
-        "unlisted_terms_zero": True,
-        "scale": {"azimuth": 1.0, "elevation": 1.0},
-        "azimuth": {
-            "psi_a_dot": 0.02,
-            "psi_a": 0.03,
-            "psi_a__psi_a_sq": 0.05,
-            "psi_a_dot__psi_a_dot_sq": 2.0e-5,
-            "psi_a_sq": 0.01,
-            "theta_m_dot": 0.002,
-            "theta_m": 0.004,
-            "psi_a_dot__theta_m_sq": 0.01,
-            "theta_m_dot__psi_a_dot": 2.0e-4,
-            "bias": 0.005,
-        },
-        "elevation": {
-            "theta_m_dot": 0.015,
-            "theta_m": 0.04,
-            "theta_m__theta_m_sq": 0.08,
-            "theta_m_dot__theta_m_dot_sq": 1.0e-5,
-            "theta_m_sq": 0.01,
-            "psi_a_dot": 0.0015,
-            "psi_a": 0.003,
-            "theta_m_dot__psi_a_sq": 0.005,
-            "theta_m_dot__psi_a_dot": 2.0e-4,
-            "bias": 0.008,
-        },
-    }

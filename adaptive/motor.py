@@ -31,7 +31,6 @@ __all__ = [
     "MotorParams",
     "RK4_STABILITY_LIMIT",
     "current_command",
-    "default_motor_table",
     "motor_rhs",
     "motor_torque",
     "motor_voltage",
@@ -120,7 +119,7 @@ class MotorParams:
         Parameters
         ----------
         d : Mapping[str, Any]
-            One axis's table, e.g. ``default_motor_table()["azimuth"]``.
+            One axis's table, e.g. the ``[motor.azimuth]`` section of a hardware table.
         source : str
             Where the table came from (file and table name), used in error messages.
 
@@ -144,44 +143,6 @@ class MotorParams:
     def to_dict(self) -> dict[str, float]:
         """Table form (field name -> SI value); ``from_dict(to_dict())`` round-trips exactly."""
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-
-
-def default_motor_table() -> dict[str, dict[str, float]]:
-    """Default motor parameters of both axes (TOML-ready, SI): small frameless torque motors.
-
-    Sizing (gimbal of Tables I/II: azimuth axis inertia about 0.006-0.01 kg m^2 with the
-    elevation assembly, elevation about 0.003-0.005 kg m^2):
-
-    - Torque need: 5 deg at 1 Hz takes ``J w^2 A`` = 0.01 * 39.5 * 0.087 = 0.03 N m of inertial
-      torque, plus 0.01-0.05 N m of friction and cable torque (Eq. 7); the FOR sweep of the
-      training data and Example 2's x2/x3 disturbances peak near 0.3 N m. The current limits give
-      ``k_t i_max`` = 0.50 N m (azimuth) and 0.375 N m (elevation): margin over the peak, while
-      the Example-1 operating point needs only 0.2-0.4 A (copper loss below 0.5 W).
-    - ``k_t`` = 0.20 / 0.15 N m/A and ``R`` = 2.5 / 3.0 ohm (motor constant
-      ``k_t/sqrt(R)`` of about 0.13 / 0.09 N m/sqrt(W)) are typical of 50-70 mm frameless
-      brushless torque motors wound for a 24 V bus. ``k_e = k_t`` numerically, as it is for a
-      brushless motor in SI units.
-    - ``L`` = 1.0 / 1.2 mH gives ``L/R`` = 0.4 ms, usual for such slotted windings.
-    - Voltage: at ``i_max`` and the fastest FOR-sweep rate (25 deg at 4 Hz, 11 rad/s) the drive
-      needs ``R i_max + k_e omega`` = 6.25 + 2.2 V (azimuth), well below ``v_max`` = 24 V, which
-      leaves headroom for ``L di/dt`` of the current loop.
-    - ``current_bandwidth`` = 2 pi 500 rad/s: a typical drive current loop, 50-100 times faster
-      than the position loop, so the motor is almost a pure torque source for the ADRC. It sets
-      the stiffest pole, 3142 rad/s: with the paper's ``dt = 1e-3`` s, :func:`stable_substeps`
-      asks for 4 RK4 sub-steps.
-
-    Returns
-    -------
-    dict[str, dict[str, float]]
-        ``{"azimuth": {...}, "elevation": {...}}`` with the :class:`MotorParams` field names.
-    """
-    bandwidth = 2.0 * math.pi * 500.0
-    return {
-        "azimuth": {"resistance": 2.5, "inductance": 1.0e-3, "k_t": 0.20, "k_e": 0.20,
-                    "v_max": 24.0, "i_max": 2.5, "current_bandwidth": bandwidth},
-        "elevation": {"resistance": 3.0, "inductance": 1.2e-3, "k_t": 0.15, "k_e": 0.15,
-                      "v_max": 24.0, "i_max": 2.5, "current_bandwidth": bandwidth},
-    }
 
 
 def motors_from_table(table: Mapping[str, Any], source: str = "<dict>") -> dict[str, MotorParams]:
@@ -355,7 +316,8 @@ def stable_substeps(motor_list: Sequence[MotorParams], dt: float, target: float 
 
     Examples
     --------
-    >>> m = MotorParams.from_dict(default_motor_table()["azimuth"])
+    >>> m = MotorParams(resistance=2.5, inductance=1e-3, k_t=0.2, k_e=0.2, v_max=24.0,
+    ...                 i_max=2.5, current_bandwidth=2 * math.pi * 500)
     >>> stable_substeps([m], 1e-3)
     4
     """

@@ -1,8 +1,9 @@
 """Content-addressed cache of the generated model: serialized CasADi functions and compiled C.
 
-An entry lives in ``<cache root>/codegen/<digest>/``; the digest hashes the derivation's source
-files, the build options and the CasADi and sympy versions, so any change to them makes a new
-entry. ``manifest.json`` is written last and lists the SHA-256 of every artifact: an entry
+An entry lives in ``<cache root>/<kind>/<digest>/`` (``kind``: ``codegen`` or ``loops``); the
+digest hashes the source files that define it, the build options and the CasADi and sympy
+versions, so any change to them makes a new entry. ``manifest.json`` is written last and
+lists the SHA-256 of every artifact: an entry
 whose manifest is missing, unreadable or does not match its files (an interrupted build, a
 truncated or edited file) is rebuilt, never used.
 
@@ -87,7 +88,7 @@ def _verify(folder: Path) -> CacheEntry | None:
 
 
 def load_or_build(digest: str, build: Callable[[Path], dict[str, Any]],
-                  force: bool = False) -> tuple[CacheEntry, bool]:
+                  force: bool = False, kind: str = "codegen") -> tuple[CacheEntry, bool]:
     """Return the verified entry for ``digest``, building it first if needed.
 
     Parameters
@@ -100,6 +101,8 @@ def load_or_build(digest: str, build: Callable[[Path], dict[str, Any]],
         the folder is moved into place atomically.
     force : bool
         Rebuild even if a valid entry exists.
+    kind : str
+        Sub-folder of the cache root (``codegen`` for the model, ``loops`` for closed loops).
 
     Returns
     -------
@@ -107,7 +110,7 @@ def load_or_build(digest: str, build: Callable[[Path], dict[str, Any]],
     built : bool
         True if this call built the entry.
     """
-    root = cache_root() / "codegen"
+    root = cache_root() / kind
     folder = root / digest
     if not force:
         entry = _verify(folder)

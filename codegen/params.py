@@ -53,6 +53,8 @@ __all__ = [
     "load_params",
     "table_path",
     "available_tables",
+    "read_table",
+    "merge_tables",
     "PARAM_NAMES",
 ]
 
@@ -187,7 +189,7 @@ def available_tables() -> list[str]:
     return sorted(p.stem for p in TABLE_DIR.glob("*.toml"))
 
 
-def table_path(table: str | Path) -> Path:
+def table_path(table: str | Path, folder: Path = TABLE_DIR) -> Path:
     """Resolve a shipped table name (``"paper"``) or a path to an existing ``.toml`` file.
 
     Raises
@@ -198,15 +200,16 @@ def table_path(table: str | Path) -> Path:
     path = Path(table)
     if path.suffix == ".toml" and path.is_file():
         return path.resolve()
-    shipped = TABLE_DIR / f"{table}.toml"
+    shipped = folder / f"{table}.toml"
     if shipped.is_file():
         return shipped
     raise ParameterError(
         f"no parameter table {str(table)!r}: not a file and not one of the shipped tables "
-        f"{available_tables()}")
+        f"{sorted(p.stem for p in folder.glob('*.toml'))}")
 
 
-def _read_toml(path: Path) -> dict[str, Any]:
+def read_table(path: Path) -> dict[str, Any]:
+    """Parse a TOML table file; a syntax error becomes a ParameterError naming the file."""
     try:
         with path.open("rb") as fh:
             return tomllib.load(fh)
@@ -214,11 +217,12 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raise ParameterError(f"{path}: not valid TOML: {exc}") from exc
 
 
-def _merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
+def merge_tables(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with the entries of ``extra`` replacing its own, key by key (recursively)."""
     out = dict(base)
     for key, value in extra.items():
         if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
-            out[key] = _merge(out[key], value)
+            out[key] = merge_tables(out[key], value)
         else:
             out[key] = value
     return out
@@ -254,16 +258,16 @@ def load_params(table: str | Path = "paper",
     0.0575
     """
     path = table_path(table)
-    raw = _read_toml(path)
+    raw = read_table(path)
     source = path.name
     if overrides is not None:
         if isinstance(overrides, Mapping):
             extra, extra_src = dict(overrides), "<overrides dict>"
         else:
             opath = table_path(overrides)
-            extra, extra_src = _read_toml(opath), opath.name
+            extra, extra_src = read_table(opath), opath.name
         _check_keys(extra, extra_src, partial=True)
-        raw = _merge(raw, extra)
+        raw = merge_tables(raw, extra)
         source = f"{source} + {extra_src}"
     return _from_table(raw, source)
 

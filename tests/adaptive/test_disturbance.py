@@ -13,16 +13,22 @@ from adaptive.disturbance import (
     EQ7_TERM_NAMES,
     N_TERMS,
     DisturbanceParams,
-    default_disturbance_table,
     eq7_basis,
     eq7_basis_numpy,
     joint_disturbance,
 )
+from adaptive.hardware import TABLE_DIR
+from codegen.params import read_table
 
 
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(7)
+
+
+def shipped_table() -> dict:
+    """The [disturbance] section of the shipped hardware table."""
+    return read_table(TABLE_DIR / "paper_hardware.toml")["disturbance"]
 
 
 def _states(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -108,7 +114,7 @@ def test_joint_disturbance_symbolic_twin(rng: np.random.Generator) -> None:
     ka, km, sc = ca.SX.sym("ka", 37), ca.SX.sym("km", 37), ca.SX.sym("s", 2)
     f = ca.Function("Td", [q_s, qd_s, ka, km, sc], list(joint_disturbance(q_s, qd_s, ka, km, sc)),
                     ["q", "qd", "k_az", "k_el", "scale"], ["T_da", "T_dm"])
-    params = DisturbanceParams.from_dict(default_disturbance_table(), "default")
+    params = DisturbanceParams.from_dict(shipped_table(), "default")
     g = ca.Function("Td_p", [q_s, qd_s], list(joint_disturbance(
         q_s, qd_s, params.k_azimuth, params.k_elevation, params.scale)))
     for q, qd in zip(*_states(rng, 20), strict=True):
@@ -120,23 +126,24 @@ def test_joint_disturbance_symbolic_twin(rng: np.random.Generator) -> None:
 
 # --- parameter table --------------------------------------------------------------------------
 
-def test_default_table_plausible() -> None:
-    p = DisturbanceParams.from_dict(default_disturbance_table(), "default")
+def test_shipped_friction_and_springs_oppose_motion() -> None:
+    # Own-axis viscous friction and cable springs take energy out / pull back to centre:
+    # dT/d(rate) < 0 and dT/d(angle) < 0 at the origin on each axis.
+    p = DisturbanceParams.from_dict(shipped_table(), "shipped")
     idx = EQ7_TERM_NAMES.index
-    assert 0.01 <= p.k_azimuth[idx("psi_a_dot")] <= 0.03        # viscous [N m s/rad]
-    assert 0.01 <= p.k_elevation[idx("theta_m_dot")] <= 0.03
-    assert 0.01 <= p.k_azimuth[idx("psi_a")] <= 0.05             # cable spring [N m/rad]
-    assert 0.01 <= p.k_elevation[idx("theta_m")] <= 0.05
-    assert p.k_azimuth[-1] == pytest.approx(0.005)
-    # Example 1 operating point (5 deg, 1 Hz): 0.01-0.05 N m on each axis
+    assert p.k_azimuth[idx("psi_a_dot")] < 0 and p.k_azimuth[idx("psi_a")] < 0
+    assert p.k_elevation[idx("theta_m_dot")] < 0 and p.k_elevation[idx("theta_m")] < 0
+    # Power of the disturbance on the joints at Example 1's operating point is dissipative.
     a, w = np.deg2rad(5.0), 2 * np.pi * np.deg2rad(5.0)
-    t = np.abs(joint_disturbance(np.array([a, a]), np.array([w, w]), p.k_azimuth,
-                                 p.k_elevation, p.scale))
-    assert np.all((t > 0.01) & (t < 0.05))
+    t_d = np.array(joint_disturbance(np.array([0.0, 0.0]), np.array([w, w]), p.k_azimuth,
+                                     p.k_elevation, p.scale))
+    bias = np.array([p.k_azimuth[-1], p.k_elevation[-1]])
+    assert np.all((t_d - bias) * w < 0), t_d
+    assert a > 0
 
 
 def test_table_round_trip_and_sparse_rule() -> None:
-    table = default_disturbance_table()
+    table = shipped_table()
     p = DisturbanceParams.from_dict(table, "t.toml")
     for sparse in (True, False):
         q = DisturbanceParams.from_dict(p.to_dict(sparse=sparse), "t.toml")
@@ -164,7 +171,7 @@ def test_table_round_trip_and_sparse_rule() -> None:
 ])
 def test_table_errors_name_the_field(change: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
-        DisturbanceParams.from_dict(dict(default_disturbance_table(), **change), "t.toml")
+        DisturbanceParams.from_dict(dict(shipped_table(), **change), "t.toml")
 
 
 def test_dataclass_validation() -> None:

@@ -9,19 +9,20 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from adaptive.hardware import TABLE_DIR
 from adaptive.motor import (
     RK4_STABILITY_LIMIT,
     MotorParams,
     current_command,
-    default_motor_table,
     motor_rhs,
     motor_torque,
     motor_voltage,
     motors_from_table,
     stable_substeps,
 )
+from codegen.params import read_table
 
-TABLE = default_motor_table()
+TABLE = read_table(TABLE_DIR / "paper_hardware.toml")["motor"]
 AZ = MotorParams.from_dict(TABLE["azimuth"], "default [azimuth]")
 EL = MotorParams.from_dict(TABLE["elevation"], "default [elevation]")
 

@@ -1,0 +1,181 @@
+"""Classical ADRC with the Computed Torque Model (paper Sec. III-A, Fig. 5).
+
+Per axis: tracking differentiator (Eq. 2, Han's fhan form), nonlinear ESO with fal (Eqs. 4-5)
+and WSEF (Eq. 6) give the acceleration command ``u``. The CTM (the nominal model's inverse
+dynamics, both axes together) turns ``u`` and the TD's ``v1, v2`` into motor torques. The ESO
+is fed the acceleration that the torque actually applied (after saturation) stands for.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from codegen import GimbalModel
+
+from ..adrc_blocks import AdrcGains, eso_rhs, eso_step, td_rhs, td_step, wsef
+from .base import Timing, ctm_with_saturation, split_axes
+
+__all__ = ["AdrcConfig", "AdrcController", "gains_from_table"]
+
+_BANDWIDTH_KEYS = {"omega_o", "omega_c", "r", "h0", "delta", "b0"}
+
+
+def gains_from_table(d: Mapping[str, Any], source: str) -> AdrcGains:
+    """Gains of one axis: every :class:`AdrcGains` field, or the bandwidth form.
+
+    The bandwidth form holds exactly ``omega_o, omega_c, r, h0, delta, b0`` and is expanded by
+    :meth:`AdrcGains.from_bandwidth` (ESO poles at ``-omega_o``, WSEF poles at ``-omega_c``).
+    """
+    if "omega_o" in d:
+        missing, unknown = sorted(_BANDWIDTH_KEYS - set(d)), sorted(set(d) - _BANDWIDTH_KEYS)
+        if missing or unknown:
+            raise ValueError(f"{source}: bandwidth gains need exactly {sorted(_BANDWIDTH_KEYS)}"
+                             f"; missing {missing}, unknown {unknown}")
+        try:
+            return AdrcGains.from_bandwidth(**{k: d[k] for k in _BANDWIDTH_KEYS})
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{source}: {exc}") from None
+    return AdrcGains.from_dict(d, source)
+
+
+@dataclass(frozen=True)
+class AdrcConfig:
+    """Configuration of the classical ADRC (both axes)."""
+
+    azimuth: AdrcGains
+    """Gains of the azimuth channel."""
+    elevation: AdrcGains
+    """Gains of the elevation channel."""
+    feed_base_motion: bool
+    """Feed the measured base motion to the CTM (the paper's ideal CTM does not)."""
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str) -> AdrcConfig:
+        """Read ``{feed_base_motion, azimuth = {...}, elevation = {...}}``."""
+        keys = {"feed_base_motion", "azimuth", "elevation"}
+        missing, unknown = sorted(keys - set(d)), sorted(set(d) - keys)
+        if missing or unknown:
+            raise ValueError(f"{source}: ADRC configuration needs exactly {sorted(keys)}; "
+                             f"missing {missing}, unknown {unknown}")
+        if not isinstance(d["feed_base_motion"], bool):
+            raise ValueError(f"{source}: feed_base_motion = {d['feed_base_motion']!r} must be "
+                             "true or false")
+        az, el = split_axes(d, source)
+        return cls(gains_from_table(az, f"{source}.azimuth"),
+                   gains_from_table(el, f"{source}.elevation"), d["feed_base_motion"])
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form; :meth:`from_dict` of it gives an equal object."""
+        return {"feed_base_motion": self.feed_base_motion, "azimuth": self.azimuth.to_dict(),
+                "elevation": self.elevation.to_dict()}
+
+
+class AdrcController:
+    """ADRC + ideal CTM, the paper's legacy controller.
+
+    Parameters
+    ----------
+    config : AdrcConfig
+        Gains of both channels and whether the CTM sees the base motion.
+    model : GimbalModel
+        The generated model (its ``mass_bias`` function is the CTM).
+    torque_limit : ndarray, shape (2,)
+        Largest torque the drives deliver [N m]; commands are clipped to it.
+    timing : Timing
+        Loop timing (mode, dt, computation delay in steps for the discrete mode).
+
+    Notes
+    -----
+    State per axis: TD ``v1, v2``, ESO ``z1, z2, z3``; in the discrete mode also the applied
+    accelerations of the last ``delay_steps`` samples, so that the ESO sees the command that
+    is acting on the plant, not the one still waiting in the computation delay.
+    """
+
+    name = "adrc"
+
+    def __init__(self, config: AdrcConfig, model: GimbalModel,
+                 torque_limit: NDArray[np.float64], timing: Timing) -> None:
+        self.config = config
+        self.gains = (config.azimuth, config.elevation)
+        self.mass_bias = model.symbolic["mass_bias"]
+        self.torque_limit = np.asarray(torque_limit, dtype=float)
+        self.timing = timing
+        self.delay = timing.delay_steps if timing.mode == "discrete" else 0
+        for axis, g in zip(("azimuth", "elevation"), self.gains, strict=True):
+            if timing.mode == "discrete" and g.h0 < timing.dt:
+                raise ValueError(
+                    f"ADRC {axis}: h0 = {g.h0:g} s is below the sampling step dt = "
+                    f"{timing.dt:g} s; Han's discrete TD chatters then (use h0 >= dt)")
+        core = ("v1_a", "v1_e", "v2_a", "v2_e", "z1_a", "z1_e", "z2_a", "z2_e", "z3_a", "z3_e")
+        buffer = tuple(f"u_delay{k}_{ax}" for k in range(self.delay) for ax in "ae")
+        self.state_names: tuple[str, ...] = core + buffer
+        self.signal_names: tuple[str, ...] = ("u", "u_applied", "z3", "v1", "v2", "tau_ctm")
+
+    def config_dict(self) -> dict[str, Any]:
+        """The configuration as plain data."""
+        return self.config.to_dict()
+
+    def initial_state(self, y0: NDArray[np.float64], ref0: NDArray[np.float64]
+                      ) -> NDArray[np.float64]:
+        """TD at the first reference and at rest, ESO at the first measurement, no history."""
+        x = np.zeros(len(self.state_names))
+        x[0:2] = ref0
+        x[4:6] = y0
+        return x
+
+    def command(self, xc: ca.SX, base: ca.SX, p_nom: ca.SX
+                ) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
+        """WSEF (Eq. 6) per axis, then the CTM: ``(tau_sat, u_applied, signals)``."""
+        v1, v2, z1, z2, z3 = xc[0:2], xc[2:4], xc[4:6], xc[6:8], xc[8:10]
+        u = ca.vertcat(*(wsef(v1[j], v2[j], z1[j], z2[j], z3[j], self.gains[j])[1]
+                         for j in range(2)))
+        u = self.compensate(u, xc)
+        ctm_base = base if self.config.feed_base_motion else ca.SX.zeros(12)
+        tau, tau_sat, u_applied = ctm_with_saturation(self.mass_bias, v1, v2, u, ctm_base,
+                                                      p_nom, self.torque_limit)
+        signals = {"u": u, "u_applied": u_applied, "z3": z3, "v1": v1, "v2": v2,
+                   "tau_ctm": tau}
+        return tau_sat, u_applied, signals
+
+    def compensate(self, u: ca.SX, xc: ca.SX) -> ca.SX:
+        """Hook for assisted variants (NN, CTM): the classical ADRC adds nothing."""
+        return u
+
+    def rhs(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX
+            ) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
+        """Continuous mode: Eq. 2 and Eq. 4 as differential equations."""
+        tau_sat, u_applied, signals = self.command(xc, base, p_nom)
+        dv1, dv2, dz1, dz2, dz3 = [], [], [], [], []
+        for j in range(2):
+            g = self.gains[j]
+            a, b = td_rhs(xc[j], xc[2 + j], ref[j], g)
+            c, d, e = eso_rhs(xc[4 + j], xc[6 + j], xc[8 + j], y[j], u_applied[j], g)
+            dv1.append(a)
+            dv2.append(b)
+            dz1.append(c)
+            dz2.append(d)
+            dz3.append(e)
+        return ca.vertcat(*dv1, *dv2, *dz1, *dz2, *dz3), tau_sat, signals
+
+    def update(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX
+               ) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
+        """Discrete mode: Han's discrete TD and ESO, one step of ``timing.dt``."""
+        h = self.timing.dt
+        tau_sat, u_applied, signals = self.command(xc, base, p_nom)
+        buf = xc[10:]
+        acting = buf[0:2] if self.delay else u_applied
+        nxt: list[list[ca.SX]] = [[], [], [], [], []]
+        for j in range(2):
+            g = self.gains[j]
+            v = td_step(xc[j], xc[2 + j], ref[j], g, h)
+            z = eso_step(xc[4 + j], xc[6 + j], xc[8 + j], y[j], acting[j], g, h)
+            for slot, value in zip(nxt, (*v, *z), strict=True):
+                slot.append(value)
+        new_buf = ca.vertcat(buf[2:], u_applied) if self.delay else ca.SX(0, 1)
+        return ca.vertcat(*(s for slot in nxt for s in slot), new_buf), tau_sat, signals

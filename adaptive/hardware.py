@@ -1,0 +1,138 @@
+"""Plant hardware tables (TOML): motors, Eq. 7 disturbance, encoders and end stops.
+
+Tables live in ``adaptive/tables/`` (use them by name) or anywhere (use a path); they are
+read and merged with the same helpers as the rigid-body tables of :mod:`codegen.params`, and
+every key is required. Layout: ``description``, ``[motor.azimuth]``, ``[motor.elevation]``
+(:class:`~adaptive.motor.MotorParams` fields), ``[disturbance]``
+(:class:`~adaptive.disturbance.DisturbanceParams`), ``[encoder]`` (``counts_per_rev``,
+``noise_std_deg``) and ``[end_stop]`` (``stiffness`` [N m/rad], ``damping`` [N m s/rad]).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from codegen.params import ParameterError, merge_tables, read_table, table_path
+
+from .disturbance import DisturbanceParams
+from .motor import MotorParams, motors_from_table
+
+__all__ = ["EncoderParams", "EndStopParams", "PlantHardware", "load_hardware", "TABLE_DIR"]
+
+TABLE_DIR = Path(__file__).resolve().parent / "tables"
+_SECTIONS = {"description", "motor", "disturbance", "encoder", "end_stop"}
+
+
+def _exact_keys(d: Any, keys: set[str], where: str) -> None:
+    if not isinstance(d, Mapping):
+        raise ParameterError(f"{where} must be a table with keys {sorted(keys)}, got {d!r}")
+    missing, unknown = sorted(keys - set(d)), sorted(set(d) - keys)
+    if missing:
+        raise ParameterError(f"{where}: missing field(s) {missing}")
+    if unknown:
+        raise ParameterError(f"{where}: unknown field(s) {unknown}; allowed: {sorted(keys)}")
+
+
+def _positive(value: Any, where: str, allow_zero: bool = False) -> float:
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or value < 0 or (value == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ParameterError(f"{where} = {value!r} must be a finite number {bound}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class EncoderParams:
+    """Joint angle sensors: quantisation and optional white noise."""
+
+    counts_per_rev: int
+    """Resolution [counts per revolution], e.g. 2**19."""
+    noise_std: float
+    """Standard deviation of the white measurement noise [rad] (table: ``noise_std_deg``)."""
+
+    @property
+    def resolution(self) -> float:
+        """Quantisation step [rad]."""
+        return 2.0 * math.pi / self.counts_per_rev
+
+
+@dataclass(frozen=True)
+class EndStopParams:
+    """Field-of-regard end stops: a spring-damper that only pushes back into the FOR."""
+
+    stiffness: float
+    """Contact stiffness [N m/rad]."""
+    damping: float
+    """Contact damping [N m s/rad]."""
+
+
+@dataclass(frozen=True)
+class PlantHardware:
+    """Everything of the plant that is not the rigid-body model."""
+
+    motors: tuple[MotorParams, MotorParams]
+    """Motor of the azimuth and of the elevation axis."""
+    disturbance: DisturbanceParams
+    """Eq. 7 coefficients and per-axis scale factors."""
+    encoder: EncoderParams
+    """Angle sensors (both axes)."""
+    end_stop: EndStopParams
+    """End stops (both axes)."""
+    source: str
+    """File names the hardware came from."""
+
+
+def load_hardware(table: str | Path = "paper_hardware",
+                  overrides: Mapping[str, Any] | None = None) -> PlantHardware:
+    """Load and validate a hardware table, optionally with entries replaced by ``overrides``.
+
+    Parameters
+    ----------
+    table : str or Path
+        A table name in ``adaptive/tables`` or a path to a ``.toml`` file.
+    overrides : mapping, optional
+        Entries in the table's layout that replace the table's, e.g.
+        ``{"disturbance": {"scale": {"azimuth": 2.0, "elevation": 3.0}}}`` (Example 2).
+
+    Returns
+    -------
+    PlantHardware
+
+    Raises
+    ------
+    ParameterError
+        On a missing or unknown key or an out-of-range value (naming file and field).
+    """
+    path = table_path(table, TABLE_DIR)
+    raw = read_table(path)
+    source = path.name + (" + overrides" if overrides else "")
+    if overrides:
+        raw = merge_tables(raw, overrides)
+    _exact_keys(raw, _SECTIONS, source)
+    try:
+        motors = motors_from_table(raw["motor"], f"{source} [motor]")
+        disturbance = DisturbanceParams.from_dict(raw["disturbance"], f"{source} [disturbance]")
+    except ValueError as exc:
+        raise ParameterError(str(exc)) from None
+    enc = raw["encoder"]
+    _exact_keys(enc, {"counts_per_rev", "noise_std_deg"}, f"{source}: encoder")
+    counts = enc["counts_per_rev"]
+    if not isinstance(counts, int) or isinstance(counts, bool) or not 2 <= counts <= 2**32:
+        raise ParameterError(
+            f"{source}: encoder.counts_per_rev = {counts!r} must be an integer in [2, 2**32]")
+    noise = _positive(enc["noise_std_deg"], f"{source}: encoder.noise_std_deg", allow_zero=True)
+    stop = raw["end_stop"]
+    _exact_keys(stop, {"stiffness", "damping"}, f"{source}: end_stop")
+    return PlantHardware(
+        motors=(motors["azimuth"], motors["elevation"]),
+        disturbance=disturbance,
+        encoder=EncoderParams(counts, math.radians(noise)),
+        end_stop=EndStopParams(_positive(stop["stiffness"], f"{source}: end_stop.stiffness"),
+                               _positive(stop["damping"], f"{source}: end_stop.damping",
+                                         allow_zero=True)),
+        source=source,
+    )

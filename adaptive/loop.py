@@ -1,0 +1,361 @@
+"""The closed loop: plant and controller composed into one step function, rolled out in chunks.
+
+One control step of length ``dt`` is a CasADi function
+
+    X_next, out = step(X, ref0, ref1, base0, base1, noise, p_true, p_nom, k_dist)
+
+with ``X`` the plant state, the controller state and (discrete mode) the computation-delay
+buffer; ``ref0/ref1`` and ``base0/base1`` the reference and base motion at the start and end
+of the step (linearly interpolated inside it); ``noise`` the encoder noise of the step; and the
+true-plant parameters, the controller's nominal parameters and the Eq. 7 coefficients as
+inputs. Two timing modes:
+
+``continuous``
+    The controller's differential equations (Eq. 2, Eq. 4) are integrated with the plant in the
+    same fixed-step RK4 (ODE4) and act without sample delay, as in the paper's Simulink model.
+    The controller output is an algebraic function of the states at every RK4 stage, so there
+    is no algebraic loop to break.
+``discrete``
+    A sampled controller: at each ``t_k`` it reads the encoders, computes a torque command and
+    updates its discrete TD and ESO; the command reaches the drives ``delay_steps`` samples
+    later and is held (zero-order hold) over the step, as on an embedded target.
+
+In both modes the plant is integrated by RK4 with ``substeps`` sub-steps per control step
+(enough for the current loops' poles, :func:`adaptive.motor.stable_substeps`).
+
+A run is the step rolled out ``chunk`` steps at a time by ``mapaccum``, generated as C,
+compiled and cached like the model; code outside the compiled chunk (divergence checks,
+progress, later the online NN trainer) acts between chunks. :meth:`ClosedLoop.run` with
+``compiled=False`` instead calls the step function once per step from Python: the readable
+reference, equal to the compiled rollout to rounding.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import shutil
+import subprocess
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from codegen import cache
+
+from .controllers.base import Controller
+from .plant import GimbalPlant
+
+__all__ = ["LoopConfig", "ClosedLoop", "RolloutOutput", "DIVERGENCE_BOUNDS"]
+
+log = logging.getLogger(__name__)
+_HERE = Path(__file__).resolve().parent
+#: Sources whose content defines the generated loop (part of its cache key).
+LOOP_SOURCES = tuple(sorted([*_HERE.glob("*.py"), *(_HERE / "controllers").glob("*.py")]))
+#: A run stops when a signal leaves these bounds (or is not finite): name -> max |value|.
+DIVERGENCE_BOUNDS = {"q": 2 * np.pi, "qd": 100.0, "z3": 1e6, "current": 1e3}
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Timing of the closed loop."""
+
+    dt: float
+    """Control step [s] (the paper: 1e-3)."""
+    mode: str
+    """``"continuous"`` (reproduces the paper) or ``"discrete"`` (embedded target)."""
+    delay_steps: int
+    """Computation delay of the discrete mode [samples] (ignored in continuous mode)."""
+    substeps: int
+    """RK4 sub-steps per control step; 0 picks the plant's stable count."""
+    chunk: int = 500
+    """Steps per compiled rollout call."""
+
+    def __post_init__(self) -> None:
+        if not 0 < self.dt <= 0.1:
+            raise ValueError(f"LoopConfig.dt = {self.dt!r} s must be in (0, 0.1]")
+        if self.mode not in ("continuous", "discrete"):
+            raise ValueError(f"LoopConfig.mode = {self.mode!r}; allowed: continuous, discrete")
+        if not 0 <= self.delay_steps <= 100:
+            raise ValueError(f"LoopConfig.delay_steps = {self.delay_steps!r} must be in [0, 100]")
+        if not 0 <= self.substeps <= 1000:
+            raise ValueError(f"LoopConfig.substeps = {self.substeps!r} must be in [0, 1000]")
+        if not 1 <= self.chunk <= 100_000:
+            raise ValueError(f"LoopConfig.chunk = {self.chunk!r} must be in [1, 100000]")
+
+
+@dataclass
+class RolloutOutput:
+    """What :meth:`ClosedLoop.run` returns: samples up to the end or to a divergence."""
+
+    t: NDArray[np.float64]
+    signals: dict[str, NDArray[np.float64]]
+    final_state: NDArray[np.float64]
+    status: str
+    message: str
+
+
+class ClosedLoop:
+    """Plant + controller + timing, as one step function and its compiled rollout.
+
+    Parameters
+    ----------
+    plant : GimbalPlant
+    controller : Controller
+    config : LoopConfig
+    """
+
+    def __init__(self, plant: GimbalPlant, controller: Controller, config: LoopConfig) -> None:
+        self.plant = plant
+        self.controller = controller
+        self.config = config
+        self.n_sub = config.substeps or plant.substeps(config.dt)
+        self.delay = config.delay_steps if config.mode == "discrete" else 0
+        self.n_x = plant.n_states + len(controller.state_names) + 2 * self.delay
+        self.signal_names = ("ref", "q", "qd", "y", "tau_cmd", "tau_motor", "tau_dist",
+                             "tau_stop", "current", "contact", *controller.signal_names)
+        self.step = self._build_step()
+        self._rollouts: dict[int, ca.Function] = {}
+
+    # -- construction --------------------------------------------------------------------
+    def _symbols(self) -> dict[str, ca.SX]:
+        n_p = self.plant.p().size
+        return {"X": ca.SX.sym("X", self.n_x), "ref0": ca.SX.sym("ref0", 2),
+                "ref1": ca.SX.sym("ref1", 2), "base0": ca.SX.sym("base0", 12),
+                "base1": ca.SX.sym("base1", 12), "noise": ca.SX.sym("noise", 2),
+                "p_true": ca.SX.sym("p_true", n_p), "p_nom": ca.SX.sym("p_nom", n_p),
+                "k_dist": ca.SX.sym("k_dist", self.plant.k_dist().size)}
+
+    def _build_step(self) -> ca.Function:
+        s = self._symbols()
+        plant, ctrl = self.plant, self.controller
+        n_p = plant.n_states
+        k_t = ca.DM([m.k_t for m in plant.hardware.motors])
+        dt, n_sub = self.config.dt, self.n_sub
+        h = dt / n_sub
+
+        def inputs_at(theta: float | ca.SX) -> tuple[ca.SX, ca.SX]:
+            return (s["ref0"] + theta * (s["ref1"] - s["ref0"]),
+                    s["base0"] + theta * (s["base1"] - s["base0"]))
+
+        theta = ca.SX.sym("theta")
+        ref_t, base_t = inputs_at(theta)
+        xp = s["X"][:n_p]
+        xc = s["X"][n_p:n_p + len(ctrl.state_names)]
+        y = plant.measure(xp, s["noise"])
+        if self.config.mode == "continuous":
+            xc_dot, tau, sig_c = ctrl.rhs(xc, y, ref_t, base_t, s["p_nom"])
+            xp_dot, sig_p = plant.rhs(xp, tau / k_t, base_t, s["p_true"], s["k_dist"])
+            deriv = ca.Function("deriv", [s["X"], theta, *self._const_in(s)],
+                                [ca.vertcat(xp_dot, xc_dot)])
+            x_next = self._rk4(deriv, s, 0, n_sub, h)
+            tau_out = tau
+        else:
+            xc_next, tau_now, sig_c = ctrl.update(xc, y, s["ref0"], s["base0"], s["p_nom"])
+            buf = s["X"][n_p + len(ctrl.state_names):]
+            tau = buf[0:2] if self.delay else tau_now
+            new_buf = ca.vertcat(buf[2:], tau_now) if self.delay else ca.SX(0, 1)
+            xp_dot, sig_p = plant.rhs(xp, tau / k_t, base_t, s["p_true"], s["k_dist"])
+            held = ca.SX.sym("held", 2)
+            xs = ca.SX.sym("xs", n_p)
+            xs_dot, _ = plant.rhs(xs, held / k_t, base_t, s["p_true"], s["k_dist"])
+            deriv = ca.Function("deriv", [xs, theta, held, *self._const_in(s)], [xs_dot])
+            xp_next = self._rk4_plant(deriv, xp, tau, s, n_sub, h)
+            x_next = ca.vertcat(xp_next, xc_next, new_buf)
+            tau_out = tau
+        signals = {"ref": s["ref0"], "q": xp[0:2], "qd": xp[2:4], "y": y, "tau_cmd": tau_out,
+                   **sig_p, **sig_c}
+        out = ca.vertcat(*(signals[n] for n in self.signal_names))
+        out = ca.substitute(out, theta, ca.SX(0))
+        names = list(s)
+        return ca.Function("loop_step", list(s.values()), [x_next, out], names,
+                           ["X_next", "out"], {"cse": True})
+
+    def _const_in(self, s: dict[str, ca.SX]) -> list[ca.SX]:
+        return [s[k] for k in ("ref0", "ref1", "base0", "base1", "noise", "p_true", "p_nom",
+                               "k_dist")]
+
+    def _rk4(self, deriv: ca.Function, s: dict[str, ca.SX], _: int, n_sub: int,
+             h: float) -> ca.SX:
+        """RK4 of the whole state over the control step, ``n_sub`` sub-steps (continuous)."""
+        x = s["X"]
+        const = self._const_in(s)
+        dth = 1.0 / n_sub
+        for k in range(n_sub):
+            th = k * dth
+            k1 = deriv(x, th, *const)
+            k2 = deriv(x + h / 2 * k1, th + dth / 2, *const)
+            k3 = deriv(x + h / 2 * k2, th + dth / 2, *const)
+            k4 = deriv(x + h * k3, th + dth, *const)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return x
+
+    def _rk4_plant(self, deriv: ca.Function, xp: ca.SX, tau: ca.SX, s: dict[str, ca.SX],
+                   n_sub: int, h: float) -> ca.SX:
+        """RK4 of the plant alone with the torque command held (discrete mode)."""
+        const = self._const_in(s)
+        dth = 1.0 / n_sub
+        x = xp
+        for k in range(n_sub):
+            th = k * dth
+            k1 = deriv(x, th, tau, *const)
+            k2 = deriv(x + h / 2 * k1, th + dth / 2, tau, *const)
+            k3 = deriv(x + h / 2 * k2, th + dth / 2, tau, *const)
+            k4 = deriv(x + h * k3, th + dth, tau, *const)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return x
+
+    def initial_state(self, ref0: NDArray[np.float64],
+                      q0: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """Plant at rest (at ``q0``), controller initialised from the first measurement."""
+        xp = self.plant.initial_state(q0)
+        xc = self.controller.initial_state(xp[:2], np.asarray(ref0, dtype=float))
+        return np.concatenate([xp, xc, np.zeros(2 * self.delay)])
+
+    # -- compiled rollout --------------------------------------------------------------------
+    def digest(self, chunk: int) -> str:
+        """Cache key of the compiled rollout: sources, plant constants, gains and timing."""
+        h = hashlib.sha256()
+        for path in LOOP_SOURCES:
+            h.update(path.read_bytes())
+        hw = self.plant.hardware
+        desc = {"model": self.plant.model.info.get("digest", self.plant.model.backend),
+                "motors": [asdict(m) for m in hw.motors], "encoder": asdict(hw.encoder),
+                "end_stop": asdict(hw.end_stop), "for": self.plant.params.for_limits.tolist(),
+                "controller": self.controller.name, "ctrl": self.controller.config_dict(),
+                "loop": asdict(self.config), "n_sub": self.n_sub, "chunk": chunk,
+                "torque_limit": self.plant.torque_limits.tolist()}
+        h.update(json.dumps(desc, sort_keys=True, default=str).encode())
+        return h.hexdigest()[:16]
+
+    def rollout(self, chunk: int) -> ca.Function:
+        """The compiled ``chunk``-step rollout (built, compiled and cached on first use)."""
+        if chunk in self._rollouts:
+            return self._rollouts[chunk]
+        roll = self.step.mapaccum("loop_rollout", chunk, [0], [0])
+
+        def build(folder: Path) -> dict[str, Any]:
+            roll.save(str(folder / "loop_rollout.casadi"))
+            gen = ca.CodeGenerator("loop_rollout.c", {"with_header": False})
+            gen.add(roll)
+            gen.generate(str(folder) + "/")
+            gcc = shutil.which("gcc") or shutil.which("cc")
+            ok = False
+            if gcc:
+                proc = subprocess.run([gcc, "-O1", "-fPIC", "-shared", "loop_rollout.c", "-o",
+                                       "loop_rollout.so", "-lm"], cwd=folder,
+                                      capture_output=True, text=True, check=False)
+                ok = proc.returncode == 0
+                if not ok:
+                    log.warning("compiling the loop failed: %s", proc.stderr[-1000:])
+            return {"compiled": ok}
+
+        entry, built = cache.load_or_build(self.digest(chunk), build, kind="loops")
+        if entry.manifest.get("compiled"):
+            fn = ca.external("loop_rollout", str(entry.path("loop_rollout.so")))
+        else:
+            log.warning("no compiled loop in %s; using the serialized rollout", entry.folder)
+            fn = ca.Function.load(str(entry.path("loop_rollout.casadi")))
+        log.info("loop rollout (%d steps) %s from %s", chunk, "built" if built else "cached",
+                 entry.folder)
+        self._rollouts[chunk] = fn
+        return fn
+
+    # -- running -------------------------------------------------------------------------
+    def run(self, x0: NDArray[np.float64], ref: NDArray[np.float64],
+            base: NDArray[np.float64], noise: NDArray[np.float64], p_true: NDArray[np.float64],
+            p_nom: NDArray[np.float64], k_dist: NDArray[np.float64], compiled: bool = True,
+            progress: Callable[[int, int], None] | None = None) -> RolloutOutput:
+        """Simulate ``n = len(noise)`` control steps.
+
+        Parameters
+        ----------
+        x0 : ndarray, shape (n_x,)
+            Initial loop state (:meth:`initial_state`).
+        ref : ndarray, shape (n + 1, 2)
+            Position references at the step times [rad].
+        base : ndarray, shape (n + 1, 12)
+            Base motion at the step times (MODEL.md order).
+        noise : ndarray, shape (n, 2)
+            Encoder noise per step [rad].
+        p_true, p_nom : ndarray, shape (27,)
+            Plant and controller-model parameter vectors.
+        k_dist : ndarray, shape (76,)
+            Eq. 7 coefficients and scales of the plant.
+        compiled : bool
+            Compiled chunked rollout (default) or the Python step-by-step reference loop.
+        progress : callable, optional
+            Called as ``progress(done, total)`` between chunks.
+
+        Returns
+        -------
+        RolloutOutput
+            Samples at the start of each step; on divergence only those before it, with
+            ``status = "diverged"`` and a message naming the time and the signal.
+        """
+        n = noise.shape[0]
+        if ref.shape != (n + 1, 2) or base.shape != (n + 1, 12):
+            raise ValueError(f"run: ref must be ({n + 1}, 2) and base ({n + 1}, 12), got "
+                             f"{ref.shape} and {base.shape}")
+        chunk = min(self.config.chunk, n) if compiled else 1
+        outs: list[NDArray[np.float64]] = []
+        x = np.asarray(x0, dtype=float)
+        done = 0
+        status, message = "ok", ""
+        while done < n:
+            m = min(chunk, n - done)
+            sl = slice(done, done + m)
+            args = [ref[sl].T, ref[done + 1:done + m + 1].T, base[sl].T,
+                    base[done + 1:done + m + 1].T, noise[sl].T]
+            if compiled:
+                fn = self.rollout(m) if m == chunk else self.rollout(m)
+                consts = [np.repeat(v[:, None], m, axis=1) for v in (p_true, p_nom, k_dist)]
+                xs, ys = fn(x, *args, *consts)
+                xs, ys = np.asarray(xs), np.asarray(ys)
+            else:
+                xk, yk = self.step(x, *args, p_true, p_nom, k_dist)
+                xs, ys = np.asarray(xk), np.asarray(yk)
+            outs.append(ys.T)
+            bad = self._first_divergence(ys.T, xs.T, done)
+            if bad is not None:
+                k, what = bad
+                outs[-1] = outs[-1][: k - done]
+                status = "diverged"
+                message = (f"simulation diverged at t = {k * self.config.dt:.4f} s: {what}; "
+                           f"kept the {k} samples before it")
+                log.error(message)
+                x = xs[:, -1]
+                break
+            x = xs[:, -1]
+            done += m
+            if progress is not None:
+                progress(done, n)
+        data = np.vstack(outs) if outs else np.zeros((0, 2 * len(self.signal_names)))
+        signals = {name: data[:, 2 * j:2 * j + 2] for j, name in enumerate(self.signal_names)}
+        t = np.arange(data.shape[0], dtype=np.float64) * self.config.dt
+        return RolloutOutput(t, signals, x, status, message)
+
+    def _first_divergence(self, ys: NDArray[np.float64], xs: NDArray[np.float64],
+                          offset: int) -> tuple[int, str] | None:
+        """First sample (absolute index) where a signal is non-finite or out of bounds."""
+        worst: tuple[int, str] | None = None
+        for j, name in enumerate(self.signal_names):
+            block = ys[:, 2 * j:2 * j + 2]
+            limit = DIVERGENCE_BOUNDS.get(name, np.inf)
+            bad = ~np.isfinite(block) | (np.abs(block) > limit)
+            rows = np.flatnonzero(bad.any(axis=1))
+            if rows.size and (worst is None or offset + rows[0] < worst[0]):
+                r = rows[0]
+                axis = "azimuth" if bad[r, 0] else "elevation"
+                value = block[r, 0 if bad[r, 0] else 1]
+                bound = "not finite" if not np.isfinite(value) else f"|{value:.4g}| > {limit:g}"
+                worst = (offset + r, f"{name} ({axis}) {bound}")
+        rows = np.flatnonzero(~np.isfinite(xs).all(axis=1))
+        if rows.size and (worst is None or offset + rows[0] + 1 < worst[0]):
+            worst = (offset + rows[0] + 1, "loop state not finite")
+        return worst

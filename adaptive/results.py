@@ -1,0 +1,94 @@
+"""Simulation results: a time axis plus named signal channels, saved as NPZ and CSV."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["SimResult", "AXES"]
+
+AXES = ("azimuth", "elevation")
+
+
+@dataclass
+class SimResult:
+    """One closed-loop run.
+
+    Attributes
+    ----------
+    t : ndarray, shape (N,)
+        Sample times [s] (the start of each control step).
+    signals : dict of str to ndarray
+        Channels of shape (N, 2) ordered ``[azimuth, elevation]``, in SI: ``ref`` (position
+        reference [rad]), ``q`` (true angles [rad]), ``qd`` [rad/s], ``y`` (encoder angles
+        [rad]), ``tau_cmd`` (torque command after saturation [N m]), ``tau_motor``,
+        ``tau_dist`` (Eq. 7), ``tau_stop`` [N m], ``current`` [A], ``contact`` (0/1 end-stop
+        flag), and the controller's own channels (e.g. ``u``, ``z3``, ``v1``, ``v2``).
+    meta : dict
+        Scenario, controller name and configuration, timing mode, seed, and so on.
+    status : str
+        ``"ok"`` or ``"diverged"``.
+    message : str
+        For a diverged run: when and which signal left its bounds.
+    events : list of dict
+        Notable events, e.g. end-stop contacts ``{"kind": "end_stop", "axis": ..., "t": ...}``.
+    """
+
+    t: NDArray[np.float64]
+    signals: dict[str, NDArray[np.float64]]
+    meta: dict[str, Any] = field(default_factory=dict)
+    status: str = "ok"
+    message: str = ""
+    events: list[dict[str, Any]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        n = self.t.shape[0]
+        for name, arr in self.signals.items():
+            if arr.shape[0] != n:
+                raise ValueError(f"signal {name!r} has {arr.shape[0]} samples, t has {n}")
+
+    @property
+    def diverged(self) -> bool:
+        """True if the run stopped early because a signal left its bounds."""
+        return self.status == "diverged"
+
+    @property
+    def error(self) -> NDArray[np.float64]:
+        """Tracking error ``ref - q`` [rad], shape (N, 2)."""
+        return self.signals["ref"] - self.signals["q"]
+
+    def to_npz(self, path: str | Path) -> Path:
+        """Write all channels, the time axis and the metadata (as JSON) to ``path``."""
+        path = Path(path)
+        meta = json.dumps({"meta": self.meta, "status": self.status, "message": self.message,
+                           "events": self.events}, default=str)
+        arrays: dict[str, Any] = {"t": self.t, **self.signals, "_meta": np.array(meta)}
+        np.savez_compressed(path, **arrays)
+        return path
+
+    @classmethod
+    def from_npz(cls, path: str | Path) -> SimResult:
+        """Read a result written by :meth:`to_npz`."""
+        with np.load(Path(path), allow_pickle=False) as data:
+            info = json.loads(str(data["_meta"]))
+            signals = {k: data[k] for k in data.files if k not in ("t", "_meta")}
+            return cls(t=data["t"], signals=signals, meta=info["meta"], status=info["status"],
+                       message=info["message"], events=info["events"])
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write the channels as CSV, one column per axis (``q_azimuth_rad``, ...)."""
+        path = Path(path)
+        names = list(self.signals)
+        header = ["t_s"] + [f"{n}_{a}" for n in names for a in AXES]
+        block = np.column_stack([self.t] + [self.signals[n] for n in names])
+        with path.open("w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(header)
+            writer.writerows(np.char.mod("%.10g", block).tolist())
+        return path

@@ -1,0 +1,157 @@
+"""Scenario files: one TOML file = one experiment (plant, controller model, timing, inputs).
+
+Layout (every key required; unknown keys are errors naming the file and the field)::
+
+    description = "..."
+    duration_s = 10.0
+    controllers = ["adrc"]                 # run by default; the CLI may choose others
+
+    [plant]
+    params = "paper"                       # codegen table (name or path)
+    params_overrides = ["example2_distorted"]   # [] or table names applied in order
+    hardware = "paper_hardware"            # adaptive table
+    disturbance_scale = [1.0, 1.0]         # Eq. 7 factors [azimuth, elevation]
+
+    [nominal]                              # the controllers' model (CTM)
+    params = "paper"
+    ideal = true                           # drop products of inertia (the paper's ideal CTM)
+
+    [timing]
+    mode = "continuous"                    # or "discrete"
+    dt_s = 0.001
+    delay_steps = 1                        # discrete mode computation delay [samples]
+    substeps = 0                           # RK4 sub-steps per step, 0 = automatic
+
+    [reference]                            # scenarios.signals
+    kind = "sine"
+    ...
+
+    [base_motion]                          # adaptive.base_motion.base_motion_from_config
+    kind = "synthetic"
+    ...
+
+    [sensors]
+    noise_seed = 7                         # encoder noise stream (std from the hardware table)
+
+    [controller_overrides]                 # optional entries replacing controllers.toml ones
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from codegen.params import ParameterError, merge_tables, read_table
+
+__all__ = ["Scenario", "load_scenario", "discover", "SCENARIO_DIR"]
+
+SCENARIO_DIR = Path(__file__).resolve().parent
+_TOP = {"description", "duration_s", "controllers", "plant", "nominal", "timing", "reference",
+        "base_motion", "sensors", "controller_overrides"}
+_SECTIONS = {
+    "plant": {"params", "params_overrides", "hardware", "disturbance_scale"},
+    "nominal": {"params", "ideal"},
+    "timing": {"mode", "dt_s", "delay_steps", "substeps"},
+    "sensors": {"noise_seed"},
+}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario file (tables still in file units; loaders convert them)."""
+
+    name: str
+    """File stem, e.g. ``example1``."""
+    path: Path
+    """The file."""
+    description: str
+    duration: float
+    """Length of the run [s]."""
+    controllers: tuple[str, ...]
+    """Controllers run by default."""
+    plant: dict[str, Any]
+    nominal: dict[str, Any]
+    timing: dict[str, Any]
+    reference: dict[str, Any]
+    base_motion: dict[str, Any]
+    sensors: dict[str, Any]
+    controller_overrides: dict[str, Any] = field(default_factory=dict)
+
+    def with_changes(self, **sections: Mapping[str, Any]) -> Scenario:
+        """A copy with the given sections' entries replaced (e.g. ``timing={"mode": ...}``)."""
+        data = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        for key, value in sections.items():
+            if key not in data or not isinstance(data[key], dict):
+                raise ValueError(f"{self.path.name}: no section {key!r} to change")
+            data[key] = merge_tables(data[key], value)
+        return Scenario(**data)
+
+
+def discover() -> list[str]:
+    """Names of the scenarios shipped in ``scenarios/``."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def _exact(d: Any, keys: set[str], where: str) -> None:
+    if not isinstance(d, Mapping):
+        raise ParameterError(f"{where} must be a table, got {d!r}")
+    missing, unknown = sorted(keys - set(d)), sorted(set(d) - keys)
+    if missing:
+        raise ParameterError(f"{where}: missing field(s) {missing}")
+    if unknown:
+        raise ParameterError(f"{where}: unknown field(s) {unknown}; allowed: {sorted(keys)}")
+
+
+def load_scenario(name: str | Path) -> Scenario:
+    """Load and validate a scenario by name (``example1``) or path.
+
+    Raises
+    ------
+    ParameterError
+        If the file is missing or a key is missing, unknown or out of range.
+    """
+    path = Path(name)
+    if not (path.suffix == ".toml" and path.is_file()):
+        path = SCENARIO_DIR / f"{name}.toml"
+        if not path.is_file():
+            raise ParameterError(f"no scenario {str(name)!r}; shipped: {discover()}")
+    raw = read_table(path)
+    src = path.name
+    top = set(raw)
+    missing = sorted((_TOP - {"controller_overrides"}) - top)
+    unknown = sorted(top - _TOP)
+    if missing or unknown:
+        raise ParameterError(f"{src}: missing field(s) {missing}, unknown field(s) {unknown}")
+    for section, keys in _SECTIONS.items():
+        _exact(raw[section], keys, f"{src}: [{section}]")
+    duration = raw["duration_s"]
+    if not isinstance(duration, int | float) or not 0 < duration <= 3600 or not math.isfinite(
+            duration):
+        raise ParameterError(f"{src}: duration_s = {duration!r} must be in (0, 3600] s")
+    ctrls = raw["controllers"]
+    if not isinstance(ctrls, list) or not ctrls or not all(isinstance(c, str) for c in ctrls):
+        raise ParameterError(f"{src}: controllers must be a non-empty list of names")
+    scale = raw["plant"]["disturbance_scale"]
+    if (not isinstance(scale, list) or len(scale) != 2
+            or not all(isinstance(v, int | float) and v >= 0 for v in scale)):
+        raise ParameterError(f"{src}: plant.disturbance_scale = {scale!r} must be two numbers "
+                             ">= 0 [azimuth, elevation]")
+    if not isinstance(raw["plant"]["params_overrides"], list):
+        raise ParameterError(f"{src}: plant.params_overrides must be a list of table names")
+    if not isinstance(raw["nominal"]["ideal"], bool):
+        raise ParameterError(f"{src}: nominal.ideal must be true or false")
+    seed = raw["sensors"]["noise_seed"]
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise ParameterError(f"{src}: sensors.noise_seed = {seed!r} must be an integer >= 0")
+    overrides = raw.get("controller_overrides", {})
+    if not isinstance(overrides, Mapping):
+        raise ParameterError(f"{src}: [controller_overrides] must be a table")
+    return Scenario(name=path.stem, path=path, description=str(raw["description"]),
+                    duration=float(duration), controllers=tuple(ctrls),
+                    plant=dict(raw["plant"]), nominal=dict(raw["nominal"]),
+                    timing=dict(raw["timing"]), reference=dict(raw["reference"]),
+                    base_motion=dict(raw["base_motion"]), sensors=dict(raw["sensors"]),
+                    controller_overrides=dict(overrides))
