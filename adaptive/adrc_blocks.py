@@ -239,6 +239,19 @@ class AdrcGains:
         )
 
 
+def _power(x: S, alpha: float) -> S:
+    """``x ** alpha`` for ``x > 0``; the paper's exponents 1/2 and 1/4 as square roots.
+
+    ``pow`` costs several times a square root in generated C, and the closed loop evaluates
+    fal four times per RK4 stage.
+    """
+    if alpha == 0.5:
+        return cast(S, ca.sqrt(x))
+    if alpha == 0.25:
+        return cast(S, ca.sqrt(ca.sqrt(x)))
+    return cast(S, x**alpha)
+
+
 def fal(e: S, alpha: float, delta: float) -> S:
     """Han's nonlinear gain function ``fal``, Eq. (5).
 
@@ -265,7 +278,7 @@ def fal(e: S, alpha: float, delta: float) -> S:
     0.5
     """
     inner = e / delta ** (1.0 - alpha)
-    outer = ca.sign(e) * ca.fmax(ca.fabs(e), delta) ** alpha
+    outer = ca.sign(e) * _power(ca.fmax(ca.fabs(e), delta), alpha)
     return cast(S, ca.if_else(ca.fabs(e) <= delta, inner, outer))
 
 

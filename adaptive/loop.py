@@ -117,7 +117,7 @@ class ClosedLoop:
         self.n_sub = config.substeps or plant.substeps(config.dt)
         self.delay = config.delay_steps if config.mode == "discrete" else 0
         self.n_x = plant.n_states + len(controller.state_names) + 2 * self.delay
-        self.signal_names = ("ref", "q", "qd", "y", "tau_cmd", "tau_motor", "tau_dist",
+        self.signal_names = ("ref", "q", "qd", "qdd", "y", "tau_cmd", "tau_motor", "tau_dist",
                              "tau_stop", "current", "contact", *controller.signal_names)
         self.step = self._build_step()
         self._rollouts: dict[int, ca.Function] = {}
@@ -233,11 +233,30 @@ class ClosedLoop:
         h.update(json.dumps(desc, sort_keys=True, default=str).encode())
         return h.hexdigest()[:16]
 
+    def _rollout_function(self, chunk: int) -> ca.Function:
+        """``chunk`` steps of :attr:`step` by ``mapaccum``.
+
+        Inputs ``(X0, ref (2, chunk+1), base (12, chunk+1), noise (2, chunk), p_true, p_nom,
+        k_dist)``: each sample and each constant crosses the Python-C boundary once; the
+        start/end views of the step sequences and the repeated constants are formed inside.
+        """
+        acc = self.step.mapaccum("steps", chunk, [0], [0])
+        x0 = ca.MX.sym("X0", self.n_x)
+        ref = ca.MX.sym("ref", 2, chunk + 1)
+        base = ca.MX.sym("base", 12, chunk + 1)
+        noise = ca.MX.sym("noise", 2, chunk)
+        consts = [ca.MX.sym(n, self.step.size1_in(n)) for n in ("p_true", "p_nom", "k_dist")]
+        xs, ys = acc(x0, ref[:, :chunk], ref[:, 1:], base[:, :chunk], base[:, 1:], noise,
+                     *(ca.repmat(c, 1, chunk) for c in consts))
+        return ca.Function("loop_rollout", [x0, ref, base, noise, *consts], [xs, ys],
+                           ["X0", "ref", "base", "noise", "p_true", "p_nom", "k_dist"],
+                           ["X", "out"])
+
     def rollout(self, chunk: int) -> ca.Function:
         """The compiled ``chunk``-step rollout (built, compiled and cached on first use)."""
         if chunk in self._rollouts:
             return self._rollouts[chunk]
-        roll = self.step.mapaccum("loop_rollout", chunk, [0], [0])
+        roll = self._rollout_function(chunk)
 
         def build(folder: Path) -> dict[str, Any]:
             roll.save(str(folder / "loop_rollout.casadi"))
@@ -309,17 +328,14 @@ class ClosedLoop:
         status, message = "ok", ""
         while done < n:
             m = min(chunk, n - done)
-            sl = slice(done, done + m)
-            args = [ref[sl].T, ref[done + 1:done + m + 1].T, base[sl].T,
-                    base[done + 1:done + m + 1].T, noise[sl].T]
+            window = slice(done, done + m + 1)
             if compiled:
-                fn = self.rollout(m) if m == chunk else self.rollout(m)
-                consts = [np.repeat(v[:, None], m, axis=1) for v in (p_true, p_nom, k_dist)]
-                xs, ys = fn(x, *args, *consts)
-                xs, ys = np.asarray(xs), np.asarray(ys)
+                xs, ys = self.rollout(m)(x, ref[window].T, base[window].T,
+                                         noise[done:done + m].T, p_true, p_nom, k_dist)
             else:
-                xk, yk = self.step(x, *args, p_true, p_nom, k_dist)
-                xs, ys = np.asarray(xk), np.asarray(yk)
+                xs, ys = self.step(x, ref[done], ref[done + 1], base[done], base[done + 1],
+                                   noise[done], p_true, p_nom, k_dist)
+            xs, ys = np.asarray(xs), np.asarray(ys)
             outs.append(ys.T)
             bad = self._first_divergence(ys.T, xs.T, done)
             if bad is not None:

@@ -6,6 +6,7 @@ The CLI is the only place that writes result files; it uses the Agg backend for 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import shutil
@@ -18,6 +19,8 @@ import numpy as np
 __all__ = ["main"]
 
 log = logging.getLogger("gimbal")
+#: Scaled condition number above which a fit's coefficients are reported as not identifiable.
+ILL_CONDITIONED = 1e6
 
 
 def _regenerate(args: argparse.Namespace) -> int:
@@ -68,6 +71,131 @@ def _regenerate(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Progress:
+    """A one-line text progress bar on stderr, redrawn between compiled chunks."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+
+    def __call__(self, name: str, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        width = 30
+        filled = int(width * done / max(total, 1))
+        end = "\n" if done >= total else ""
+        sys.stderr.write(f"\r  {name:10s} [{'#' * filled}{'.' * (width - filled)}] "
+                         f"{100 * done / max(total, 1):5.1f}%{end}")
+        sys.stderr.flush()
+
+
+def _residual_log(result, setup, path: Path) -> Path:
+    """Write the run as an Eq. 7 fitting log: torque residual = motor torque - ideal CTM."""
+    from codegen import build_model
+
+    model = build_model()
+    s = result.signals
+    n = result.t.shape[0]
+    tau_ctm, _ = model.inverse(s["q"], s["qd"], s["qdd"], setup.base.values[:n],
+                               setup.nominal)
+    residual = s["tau_motor"] - tau_ctm
+    header = "t_s,psi_a_rad,theta_m_rad,psi_a_dot_rad_s,theta_m_dot_rad_s,tau_res_a_Nm,tau_res_m_Nm"
+    block = np.column_stack([result.t, s["q"], s["qd"], residual])
+    np.savetxt(path, block, delimiter=",", header=header, comments="", fmt="%.10g")
+    return path
+
+
+def _run(args: argparse.Namespace) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from analysis.metrics import metrics_table
+    from analysis.plots import plot_error, plot_torques, plot_tracking
+
+    from .runner import run_scenario, setup_scenario
+    from .scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    changes = {}
+    if args.mode:
+        changes["timing"] = {"mode": args.mode}
+    if changes:
+        scenario = scenario.with_changes(**changes)
+    if args.duration:
+        scenario = dataclasses.replace(scenario, duration=float(args.duration))
+    controllers = ([c for group in args.controllers for c in group.split(",") if c]
+                   if args.controllers else list(scenario.controllers))
+    out = Path(args.out or f"runs/{scenario.name}")
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"gimbal run {scenario.name} ({scenario.timing['mode']}, {scenario.duration:g} s): "
+          f"{', '.join(controllers)} -> {out}")
+    progress = _Progress(enabled=not args.quiet and sys.stderr.isatty())
+    setup = setup_scenario(scenario)
+    runs = run_scenario(scenario, controllers, compiled=not args.python_loop,
+                        progress=progress, setup=setup)
+    summary = {"scenario": scenario.name, "description": scenario.description,
+               "timing": dict(scenario.timing), "duration_s": scenario.duration,
+               "controllers": {}}
+    for name, run in runs.items():
+        run.result.to_npz(out / f"{name}.npz")
+        run.result.to_csv(out / f"{name}.csv")
+        _residual_log(run.result, setup, out / f"{name}_residual_log.csv")
+        fig = plot_torques(run.result)
+        fig.savefig(out / f"{name}_torques.png", dpi=110)
+        plt.close(fig)
+        summary["controllers"][name] = run.metrics
+        m = run.metrics
+        print(f"  {name:10s} MTE az {m['mte_deg']['azimuth']:.4f} deg, el "
+              f"{m['mte_deg']['elevation']:.4f} deg | floor az "
+              f"{m['floor_mte_deg']['azimuth']:.4f}, el {m['floor_mte_deg']['elevation']:.4f} | "
+              f"max az {m['max_err_deg']['azimuth']:.3f}, el {m['max_err_deg']['elevation']:.3f}"
+              f" | end-stop contacts {sum(m['end_stop_contacts'].values())} | {m['status']}")
+        if run.result.message:
+            print(f"    {run.result.message}")
+    results = {name: run.result for name, run in runs.items()}
+    for fn, stem in ((plot_tracking, "tracking"), (plot_error, "error")):
+        fig = fn(results)
+        fig.savefig(out / f"{stem}.png", dpi=110)
+        plt.close(fig)
+    (out / "metrics.json").write_text(json.dumps(summary, indent=2))
+    if "adrc" in runs and len(runs) > 1:
+        (out / "metrics.md").write_text(metrics_table(summary["controllers"]) + "\n")
+    print(f"  wrote {out}/metrics.json, <controller>.npz/.csv/_residual_log.csv, tracking.png, "
+          "error.png, <controller>_torques.png")
+    return 3 if any(run.result.diverged for run in runs.values()) else 0
+
+
+def _fit(args: argparse.Namespace) -> int:
+    from analysis.disturbance_fit import fit_eq7_csv, write_fit_table
+
+    fits = fit_eq7_csv(args.log, ridge=args.ridge)
+    for axis, fit in fits.items():
+        print(f"{axis:9s}: r2 = {fit.r2:.6f}, rms residual = {fit.rms_residual:.3g} N m, "
+              f"rank {fit.rank}/37, scaled condition number {fit.condition_number:.3g}, "
+              f"N = {fit.n_samples}")
+        if fit.condition_number > ILL_CONDITIONED:
+            print(f"  warning: {axis} regressor is ill-conditioned (> {ILL_CONDITIONED:g}): the "
+                  "excitation does not separate the 37 terms, so individual coefficients are "
+                  "not identifiable even though the fit explains the data; excite the axes "
+                  "with different frequencies and amplitudes", file=sys.stderr)
+    path = write_fit_table(fits, args.out, source=str(args.log))
+    print(f"wrote {path}")
+    return 0
+
+
+def _list(args: argparse.Namespace) -> int:
+    from adaptive.controllers import CONTROLLERS
+
+    from .scenario import discover, load_scenario
+
+    for name in discover():
+        sc = load_scenario(name)
+        print(f"{name:18s} {sc.timing['mode']:10s} {sc.duration:6.1f} s  {sc.description}")
+    print(f"controllers: {', '.join(sorted(CONTROLLERS))}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Argument parser of the ``gimbal`` command (one sub-command per job)."""
     parser = argparse.ArgumentParser(prog="gimbal", description=__doc__)
@@ -78,6 +206,25 @@ def build_parser() -> argparse.ArgumentParser:
     regen.add_argument("--force", action="store_true", help="rebuild even if the cache is valid")
     regen.add_argument("--out", default="runs/model", help="folder for the readable matrices")
     regen.set_defaults(func=_regenerate)
+    run = sub.add_parser("run", help="run a scenario and write results, metrics and plots")
+    run.add_argument("scenario", help="scenario name (see `gimbal list`) or .toml path")
+    run.add_argument("--controllers", action="append",
+                     help="controllers to run, comma separated (default: the scenario's)")
+    run.add_argument("--out", help="output folder (default runs/<scenario>)")
+    run.add_argument("--mode", choices=["continuous", "discrete"], help="override the timing")
+    run.add_argument("--duration", type=float, help="override the duration [s]")
+    run.add_argument("--python-loop", action="store_true",
+                     help="use the plain Python step loop instead of the compiled rollout")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=_run)
+    fit = sub.add_parser("fit-disturbance",
+                         help="least-squares fit of the Eq. 7 coefficients from a logged run")
+    fit.add_argument("log", help="CSV log (columns: see analysis.disturbance_fit)")
+    fit.add_argument("--out", default="eq7_fit.toml", help="TOML file to write")
+    fit.add_argument("--ridge", type=float, default=0.0, help="ridge regularisation (0: none)")
+    fit.set_defaults(func=_fit)
+    lst = sub.add_parser("list", help="list the shipped scenarios and controllers")
+    lst.set_defaults(func=_list)
     return parser
 
 

@@ -164,10 +164,13 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
 
 def run_scenario(scenario: Scenario, controllers: list[str] | None = None,
                  compiled: bool = True, with_floor: bool = True,
-                 progress: Callable[[str, int, int], None] | None = None
-                 ) -> dict[str, ControllerRun]:
-    """Run each controller on the scenario (and its floor); return runs and metrics."""
-    setup = setup_scenario(scenario)
+                 progress: Callable[[str, int, int], None] | None = None,
+                 setup: ScenarioSetup | None = None) -> dict[str, ControllerRun]:
+    """Run each controller on the scenario (and its floor); return runs and metrics.
+
+    ``setup`` reuses an already loaded :func:`setup_scenario` of the same scenario.
+    """
+    setup = setup or setup_scenario(scenario)
     runs = {}
     for name in controllers or list(scenario.controllers):
         controller = make_controller(name, setup)
