@@ -132,6 +132,7 @@ class ClosedLoop:
                 "k_dist": ca.SX.sym("k_dist", self.plant.k_dist().size)}
 
     def _build_step(self) -> ca.Function:
+        """The control step as one SX function (outputs sampled at the start of the step)."""
         s = self._symbols()
         plant, ctrl = self.plant, self.controller
         n_p = plant.n_states
@@ -139,12 +140,9 @@ class ClosedLoop:
         dt, n_sub = self.config.dt, self.n_sub
         h = dt / n_sub
 
-        def inputs_at(theta: float | ca.SX) -> tuple[ca.SX, ca.SX]:
-            return (s["ref0"] + theta * (s["ref1"] - s["ref0"]),
-                    s["base0"] + theta * (s["base1"] - s["base0"]))
-
-        theta = ca.SX.sym("theta")
-        ref_t, base_t = inputs_at(theta)
+        theta = ca.SX.sym("theta")                       # position within the step, 0..1
+        ref_t = s["ref0"] + theta * (s["ref1"] - s["ref0"])
+        base_t = s["base0"] + theta * (s["base1"] - s["base0"])
         xp = s["X"][:n_p]
         xc = s["X"][n_p:n_p + len(ctrl.state_names)]
         y = plant.measure(xp, s["noise"])
@@ -153,8 +151,7 @@ class ClosedLoop:
             xp_dot, sig_p = plant.rhs(xp, tau / k_t, base_t, s["p_true"], s["k_dist"])
             deriv = ca.Function("deriv", [s["X"], theta, *self._const_in(s)],
                                 [ca.vertcat(xp_dot, xc_dot)])
-            x_next = self._rk4(deriv, s, 0, n_sub, h)
-            tau_out = tau
+            x_next = self._rk4(deriv, s["X"], self._const_in(s), n_sub, h)
         else:
             xc_next, tau_now, sig_c = ctrl.update(xc, y, s["ref0"], s["base0"], s["p_nom"])
             buf = s["X"][n_p + len(ctrl.state_names):]
@@ -165,10 +162,9 @@ class ClosedLoop:
             xs = ca.SX.sym("xs", n_p)
             xs_dot, _ = plant.rhs(xs, held / k_t, base_t, s["p_true"], s["k_dist"])
             deriv = ca.Function("deriv", [xs, theta, held, *self._const_in(s)], [xs_dot])
-            xp_next = self._rk4_plant(deriv, xp, tau, s, n_sub, h)
+            xp_next = self._rk4(deriv, xp, [tau, *self._const_in(s)], n_sub, h)
             x_next = ca.vertcat(xp_next, xc_next, new_buf)
-            tau_out = tau
-        signals = {"ref": s["ref0"], "q": xp[0:2], "qd": xp[2:4], "y": y, "tau_cmd": tau_out,
+        signals = {"ref": s["ref0"], "q": xp[0:2], "qd": xp[2:4], "y": y, "tau_cmd": tau,
                    **sig_p, **sig_c}
         out = ca.vertcat(*(signals[n] for n in self.signal_names))
         out = ca.substitute(out, theta, ca.SX(0))
@@ -180,33 +176,20 @@ class ClosedLoop:
         return [s[k] for k in ("ref0", "ref1", "base0", "base1", "noise", "p_true", "p_nom",
                                "k_dist")]
 
-    def _rk4(self, deriv: ca.Function, s: dict[str, ca.SX], _: int, n_sub: int,
-             h: float) -> ca.SX:
-        """RK4 of the whole state over the control step, ``n_sub`` sub-steps (continuous)."""
-        x = s["X"]
-        const = self._const_in(s)
-        dth = 1.0 / n_sub
-        for k in range(n_sub):
-            th = k * dth
-            k1 = deriv(x, th, *const)
-            k2 = deriv(x + h / 2 * k1, th + dth / 2, *const)
-            k3 = deriv(x + h / 2 * k2, th + dth / 2, *const)
-            k4 = deriv(x + h * k3, th + dth, *const)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return x
+    @staticmethod
+    def _rk4(deriv: ca.Function, x: ca.SX, extra: list[ca.SX], n_sub: int, h: float) -> ca.SX:
+        """Classical RK4 (ODE4) over one control step in ``n_sub`` sub-steps of length ``h``.
 
-    def _rk4_plant(self, deriv: ca.Function, xp: ca.SX, tau: ca.SX, s: dict[str, ca.SX],
-                   n_sub: int, h: float) -> ca.SX:
-        """RK4 of the plant alone with the torque command held (discrete mode)."""
-        const = self._const_in(s)
+        ``deriv(x, theta, *extra)`` is the right-hand side, ``theta`` in [0, 1] the position
+        within the control step (it interpolates the reference and the base motion).
+        """
         dth = 1.0 / n_sub
-        x = xp
         for k in range(n_sub):
             th = k * dth
-            k1 = deriv(x, th, tau, *const)
-            k2 = deriv(x + h / 2 * k1, th + dth / 2, tau, *const)
-            k3 = deriv(x + h / 2 * k2, th + dth / 2, tau, *const)
-            k4 = deriv(x + h * k3, th + dth, tau, *const)
+            k1 = deriv(x, th, *extra)
+            k2 = deriv(x + h / 2 * k1, th + dth / 2, *extra)
+            k3 = deriv(x + h / 2 * k2, th + dth / 2, *extra)
+            k4 = deriv(x + h * k3, th + dth, *extra)
             x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         return x
 
