@@ -15,8 +15,9 @@ extra columns are ignored)::
     tau_res_a_Nm        azimuth torque residual [N m]
     tau_res_m_Nm        elevation torque residual [N m]
 
-The torque residual is the measured motor torque minus the ideal model's inverse-dynamics
-torque (the CTM of Eq. 1 with D = 0), i.e. the disturbance torque T_dx to explain.
+The torque residual is the ideal model's inverse-dynamics torque (the CTM of Eq. 1 at the
+measured angles, rates and accelerations) minus the measured motor torque: since the joint
+disturbance adds to the motor torque (MODEL.md), that difference is the T_dx to explain.
 
 Numerics: the regressor's columns differ by orders of magnitude (a bias of 1 next to
 ``psi_a_dot^2 theta_m_dot^2`` of 1e3), so each column is scaled to unit RMS before

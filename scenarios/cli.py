@@ -13,6 +13,7 @@ import shutil
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -62,7 +63,7 @@ def _regenerate(args: argparse.Namespace) -> int:
     print(f"  derivation      : {info['derivation_s']:.3f} s sympy, "
           f"{info['casadi_build_s']:.3f} s CasADi, {info['compile_s']:.2f} s gcc")
     ops = info["sympy_ops"]
-    print("  sympy ops       : " + ", ".join(f"{k}_hat {v}" for k, v in ops.items()))
+    print("  sympy ops       : " + ", ".join(f"{k}_hat {ops[k]}" for k in "FRDG"))
     print("  CasADi instr.   : " + ", ".join(
         f"{k} {v}" for k, v in info["casadi_instructions"].items()))
     print(f"  M(q=0) [kg m^2] : {np.array2string(M, precision=6)}")
@@ -89,7 +90,11 @@ class _Progress:
 
 
 def _residual_log(result, setup, path: Path) -> Path:
-    """Write the run as an Eq. 7 fitting log: torque residual = motor torque - ideal CTM."""
+    """Write the run as an Eq. 7 fitting log: residual = nominal CTM torque - motor torque.
+
+    The plant obeys ``M qdd = h + tau_motor + T_d``, so the CTM at the measured motion minus
+    the motor torque is the joint disturbance ``T_d`` (plus any model mismatch).
+    """
     from codegen import build_model
 
     model = build_model()
@@ -97,7 +102,7 @@ def _residual_log(result, setup, path: Path) -> Path:
     n = result.t.shape[0]
     tau_ctm, _ = model.inverse(s["q"], s["qd"], s["qdd"], setup.base.values[:n],
                                setup.nominal)
-    residual = s["tau_motor"] - tau_ctm
+    residual = tau_ctm - s["tau_motor"]
     header = "t_s,psi_a_rad,theta_m_rad,psi_a_dot_rad_s,theta_m_dot_rad_s,tau_res_a_Nm,tau_res_m_Nm"
     block = np.column_stack([result.t, s["q"], s["qd"], residual])
     np.savetxt(path, block, delimiter=",", header=header, comments="", fmt="%.10g")
@@ -134,9 +139,10 @@ def _run(args: argparse.Namespace) -> int:
     setup = setup_scenario(scenario)
     runs = run_scenario(scenario, controllers, compiled=not args.python_loop,
                         progress=progress, setup=setup)
-    summary = {"scenario": scenario.name, "description": scenario.description,
+    per_controller: dict[str, Any] = {}
+    summary: dict[str, Any] = {"scenario": scenario.name, "description": scenario.description,
                "timing": dict(scenario.timing), "duration_s": scenario.duration,
-               "controllers": {}}
+               "controllers": per_controller}
     for name, run in runs.items():
         run.result.to_npz(out / f"{name}.npz")
         run.result.to_csv(out / f"{name}.csv")
@@ -144,7 +150,7 @@ def _run(args: argparse.Namespace) -> int:
         fig = plot_torques(run.result)
         fig.savefig(out / f"{name}_torques.png", dpi=110)
         plt.close(fig)
-        summary["controllers"][name] = run.metrics
+        per_controller[name] = run.metrics
         m = run.metrics
         print(f"  {name:10s} MTE az {m['mte_deg']['azimuth']:.4f} deg, el "
               f"{m['mte_deg']['elevation']:.4f} deg | floor az "
@@ -160,7 +166,7 @@ def _run(args: argparse.Namespace) -> int:
         plt.close(fig)
     (out / "metrics.json").write_text(json.dumps(summary, indent=2))
     if "adrc" in runs and len(runs) > 1:
-        (out / "metrics.md").write_text(metrics_table(summary["controllers"]) + "\n")
+        (out / "metrics.md").write_text(metrics_table(per_controller) + "\n")
     print(f"  wrote {out}/metrics.json, <controller>.npz/.csv/_residual_log.csv, tracking.png, "
           "error.png, <controller>_torques.png")
     return 3 if any(run.result.diverged for run in runs.values()) else 0

@@ -60,3 +60,18 @@ def test_key_depends_on_sources_and_options(tmp_path) -> None:
 
 def test_cache_root_from_environment(fresh_cache) -> None:
     assert cache.cache_root() == fresh_cache.resolve()
+
+
+def test_without_compiler_falls_back_to_serialized(fresh_cache, monkeypatch) -> None:
+    import codegen.model as model_module
+    from codegen import CompilerMissingWarning
+
+    monkeypatch.setattr(model_module.shutil, "which", lambda name: None)
+    with pytest.warns(CompilerMissingWarning, match="serialized"):
+        model = build_model()
+    assert model.backend == "serialized"
+    assert model.info["compiled"] is False
+    reference = build_model("memory")
+    np.testing.assert_allclose(_probe(model), _probe(reference), rtol=1e-12, atol=1e-12)
+    with pytest.raises(RuntimeError, match="no compiled model"):
+        build_model("compiled")
