@@ -208,7 +208,8 @@ class ClosedLoop:
             h.update(path.read_bytes())
         hw = self.plant.hardware
         desc = {"model": self.plant.model.info.get("digest", self.plant.model.backend),
-                "motors": [asdict(m) for m in hw.motors], "encoder": asdict(hw.encoder),
+                "motors": [asdict(m) for m in hw.motors],
+                "encoder_counts": hw.encoder.counts_per_rev,
                 "end_stop": asdict(hw.end_stop), "for": self.plant.params.for_limits.tolist(),
                 "controller": self.controller.name, "ctrl": self.controller.config_dict(),
                 "loop": asdict(self.config), "n_sub": self.n_sub, "chunk": chunk,
@@ -298,7 +299,8 @@ class ClosedLoop:
         -------
         RolloutOutput
             Samples at the start of each step; on divergence only those before it, with
-            ``status = "diverged"`` and a message naming the time and the signal.
+            ``status = "diverged"``, a message naming the time and the signal, and the loop
+            state at the first diverged sample as ``final_state``.
         """
         n = noise.shape[0]
         if ref.shape != (n + 1, 2) or base.shape != (n + 1, 12):
@@ -328,7 +330,7 @@ class ClosedLoop:
                 message = (f"simulation diverged at t = {k * self.config.dt:.4f} s: {what}; "
                            f"kept the {k} samples before it")
                 log.error(message)
-                x = xs[:, -1]
+                x = xs[:, k - done - 1] if k > done else x     # the state at sample k
                 break
             x = xs[:, -1]
             done += m

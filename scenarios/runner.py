@@ -82,10 +82,13 @@ def setup_scenario(scenario: Scenario) -> ScenarioSetup:
     tm = scenario.timing
     try:
         loop_config = LoopConfig(dt=float(tm["dt_s"]), mode=tm["mode"],
-                                 delay_steps=int(tm["delay_steps"]),
-                                 substeps=int(tm["substeps"]))
+                                 delay_steps=tm["delay_steps"], substeps=tm["substeps"])
     except (TypeError, ValueError) as exc:
         raise ParameterError(f"{src}: [timing]: {exc}") from None
+    if abs(scenario.duration / loop_config.dt - round(scenario.duration / loop_config.dt)) \
+            > 1e-9 * scenario.duration / loop_config.dt:
+        raise ParameterError(f"{src}: duration {scenario.duration!r} s is not a whole number "
+                             f"of steps dt = {loop_config.dt!r} s")
     dt = loop_config.dt
     n = int(round(scenario.duration / dt))
     t = np.arange(n + 1, dtype=np.float64) * dt

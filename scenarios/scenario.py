@@ -128,21 +128,33 @@ def load_scenario(name: str | Path) -> Scenario:
     for section, keys in _SECTIONS.items():
         _exact(raw[section], keys, f"{src}: [{section}]")
     duration = raw["duration_s"]
-    if not isinstance(duration, int | float) or not 0 < duration <= 3600 or not math.isfinite(
-            duration):
-        raise ParameterError(f"{src}: duration_s = {duration!r} must be in (0, 3600] s")
+    if (isinstance(duration, bool) or not isinstance(duration, int | float)
+            or not math.isfinite(duration) or not 0 < duration <= 3600):
+        raise ParameterError(f"{src}: duration_s = {duration!r} must be a number in (0, 3600] s")
     ctrls = raw["controllers"]
     if not isinstance(ctrls, list) or not ctrls or not all(isinstance(c, str) for c in ctrls):
         raise ParameterError(f"{src}: controllers must be a non-empty list of names")
     scale = raw["plant"]["disturbance_scale"]
     if (not isinstance(scale, list) or len(scale) != 2
-            or not all(isinstance(v, int | float) and v >= 0 for v in scale)):
+            or not all(isinstance(v, int | float) and not isinstance(v, bool) and v >= 0
+                       for v in scale)):
         raise ParameterError(f"{src}: plant.disturbance_scale = {scale!r} must be two numbers "
                              ">= 0 [azimuth, elevation]")
     if not isinstance(raw["plant"]["params_overrides"], list):
         raise ParameterError(f"{src}: plant.params_overrides must be a list of table names")
     if not isinstance(raw["nominal"]["ideal"], bool):
         raise ParameterError(f"{src}: nominal.ideal must be true or false")
+    timing = raw["timing"]
+    for key in ("delay_steps", "substeps"):
+        value = timing[key]
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ParameterError(f"{src}: timing.{key} = {value!r} must be a whole number")
+    dt = timing["dt_s"]
+    if isinstance(dt, bool) or not isinstance(dt, int | float) or not 0 < dt <= 0.1:
+        raise ParameterError(f"{src}: timing.dt_s = {dt!r} must be a number in (0, 0.1] s")
+    if abs(duration / dt - round(duration / dt)) > 1e-9 * duration / dt:
+        raise ParameterError(f"{src}: duration_s = {duration!r} is not a whole number of steps "
+                             f"of timing.dt_s = {dt!r}")
     seed = raw["sensors"]["noise_seed"]
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise ParameterError(f"{src}: sensors.noise_seed = {seed!r} must be an integer >= 0")
