@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from codegen.params import ParameterError, merge_tables, read_table, table_path
+from codegen.params import ParameterError, merge_tables, read_table, require_keys, table_path
 
 from .disturbance import DisturbanceParams
 from .motor import MotorParams, motors_from_table
@@ -25,16 +25,6 @@ __all__ = ["EncoderParams", "EndStopParams", "PlantHardware", "load_hardware", "
 
 TABLE_DIR = Path(__file__).resolve().parent / "tables"
 _SECTIONS = {"description", "motor", "disturbance", "encoder", "end_stop"}
-
-
-def _exact_keys(d: Any, keys: set[str], where: str) -> None:
-    if not isinstance(d, Mapping):
-        raise ParameterError(f"{where} must be a table with keys {sorted(keys)}, got {d!r}")
-    missing, unknown = sorted(keys - set(d)), sorted(set(d) - keys)
-    if missing:
-        raise ParameterError(f"{where}: missing field(s) {missing}")
-    if unknown:
-        raise ParameterError(f"{where}: unknown field(s) {unknown}; allowed: {sorted(keys)}")
 
 
 def _positive(value: Any, where: str, allow_zero: bool = False) -> float:
@@ -112,21 +102,21 @@ def load_hardware(table: str | Path = "paper_hardware",
     source = path.name + (" + overrides" if overrides else "")
     if overrides:
         raw = merge_tables(raw, overrides)
-    _exact_keys(raw, _SECTIONS, source)
+    require_keys(raw, _SECTIONS, source)
     try:
         motors = motors_from_table(raw["motor"], f"{source} [motor]")
         disturbance = DisturbanceParams.from_dict(raw["disturbance"], f"{source} [disturbance]")
     except ValueError as exc:
         raise ParameterError(str(exc)) from None
     enc = raw["encoder"]
-    _exact_keys(enc, {"counts_per_rev", "noise_std_deg"}, f"{source}: encoder")
+    require_keys(enc, {"counts_per_rev", "noise_std_deg"}, f"{source}: encoder")
     counts = enc["counts_per_rev"]
     if not isinstance(counts, int) or isinstance(counts, bool) or not 2 <= counts <= 2**32:
         raise ParameterError(
             f"{source}: encoder.counts_per_rev = {counts!r} must be an integer in [2, 2**32]")
     noise = _positive(enc["noise_std_deg"], f"{source}: encoder.noise_std_deg", allow_zero=True)
     stop = raw["end_stop"]
-    _exact_keys(stop, {"stiffness", "damping"}, f"{source}: end_stop")
+    require_keys(stop, {"stiffness", "damping"}, f"{source}: end_stop")
     return PlantHardware(
         motors=(motors["azimuth"], motors["elevation"]),
         disturbance=disturbance,

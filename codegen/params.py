@@ -55,6 +55,7 @@ __all__ = [
     "available_tables",
     "read_table",
     "merge_tables",
+    "require_keys",
     "PARAM_NAMES",
 ]
 
@@ -289,6 +290,23 @@ def _check_keys(raw: Mapping[str, Any], source: str, partial: bool) -> None:
         if section in ("azimuth", "elevation") and isinstance(inertia, Mapping):
             _unknown_or_missing(inertia, set(_INERTIA_KEYS), source, f"{section}.inertia.",
                                 partial)
+
+
+def require_keys(d: Any, keys: set[str], where: str) -> None:
+    """Raise unless ``d`` is a table with exactly ``keys`` (the message names ``where``).
+
+    Raises
+    ------
+    ParameterError
+        If ``d`` is not a mapping, or a key is missing or unknown.
+    """
+    if not isinstance(d, Mapping):
+        raise ParameterError(f"{where} must be a table with keys {sorted(keys)}, got {d!r}")
+    missing, unknown = sorted(keys - set(d)), sorted(set(d) - keys)
+    if missing:
+        raise ParameterError(f"{where}: missing field(s) {missing}")
+    if unknown:
+        raise ParameterError(f"{where}: unknown field(s) {unknown}; allowed: {sorted(keys)}")
 
 
 def _unknown_or_missing(sub: Mapping[str, Any], keys: set[str], source: str, prefix: str,

@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from codegen.params import ParameterError, merge_tables, read_table
+from codegen.params import ParameterError, merge_tables, read_table, require_keys
 
 __all__ = ["Scenario", "load_scenario", "discover", "SCENARIO_DIR"]
 
@@ -95,16 +95,6 @@ def discover() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
-def _exact(d: Any, keys: set[str], where: str) -> None:
-    if not isinstance(d, Mapping):
-        raise ParameterError(f"{where} must be a table, got {d!r}")
-    missing, unknown = sorted(keys - set(d)), sorted(set(d) - keys)
-    if missing:
-        raise ParameterError(f"{where}: missing field(s) {missing}")
-    if unknown:
-        raise ParameterError(f"{where}: unknown field(s) {unknown}; allowed: {sorted(keys)}")
-
-
 def load_scenario(name: str | Path) -> Scenario:
     """Load and validate a scenario by name (``example1``) or path.
 
@@ -126,7 +116,7 @@ def load_scenario(name: str | Path) -> Scenario:
     if missing or unknown:
         raise ParameterError(f"{src}: missing field(s) {missing}, unknown field(s) {unknown}")
     for section, keys in _SECTIONS.items():
-        _exact(raw[section], keys, f"{src}: [{section}]")
+        require_keys(raw[section], keys, f"{src}: [{section}]")
     duration = raw["duration_s"]
     if (isinstance(duration, bool) or not isinstance(duration, int | float)
             or not math.isfinite(duration) or not 0 < duration <= 3600):

@@ -17,9 +17,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from codegen import GimbalModel
+from codegen.params import require_keys
 
 from ..adrc_blocks import AdrcGains, eso_rhs, eso_step, td_rhs, td_step, wsef
-from .base import Timing, ctm_with_saturation, split_axes
+from .base import Timing, ctm_with_saturation
 
 __all__ = ["AdrcConfig", "AdrcController", "gains_from_table"]
 
@@ -33,10 +34,7 @@ def gains_from_table(d: Mapping[str, Any], source: str) -> AdrcGains:
     :meth:`AdrcGains.from_bandwidth` (ESO poles at ``-omega_o``, WSEF poles at ``-omega_c``).
     """
     if "omega_o" in d:
-        missing, unknown = sorted(_BANDWIDTH_KEYS - set(d)), sorted(set(d) - _BANDWIDTH_KEYS)
-        if missing or unknown:
-            raise ValueError(f"{source}: bandwidth gains need exactly {sorted(_BANDWIDTH_KEYS)}"
-                             f"; missing {missing}, unknown {unknown}")
+        require_keys(d, _BANDWIDTH_KEYS, f"{source} (bandwidth form)")
         try:
             return AdrcGains.from_bandwidth(**{k: d[k] for k in _BANDWIDTH_KEYS})
         except (TypeError, ValueError) as exc:
@@ -58,17 +56,13 @@ class AdrcConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str) -> AdrcConfig:
         """Read ``{feed_base_motion, azimuth = {...}, elevation = {...}}``."""
-        keys = {"feed_base_motion", "azimuth", "elevation"}
-        missing, unknown = sorted(keys - set(d)), sorted(set(d) - keys)
-        if missing or unknown:
-            raise ValueError(f"{source}: ADRC configuration needs exactly {sorted(keys)}; "
-                             f"missing {missing}, unknown {unknown}")
+        require_keys(d, {"feed_base_motion", "azimuth", "elevation"}, source)
         if not isinstance(d["feed_base_motion"], bool):
             raise ValueError(f"{source}: feed_base_motion = {d['feed_base_motion']!r} must be "
                              "true or false")
-        az, el = split_axes(d, source)
-        return cls(gains_from_table(az, f"{source}.azimuth"),
-                   gains_from_table(el, f"{source}.elevation"), d["feed_base_motion"])
+        return cls(gains_from_table(d["azimuth"], f"{source}.azimuth"),
+                   gains_from_table(d["elevation"], f"{source}.elevation"),
+                   d["feed_base_motion"])
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form; :meth:`from_dict` of it gives an equal object."""

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from typing import Any, Protocol
 
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Controller", "Timing", "ctm_with_saturation", "split_axes"]
+__all__ = ["Controller", "Timing", "ctm_with_saturation"]
 
 
 class Timing(Protocol):
@@ -89,11 +88,3 @@ def ctm_with_saturation(mass_bias: ca.Function, q: ca.SX, qd: ca.SX, u: ca.SX, b
     lim = ca.DM(torque_limit)
     tau_sat = ca.fmax(ca.fmin(tau, lim), -lim)
     return tau, tau_sat, u + ca.solve(M, tau_sat - tau)
-
-
-def split_axes(table: Mapping[str, Any], source: str) -> tuple[Mapping[str, Any], ...]:
-    """The ``azimuth`` and ``elevation`` sub-tables of ``table`` (both required)."""
-    missing = [a for a in ("azimuth", "elevation") if a not in table]
-    if missing:
-        raise ValueError(f"{source}: missing axis table(s) {missing}")
-    return table["azimuth"], table["elevation"]
