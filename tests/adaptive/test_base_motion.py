@@ -19,7 +19,7 @@ from adaptive.base_motion import (
 )
 
 G = 9.80665
-PX4_LOG = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "px4_sample_flight.csv"
+PX4_LOG = Path(__file__).resolve().parents[2] / "scenarios" / "data" / "px4_sample_flight.csv"
 PHI, THETA, PSI, P, Q, R, PD, QD, RD, AX, AY, AZ = range(12)
 
 
@@ -57,8 +57,6 @@ def rng() -> np.random.Generator:
 
 @pytest.fixture(scope="module")
 def px4() -> BaseMotion:
-    if not PX4_LOG.is_file():
-        pytest.skip(f"shipped flight log not found at {PX4_LOG}")
     return load_flight_csv(PX4_LOG, dt=1e-3, g=G, max_gap=0.1)
 
 
