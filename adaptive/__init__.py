@@ -1,1 +1,29 @@
-"""adaptive package."""
+"""Stage 3-4: the plant, the controllers and the closed loop.
+
+``GimbalPlant`` (Eq. 1 + motors + Eq. 7 + end stops + encoders), the controllers in
+``adaptive.controllers`` and ``ClosedLoop``, which composes them into one compiled step.
+"""
+
+from .base_motion import BaseMotion, at_rest, load_flight_csv, synthetic_flight
+from .controllers import CONTROLLERS, AdrcConfig, AdrcController, Controller
+from .hardware import PlantHardware, load_hardware
+from .loop import ClosedLoop, LoopConfig
+from .plant import GimbalPlant
+from .results import SimResult
+
+__all__ = [
+    "CONTROLLERS",
+    "AdrcConfig",
+    "AdrcController",
+    "BaseMotion",
+    "ClosedLoop",
+    "Controller",
+    "GimbalPlant",
+    "LoopConfig",
+    "PlantHardware",
+    "SimResult",
+    "at_rest",
+    "load_flight_csv",
+    "load_hardware",
+    "synthetic_flight",
+]

@@ -38,7 +38,7 @@ import hashlib
 import math
 import tomllib
 import warnings
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -229,17 +229,21 @@ def merge_tables(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, An
     return out
 
 
+Override = str | Path | Mapping[str, Any]
+
+
 def load_params(table: str | Path = "paper",
-                overrides: str | Path | Mapping[str, Any] | None = None) -> GimbalParams:
+                overrides: Override | Sequence[Override] | None = None) -> GimbalParams:
     """Load a parameter table, apply optional overrides, validate and convert to SI.
 
     Parameters
     ----------
     table : str or Path
         A shipped table name (see :func:`available_tables`) or a path to a ``.toml`` file.
-    overrides : str, Path, mapping or None
-        A second table (name or path) or a dict in the same layout and units as the table;
-        its entries replace those of ``table`` key by key (e.g. Example 2's distortions).
+    overrides : str, Path, mapping, a sequence of these, or None
+        Further tables (names or paths) or dicts in the same layout and units as the table;
+        their entries replace those of ``table`` key by key, in order (e.g. Example 2's
+        distortions).
 
     Returns
     -------
@@ -261,11 +265,17 @@ def load_params(table: str | Path = "paper",
     path = table_path(table)
     raw = read_table(path)
     source = path.name
-    if overrides is not None:
-        if isinstance(overrides, Mapping):
-            extra, extra_src = dict(overrides), "<overrides dict>"
+    if overrides is None:
+        layers: list[Override] = []
+    elif isinstance(overrides, str | Path | Mapping):
+        layers = [overrides]
+    else:
+        layers = list(overrides)
+    for layer in layers:
+        if isinstance(layer, Mapping):
+            extra, extra_src = dict(layer), "<overrides dict>"
         else:
-            opath = table_path(overrides)
+            opath = table_path(layer)
             extra, extra_src = read_table(opath), opath.name
         _check_keys(extra, extra_src, partial=True)
         raw = merge_tables(raw, extra)

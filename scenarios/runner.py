@@ -24,7 +24,7 @@ from adaptive.plant import GimbalPlant
 from adaptive.results import AXES, SimResult
 from analysis.metrics import tracking_metrics
 from codegen import GimbalParams, build_model, load_params
-from codegen.params import ParameterError, merge_tables, read_table, table_path
+from codegen.params import ParameterError, merge_tables, read_table
 
 from .scenario import Scenario
 from .signals import reference_from_config
@@ -65,13 +65,7 @@ def setup_scenario(scenario: Scenario) -> ScenarioSetup:
     """Load the plant, the nominal model and the inputs a scenario names."""
     src = scenario.path.name
     model = build_model()
-    overrides = scenario.plant["params_overrides"]
-    params = load_params(scenario.plant["params"])
-    if overrides:
-        merged: dict[str, Any] = {}
-        for extra in overrides:
-            merged = merge_tables(merged, read_table(table_path(extra)))
-        params = load_params(scenario.plant["params"], overrides=merged)
+    params = load_params(scenario.plant["params"], overrides=scenario.plant["params_overrides"])
     scale = scenario.plant["disturbance_scale"]
     hardware = load_hardware(scenario.plant["hardware"], overrides={
         "disturbance": {"scale": {"azimuth": float(scale[0]), "elevation": float(scale[1])}}})
