@@ -66,8 +66,9 @@ def test_overrides_from_table_and_dict(paper) -> None:
     np.testing.assert_array_equal(ex2.J_m, paper.J_m)
     heavier = load_params("paper", overrides={"elevation": {"mass": 2.0}})
     assert heavier.m_m == 2.0 and heavier.m_a == paper.m_a
-    # Several layers apply in order; the source names each.
-    with pytest.warns(NonphysicalInertiaWarning):
+    # Several layers apply in order; the source names each. (Same tensor: no second warning.)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
         both = load_params("paper", overrides=["example2_distorted", {"elevation": {"mass": 2.0}}])
     assert both.m_m == 2.0 and both.J_a[0, 1] == 0.02
     assert both.source == "paper.toml + example2_distorted.toml + <overrides dict>"
