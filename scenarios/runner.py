@@ -26,7 +26,7 @@ from analysis.metrics import tracking_metrics
 from codegen import GimbalParams, build_model, load_params
 from codegen.params import ParameterError, merge_tables, read_table
 
-from .scenario import Scenario
+from .scenario import Scenario, check_whole_steps
 from .signals import reference_from_config
 
 __all__ = ["ScenarioSetup", "ControllerRun", "setup_scenario", "make_controller",
@@ -79,12 +79,8 @@ def setup_scenario(scenario: Scenario) -> ScenarioSetup:
                                  delay_steps=tm["delay_steps"], substeps=tm["substeps"])
     except (TypeError, ValueError) as exc:
         raise ParameterError(f"{src}: [timing]: {exc}") from None
-    if abs(scenario.duration / loop_config.dt - round(scenario.duration / loop_config.dt)) \
-            > 1e-9 * scenario.duration / loop_config.dt:
-        raise ParameterError(f"{src}: duration {scenario.duration!r} s is not a whole number "
-                             f"of steps dt = {loop_config.dt!r} s")
     dt = loop_config.dt
-    n = int(round(scenario.duration / dt))
+    n = check_whole_steps(scenario.duration, dt, src)
     t = np.arange(n + 1, dtype=np.float64) * dt
     ref = reference_from_config(scenario.reference, t, src, params.for_limits)
     base = base_motion_from_config(scenario.base_motion, dt, scenario.duration, params.g,

@@ -46,7 +46,7 @@ from typing import Any
 
 from codegen.params import ParameterError, merge_tables, read_table, require_keys
 
-__all__ = ["Scenario", "load_scenario", "discover", "SCENARIO_DIR"]
+__all__ = ["Scenario", "load_scenario", "discover", "check_whole_steps", "SCENARIO_DIR"]
 
 SCENARIO_DIR = Path(__file__).resolve().parent
 _TOP = {"description", "duration_s", "controllers", "plant", "nominal", "timing", "reference",
@@ -88,6 +88,15 @@ class Scenario:
                 raise ValueError(f"{self.path.name}: no section {key!r} to change")
             data[key] = merge_tables(data[key], value)
         return Scenario(**data)
+
+
+def check_whole_steps(duration: float, dt: float, where: str) -> int:
+    """Number of steps ``dt`` [s] in ``duration`` [s]; an error unless it is a whole number."""
+    steps = duration / dt
+    if abs(steps - round(steps)) > 1e-9 * steps:
+        raise ParameterError(f"{where}: duration_s = {duration!r} is not a whole number of steps "
+                             f"of timing.dt_s = {dt!r}")
+    return int(round(steps))
 
 
 def discover() -> list[str]:
@@ -142,9 +151,7 @@ def load_scenario(name: str | Path) -> Scenario:
     dt = timing["dt_s"]
     if isinstance(dt, bool) or not isinstance(dt, int | float) or not 0 < dt <= 0.1:
         raise ParameterError(f"{src}: timing.dt_s = {dt!r} must be a number in (0, 0.1] s")
-    if abs(duration / dt - round(duration / dt)) > 1e-9 * duration / dt:
-        raise ParameterError(f"{src}: duration_s = {duration!r} is not a whole number of steps "
-                             f"of timing.dt_s = {dt!r}")
+    check_whole_steps(duration, dt, src)
     seed = raw["sensors"]["noise_seed"]
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise ParameterError(f"{src}: sensors.noise_seed = {seed!r} must be an integer >= 0")
