@@ -35,8 +35,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import shutil
-import subprocess
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -57,6 +55,8 @@ log = logging.getLogger(__name__)
 _HERE = Path(__file__).resolve().parent
 #: Sources whose content defines the generated loop (part of its cache key).
 LOOP_SOURCES = tuple(sorted([*_HERE.glob("*.py"), *(_HERE / "controllers").glob("*.py")]))
+#: gcc flags for the loop: -O2 and -O3 ran no faster than -O1 here and compile far longer.
+LOOP_CFLAGS = ("-O1", "-fPIC", "-shared")
 #: A run stops when a signal leaves these bounds (or is not finite): name -> max |value|.
 DIVERGENCE_BOUNDS = {"q": 2 * np.pi, "qd": 100.0, "z3": 1e6, "current": 1e3}
 
@@ -244,19 +244,7 @@ class ClosedLoop:
 
         def build(folder: Path) -> dict[str, Any]:
             roll.save(str(folder / "loop_rollout.casadi"))
-            gen = ca.CodeGenerator("loop_rollout.c", {"with_header": False})
-            gen.add(roll)
-            gen.generate(str(folder) + "/")
-            gcc = shutil.which("gcc") or shutil.which("cc")
-            ok = False
-            if gcc:
-                proc = subprocess.run([gcc, "-O1", "-fPIC", "-shared", "loop_rollout.c", "-o",
-                                       "loop_rollout.so", "-lm"], cwd=folder,
-                                      capture_output=True, text=True, check=False)
-                ok = proc.returncode == 0
-                if not ok:
-                    log.warning("compiling the loop failed: %s", proc.stderr[-1000:])
-            return {"compiled": ok}
+            return cache.compile_c([roll], folder, "loop_rollout", LOOP_CFLAGS)
 
         entry, built = cache.load_or_build(self.digest(chunk), build, kind="loops")
         if entry.manifest.get("compiled"):

@@ -18,13 +18,17 @@ import json
 import logging
 import os
 import shutil
+import subprocess
 import tempfile
+import time
 from collections.abc import Callable, Iterable, Mapping
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-__all__ = ["cache_root", "source_digest", "CacheEntry", "load_or_build"]
+import casadi as ca
+
+__all__ = ["cache_root", "source_digest", "CacheEntry", "load_or_build", "compile_c"]
 
 log = logging.getLogger(__name__)
 MANIFEST = "manifest.json"
@@ -133,3 +137,35 @@ def load_or_build(digest: str, build: Callable[[Path], dict[str, Any]],
     if entry is None:
         raise RuntimeError(f"cache entry {folder} failed verification right after its build")
     return entry, True
+
+
+def compile_c(functions: Iterable[ca.Function], folder: Path, stem: str,
+              flags: Iterable[str]) -> dict[str, Any]:
+    """Generate C for ``functions`` into ``folder/stem.c`` and compile ``folder/stem.so``.
+
+    Without a C compiler (``gcc`` or ``cc`` on the PATH), or if compiling fails, no library is
+    written and the returned metadata says why; callers then fall back to the serialized
+    functions.
+
+    Returns
+    -------
+    dict
+        ``compiled`` (bool), ``compiler`` (path or ""), ``compile_s`` [s] and
+        ``compiler_error`` (the end of the compiler's stderr, or "no C compiler found").
+    """
+    gen = ca.CodeGenerator(f"{stem}.c", {"with_header": False})
+    for fn in functions:
+        gen.add(fn)
+    gen.generate(str(folder) + "/")
+    gcc = shutil.which("gcc") or shutil.which("cc")
+    if not gcc:
+        return {"compiled": False, "compiler": "", "compile_s": 0.0,
+                "compiler_error": "no C compiler found"}
+    t0 = time.perf_counter()
+    proc = subprocess.run([gcc, *flags, f"{stem}.c", "-o", f"{stem}.so", "-lm"], cwd=folder,
+                          capture_output=True, text=True, check=False)
+    ok = proc.returncode == 0
+    if not ok:
+        log.warning("compiling %s failed: %s", folder / f"{stem}.c", proc.stderr[-1000:])
+    return {"compiled": ok, "compiler": gcc, "compile_s": round(time.perf_counter() - t0, 3),
+            "compiler_error": "" if ok else proc.stderr[-2000:]}

@@ -10,8 +10,6 @@ from __future__ import annotations
 import functools
 import json
 import logging
-import shutil
-import subprocess
 import time
 import warnings
 from pathlib import Path
@@ -35,8 +33,8 @@ _HERE = Path(__file__).resolve().parent
 #: Files whose content defines the generated functions (the cache key hashes them).
 DERIVATION_SOURCES = tuple(_HERE / n for n in ("frames.py", "eom.py", "to_casadi.py",
                                                "functions.py", "model.py", "params.py"))
-C_FILE = "gimbal_model.c"
-SO_FILE = "gimbal_model.so"
+LIB_STEM = "gimbal_model"
+SO_FILE = f"{LIB_STEM}.so"
 #: gcc flags of the fast path. -O2 compiles the ~600-instruction functions in a few seconds.
 CFLAGS = ("-O2", "-fPIC", "-shared")
 
@@ -79,26 +77,10 @@ def _build_entry(folder: Path) -> dict[str, Any]:
     for name, fn in funcs.items():
         fn.save(str(folder / f"{name}.casadi"))
     ops = _write_matrices_markdown(eom, folder / "eq1_matrices.md")
-    gen = ca.CodeGenerator(C_FILE, {"with_header": False})
-    for fn in funcs.values():
-        gen.add(fn)
-    gen.generate(str(folder) + "/")
-    compiled, t_cc, cc_error = False, 0.0, ""
-    gcc = shutil.which("gcc") or shutil.which("cc")
-    if gcc:
-        t1 = time.perf_counter()
-        proc = subprocess.run([gcc, *CFLAGS, C_FILE, "-o", SO_FILE, "-lm"], cwd=folder,
-                              capture_output=True, text=True, check=False)
-        t_cc = time.perf_counter() - t1
-        compiled = proc.returncode == 0
-        cc_error = proc.stderr[-2000:]
     return {
         "derivation_s": round(eom.seconds, 4),
         "casadi_build_s": round(t_casadi, 4),
-        "compile_s": round(t_cc, 3),
-        "compiled": compiled,
-        "compiler": gcc or "",
-        "compiler_error": "" if compiled else cc_error,
+        **cache.compile_c(funcs.values(), folder, LIB_STEM, CFLAGS),
         "sympy_ops": ops,
         "casadi_instructions": {n: int(f.n_instructions()) for n, f in funcs.items()},
     }

@@ -63,10 +63,10 @@ def test_cache_root_from_environment(fresh_cache) -> None:
 
 
 def test_without_compiler_falls_back_to_serialized(fresh_cache, monkeypatch) -> None:
-    import codegen.model as model_module
+    import codegen.cache as cache_module
     from codegen import CompilerMissingWarning
 
-    monkeypatch.setattr(model_module.shutil, "which", lambda name: None)
+    monkeypatch.setattr(cache_module.shutil, "which", lambda name: None)
     with pytest.warns(CompilerMissingWarning, match="serialized"):
         model = build_model()
     assert model.backend == "serialized"
