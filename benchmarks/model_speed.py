@@ -1,9 +1,11 @@
 """Forward-dynamics speed: CasADi in memory, compiled C and serialized, vs naive sympy.lambdify.
 
 Run ``python benchmarks/model_speed.py``. Every variant evaluates the same equations (Eq. 1)
-on the same states in this one run; the script checks that they agree, then prints the time per
-single call [us], per state in a batch of 10,000 [ns] and the ratios to the naive baseline,
-which lambdifies F, R, D, G with numpy and solves the 12x12 system with ``numpy.linalg.solve``.
+on the same states in this one run through ``GimbalModel.forward`` (the public interface); the
+script checks that they agree, then prints the time per single call [us] (mostly Python call
+overhead), per state in a batch of 10,000 [ns] (the compiled backend runs a C loop over the
+states) and the ratios to the naive baseline, which lambdifies F, R, D, G with numpy and solves
+the 12x12 system with ``numpy.linalg.solve``.
 """
 
 from __future__ import annotations
@@ -85,10 +87,9 @@ def main() -> None:
                                       for k in range(calls // 4)], 3) / (calls // 4)
     t_batch_naive = best_of(lambda: batch_naive(q, qd, tau, base, p), 3) / n
     for name, model in variants.items():
-        fn = model.functions["forward"]
         assert np.allclose(model.forward(q, qd, tau, base, p)[0], ref, rtol=1e-12, atol=1e-12)
-        t_single = best_of(lambda fn=fn: [fn(q[k], qd[k], tau[k], base[k], p)
-                                          for k in range(calls)], 3) / calls
+        t_single = best_of(lambda model=model: [model.forward(q[k], qd[k], tau[k], base[k], p)
+                                                for k in range(calls)], 3) / calls
         t_batch = best_of(lambda model=model: model.forward(q, qd, tau, base, p), 3) / n
         rows.append((name, t_single, t_batch))
     rows.append(("naive sympy.lambdify + numpy", t_single_naive, t_batch_naive))

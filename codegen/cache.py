@@ -140,8 +140,11 @@ def load_or_build(digest: str, build: Callable[[Path], dict[str, Any]],
 
 
 def compile_c(functions: Iterable[ca.Function], folder: Path, stem: str,
-              flags: Iterable[str]) -> dict[str, Any]:
+              flags: Iterable[str], extra_source: str = "") -> dict[str, Any]:
     """Generate C for ``functions`` into ``folder/stem.c`` and compile ``folder/stem.so``.
+
+    ``extra_source`` (C code calling the generated functions) is written to
+    ``folder/stem_extra.c`` and linked into the same library.
 
     Without a C compiler (``gcc`` or ``cc`` on the PATH), or if compiling fails, no library is
     written and the returned metadata says why; callers then fall back to the serialized
@@ -157,12 +160,16 @@ def compile_c(functions: Iterable[ca.Function], folder: Path, stem: str,
     for fn in functions:
         gen.add(fn)
     gen.generate(str(folder) + "/")
+    sources = [f"{stem}.c"]
+    if extra_source:
+        (folder / f"{stem}_extra.c").write_text(extra_source)
+        sources.append(f"{stem}_extra.c")
     gcc = shutil.which("gcc") or shutil.which("cc")
     if not gcc:
         return {"compiled": False, "compiler": "", "compile_s": 0.0,
                 "compiler_error": "no C compiler found"}
     t0 = time.perf_counter()
-    proc = subprocess.run([gcc, *flags, f"{stem}.c", "-o", f"{stem}.so", "-lm"], cwd=folder,
+    proc = subprocess.run([gcc, *flags, *sources, "-o", f"{stem}.so", "-lm"], cwd=folder,
                           capture_output=True, text=True, check=False)
     ok = proc.returncode == 0
     if not ok:

@@ -7,6 +7,7 @@ them on numpy arrays, one state or a batch of states per call.
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import json
 import logging
@@ -21,6 +22,7 @@ import sympy as sp
 from numpy.typing import ArrayLike, NDArray
 
 from . import cache
+from .batch import BatchFunction, batch_source
 from .eom import BASE_NAMES, REACTION_NAMES, derive_eom
 from .functions import FUNCTION_NAMES, build_functions
 from .params import GimbalParams, as_vector
@@ -32,7 +34,8 @@ Backend = Literal["auto", "compiled", "serialized", "memory"]
 _HERE = Path(__file__).resolve().parent
 #: Files whose content defines the generated functions (the cache key hashes them).
 DERIVATION_SOURCES = tuple(_HERE / n for n in ("frames.py", "eom.py", "to_casadi.py",
-                                               "functions.py", "model.py", "params.py"))
+                                               "functions.py", "model.py", "params.py",
+                                               "batch.py"))
 LIB_STEM = "gimbal_model"
 SO_FILE = f"{LIB_STEM}.so"
 #: gcc flags of the fast path. -O2 compiles the ~600-instruction functions in a few seconds.
@@ -80,7 +83,8 @@ def _build_entry(folder: Path) -> dict[str, Any]:
     return {
         "derivation_s": round(eom.seconds, 4),
         "casadi_build_s": round(t_casadi, 4),
-        **cache.compile_c(funcs.values(), folder, LIB_STEM, CFLAGS),
+        **cache.compile_c(funcs.values(), folder, LIB_STEM, CFLAGS,
+                          extra_source=batch_source(funcs.values())),
         "sympy_ops": ops,
         "casadi_instructions": {n: int(f.n_instructions()) for n, f in funcs.items()},
     }
@@ -102,6 +106,9 @@ class GimbalModel:
 
     Notes
     -----
+    A batch is evaluated in one call: by a C loop over the states for the compiled backend
+    (:mod:`codegen.batch`), by ``casadi.Function.map`` otherwise.
+
     Every method accepts one state (``q`` of shape (2,), ``base`` (12,), ``params`` a
     :class:`~codegen.params.GimbalParams` or a vector) or a batch (leading axis N on any of
     the arrays; the others are broadcast). ``tau`` is the total joint torque: motor plus the
@@ -109,8 +116,14 @@ class GimbalModel:
     """
 
     def __init__(self, functions: dict[str, ca.Function], symbolic: dict[str, ca.Function],
-                 backend: str, info: dict[str, Any]) -> None:
+                 backend: str, info: dict[str, Any],
+                 batch: dict[str, BatchFunction] | None = None) -> None:
         self.functions = functions
+        self.batch = batch or {}
+        self._shapes = {
+            name: ([fn.size1_in(k) for k in range(fn.n_in())], fn.name_in(),
+                   [(fn.size1_out(k), fn.size2_out(k)) for k in range(fn.n_out())])
+            for name, fn in functions.items()}
         self.symbolic = symbolic
         self.backend = backend
         self.info = info
@@ -122,16 +135,23 @@ class GimbalModel:
     def _call(self, name: str, *args: ArrayLike | GimbalParams) -> list[NDArray[np.float64]]:
         arrays = [as_vector(a) if isinstance(a, GimbalParams) else np.asarray(a, np.float64)
                   for a in args]
-        sizes = [self.functions[name].size1_in(k) for k in range(len(arrays))]
+        fn = self.functions[name]
+        sizes_in, names_in, shapes_out = self._shapes[name]
         batch = {a.shape[0] for a in arrays if a.ndim == 2}
-        for a, n, label in zip(arrays, sizes, self.functions[name].name_in(), strict=True):
+        for a, n, label in zip(arrays, sizes_in, names_in, strict=True):
             if a.shape[-1] != n or a.ndim > 2:
                 raise ValueError(f"{name}: input {label!r} must have shape ({n},) or (N, {n}), "
                                  f"got {a.shape}")
         if len(batch) > 1:
             raise ValueError(f"{name}: batched inputs disagree on N: {sorted(batch)}")
+        if name in self.batch:
+            n = batch.pop() if batch else 1
+            outs = self.batch[name](n, arrays)
+            # CasADi's map layout: output of state j in columns j*c .. j*c + c - 1.
+            return [o.reshape(n, c, r).transpose(2, 0, 1).reshape(r, n * c)
+                    for o, (r, c) in zip(outs, shapes_out, strict=True)]
         if not batch:
-            return [r.full() for r in self.functions[name](*arrays)]
+            return [r.full() for r in fn(*arrays)]
         n = batch.pop()
         key = (name, n)
         if key not in self._maps:
@@ -249,8 +269,12 @@ def _load_model(folder: str, manifest_text: str, backend: str) -> GimbalModel:
     funcs, symbolic, used = _load_functions(entry, backend)
     info = dict(entry.manifest)
     info["folder"] = folder
+    batch = None
+    if used == "compiled":
+        library = ctypes.CDLL(str(entry.path(SO_FILE)))
+        batch = {n: BatchFunction(library, symbolic[n]) for n in FUNCTION_NAMES}
     log.info("gimbal model %s (%s backend) from %s", entry.manifest["digest"], used, folder)
-    return GimbalModel(funcs, symbolic, used, info)
+    return GimbalModel(funcs, symbolic, used, info, batch)
 
 
 def build_model(backend: Backend = "auto", force: bool = False) -> GimbalModel:

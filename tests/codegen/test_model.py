@@ -129,3 +129,16 @@ def test_base_yaw_acceleration_reaction_closed_form(model, paper) -> None:
     tau, _ = model.inverse([0.0, 0.0], [0.0, 0.0], [0.0, 0.0], base, paper.ideal())
     np.testing.assert_allclose(tau[0], (paper.J_a[2, 2] + paper.J_m[2, 2]) * 7.0, rtol=1e-12)
     np.testing.assert_allclose(tau[1], 0.0, atol=1e-15)
+
+
+def test_batched_parameters_per_state(model, paper, rng) -> None:
+    # A batch may carry its own parameter vector per state (Monte Carlo over tables).
+    params = random_params(rng, paper, 5)
+    s = random_states(rng, 5)
+    P = np.stack([p.to_vector() for p in params])
+    qdd, lam = model.forward(s["q"], s["qd"], s["tau"], s["base"], P)
+    memory = build_model("memory")
+    for k, p in enumerate(params):
+        one = memory.forward(s["q"][k], s["qd"][k], s["tau"][k], s["base"][k], p)
+        np.testing.assert_allclose(qdd[k], one[0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(lam[k], one[1], rtol=1e-12, atol=1e-12)
