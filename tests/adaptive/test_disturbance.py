@@ -134,12 +134,11 @@ def test_shipped_friction_and_springs_oppose_motion() -> None:
     assert p.k_azimuth[idx("psi_a_dot")] < 0 and p.k_azimuth[idx("psi_a")] < 0
     assert p.k_elevation[idx("theta_m_dot")] < 0 and p.k_elevation[idx("theta_m")] < 0
     # Power of the disturbance on the joints at Example 1's operating point is dissipative.
-    a, w = np.deg2rad(5.0), 2 * np.pi * np.deg2rad(5.0)
+    w = 2 * np.pi * np.deg2rad(5.0)        # peak rate of 5 deg at 1 Hz, at the centre
     t_d = np.array(joint_disturbance(np.array([0.0, 0.0]), np.array([w, w]), p.k_azimuth,
                                      p.k_elevation, p.scale))
     bias = np.array([p.k_azimuth[-1], p.k_elevation[-1]])
     assert np.all((t_d - bias) * w < 0), t_d
-    assert a > 0
 
 
 def test_table_round_trip_and_sparse_rule() -> None:
