@@ -33,6 +33,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from codegen.params import require_keys
+
 __all__ = [
     "AdrcGains",
     "Signal",
@@ -140,14 +142,7 @@ class AdrcGains:
             If a value is not a real number.
         """
         names = [f.name for f in fields(cls)]
-        unknown = sorted(set(d) - set(names))
-        if unknown:
-            raise ValueError(
-                f"{source}: unknown AdrcGains key(s) {unknown}; allowed keys are {names}"
-            )
-        missing = [n for n in names if n not in d]
-        if missing:
-            raise ValueError(f"{source}: missing AdrcGains key(s) {missing}")
+        require_keys(d, set(names), source)
         try:
             return cls(**{n: d[n] for n in names})
         except (TypeError, ValueError) as exc:

@@ -27,6 +27,8 @@ from typing import Any, TypeVar
 
 import casadi as ca
 
+from codegen.params import require_keys
+
 __all__ = [
     "MotorParams",
     "RK4_STABILITY_LIMIT",
@@ -129,12 +131,7 @@ class MotorParams:
             On a missing or unknown key or an invalid value; the message names source and field.
         """
         fields = [f.name for f in dataclasses.fields(cls)]
-        missing = [k for k in fields if k not in d]
-        unknown = sorted(set(d) - set(fields))
-        if missing:
-            raise ValueError(f"{source}: missing motor parameter(s) {missing}")
-        if unknown:
-            raise ValueError(f"{source}: unknown motor parameter(s) {unknown}; allowed: {fields}")
+        require_keys(d, set(fields), source)
         try:
             return cls(**{k: d[k] for k in fields})
         except ValueError as exc:
@@ -154,11 +151,7 @@ def motors_from_table(table: Mapping[str, Any], source: str = "<dict>") -> dict[
         On a missing or unknown axis or any invalid motor table (message names source and field).
     """
     axes = ("azimuth", "elevation")
-    missing = [a for a in axes if a not in table]
-    unknown = sorted(set(table) - set(axes))
-    if missing or unknown:
-        raise ValueError(f"{source}: motor table needs exactly the axes {list(axes)}; "
-                         f"missing {missing}, unknown {unknown}")
+    require_keys(table, set(axes), source)
     return {a: MotorParams.from_dict(table[a], f"{source} [{a}]") for a in axes}
 
 

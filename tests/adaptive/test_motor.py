@@ -84,7 +84,7 @@ def test_round_trip_and_errors() -> None:
         dataclasses.replace(AZ, v_max=math.nan)
     with pytest.raises(ValueError, match="k_t must be a number"):
         dataclasses.replace(AZ, k_t="0.2")
-    with pytest.raises(ValueError, match="missing \\['elevation'\\]"):
+    with pytest.raises(ValueError, match=r"tbl\.toml: missing field\(s\) \['elevation'\]"):
         motors_from_table({"azimuth": TABLE["azimuth"]}, "tbl.toml")
 
 
