@@ -136,7 +136,6 @@ class ClosedLoop:
         s = self._symbols()
         plant, ctrl = self.plant, self.controller
         n_p = plant.n_states
-        k_t = ca.DM([m.k_t for m in plant.hardware.motors])
         dt, n_sub = self.config.dt, self.n_sub
         h = dt / n_sub
 
@@ -148,7 +147,7 @@ class ClosedLoop:
         y = plant.measure(xp, s["noise"])
         if self.config.mode == "continuous":
             xc_dot, tau, sig_c = ctrl.rhs(xc, y, ref_t, base_t, s["p_nom"])
-            xp_dot, sig_p = plant.rhs(xp, tau / k_t, base_t, s["p_true"], s["k_dist"])
+            xp_dot, sig_p = plant.rhs(xp, tau, base_t, s["p_true"], s["k_dist"])
             deriv = ca.Function("deriv", [s["X"], theta, *self._const_in(s)],
                                 [ca.vertcat(xp_dot, xc_dot)])
             x_next = self._rk4(deriv, s["X"], self._const_in(s), n_sub, h)
@@ -157,10 +156,10 @@ class ClosedLoop:
             buf = s["X"][n_p + len(ctrl.state_names):]
             tau = buf[0:2] if self.delay else tau_now
             new_buf = ca.vertcat(buf[2:], tau_now) if self.delay else ca.SX(0, 1)
-            xp_dot, sig_p = plant.rhs(xp, tau / k_t, base_t, s["p_true"], s["k_dist"])
+            xp_dot, sig_p = plant.rhs(xp, tau, base_t, s["p_true"], s["k_dist"])
             held = ca.SX.sym("held", 2)
             xs = ca.SX.sym("xs", n_p)
-            xs_dot, _ = plant.rhs(xs, held / k_t, base_t, s["p_true"], s["k_dist"])
+            xs_dot, _ = plant.rhs(xs, held, base_t, s["p_true"], s["k_dist"])
             deriv = ca.Function("deriv", [xs, theta, held, *self._const_in(s)], [xs_dot])
             xp_next = self._rk4(deriv, xp, [tau, *self._const_in(s)], n_sub, h)
             x_next = ca.vertcat(xp_next, xc_next, new_buf)

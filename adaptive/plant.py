@@ -2,7 +2,7 @@
 
 State ``x = [psi_a, theta_m, psi_a_dot, theta_m_dot, i_a, i_e, xi_a, xi_e]`` (angles [rad],
 rates [rad/s], armature currents [A], PI integrator states [A s]). The plant is written as a
-right-hand side in CasADi symbols, ``x_dot = f(x, i_cmd, base, p, k_dist)``, so the closed
+right-hand side in CasADi symbols, ``x_dot = f(x, tau_cmd, base, p, k_dist)``, so the closed
 loop can integrate it together with the controller, linearise it and compile it. The rigid-body
 parameters ``p`` and the Eq. 7 coefficients ``k_dist`` are inputs: one compiled loop serves the
 paper's plant and Example 2's distorted one.
@@ -88,7 +88,7 @@ class GimbalPlant:
         contact = ca.if_else(ca.fabs(q) > lim, 1, 0)
         return tau, contact
 
-    def rhs(self, x: ca.SX, i_cmd: ca.SX, base: ca.SX, p: ca.SX, k_dist: ca.SX
+    def rhs(self, x: ca.SX, tau_cmd: ca.SX, base: ca.SX, p: ca.SX, k_dist: ca.SX
             ) -> tuple[ca.SX, dict[str, ca.SX]]:
         """Time derivative of the plant state (Eq. 1 with motor, Eq. 7 and stop torques).
 
@@ -96,8 +96,9 @@ class GimbalPlant:
         ----------
         x : ca.SX, shape (8,)
             Plant state (:data:`PLANT_STATE_NAMES`).
-        i_cmd : ca.SX, shape (2,)
-            Current commands of the two drives [A].
+        tau_cmd : ca.SX, shape (2,)
+            Torque commands to the two drives [N m]; each drive turns its command into a
+            current command clipped to its current limit.
         base : ca.SX, shape (12,)
             Base motion (MODEL.md order).
         p : ca.SX, shape (27,)
@@ -121,7 +122,7 @@ class GimbalPlant:
         qdd = self.model.symbolic["forward_qdd"](q, qd, tau_m + tau_d + tau_s, base, p)
         di, dxi = [], []
         for j in range(2):
-            i_c, _ = current_command(i_cmd[j] * motors[j].k_t, motors[j])
+            i_c, _ = current_command(tau_cmd[j], motors[j])
             d_i, d_xi = motor_rhs(cur[j], xi[j], i_c, qd[j], motors[j])
             di.append(d_i)
             dxi.append(d_xi)

@@ -28,7 +28,8 @@ def plant(model, paper) -> GimbalPlant:
 def rhs(plant) -> ca.Function:
     x, i = ca.SX.sym("x", 8), ca.SX.sym("i_cmd", 2)
     base, p, k = ca.SX.sym("base", 12), ca.SX.sym("p", 27), ca.SX.sym("k_dist", 76)
-    x_dot, sig = plant.rhs(x, i, base, p, k)
+    k_t = ca.DM([m.k_t for m in plant.hardware.motors])
+    x_dot, sig = plant.rhs(x, i * k_t, base, p, k)       # torque command for current i
     dqdd_dcur = ca.jacobian(sig["qdd"], x[4:6])
     return ca.Function("plant_rhs", [x, i, base, p, k],
                        [x_dot, *(sig[n] for n in PLANT_SIGNALS), dqdd_dcur],
