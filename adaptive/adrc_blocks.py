@@ -2,10 +2,12 @@
 
 Every signal function is written with CasADi operations only (``ca.if_else``, ``ca.fabs``,
 ``ca.sign``, ``ca.sqrt``, ``ca.fmax``), so the same code accepts Python floats, ``ca.DM``,
-``ca.SX`` and ``ca.MX``. Gains are plain Python floats held by :class:`AdrcGains`; they are
-baked into any CasADi Function built from these blocks as constants. With float inputs a
-result may come back as a float or as a 1x1 ``ca.DM`` (``ca.if_else`` returns ``DM``); use
-``float(...)`` when a Python float is needed.
+``ca.SX`` and ``ca.MX``. Gains are held by :class:`AdrcGains` (validated Python floats) or, in
+a compiled loop, by :class:`SymbolicGains`: the same fields as entries of a CasADi parameter
+vector (:data:`GAIN_VECTOR_FIELDS`), so new gains need no recompile. Only the fal exponents
+stay numbers, because they select the generated code (square roots for 1/2 and 1/4). With
+float inputs a result may come back as a float or as a 1x1 ``ca.DM`` (``ca.if_else`` returns
+``DM``); use ``float(...)`` when a Python float is needed.
 
 Blocks (paper equation numbers):
 
@@ -37,7 +39,10 @@ from codegen.params import require_keys
 
 __all__ = [
     "AdrcGains",
+    "GAIN_VECTOR_FIELDS",
+    "Gains",
     "Signal",
+    "SymbolicGains",
     "fal",
     "fhan",
     "td_rhs",
@@ -54,6 +59,8 @@ Signal: TypeAlias = float | ca.DM | ca.SX | ca.MX
 S = TypeVar("S", float, ca.DM, ca.SX, ca.MX)  # the Signal of one call: SX and MX never mix
 
 _POSITIVE = ("r", "h0", "beta01", "beta02", "beta03", "delta", "b0", "k1", "k2")
+#: Gains of one axis in the order of its block of a controller parameter vector.
+GAIN_VECTOR_FIELDS: tuple[str, ...] = _POSITIVE
 _EXPONENTS = ("alpha1", "alpha2")
 
 
@@ -152,6 +159,18 @@ class AdrcGains:
         """Return the gains as a plain ``dict`` (the inverse of :meth:`from_dict`)."""
         return asdict(self)
 
+    def to_vector(self) -> NDArray[np.float64]:
+        """The gains in :data:`GAIN_VECTOR_FIELDS` order (a block of a parameter vector)."""
+        return np.array([getattr(self, name) for name in GAIN_VECTOR_FIELDS])
+
+    def symbolic(self, vector: ca.SX | ca.MX) -> "SymbolicGains":
+        """Gains read from ``vector`` (:data:`GAIN_VECTOR_FIELDS` order), exponents from self."""
+        if vector.numel() != len(GAIN_VECTOR_FIELDS):
+            raise ValueError(f"gain vector has {vector.numel()} entries, expected "
+                             f"{len(GAIN_VECTOR_FIELDS)} ({', '.join(GAIN_VECTOR_FIELDS)})")
+        values = {name: vector[k] for k, name in enumerate(GAIN_VECTOR_FIELDS)}
+        return SymbolicGains(**values, alpha1=self.alpha1, alpha2=self.alpha2)
+
     @classmethod
     def from_bandwidth(
         cls,
@@ -234,6 +253,44 @@ class AdrcGains:
         )
 
 
+@dataclass(frozen=True)
+class SymbolicGains:
+    """One axis's gains as signals (entries of a controller parameter vector ``p_ctrl``).
+
+    The fields of :class:`AdrcGains` with the same meaning and units, each a 1x1 CasADi
+    expression (typed ``Any``: an ``SX`` or ``MX`` entry, matching the block's signals);
+    built by :meth:`AdrcGains.symbolic`. ``alpha1`` and ``alpha2`` remain numbers: they shape
+    the generated code.
+    """
+
+    r: Any
+    """TD speed factor [rad/s^2], Eq. (2)."""
+    h0: Any
+    """TD filter factor [s], Eq. (2)."""
+    beta01: Any
+    """ESO linear gain [1/s], Eq. (4)."""
+    beta02: Any
+    """ESO gain on fal(e, alpha1) [rad^(1-alpha1)/s^2], Eq. (4)."""
+    beta03: Any
+    """ESO gain on fal(e, alpha2) [rad^(1-alpha2)/s^3], Eq. (4)."""
+    delta: Any
+    """fal linear-zone half width [rad], Eq. (5)."""
+    b0: Any
+    """Control gain scale [-], Eqs. (4), (6)."""
+    k1: Any
+    """WSEF position-error gain [1/s^2], Eq. (6)."""
+    k2: Any
+    """WSEF velocity-error gain [1/s], Eq. (6)."""
+    alpha1: float
+    """fal exponent of the z2 channel [-], Eqs. (4)-(5)."""
+    alpha2: float
+    """fal exponent of the z3 channel [-], Eqs. (4)-(5)."""
+
+
+Gains: TypeAlias = AdrcGains | SymbolicGains
+"""Numeric or symbolic gains of one axis: what the signal blocks accept."""
+
+
 def _power(x: S, alpha: float) -> S:
     """``x ** alpha`` for ``x > 0``; the paper's exponents 1/2 and 1/4 as square roots.
 
@@ -247,7 +304,7 @@ def _power(x: S, alpha: float) -> S:
     return cast(S, x**alpha)
 
 
-def fal(e: S, alpha: float, delta: float) -> S:
+def fal(e: S, alpha: float, delta: float | Any) -> S:
     """Han's nonlinear gain function ``fal``, Eq. (5).
 
     ``fal(e) = e / delta^(1 - alpha)`` for ``|e| <= delta`` and ``|e|^alpha sign(e)`` otherwise.
@@ -277,7 +334,7 @@ def fal(e: S, alpha: float, delta: float) -> S:
     return cast(S, ca.if_else(ca.fabs(e) <= delta, inner, outer))
 
 
-def fhan(x1: S, x2: S, r: float, h: float) -> S:
+def fhan(x1: S, x2: S, r: float | Any, h: float | Any) -> S:
     """Han's discrete time-optimal synthesis function ``fhan`` [1]_.
 
     With ``d = r h``, ``d0 = h d``, ``y = x1 + h x2``, ``a0 = sqrt(d^2 + 8 r |y|)``::
@@ -312,7 +369,7 @@ def fhan(x1: S, x2: S, r: float, h: float) -> S:
     return cast(S, ca.if_else(ca.fabs(a) > d, -r * ca.sign(a), -r * a / d))
 
 
-def td_rhs(v1: S, v2: S, v: S, gains: AdrcGains) -> tuple[S, S]:
+def td_rhs(v1: S, v2: S, v: S, gains: Gains) -> tuple[S, S]:
     """Tracking differentiator right-hand side (continuous mode), Eq. (2) with :func:`fhan`.
 
     ``v1' = v2``, ``v2' = fhan(v1 - v, v2, r, h0)``; integrate it together with the plant
@@ -324,7 +381,7 @@ def td_rhs(v1: S, v2: S, v: S, gains: AdrcGains) -> tuple[S, S]:
         Transient profile (filtered reference) [rad] and its derivative [rad/s].
     v : Signal
         Reference input (``psi_ac`` or ``theta_mc``) [rad].
-    gains : AdrcGains
+    gains : Gains
         Uses ``r`` [rad/s^2] and ``h0`` [s].
 
     Returns
@@ -335,7 +392,7 @@ def td_rhs(v1: S, v2: S, v: S, gains: AdrcGains) -> tuple[S, S]:
     return v2, fhan(v1 - v, v2, gains.r, gains.h0)
 
 
-def td_step(v1: S, v2: S, v: S, gains: AdrcGains, h: float) -> tuple[S, S]:
+def td_step(v1: S, v2: S, v: S, gains: Gains, h: float) -> tuple[S, S]:
     """Tracking differentiator, Han's discrete form of Eq. (2) [1]_.
 
     ``v1+ = v1 + h v2``, ``v2+ = v2 + h fhan(v1 - v, v2, r, h0)``. With ``h0 = h`` a step of
@@ -349,7 +406,7 @@ def td_step(v1: S, v2: S, v: S, gains: AdrcGains, h: float) -> tuple[S, S]:
         Profile [rad] and its derivative [rad/s] at step ``k``.
     v : Signal
         Reference input [rad].
-    gains : AdrcGains
+    gains : Gains
         Uses ``r`` [rad/s^2] and ``h0`` [s].
     h : float
         Sampling period [s].
@@ -362,7 +419,7 @@ def td_step(v1: S, v2: S, v: S, gains: AdrcGains, h: float) -> tuple[S, S]:
     return v1 + h * v2, v2 + h * fhan(v1 - v, v2, gains.r, gains.h0)
 
 
-def eso_rhs(z1: S, z2: S, z3: S, y: S, u: S, gains: AdrcGains) -> tuple[S, S, S]:
+def eso_rhs(z1: S, z2: S, z3: S, y: S, u: S, gains: Gains) -> tuple[S, S, S]:
     """Extended state observer right-hand side, Eq. (4) exactly as printed, ``e = z1 - y``::
 
         z1' = z2 - beta01 e                                  (linear in e, as printed)
@@ -375,7 +432,7 @@ def eso_rhs(z1: S, z2: S, z3: S, y: S, u: S, gains: AdrcGains) -> tuple[S, S, S]
         Estimated position [rad], velocity [rad/s] and total disturbance [rad/s^2].
     y, u : Signal
         Measured plant output (``psi_a`` or ``theta_m``) [rad], control input [rad/s^2].
-    gains : AdrcGains
+    gains : Gains
         Uses ``beta01..03``, ``alpha1``, ``alpha2``, ``delta``, ``b0``.
 
     Returns
@@ -393,7 +450,7 @@ def eso_rhs(z1: S, z2: S, z3: S, y: S, u: S, gains: AdrcGains) -> tuple[S, S, S]
     )
 
 
-def eso_step(z1: S, z2: S, z3: S, y: S, u: S, gains: AdrcGains, h: float) -> tuple[S, S, S]:
+def eso_step(z1: S, z2: S, z3: S, y: S, u: S, gains: Gains, h: float) -> tuple[S, S, S]:
     """Discrete ESO: forward Euler of Eq. (4) (Han's discrete ESO [1]_).
 
     ``z+ = z + h eso_rhs(z, y, u)``. In the linear zone the discrete poles are ``1 + h p``
@@ -406,7 +463,7 @@ def eso_step(z1: S, z2: S, z3: S, y: S, u: S, gains: AdrcGains, h: float) -> tup
         Estimates at step ``k``: position [rad], velocity [rad/s], total disturbance [rad/s^2].
     y, u : Signal
         Measured output at step ``k`` [rad], control input over the step [rad/s^2].
-    gains : AdrcGains
+    gains : Gains
         ESO gains, Eq. (4).
     h : float
         Sampling period [s].
@@ -420,7 +477,7 @@ def eso_step(z1: S, z2: S, z3: S, y: S, u: S, gains: AdrcGains, h: float) -> tup
     return z1 + h * d1, z2 + h * d2, z3 + h * d3
 
 
-def wsef(v1: S, v2: S, z1: S, z2: S, z3: S, gains: AdrcGains) -> tuple[S, S]:
+def wsef(v1: S, v2: S, z1: S, z2: S, z3: S, gains: Gains) -> tuple[S, S]:
     """Weighted state error feedback with disturbance rejection, Eq. (6).
 
     ``e1 = v1 - z1``, ``e2 = v2 - z2``, ``u0 = k1 e1 + k2 e2``, ``u = (u0 - z3) / b0``.
@@ -431,7 +488,7 @@ def wsef(v1: S, v2: S, z1: S, z2: S, z3: S, gains: AdrcGains) -> tuple[S, S]:
         TD profile [rad] and its derivative [rad/s], Eq. (2).
     z1, z2, z3 : Signal
         ESO estimates [rad], [rad/s], [rad/s^2], Eq. (4).
-    gains : AdrcGains
+    gains : Gains
         Uses ``k1`` [1/s^2], ``k2`` [1/s], ``b0`` [-].
 
     Returns

@@ -2,13 +2,14 @@
 
 One control step of length ``dt`` is a CasADi function
 
-    X_next, out = step(X, ref0, ref1, base0, base1, noise, p_true, p_nom, k_dist)
+    X_next, out = step(X, ref0, ref1, base0, base1, noise, p_true, p_nom, k_dist, p_ctrl)
 
 with ``X`` the plant state, the controller state and (discrete mode) the computation-delay
 buffer; ``ref0/ref1`` and ``base0/base1`` the reference and base motion at the start and end
 of the step (linearly interpolated inside it); ``noise`` the encoder noise of the step; and the
-true-plant parameters, the controller's nominal parameters and the Eq. 7 coefficients as
-inputs. Two timing modes:
+true-plant parameters, the controller's nominal parameters, the Eq. 7 coefficients and the
+controller parameter vector (gains, network weights) as inputs, so that none of them needs a
+recompile. Two timing modes:
 
 ``continuous``
     The controller's differential equations (Eq. 2, Eq. 4) are integrated with the plant in the
@@ -129,7 +130,8 @@ class ClosedLoop:
                 "ref1": ca.SX.sym("ref1", 2), "base0": ca.SX.sym("base0", 12),
                 "base1": ca.SX.sym("base1", 12), "noise": ca.SX.sym("noise", 2),
                 "p_true": ca.SX.sym("p_true", n_p), "p_nom": ca.SX.sym("p_nom", n_p),
-                "k_dist": ca.SX.sym("k_dist", self.plant.k_dist().size)}
+                "k_dist": ca.SX.sym("k_dist", self.plant.k_dist().size),
+                "p_ctrl": ca.SX.sym("p_ctrl", len(self.controller.param_names))}
 
     def _build_step(self) -> ca.Function:
         """The control step as one SX function (outputs sampled at the start of the step)."""
@@ -146,13 +148,14 @@ class ClosedLoop:
         xc = s["X"][n_p:n_p + len(ctrl.state_names)]
         y = plant.measure(xp, s["noise"])
         if self.config.mode == "continuous":
-            xc_dot, tau, sig_c = ctrl.rhs(xc, y, ref_t, base_t, s["p_nom"])
+            xc_dot, tau, sig_c = ctrl.rhs(xc, y, ref_t, base_t, s["p_nom"], s["p_ctrl"])
             xp_dot, sig_p = plant.rhs(xp, tau, base_t, s["p_true"], s["k_dist"])
             deriv = ca.Function("deriv", [s["X"], theta, *self._const_in(s)],
                                 [ca.vertcat(xp_dot, xc_dot)])
             x_next = self._rk4(deriv, s["X"], self._const_in(s), n_sub, h)
         else:
-            xc_next, tau_now, sig_c = ctrl.update(xc, y, s["ref0"], s["base0"], s["p_nom"])
+            xc_next, tau_now, sig_c = ctrl.update(xc, y, s["ref0"], s["base0"], s["p_nom"],
+                                                s["p_ctrl"])
             buf = s["X"][n_p + len(ctrl.state_names):]
             tau = buf[0:2] if self.delay else tau_now
             new_buf = ca.vertcat(buf[2:], tau_now) if self.delay else ca.SX(0, 1)
@@ -173,7 +176,7 @@ class ClosedLoop:
 
     def _const_in(self, s: dict[str, ca.SX]) -> list[ca.SX]:
         return [s[k] for k in ("ref0", "ref1", "base0", "base1", "noise", "p_true", "p_nom",
-                               "k_dist")]
+                               "k_dist", "p_ctrl")]
 
     @staticmethod
     def _rk4(deriv: ca.Function, x: ca.SX, extra: list[ca.SX], n_sub: int, h: float) -> ca.SX:
@@ -201,7 +204,8 @@ class ClosedLoop:
 
     # -- compiled rollout --------------------------------------------------------------------
     def digest(self, chunk: int) -> str:
-        """Cache key of the compiled rollout: sources, plant constants, gains and timing."""
+        """Cache key of the compiled rollout: sources, plant constants, controller structure
+        and timing (not the inputs: parameters, Eq. 7 coefficients, gains, weights)."""
         h = hashlib.sha256()
         for path in LOOP_SOURCES:
             h.update(path.read_bytes())
@@ -210,7 +214,7 @@ class ClosedLoop:
                 "motors": [asdict(m) for m in hw.motors],
                 "encoder_counts": hw.encoder.counts_per_rev,
                 "end_stop": asdict(hw.end_stop), "for": self.plant.params.for_limits.tolist(),
-                "controller": self.controller.name, "ctrl": self.controller.config_dict(),
+                "controller": self.controller.name, "ctrl": self.controller.structure(),
                 "loop": asdict(self.config), "n_sub": self.n_sub, "chunk": chunk,
                 "torque_limit": self.plant.torque_limits.tolist()}
         h.update(json.dumps(desc, sort_keys=True, default=str).encode())
@@ -220,7 +224,7 @@ class ClosedLoop:
         """``chunk`` steps of :attr:`step` by ``mapaccum``.
 
         Inputs ``(X0, ref (2, chunk+1), base (12, chunk+1), noise (2, chunk), p_true, p_nom,
-        k_dist)``: each sample and each constant crosses the Python-C boundary once; the
+        k_dist, p_ctrl)``: each sample and each constant crosses the Python-C boundary once; the
         start/end views of the step sequences and the repeated constants are formed inside.
         """
         acc = self.step.mapaccum("steps", chunk, [0], [0])
@@ -228,11 +232,12 @@ class ClosedLoop:
         ref = ca.MX.sym("ref", 2, chunk + 1)
         base = ca.MX.sym("base", 12, chunk + 1)
         noise = ca.MX.sym("noise", 2, chunk)
-        consts = [ca.MX.sym(n, self.step.size1_in(n)) for n in ("p_true", "p_nom", "k_dist")]
+        consts = [ca.MX.sym(n, self.step.size1_in(n))
+                  for n in ("p_true", "p_nom", "k_dist", "p_ctrl")]
         xs, ys = acc(x0, ref[:, :chunk], ref[:, 1:], base[:, :chunk], base[:, 1:], noise,
                      *(ca.repmat(c, 1, chunk) for c in consts))
         return ca.Function("loop_rollout", [x0, ref, base, noise, *consts], [xs, ys],
-                           ["X0", "ref", "base", "noise", "p_true", "p_nom", "k_dist"],
+                           ["X0", "ref", "base", "noise", "p_true", "p_nom", "k_dist", "p_ctrl"],
                            ["X", "out"])
 
     def rollout(self, chunk: int) -> ca.Function:
@@ -259,7 +264,8 @@ class ClosedLoop:
     # -- running -------------------------------------------------------------------------
     def run(self, x0: NDArray[np.float64], ref: NDArray[np.float64],
             base: NDArray[np.float64], noise: NDArray[np.float64], p_true: NDArray[np.float64],
-            p_nom: NDArray[np.float64], k_dist: NDArray[np.float64], compiled: bool = True,
+            p_nom: NDArray[np.float64], k_dist: NDArray[np.float64],
+            p_ctrl: NDArray[np.float64], compiled: bool = True,
             progress: Callable[[int, int], None] | None = None) -> RolloutOutput:
         """Simulate ``n = len(noise)`` control steps.
 
@@ -277,6 +283,8 @@ class ClosedLoop:
             Plant and controller-model parameter vectors.
         k_dist : ndarray, shape (76,)
             Eq. 7 coefficients and scales of the plant.
+        p_ctrl : ndarray, shape (len(controller.param_names),)
+            Controller parameter vector (``controller.params()`` for its configuration).
         compiled : bool
             Compiled chunked rollout (default) or the Python step-by-step reference loop.
         progress : callable, optional
@@ -293,6 +301,11 @@ class ClosedLoop:
         if ref.shape != (n + 1, 2) or base.shape != (n + 1, 12):
             raise ValueError(f"run: ref must be ({n + 1}, 2) and base ({n + 1}, 12), got "
                              f"{ref.shape} and {base.shape}")
+        p_ctrl = np.asarray(p_ctrl, dtype=float)
+        n_ctrl = len(self.controller.param_names)
+        if p_ctrl.shape != (n_ctrl,):
+            raise ValueError(f"run: p_ctrl of {self.controller.name} must have shape ({n_ctrl},) "
+                             f"({', '.join(self.controller.param_names)}), got {p_ctrl.shape}")
         chunk = min(self.config.chunk, n) if compiled else 1
         outs: list[NDArray[np.float64]] = []
         x = np.asarray(x0, dtype=float)
@@ -303,10 +316,11 @@ class ClosedLoop:
             window = slice(done, done + m + 1)
             if compiled:
                 xs, ys = self.rollout(m)(x, ref[window].T, base[window].T,
-                                         noise[done:done + m].T, p_true, p_nom, k_dist)
+                                         noise[done:done + m].T, p_true, p_nom, k_dist,
+                                         p_ctrl)
             else:
                 xs, ys = self.step(x, ref[done], ref[done + 1], base[done], base[done + 1],
-                                   noise[done], p_true, p_nom, k_dist)
+                                   noise[done], p_true, p_nom, k_dist, p_ctrl)
             xs, ys = np.asarray(xs), np.asarray(ys)
             outs.append(ys.T)
             bad = self._first_divergence(ys.T, xs.T, done)

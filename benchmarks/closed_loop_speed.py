@@ -32,7 +32,7 @@ def main() -> None:
     loop = ClosedLoop(setup.plant, make_controller("adrc", setup), setup.loop_config)
     n = setup.noise.shape[0]
     inputs = (setup.ref, setup.base.values[: n + 1], setup.noise, setup.plant.p(),
-              setup.nominal.to_vector(), setup.plant.k_dist())
+              setup.nominal.to_vector(), setup.plant.k_dist(), loop.controller.params())
     x0 = loop.initial_state(setup.ref[0])
     t0 = time.perf_counter()
     loop.rollout(loop.config.chunk)

@@ -140,7 +140,7 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
         noise = setup.noise
     x0 = loop.initial_state(setup.ref[0])
     out = loop.run(x0, setup.ref, base, noise, plant.p(), setup.nominal.to_vector(), k_dist,
-                   compiled=compiled, progress=progress)
+                   loop.controller.params(), compiled=compiled, progress=progress)
     meta = {"scenario": setup.scenario.name, "controller": loop.controller.name,
             "controller_config": loop.controller.config_dict(),
             "timing": {"mode": loop.config.mode, "dt_s": loop.config.dt,

@@ -19,7 +19,16 @@ from numpy.typing import NDArray
 from codegen import GimbalModel
 from codegen.params import require_keys
 
-from ..adrc_blocks import AdrcGains, eso_rhs, eso_step, td_rhs, td_step, wsef
+from ..adrc_blocks import (
+    GAIN_VECTOR_FIELDS,
+    AdrcGains,
+    SymbolicGains,
+    eso_rhs,
+    eso_step,
+    td_rhs,
+    td_step,
+    wsef,
+)
 from .base import Timing, ctm_with_saturation
 
 __all__ = ["AdrcConfig", "AdrcController", "gains_from_table"]
@@ -89,6 +98,10 @@ class AdrcController:
     State per axis: TD ``v1, v2``, ESO ``z1, z2, z3``; in the discrete mode also the applied
     accelerations of the last ``delay_steps`` samples, so that the ESO sees the command that
     is acting on the plant, not the one still waiting in the computation delay.
+
+    Parameter vector ``p_ctrl``: the azimuth gains, then the elevation gains, each in
+    :data:`adaptive.adrc_blocks.GAIN_VECTOR_FIELDS` order (``r, h0, beta01, beta02, beta03,
+    delta, b0, k1, k2``). The fal exponents are part of :meth:`structure`.
     """
 
     name = "adrc"
@@ -110,10 +123,27 @@ class AdrcController:
         buffer = tuple(f"u_delay{k}_{ax}" for k in range(self.delay) for ax in "ae")
         self.state_names: tuple[str, ...] = core + buffer
         self.signal_names: tuple[str, ...] = ("u", "u_applied", "z3", "v1", "v2", "tau_ctm")
+        self.param_names: tuple[str, ...] = tuple(
+            f"{field}_{ax}" for ax in "ae" for field in GAIN_VECTOR_FIELDS)
 
     def config_dict(self) -> dict[str, Any]:
         """The configuration as plain data."""
         return self.config.to_dict()
+
+    def params(self) -> NDArray[np.float64]:
+        """Both axes' gains as the controller parameter vector (azimuth first)."""
+        return np.concatenate([g.to_vector() for g in self.gains])
+
+    def structure(self) -> dict[str, Any]:
+        """What shapes the generated code besides ``p_ctrl``: name, exponents, base feed."""
+        return {"name": self.name, "feed_base_motion": self.config.feed_base_motion,
+                "alpha": [[g.alpha1, g.alpha2] for g in self.gains],
+                "param_names": list(self.param_names)}
+
+    def symbolic_gains(self, p_ctrl: ca.SX) -> tuple[SymbolicGains, SymbolicGains]:
+        """The two axes' gains read from the first ``2 x 9`` entries of ``p_ctrl``."""
+        n = len(GAIN_VECTOR_FIELDS)
+        return (self.gains[0].symbolic(p_ctrl[0:n]), self.gains[1].symbolic(p_ctrl[n:2 * n]))
 
     def initial_state(self, y0: NDArray[np.float64], ref0: NDArray[np.float64]
                       ) -> NDArray[np.float64]:
@@ -123,13 +153,14 @@ class AdrcController:
         x[4:6] = y0
         return x
 
-    def command(self, xc: ca.SX, base: ca.SX, p_nom: ca.SX
+    def command(self, xc: ca.SX, base: ca.SX, p_nom: ca.SX, p_ctrl: ca.SX
                 ) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
         """WSEF (Eq. 6) per axis, then the CTM: ``(tau_sat, u_applied, signals)``."""
+        gains = self.symbolic_gains(p_ctrl)
         v1, v2, z1, z2, z3 = xc[0:2], xc[2:4], xc[4:6], xc[6:8], xc[8:10]
-        u = ca.vertcat(*(wsef(v1[j], v2[j], z1[j], z2[j], z3[j], self.gains[j])[1]
+        u = ca.vertcat(*(wsef(v1[j], v2[j], z1[j], z2[j], z3[j], gains[j])[1]
                          for j in range(2)))
-        u = self.compensate(u, xc)
+        u = self.compensate(u, xc, p_ctrl)
         ctm_base = base if self.config.feed_base_motion else ca.SX.zeros(12)
         tau, tau_sat, u_applied = ctm_with_saturation(self.mass_bias, v1, v2, u, ctm_base,
                                                       p_nom, self.torque_limit)
@@ -137,17 +168,18 @@ class AdrcController:
                    "tau_ctm": tau}
         return tau_sat, u_applied, signals
 
-    def compensate(self, u: ca.SX, xc: ca.SX) -> ca.SX:
+    def compensate(self, u: ca.SX, xc: ca.SX, p_ctrl: ca.SX) -> ca.SX:
         """Hook for assisted variants (NN, CTM): the classical ADRC adds nothing."""
         return u
 
-    def rhs(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX
+    def rhs(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX, p_ctrl: ca.SX
             ) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
         """Continuous mode: Eq. 2 and Eq. 4 as differential equations."""
-        tau_sat, u_applied, signals = self.command(xc, base, p_nom)
+        gains = self.symbolic_gains(p_ctrl)
+        tau_sat, u_applied, signals = self.command(xc, base, p_nom, p_ctrl)
         dv1, dv2, dz1, dz2, dz3 = [], [], [], [], []
         for j in range(2):
-            g = self.gains[j]
+            g = gains[j]
             a, b = td_rhs(xc[j], xc[2 + j], ref[j], g)
             c, d, e = eso_rhs(xc[4 + j], xc[6 + j], xc[8 + j], y[j], u_applied[j], g)
             dv1.append(a)
@@ -157,16 +189,17 @@ class AdrcController:
             dz3.append(e)
         return ca.vertcat(*dv1, *dv2, *dz1, *dz2, *dz3), tau_sat, signals
 
-    def update(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX
-               ) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
+    def update(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX,
+               p_ctrl: ca.SX) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
         """Discrete mode: Han's discrete TD and ESO, one step of ``timing.dt``."""
         h = self.timing.dt
-        tau_sat, u_applied, signals = self.command(xc, base, p_nom)
+        gains = self.symbolic_gains(p_ctrl)
+        tau_sat, u_applied, signals = self.command(xc, base, p_nom, p_ctrl)
         buf = xc[10:]
         acting = buf[0:2] if self.delay else u_applied
         nxt: list[list[ca.SX]] = [[], [], [], [], []]
         for j in range(2):
-            g = self.gains[j]
+            g = gains[j]
             v = td_step(xc[j], xc[2 + j], ref[j], g, h)
             z = eso_step(xc[4 + j], xc[6 + j], xc[8 + j], y[j], acting[j], g, h)
             for slot, value in zip(nxt, (*v, *z), strict=True):

@@ -38,24 +38,39 @@ class Controller(Protocol):
     integrated by RK4 together with the plant) and ``update`` for the ``discrete`` mode (one
     sampled step). Both see only sensor outputs ``y`` (encoder angles), the position
     reference and the base motion, and return the joint torque command after saturation.
+
+    Its tunable numbers (gains, later network weights) are the **controller parameter
+    vector** ``p_ctrl``, an input of the compiled loop like the plant parameters: a new
+    tuning or new weights need no recompile. :meth:`params` gives the vector of the
+    configuration; :meth:`structure` everything else that shapes the generated code (it keys
+    the loop cache).
     """
 
     name: str
     state_names: tuple[str, ...]
     signal_names: tuple[str, ...]
+    param_names: tuple[str, ...]
 
     def initial_state(self, y0: NDArray[np.float64], ref0: NDArray[np.float64]
                       ) -> NDArray[np.float64]:
         """Controller state at t = 0 from the first measurement and reference [rad]."""
         ...
 
-    def rhs(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX
+    def params(self) -> NDArray[np.float64]:
+        """The controller parameter vector of this configuration (``param_names`` order)."""
+        ...
+
+    def structure(self) -> dict[str, Any]:
+        """Plain data fixing the generated code apart from ``p_ctrl`` (a cache-key part)."""
+        ...
+
+    def rhs(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX, p_ctrl: ca.SX
             ) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
         """``(xc_dot, tau_cmd, signals)`` for the continuous mode."""
         ...
 
-    def update(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX
-               ) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
+    def update(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX,
+               p_ctrl: ca.SX) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
         """``(xc_next, tau_cmd, signals)`` for one step of the discrete mode."""
         ...
 

@@ -60,8 +60,9 @@ def test_compiled_rollout_equals_python_loop(model, paper, rng, mode):
     p_nom = paper.ideal().to_vector()
     k_dist = loop.plant.k_dist()
     x0 = loop.initial_state(ref[0], q0=np.deg2rad([0.5, -0.3]))
-    a = loop.run(x0, ref, base, noise, paper.to_vector(), p_nom, k_dist, compiled=True)
-    b = loop.run(x0, ref, base, noise, paper.to_vector(), p_nom, k_dist, compiled=False)
+    gains = loop.controller.params()
+    a = loop.run(x0, ref, base, noise, paper.to_vector(), p_nom, k_dist, gains, compiled=True)
+    b = loop.run(x0, ref, base, noise, paper.to_vector(), p_nom, k_dist, gains, compiled=False)
     assert a.status == b.status == "ok"
     assert a.t.shape == b.t.shape == (n,)
     assert set(a.signals) == set(b.signals)
@@ -84,6 +85,39 @@ def test_compiled_rollout_equals_python_loop(model, paper, rng, mode):
         np.testing.assert_allclose(s["tau_cmd"][1:], ctm_sat[:-1], rtol=0, atol=1e-12)
 
 
+# -- controller parameters are rollout inputs ------------------------------------------------------
+def test_gains_are_inputs_of_the_compiled_loop(model, paper, rng):
+    """Another tuning runs on the same compiled code (same cache key) through ``p_ctrl`` and
+    gives exactly what a loop built for that tuning gives; wrong-length vectors are refused."""
+    n = 300
+    loop = make_loop(model, paper, "continuous", chunk=128)  # rollouts of the test above
+    table = adrc_table("continuous")
+    other_table = {**table, "azimuth": {**table["azimuth"], "omega_o": 80.0, "r": 1500.0},
+                   "elevation": {**table["elevation"], "omega_c": 60.0, "b0": 1.2}}
+    other = AdrcController(AdrcConfig.from_dict(other_table, "test"), model,
+                           loop.plant.torque_limits, loop.config)
+    other_loop = ClosedLoop(loop.plant, other, loop.config)
+    assert other_loop.digest(128) == loop.digest(128)
+    assert not np.array_equal(other.params(), loop.controller.params())
+    t = np.arange(n + 1) * DT
+    ref = np.deg2rad(np.column_stack([5 * np.sin(2 * np.pi * t), 3 * np.sin(3 * np.pi * t)]))
+    base = synthetic_flight(n * DT, DT, seed=3).values[: n + 1]
+    noise = rng.normal(0.0, 2e-5, (n, 2))
+    args = (ref, base, noise, paper.to_vector(), paper.ideal().to_vector(), loop.plant.k_dist())
+    x0 = loop.initial_state(ref[0])
+    via_input = loop.run(x0, *args, other.params())
+    own = other_loop.run(x0, *args, other.params(), compiled=False)
+    shipped = loop.run(x0, *args, loop.controller.params())
+    for name in own.signals:
+        np.testing.assert_allclose(via_input.signals[name], own.signals[name], rtol=1e-12,
+                                   atol=1e-12, err_msg=name)
+    # the input is live: the two tunings track differently (by far more than rounding)
+    assert np.abs(shipped.signals["q"] - via_input.signals["q"]).max() > 1e-5
+    assert other.param_names[:2] == ("r_a", "h0_a") and len(other.param_names) == 18
+    with pytest.raises(ValueError, match=r"p_ctrl of adrc must have shape \(18,\)"):
+        loop.run(x0, *args, other.params()[:9])
+
+
 # -- step disturbance rejection on the nominal plant ----------------------------------------------
 @pytest.fixture(scope="module")
 def nominal_step(model, paper):
@@ -96,7 +130,7 @@ def nominal_step(model, paper):
 
     def segment(x0, n, k_dist):
         return loop.run(x0, np.tile(q_ref, (n + 1, 1)), np.zeros((n + 1, 12)),
-                        np.zeros((n, 2)), p, p, k_dist)
+                        np.zeros((n, 2)), p, p, k_dist, loop.controller.params())
 
     quiet = segment(loop.initial_state(q_ref), 1000, bias_only(0.0, 0.0))
     step = segment(quiet.final_state, 2000, bias_only(0.05, 0.03))
@@ -224,7 +258,8 @@ def test_diverged_final_state_is_the_state_at_the_divergence(unstable_setup):
         x0 = loop.initial_state(setup.ref[0])
         n = setup.noise.shape[0]
         out = loop.run(x0, setup.ref, setup.base.values[: n + 1], setup.noise, setup.plant.p(),
-                       setup.nominal.to_vector(), setup.plant.k_dist(), compiled=compiled)
+                       setup.nominal.to_vector(), setup.plant.k_dist(), ctrl.params(),
+                       compiled=compiled)
         assert out.status == "diverged"
         finals.append(out.final_state)
     for other in finals[1:]:
@@ -286,4 +321,4 @@ def test_run_rejects_mismatched_input_shapes(model, paper):
     p = paper.to_vector()
     with pytest.raises(ValueError, match="ref must be"):
         loop.run(x0, np.zeros((10, 2)), np.zeros((11, 12)), np.zeros((10, 2)), p, p,
-                 loop.plant.k_dist())
+                 loop.plant.k_dist(), loop.controller.params())
