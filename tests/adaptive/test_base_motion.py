@@ -118,6 +118,28 @@ def test_px4_window_equals_the_rows_of_a_full_load(px4: BaseMotion) -> None:
         load_flight_csv(PX4_LOG, dt=1e-3, g=G, start=60.0, duration=10.0)
 
 
+
+def test_gap_policy_boundaries_are_decided_as_documented(tmp_path: Path) -> None:
+    """A spacing of exactly ``max_gap`` is interpolated, one ulp more is an error; a spacing of
+    exactly twice the median is not a gap. Binary fractions keep every time exact in the CSV."""
+    h = 2.0**-8                      # median spacing 3.90625 ms
+    steps = np.full(40, h)
+    steps[10] = 2 * h                # exactly twice the median: not a gap (line 13)
+    steps[20] = 16 * h               # 62.5 ms: a gap (line 23)
+    cols = _rest_columns(41)
+    cols["t_s"] = np.concatenate([[0.0], np.cumsum(steps)])
+    path = _write_log(tmp_path / "boundary.csv", cols)
+    t_before = float(cols["t_s"][20])
+    assert t_before == 21 * h and cols["t_s"][21] - t_before == 16 * h  # exact in binary
+    bm = load_flight_csv(path, dt=1e-3, g=G, max_gap=16 * h)
+    assert bm.gaps == ((t_before, t_before + 16 * h),)
+    with pytest.raises(ValueError, match=r"1 sample gap\(s\) longer than max_gap=0.0624999"
+                                         r".*line 23 \(t_s 0.082031 -> 0.144531 s, 62.5 ms\)"):
+        load_flight_csv(path, dt=1e-3, g=G, max_gap=float(np.nextafter(16 * h, 0.0)))
+    steps[10] = 2 * h + 2.0**-40     # just above twice the median: a gap
+    cols["t_s"] = np.concatenate([[0.0], np.cumsum(steps)])
+    bm = load_flight_csv(_write_log(tmp_path / "two.csv", cols), dt=1e-3, g=G, max_gap=16 * h)
+    assert len(bm.gaps) == 2 and bm.gaps[0][0] == 10 * h
 # ---------------------------------------------------------------- conversions on written logs
 
 

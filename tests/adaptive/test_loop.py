@@ -274,7 +274,9 @@ def test_same_seed_gives_identical_metrics():
     assert a.metrics == b.metrics
     np.testing.assert_array_equal(a.result.signals["q"], b.result.signals["q"])
     assert a.metrics["status"] == "ok"
-    assert 0.0 < a.metrics["mte_deg"]["azimuth"] < 0.2
+    # the run is not trivial: the disturbance, not the timing floor, makes most of the error
+    for axis in ("azimuth", "elevation"):
+        assert 0.0 < a.metrics["floor_mte_deg"][axis] < 0.5 * a.metrics["mte_deg"][axis]
 
 
 def test_sensor_noise_seed_changes_results(tmp_path):

@@ -39,19 +39,42 @@ def test_example1_matches_the_paper_baseline(example1):
     m = example1.metrics
     assert m["status"] == "ok"
     assert example1.result.t.shape == (10_000,)
-    assert m["mte_deg"]["azimuth"] == pytest.approx(0.09, rel=0.20)
-    # the structure-and-timing floor leaves room for a disturbance compensator
-    assert m["floor_mte_deg"]["azimuth"] <= 0.02
-    assert m["floor_mte_deg"]["elevation"] <= 0.02
+    # the paper prints 0.09 deg: [0.085, 0.095]. Holding the reference over the RK4 step
+    # instead of interpolating it gives 0.099 deg (and a 0.026 deg floor), so both bounds bite.
+    assert m["mte_deg"]["azimuth"] == pytest.approx(0.09, abs=0.005)
+    # the structure-and-timing floor leaves room for a disturbance compensator; both axes have
+    # the same TD and WSEF gains and the same reference, so the same floor
     for axis in AXES:
+        assert m["floor_mte_deg"][axis] <= 0.02
         assert m["floor_mte_deg"][axis] < 0.5 * m["mte_deg"][axis]
         assert m["end_stop_contacts"][axis] == 0
+    assert m["floor_mte_deg"]["elevation"] == pytest.approx(m["floor_mte_deg"]["azimuth"],
+                                                            rel=0.01)
+    # the elevation ESO is twice as fast (100 against 50 rad/s): it leaves less of its
+    # disturbance unrejected
+    assert m["floor_mte_deg"]["elevation"] < m["mte_deg"]["elevation"] < m["mte_deg"]["azimuth"]
 
 
 def test_example2_matches_the_paper_baseline(example2):
     m = example2.metrics
     assert m["status"] == "ok"
-    assert m["mte_deg"]["azimuth"] == pytest.approx(0.16, rel=0.25)
+    # the paper prints 0.16 deg; the held-reference mistake above gives 0.176 deg
+    assert m["mte_deg"]["azimuth"] == pytest.approx(0.16, abs=0.01)
+    for axis in AXES:
+        assert m["floor_mte_deg"][axis] <= 0.02
+        assert m["end_stop_contacts"][axis] == 0
+    assert m["floor_mte_deg"]["elevation"] < m["mte_deg"]["elevation"] < m["mte_deg"]["azimuth"]
+
+
+def test_disturbance_error_scales_with_each_axis_disturbance_factor(example1, example2):
+    """Example 2 scales the joint disturbance by 2 (azimuth) and 3 (elevation). The error
+    above the floor is the unrejected disturbance, linear in it: it grows by the same factor
+    per axis (the distorted plant adds about 1 %). Swapped or shared scales fail this, and so
+    does a held reference (elevation ratio 3.25)."""
+    for axis, factor in zip(AXES, (2.0, 3.0), strict=True):
+        excess = [run.metrics["mte_deg"][axis] - run.metrics["floor_mte_deg"][axis]
+                  for run in (example1, example2)]
+        assert excess[1] / excess[0] == pytest.approx(factor, rel=0.04), axis
 
 
 def test_example2_is_harder_than_example1(example1, example2):
