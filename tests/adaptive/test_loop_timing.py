@@ -32,13 +32,14 @@ _SOURCE_SHA = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
 
 
 class _Stub:
-    """What both stubs share: no parameters of their own, a cache key from this file."""
+    """What both stubs share: one parameter in ``p_ctrl``, a cache key from this file."""
 
     name = "stub"
-    param_names: tuple[str, ...] = ()
+    PARAM = 0.0
+    param_names: tuple[str, ...] = ("param",)
 
     def params(self) -> np.ndarray:
-        return np.zeros(0)
+        return np.array([self.PARAM])
 
     def structure(self) -> dict[str, Any]:
         return {"stub": type(self).__name__, "source": _SOURCE_SHA}
@@ -51,12 +52,14 @@ class _Stub:
 
 
 class IntegratorStub(_Stub):
-    """Continuous mode: integrates ref, ref^2, ref^3, the base motion and x' = LAM x.
+    """Continuous mode: integrates ref, ref^2, ref^3, the base motion and x' = LAM x
+    (``LAM`` read from ``p_ctrl``).
 
     It commands no torque, and reports the reference it sees (at the output sample time).
     """
 
     name = "stub_integrator"
+    PARAM = LAM
     state_names = ("i1_a", "i1_e", "i2_a", "i2_e", "i3_a", "i3_e",
                    *(f"ib{j}" for j in range(12)), "x_a", "x_e")
     signal_names = ("ref_seen",)
@@ -66,9 +69,9 @@ class IntegratorStub(_Stub):
         x[-2:] = [1.0, -2.0]
         return x
 
-    def rhs(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX,
-            p_ctrl: ca.SX | None = None) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
-        xc_dot = ca.vertcat(ref, ref**2, ref**3, base, LAM * xc[-2:])
+    def rhs(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX, p_ctrl: ca.SX
+            ) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
+        xc_dot = ca.vertcat(ref, ref**2, ref**3, base, p_ctrl[0] * xc[-2:])
         return xc_dot, ca.SX.zeros(2), {"ref_seen": ref}
 
     def update(self, *args: Any) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
@@ -76,19 +79,20 @@ class IntegratorStub(_Stub):
 
 
 class DelayStub(_Stub):
-    """Discrete mode: commands ``GAIN * ref`` at each sample and counts its samples."""
+    """Discrete mode: commands ``PARAM * ref`` at each sample (gain [N m/rad] read from
+    ``p_ctrl``) and counts its samples."""
 
     name = "stub_delay"
-    GAIN = 0.1  # [N m/rad]
+    PARAM = 0.1
     state_names = ("k_a", "k_e")
     signal_names = ("tau_now", "count")
 
     def rhs(self, *args: Any) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
         raise NotImplementedError("the delay stub runs in the discrete mode only")
 
-    def update(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX,
-               p_ctrl: ca.SX | None = None) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
-        tau = self.GAIN * ref
+    def update(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX, p_ctrl: ca.SX
+               ) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
+        tau = p_ctrl[0] * ref
         return xc + 1, tau, {"tau_now": tau, "count": xc}
 
 
@@ -105,7 +109,8 @@ def _run(loop: ClosedLoop, ref: np.ndarray, base: np.ndarray, compiled: bool):
     x0 = loop.initial_state(ref[0])
     p = loop.plant.p()
     k_dist = np.zeros(loop.plant.k_dist().size)
-    return loop.run(x0, ref, base, np.zeros((n, 2)), p, p, k_dist, compiled=compiled)
+    return loop.run(x0, ref, base, np.zeros((n, 2)), p, p, k_dist, loop.controller.params(),
+                    compiled=compiled)
 
 
 # -- continuous mode: RK4 integrates polynomials of time exactly ---------------------------------
@@ -191,10 +196,10 @@ def test_discrete_command_arrives_delay_steps_samples_later(model, paper, delay)
         s = run.signals
         assert run.status == "ok"
         np.testing.assert_array_equal(s["count"][:, 0], np.arange(n))
-        np.testing.assert_array_equal(s["tau_now"], DelayStub.GAIN * ref[:-1])
+        np.testing.assert_array_equal(s["tau_now"], DelayStub.PARAM * ref[:-1])
         # what the drives receive at sample k is the command of sample k - delay
         delivered = np.zeros((n, 2))
-        delivered[delay:] = DelayStub.GAIN * ref[:n - delay]
+        delivered[delay:] = DelayStub.PARAM * ref[:n - delay]
         np.testing.assert_array_equal(s["tau_cmd"], delivered)
         # and the plant feels it then, not earlier: the current is exactly zero up to the
         # sample at which the first pulse is delivered, and moves during that step
