@@ -25,17 +25,15 @@ References
    American Control Conference, pp. 4989-4996, 2003.
 """
 
-import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
-from numbers import Real
 from typing import Any, Self, TypeAlias, TypeVar, cast
 
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from codegen.params import require_keys
+from codegen import validation as check
 
 __all__ = [
     "AdrcGains",
@@ -64,14 +62,11 @@ GAIN_VECTOR_FIELDS: tuple[str, ...] = _POSITIVE
 _EXPONENTS = ("alpha1", "alpha2")
 
 
-def _check_real(name: str, value: Any, owner: str) -> float:
-    """Return ``value`` as a finite float or raise naming ``owner.name``."""
-    if isinstance(value, bool) or not isinstance(value, Real):
-        raise TypeError(f"{owner}.{name} must be a real number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{owner}.{name} must be finite, got {value!r}")
-    return value
+def _checked(name: str, value: Any, where: str) -> float:
+    """``value`` as a float in the range of gain ``name`` (errors name ``where.name``)."""
+    if name in _EXPONENTS:
+        return check.number(value, f"{where}.{name}", 0.0, 1.0, lo_open=True)
+    return check.number(value, f"{where}.{name}", 0.0, lo_open=True)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -83,10 +78,8 @@ class AdrcGains:
 
     Raises
     ------
-    TypeError
-        If a field is not a real number.
-    ValueError
-        If a field is not finite or lies outside its allowed range.
+    ParameterError
+        If a field is not a finite real number in its allowed range.
     """
 
     r: float
@@ -115,14 +108,7 @@ class AdrcGains:
     def __post_init__(self) -> None:
         """Coerce every field to float and check its range."""
         for f in fields(self):
-            value = _check_real(f.name, getattr(self, f.name), "AdrcGains")
-            object.__setattr__(self, f.name, value)
-            if f.name in _POSITIVE and not value > 0.0:
-                raise ValueError(
-                    f"AdrcGains.{f.name} must be > 0 (allowed range (0, inf)), got {value!r}"
-                )
-            if f.name in _EXPONENTS and not 0.0 < value <= 1.0:
-                raise ValueError(f"AdrcGains.{f.name} must lie in (0, 1], got {value!r}")
+            object.__setattr__(self, f.name, _checked(f.name, getattr(self, f.name), "AdrcGains"))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str) -> Self:
@@ -143,17 +129,13 @@ class AdrcGains:
 
         Raises
         ------
-        ValueError
-            On a missing or unknown key (naming ``source`` and the key), or a bad value.
-        TypeError
-            If a value is not a real number.
+        ParameterError
+            On a missing or unknown key, or a value that is not a number in its range (naming
+            ``source`` and the key).
         """
         names = [f.name for f in fields(cls)]
-        require_keys(d, set(names), source)
-        try:
-            return cls(**{n: d[n] for n in names})
-        except (TypeError, ValueError) as exc:
-            raise type(exc)(f"{source}: {exc}") from exc
+        check.require_keys(d, names, source)
+        return cls(**{n: _checked(n, d[n], source) for n in names})
 
     def to_dict(self) -> dict[str, float]:
         """Return the gains as a plain ``dict`` (the inverse of :meth:`from_dict`)."""
@@ -220,7 +202,7 @@ class AdrcGains:
 
         Raises
         ------
-        ValueError
+        ParameterError
             If ``omega_o`` or ``omega_c`` is not > 0, or a resulting gain is out of range.
 
         Examples
@@ -230,14 +212,9 @@ class AdrcGains:
         (300.0, 400.0, 40.0)
         """
         owner = "AdrcGains.from_bandwidth"
-        for name, value in (("omega_o", omega_o), ("omega_c", omega_c), ("delta", delta)):
-            if not _check_real(name, value, owner) > 0.0:
-                raise ValueError(
-                    f"{owner}.{name} must be > 0 (allowed range (0, inf)), got {value!r}"
-                )
-        for name, value in (("alpha1", alpha1), ("alpha2", alpha2)):
-            if not 0.0 < _check_real(name, value, owner) <= 1.0:
-                raise ValueError(f"{owner}.{name} must lie in (0, 1], got {value!r}")
+        for name, value in (("omega_o", omega_o), ("omega_c", omega_c), ("delta", delta),
+                            ("alpha1", alpha1), ("alpha2", alpha2)):
+            _checked(name, value, owner)
         return cls(
             r=r,
             h0=h0,

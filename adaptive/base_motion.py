@@ -29,6 +29,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
+from codegen import validation as check
+
 __all__ = ["BASE_NAMES", "CSV_COLUMNS", "CUTOFF_HZ", "BaseMotion", "at_rest", "synthetic_flight",
            "load_flight_csv", "filtered_derivative", "base_motion_from_config"]
 
@@ -428,15 +430,6 @@ _CONFIG_KEYS: dict[str, tuple[str, ...]] = {
     "flight_csv": ("kind", "path", "start_s", "max_gap_s")}
 
 
-def _number(cfg: Mapping[str, Any], key: str, source: str, lo: float, strict: bool) -> float:
-    val = cfg[key]
-    ok = isinstance(val, int | float) and not isinstance(val, bool) and math.isfinite(val)
-    if not ok or val < lo or (strict and val == lo):
-        raise ValueError(f"{source}: base motion field '{key}': expected a number "
-                         f"{'>' if strict else '>='} {lo}, got {val!r}")
-    return float(val)
-
-
 def base_motion_from_config(cfg: Mapping[str, Any], dt: float, duration: float, g: float,
                             source: str, base_dir: str | os.PathLike[str] | None = None
                             ) -> BaseMotion:
@@ -457,7 +450,8 @@ def base_motion_from_config(cfg: Mapping[str, Any], dt: float, duration: float, 
     g : float
         Gravity [m/s^2], for the specific-force conversion.
     source : str
-        Name used in errors (e.g. the scenario file and its table).
+        Where the table is, used in errors: ``"<file>: <section>"``
+        (``"example1.toml: base_motion"``); fields are named ``source.field``.
     base_dir : str, os.PathLike or None
         Directory that relative ``path`` values are resolved against (the scenario file's).
 
@@ -467,34 +461,24 @@ def base_motion_from_config(cfg: Mapping[str, Any], dt: float, duration: float, 
 
     Raises
     ------
-    ValueError
+    ParameterError
         For an unknown kind, missing or unknown keys, or a bad value, naming source and field.
     """
-    kind = cfg.get("kind")
-    if not isinstance(kind, str) or kind not in _CONFIG_KEYS:
-        raise ValueError(f"{source}: base motion field 'kind': expected one of "
-                         f"{sorted(_CONFIG_KEYS)}, got {kind!r}")
-    expected = _CONFIG_KEYS[kind]
-    missing = [k for k in expected if k not in cfg]
-    unknown = sorted(set(cfg) - set(expected))
-    if missing or unknown:
-        raise ValueError(f"{source}: base motion (kind {kind!r}): missing field(s) {missing}, "
-                         f"unknown field(s) {unknown}; expected exactly {list(expected)}")
+    kind = check.choice(cfg.get("kind"), f"{source}.kind", _CONFIG_KEYS)
+    check.require_keys(cfg, _CONFIG_KEYS[kind], f"{source} (kind {kind!r})")
     if kind == "rest":
         return at_rest(duration, dt)
     if kind == "synthetic":
-        seed = cfg["seed"]
-        if isinstance(seed, bool) or not isinstance(seed, int):
-            raise ValueError(f"{source}: base motion field 'seed': expected an int, got {seed!r}")
-        return synthetic_flight(duration, dt, seed, _number(cfg, "intensity", source, 0.0, False))
-    raw = cfg["path"]
-    if not isinstance(raw, str) or not raw:
-        raise ValueError(f"{source}: base motion field 'path': expected a file path, got {raw!r}")
+        seed = check.integer(cfg["seed"], f"{source}.seed")
+        return synthetic_flight(duration, dt, seed,
+                                check.number(cfg["intensity"], f"{source}.intensity", 0.0))
+    raw = check.string(cfg["path"], f"{source}.path")
+    max_gap = check.number(cfg["max_gap_s"], f"{source}.max_gap_s", 0.0, lo_open=True, unit="s")
+    start = check.number(cfg["start_s"], f"{source}.start_s", 0.0, unit="s")
     if not Path(raw).is_absolute() and base_dir is None:
-        raise ValueError(f"{source}: base motion field 'path': relative path {raw!r} needs "
-                         f"base_dir (the scenario file's directory)")
+        raise check.ParameterError(f"{source}.path = {raw!r}: a relative path needs base_dir "
+                                   "(the scenario file's directory)")
     path = Path(raw) if base_dir is None else Path(base_dir) / raw  # an absolute raw wins
     if not path.is_file():
-        raise ValueError(f"{source}: base motion field 'path': no such file {str(path)!r}")
-    return load_flight_csv(path, dt, g, _number(cfg, "max_gap_s", source, 0.0, True),
-                           start=_number(cfg, "start_s", source, 0.0, False), duration=duration)
+        raise check.ParameterError(f"{source}.path = {raw!r}: no such file {str(path)!r}")
+    return load_flight_csv(path, dt, g, max_gap, start=start, duration=duration)

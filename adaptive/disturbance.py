@@ -34,7 +34,6 @@ Pairs include the cubic terms ``psi_a psi_a^2 = psi_a^3`` (hardening cable sprin
 from __future__ import annotations
 
 import itertools
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -42,6 +41,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from codegen import validation as check
 
 __all__ = [
     "AXES",
@@ -261,32 +262,17 @@ class DisturbanceParams:
 
         Raises
         ------
-        ValueError
+        ParameterError
             On a missing or unknown key, an unknown term name, a missing term when
             ``unlisted_terms_zero`` is false, or a non-numeric value; the message names the
             source and the field.
         """
-        keys = {"unlisted_terms_zero", "scale", *AXES}
-        missing = sorted(keys - set(d))
-        unknown = sorted(set(d) - keys)
-        if missing:
-            raise ValueError(f"{source}: missing disturbance key(s) {missing}")
-        if unknown:
-            raise ValueError(f"{source}: unknown disturbance key(s) {unknown}; "
-                             f"allowed: {sorted(keys)}")
-        sparse = d["unlisted_terms_zero"]
-        if not isinstance(sparse, bool):
-            raise ValueError(f"{source}: unlisted_terms_zero = {sparse!r} must be true or false")
-        scale_tab = d["scale"]
-        if not isinstance(scale_tab, Mapping) or set(scale_tab) != set(AXES):
-            raise ValueError(f"{source}: scale = {scale_tab!r} must be a table with exactly "
-                             f"the keys {list(AXES)}")
-        scale = [_number(scale_tab[a], f"{source}: scale.{a}") for a in AXES]
-        coeffs = {a: _coefficients(d[a], sparse, f"{source}: {a}") for a in AXES}
-        try:
-            return cls(coeffs["azimuth"], coeffs["elevation"], np.array(scale))
-        except ValueError as exc:
-            raise ValueError(f"{source}: {exc}") from None
+        check.require_keys(d, {"unlisted_terms_zero", "scale", *AXES}, source)
+        sparse = check.boolean(d["unlisted_terms_zero"], f"{source}.unlisted_terms_zero")
+        check.require_keys(d["scale"], AXES, source, section="scale")
+        scale = [check.number(d["scale"][a], f"{source}.scale.{a}", 0.0) for a in AXES]
+        coeffs = {a: _coefficients(d[a], sparse, source, a) for a in AXES}
+        return cls(coeffs["azimuth"], coeffs["elevation"], np.array(scale))
 
     def to_dict(self, sparse: bool = True) -> dict[str, Any]:
         """Table form; ``from_dict(to_dict())`` reproduces the object exactly.
@@ -308,26 +294,17 @@ class DisturbanceParams:
         return out
 
 
-def _number(value: Any, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ValueError(f"{where} = {value!r} must be a finite number")
-    return float(value)
-
-
-def _coefficients(table: Any, sparse: bool, where: str) -> NDArray[np.float64]:
-    if not isinstance(table, Mapping):
-        raise ValueError(f"{where} must be a table of term name -> coefficient, got {table!r}")
-    unknown = sorted(set(table) - set(EQ7_TERM_NAMES))
-    if unknown:
-        raise ValueError(f"{where}: unknown Eq. 7 term(s) {unknown}; allowed names are "
-                         f"adaptive.disturbance.EQ7_TERM_NAMES, e.g. {EQ7_TERM_NAMES[:4]}")
-    missing = [n for n in EQ7_TERM_NAMES if n not in table]
-    if missing and not sparse:
-        raise ValueError(f"{where}: missing Eq. 7 term(s) {missing} (all 37 are required "
-                         f"unless unlisted_terms_zero = true)")
+def _coefficients(table: Any, sparse: bool, source: str, axis: str) -> NDArray[np.float64]:
+    """One axis's Eq. 7 table (term name -> coefficient) as the vector of 37."""
+    try:
+        check.require_keys(table, EQ7_TERM_NAMES, source, section=axis, partial=sparse)
+    except check.ParameterError as exc:  # name the term list, and how to drop terms on purpose
+        raise check.ParameterError(f"{exc} (Eq. 7 terms: adaptive.disturbance.EQ7_TERM_NAMES; "
+                                   "unlisted terms are zero only with unlisted_terms_zero = "
+                                   "true)") from None
     k = np.zeros(N_TERMS)
     for name, value in table.items():
-        k[_TERM_INDEX[name]] = _number(value, f"{where}.{name}")
+        k[_TERM_INDEX[name]] = check.number(value, f"{source}.{axis}.{name}")
     return k
 
 

@@ -1,11 +1,12 @@
 """Plant hardware tables (TOML): motors, Eq. 7 disturbance, encoders and end stops.
 
 Tables live in ``adaptive/tables/`` (use them by name) or anywhere (use a path); they are
-read and merged with the same helpers as the rigid-body tables of :mod:`codegen.params`, and
-every key is required. Layout: ``description``, ``[motor.azimuth]``, ``[motor.elevation]``
-(:class:`~adaptive.motor.MotorParams` fields), ``[disturbance]``
-(:class:`~adaptive.disturbance.DisturbanceParams`), ``[encoder]`` (``counts_per_rev``,
-``noise_std_deg``) and ``[end_stop]`` (``stiffness`` [N m/rad], ``damping`` [N m s/rad]).
+read, merged and checked with the same helpers as the rigid-body tables
+(:mod:`codegen.validation`), and every key is required. Layout: ``description``,
+``[motor.azimuth]``, ``[motor.elevation]`` (:class:`~adaptive.motor.MotorParams` fields),
+``[disturbance]`` (:class:`~adaptive.disturbance.DisturbanceParams`), ``[encoder]``
+(``counts_per_rev``, ``noise_std_deg``) and ``[end_stop]`` (``stiffness`` [N m/rad],
+``damping`` [N m s/rad]).
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from codegen.params import ParameterError, merge_tables, read_table, require_keys, table_path
+from codegen import validation as check
+from codegen.validation import merge_tables, read_table, table_path
 
 from .disturbance import DisturbanceParams
 from .motor import MotorParams, motors_from_table
@@ -25,14 +27,6 @@ __all__ = ["EncoderParams", "EndStopParams", "PlantHardware", "load_hardware", "
 
 TABLE_DIR = Path(__file__).resolve().parent / "tables"
 _SECTIONS = {"description", "motor", "disturbance", "encoder", "end_stop"}
-
-
-def _positive(value: Any, where: str, allow_zero: bool = False) -> float:
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-    if not ok or value < 0 or (value == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ParameterError(f"{where} = {value!r} must be a finite number {bound}")
-    return float(value)
 
 
 @dataclass(frozen=True)
@@ -97,32 +91,30 @@ def load_hardware(table: str | Path = "paper_hardware",
     ParameterError
         On a missing or unknown key or an out-of-range value (naming file and field).
     """
-    path = table_path(table, TABLE_DIR)
+    path = table_path(table, TABLE_DIR, "hardware table")
     raw = read_table(path)
     source = path.name + (" + overrides" if overrides else "")
     if overrides:
         raw = merge_tables(raw, overrides)
-    require_keys(raw, _SECTIONS, source)
-    try:
-        motors = motors_from_table(raw["motor"], f"{source} [motor]")
-        disturbance = DisturbanceParams.from_dict(raw["disturbance"], f"{source} [disturbance]")
-    except ValueError as exc:
-        raise ParameterError(str(exc)) from None
+    check.require_keys(raw, _SECTIONS, source)
+    check.string(raw["description"], f"{source}: description")
+    motors = motors_from_table(raw["motor"], f"{source}: motor")
+    disturbance = DisturbanceParams.from_dict(raw["disturbance"], f"{source}: disturbance")
     enc = raw["encoder"]
-    require_keys(enc, {"counts_per_rev", "noise_std_deg"}, f"{source}: encoder")
-    counts = enc["counts_per_rev"]
-    if not isinstance(counts, int) or isinstance(counts, bool) or not 2 <= counts <= 2**32:
-        raise ParameterError(
-            f"{source}: encoder.counts_per_rev = {counts!r} must be an integer in [2, 2**32]")
-    noise = _positive(enc["noise_std_deg"], f"{source}: encoder.noise_std_deg", allow_zero=True)
+    check.require_keys(enc, {"counts_per_rev", "noise_std_deg"}, source, section="encoder")
+    counts = check.integer(enc["counts_per_rev"], f"{source}: encoder.counts_per_rev", 2, 2**32)
+    noise = check.number(enc["noise_std_deg"], f"{source}: encoder.noise_std_deg", 0.0,
+                         unit="deg")
     stop = raw["end_stop"]
-    require_keys(stop, {"stiffness", "damping"}, f"{source}: end_stop")
+    check.require_keys(stop, {"stiffness", "damping"}, source, section="end_stop")
     return PlantHardware(
         motors=(motors["azimuth"], motors["elevation"]),
         disturbance=disturbance,
         encoder=EncoderParams(counts, math.radians(noise)),
-        end_stop=EndStopParams(_positive(stop["stiffness"], f"{source}: end_stop.stiffness"),
-                               _positive(stop["damping"], f"{source}: end_stop.damping",
-                                         allow_zero=True)),
+        end_stop=EndStopParams(
+            check.number(stop["stiffness"], f"{source}: end_stop.stiffness", 0.0, lo_open=True,
+                         unit="N m/rad"),
+            check.number(stop["damping"], f"{source}: end_stop.damping", 0.0,
+                         unit="N m s/rad")),
         source=source,
     )

@@ -46,11 +46,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from codegen import cache
+from codegen import validation as check
 
 from .controllers.base import Controller
 from .plant import GimbalPlant
 
-__all__ = ["LoopConfig", "ClosedLoop", "RolloutOutput", "DIVERGENCE_BOUNDS"]
+__all__ = ["LoopConfig", "ClosedLoop", "RolloutOutput", "DIVERGENCE_BOUNDS", "TIMING_MODES",
+           "TIMING_LIMITS"]
 
 log = logging.getLogger(__name__)
 _HERE = Path(__file__).resolve().parent
@@ -60,6 +62,12 @@ LOOP_SOURCES = tuple(sorted([*_HERE.glob("*.py"), *(_HERE / "controllers").glob(
 LOOP_CFLAGS = ("-O1", "-fPIC", "-shared")
 #: A run stops when a signal leaves these bounds (or is not finite): name -> max |value|.
 DIVERGENCE_BOUNDS = {"q": 2 * np.pi, "qd": 100.0, "z3": 1e6, "current": 1e3}
+#: The timing modes of :class:`LoopConfig`.
+TIMING_MODES = ("continuous", "discrete")
+#: Allowed ranges of the :class:`LoopConfig` fields (``dt`` in (lo, hi] s, the counts in
+#: [lo, hi]); scenario files are checked against the same numbers.
+TIMING_LIMITS: dict[str, tuple[float, float]] = {
+    "dt": (0.0, 0.1), "delay_steps": (0, 100), "substeps": (0, 1000), "chunk": (1, 100_000)}
 
 
 @dataclass(frozen=True)
@@ -78,16 +86,12 @@ class LoopConfig:
     """Steps per compiled rollout call."""
 
     def __post_init__(self) -> None:
-        if not 0 < self.dt <= 0.1:
-            raise ValueError(f"LoopConfig.dt = {self.dt!r} s must be in (0, 0.1]")
-        if self.mode not in ("continuous", "discrete"):
-            raise ValueError(f"LoopConfig.mode = {self.mode!r}; allowed: continuous, discrete")
-        if not 0 <= self.delay_steps <= 100:
-            raise ValueError(f"LoopConfig.delay_steps = {self.delay_steps!r} must be in [0, 100]")
-        if not 0 <= self.substeps <= 1000:
-            raise ValueError(f"LoopConfig.substeps = {self.substeps!r} must be in [0, 1000]")
-        if not 1 <= self.chunk <= 100_000:
-            raise ValueError(f"LoopConfig.chunk = {self.chunk!r} must be in [1, 100000]")
+        lo, hi = TIMING_LIMITS["dt"]
+        check.number(self.dt, "LoopConfig.dt", lo, hi, lo_open=True, unit="s")
+        check.choice(self.mode, "LoopConfig.mode", TIMING_MODES)
+        for name in ("delay_steps", "substeps", "chunk"):
+            lo, hi = TIMING_LIMITS[name]
+            check.integer(getattr(self, name), f"LoopConfig.{name}", int(lo), int(hi))
 
 
 @dataclass

@@ -27,7 +27,7 @@ from typing import Any, TypeVar
 
 import casadi as ca
 
-from codegen.params import require_keys
+from codegen import validation as check
 
 __all__ = [
     "MotorParams",
@@ -46,16 +46,23 @@ RK4_STABILITY_LIMIT = 2.785293563405282
 
 Signal = TypeVar("Signal", float, ca.SX, ca.MX, ca.DM)
 
-#: Allowed (exclusive lower, inclusive upper) range of each field, in SI.
-_RANGES: dict[str, tuple[float, float]] = {
-    "resistance": (0.0, 1.0e3),
-    "inductance": (0.0, 1.0),
-    "k_t": (0.0, 100.0),
-    "k_e": (0.0, 100.0),
-    "v_max": (0.0, 1.0e3),
-    "i_max": (0.0, 1.0e3),
-    "current_bandwidth": (0.0, 1.0e6),
+#: Allowed (exclusive lower, inclusive upper) range and unit of each field, in SI.
+_RANGES: dict[str, tuple[float, float, str]] = {
+    "resistance": (0.0, 1.0e3, "ohm"),
+    "inductance": (0.0, 1.0, "H"),
+    "k_t": (0.0, 100.0, "N m/A"),
+    "k_e": (0.0, 100.0, "V s/rad"),
+    "v_max": (0.0, 1.0e3, "V"),
+    "i_max": (0.0, 1.0e3, "A"),
+    "current_bandwidth": (0.0, 1.0e6, "rad/s"),
 }
+
+
+def _checked(values: Mapping[str, Any], where: str) -> dict[str, float]:
+    """Every field of ``values`` as a float in its range (errors name ``where.field``)."""
+    return {name: check.number(values[name], f"{where}.{name}", lo, hi, lo_open=True,
+                               unit=unit)
+            for name, (lo, hi, unit) in _RANGES.items()}
 
 
 @dataclass(frozen=True)
@@ -64,7 +71,7 @@ class MotorParams:
 
     Raises
     ------
-    ValueError
+    ParameterError
         If a field is not a finite number in its allowed range (the message names the field,
         the value and the range).
     """
@@ -85,14 +92,9 @@ class MotorParams:
     """Current-loop bandwidth w_c [rad/s]: unsaturated ``i/i_cmd = w_c/(s + w_c)``; (0, 1e6]."""
 
     def __post_init__(self) -> None:
-        for name, (low, high) in _RANGES.items():
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ValueError(f"MotorParams.{name} must be a number, got {value!r}")
-            if not (math.isfinite(value) and low < value <= high):
-                raise ValueError(
-                    f"MotorParams.{name} = {value!r} is outside the allowed range ({low}, {high}]")
-            object.__setattr__(self, name, float(value))
+        values = {name: getattr(self, name) for name in _RANGES}
+        for name, value in _checked(values, "MotorParams").items():
+            object.__setattr__(self, name, value)
 
     @property
     def kp(self) -> float:
@@ -127,15 +129,11 @@ class MotorParams:
 
         Raises
         ------
-        ValueError
+        ParameterError
             On a missing or unknown key or an invalid value; the message names source and field.
         """
-        fields = [f.name for f in dataclasses.fields(cls)]
-        require_keys(d, set(fields), source)
-        try:
-            return cls(**{k: d[k] for k in fields})
-        except ValueError as exc:
-            raise ValueError(f"{source}: {exc}") from None
+        check.require_keys(d, [f.name for f in dataclasses.fields(cls)], source)
+        return cls(**_checked(d, source))
 
     def to_dict(self) -> dict[str, float]:
         """Table form (field name -> SI value); ``from_dict(to_dict())`` round-trips exactly."""
@@ -147,12 +145,12 @@ def motors_from_table(table: Mapping[str, Any], source: str = "<dict>") -> dict[
 
     Raises
     ------
-    ValueError
+    ParameterError
         On a missing or unknown axis or any invalid motor table (message names source and field).
     """
     axes = ("azimuth", "elevation")
-    require_keys(table, set(axes), source)
-    return {a: MotorParams.from_dict(table[a], f"{source} [{a}]") for a in axes}
+    check.require_keys(table, axes, source)
+    return {a: MotorParams.from_dict(table[a], f"{source}.{a}") for a in axes}
 
 
 def _clip(x: Signal, limit: float) -> Signal:

@@ -35,8 +35,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import math
-import tomllib
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -46,6 +44,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import validation as check
+from .validation import ParameterError, merge_tables, read_table
+
 __all__ = [
     "GimbalParams",
     "ParameterError",
@@ -53,9 +54,6 @@ __all__ = [
     "load_params",
     "table_path",
     "available_tables",
-    "read_table",
-    "merge_tables",
-    "require_keys",
     "PARAM_NAMES",
 ]
 
@@ -89,10 +87,6 @@ MAX_DISTANCE_M = 2.0
 
 #: (field, tensor) pairs already warned about: the non-physical warning is given once.
 _WARNED: set[tuple[str, bytes]] = set()
-
-
-class ParameterError(ValueError):
-    """A parameter table is malformed or physically invalid (message names file and field)."""
 
 
 class NonphysicalInertiaWarning(UserWarning):
@@ -198,35 +192,7 @@ def table_path(table: str | Path, folder: Path = TABLE_DIR) -> Path:
     ParameterError
         If neither a shipped table nor an existing file has that name.
     """
-    path = Path(table)
-    if path.suffix == ".toml" and path.is_file():
-        return path.resolve()
-    shipped = folder / f"{table}.toml"
-    if shipped.is_file():
-        return shipped
-    raise ParameterError(
-        f"no parameter table {str(table)!r}: not a file and not one of the shipped tables "
-        f"{sorted(p.stem for p in folder.glob('*.toml'))}")
-
-
-def read_table(path: Path) -> dict[str, Any]:
-    """Parse a TOML table file; a syntax error becomes a ParameterError naming the file."""
-    try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{path}: not valid TOML: {exc}") from exc
-
-
-def merge_tables(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
-    """``base`` with the entries of ``extra`` replacing its own, key by key (recursively)."""
-    out = dict(base)
-    for key, value in extra.items():
-        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
-            out[key] = merge_tables(out[key], value)
-        else:
-            out[key] = value
-    return out
+    return check.table_path(table, folder)
 
 
 Override = str | Path | Mapping[str, Any]
@@ -288,69 +254,23 @@ def _check_keys(raw: Mapping[str, Any], source: str, partial: bool) -> None:
         "environment": {"g"}, "geometry": set(_GEOMETRY_KEYS),
         "azimuth": _BODY_KEYS, "elevation": _BODY_KEYS,
     }
-    _unknown_or_missing(raw, _TOP_KEYS, source, "", partial)
+    check.require_keys(raw, _TOP_KEYS, source, partial=partial)
     for section, keys in expected.items():
         if section not in raw:
             continue
         sub = raw[section]
-        if not isinstance(sub, Mapping):
-            raise ParameterError(f"{source}: [{section}] must be a table, got {sub!r}")
-        _unknown_or_missing(sub, keys, source, f"{section}.", partial)
+        check.require_keys(sub, keys, source, section=section, partial=partial)
         inertia = sub.get("inertia")
         if section in ("azimuth", "elevation") and isinstance(inertia, Mapping):
-            _unknown_or_missing(inertia, set(_INERTIA_KEYS), source, f"{section}.inertia.",
-                                partial)
-
-
-def require_keys(d: Any, keys: set[str], where: str) -> None:
-    """Raise unless ``d`` is a table with exactly ``keys`` (the message names ``where``).
-
-    Raises
-    ------
-    ParameterError
-        If ``d`` is not a mapping, or a key is missing or unknown.
-    """
-    if not isinstance(d, Mapping):
-        raise ParameterError(f"{where} must be a table with keys {sorted(keys)}, got {d!r}")
-    missing, unknown = sorted(keys - set(d)), sorted(set(d) - keys)
-    if missing:
-        raise ParameterError(f"{where}: missing field(s) {missing}")
-    if unknown:
-        raise ParameterError(f"{where}: unknown field(s) {unknown}; allowed: {sorted(keys)}")
-
-
-def _unknown_or_missing(sub: Mapping[str, Any], keys: set[str], source: str, prefix: str,
-                        partial: bool) -> None:
-    unknown = sorted(set(sub) - keys)
-    if unknown:
-        raise ParameterError(
-            f"{source}: unknown field(s) {[prefix + k for k in unknown]}; allowed: "
-            f"{sorted(prefix + k for k in keys)}")
-    missing = sorted(keys - set(sub))
-    if missing and not partial:
-        raise ParameterError(f"{source}: missing field(s) {[prefix + k for k in missing]}")
-
-
-def _number(value: Any, source: str, field: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ParameterError(f"{source}: {field} must be a number, got {value!r}")
-    if not math.isfinite(value):
-        raise ParameterError(f"{source}: {field} = {value!r} must be finite")
-    return float(value)
-
-
-def _vector3(value: Any, source: str, field: str, scale: float) -> NDArray[np.float64]:
-    if not isinstance(value, list | tuple) or len(value) != 3:
-        raise ParameterError(
-            f"{source}: {field} must be a list of 3 numbers [x, y, z], got {value!r}")
-    return np.array([_number(v, source, f"{field}[{i}]") for i, v in enumerate(value)]) * scale
+            check.require_keys(inertia, _INERTIA_KEYS, source, section=f"{section}.inertia",
+                               partial=partial)
 
 
 def _inertia(value: Any, source: str, field: str) -> NDArray[np.float64]:
     """An inertia entry: the six entries ``{xx, yy, zz, xy, xz, yz}`` or a full 3x3 list."""
     if isinstance(value, Mapping):
-        _unknown_or_missing(value, set(_INERTIA_KEYS), source, f"{field}.", partial=False)
-        e = {k: _number(value[k], source, f"{field}.{k}") for k in _INERTIA_KEYS}
+        check.require_keys(value, _INERTIA_KEYS, source, section=field)
+        e = {k: check.number(value[k], f"{source}: {field}.{k}") for k in _INERTIA_KEYS}
         return np.array([[e["xx"], e["xy"], e["xz"]],
                          [e["xy"], e["yy"], e["yz"]],
                          [e["xz"], e["yz"], e["zz"]]])
@@ -359,36 +279,30 @@ def _inertia(value: Any, source: str, field: str) -> NDArray[np.float64]:
         raise ParameterError(
             f"{source}: {field} must be a table {{xx, yy, zz, xy, xz, yz}} or a 3x3 list of "
             f"numbers, got {value!r}")
-    return np.array([[_number(v, source, f"{field}[{i}][{j}]") for j, v in enumerate(row)]
+    return np.array([[check.number(v, f"{source}: {field}[{i}][{j}]") for j, v in enumerate(row)]
                      for i, row in enumerate(value)])
 
 
 def _from_table(raw: dict[str, Any], source: str) -> GimbalParams:
     _check_keys(raw, source, partial=False)
-    allow = raw["allow_nonphysical_inertia"]
-    if not isinstance(allow, bool):
-        raise ParameterError(
-            f"{source}: allow_nonphysical_inertia must be true or false, got {allow!r}")
-    if not isinstance(raw["description"], str):
-        raise ParameterError(f"{source}: description must be a string")
+    allow = check.boolean(raw["allow_nonphysical_inertia"], f"{source}: allow_nonphysical_inertia")
+    check.string(raw["description"], f"{source}: description")
     geo = raw["geometry"]
-    vectors = {k: _vector3(geo[k], source, f"geometry.{k}", 1e-3) for k in _GEOMETRY_KEYS}
+    vectors = {k: check.numbers(geo[k], f"{source}: geometry.{k}", 3, "xyz") * 1e-3
+               for k in _GEOMETRY_KEYS}
     bodies = {}
     for section in ("azimuth", "elevation"):
         body = raw[section]
         J = _inertia(body["inertia"], source, f"{section}.inertia")
-        bodies[section] = (
-            _number(body["mass"], source, f"{section}.mass"),
-            J,
-            _number(body["for_limit_deg"], source, f"{section}.for_limit_deg"),
-        )
-    for section, (_, _, lim) in bodies.items():
         hi = 180.0 if section == "azimuth" else 90.0
-        if not 0.0 < lim <= hi:
-            raise ParameterError(
-                f"{source}: {section}.for_limit_deg = {lim!r} out of range (0, {hi:g}] deg")
+        bodies[section] = (
+            check.number(body["mass"], f"{source}: {section}.mass"),
+            J,
+            check.number(body["for_limit_deg"], f"{source}: {section}.for_limit_deg", 0.0, hi,
+                         lo_open=True, unit="deg"),
+        )
     return GimbalParams(
-        g=_number(raw["environment"]["g"], source, "environment.g"),
+        g=check.number(raw["environment"]["g"], f"{source}: environment.g"),
         m_a=bodies["azimuth"][0], m_m=bodies["elevation"][0],
         r_ab=vectors["r_ab"], r_ma=vectors["r_ma"], r_Ga=vectors["r_Ga"], r_Gm=vectors["r_Gm"],
         J_a=bodies["azimuth"][1], J_m=bodies["elevation"][1],
@@ -403,17 +317,10 @@ _FIELD_IN_TABLE = {"m_a": "azimuth.mass", "m_m": "elevation.mass", "J_a": "azimu
 
 def _validate(p: GimbalParams) -> None:
     src = p.source
-    for name in ("g", "m_a", "m_m"):
-        value = getattr(p, name)
-        if not isinstance(value, int | float) or isinstance(value, bool) \
-                or not math.isfinite(value):
-            raise ParameterError(f"{src}: {_FIELD_IN_TABLE[name]} = {value!r} must be finite")
-    if not 0.0 <= p.g <= 100.0:
-        raise ParameterError(f"{src}: environment.g = {p.g!r} out of range [0, 100] m/s^2")
+    check.number(p.g, f"{src}: environment.g", 0.0, 100.0, unit="m/s^2")
     for name in ("m_a", "m_m"):
-        if getattr(p, name) <= 0.0:
-            raise ParameterError(
-                f"{src}: {_FIELD_IN_TABLE[name]} = {getattr(p, name)!r} kg must be > 0")
+        check.number(getattr(p, name), f"{src}: {_FIELD_IN_TABLE[name]}", 0.0, lo_open=True,
+                     unit="kg")
     for name in _GEOMETRY_KEYS:
         vec = getattr(p, name)
         if vec.shape != (3,) or not np.all(np.isfinite(vec)):

@@ -24,9 +24,9 @@ from adaptive.plant import GimbalPlant
 from adaptive.results import AXES, SimResult
 from analysis.metrics import tracking_metrics
 from codegen import GimbalParams, build_model, load_params
-from codegen.params import ParameterError, merge_tables, read_table
+from codegen.validation import ParameterError, merge_tables, read_table
 
-from .scenario import Scenario, check_whole_steps
+from .scenario import Scenario, check_timing, check_whole_steps
 from .signals import reference_from_config
 
 __all__ = ["ScenarioSetup", "ControllerRun", "setup_scenario", "make_controller",
@@ -74,17 +74,14 @@ def setup_scenario(scenario: Scenario) -> ScenarioSetup:
     if scenario.nominal["ideal"]:
         nominal = nominal.ideal()
     tm = scenario.timing
-    try:
-        loop_config = LoopConfig(dt=float(tm["dt_s"]), mode=tm["mode"],
-                                 delay_steps=tm["delay_steps"], substeps=tm["substeps"])
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"{src}: [timing]: {exc}") from None
-    dt = loop_config.dt
+    dt = check_timing(tm, src)  # again: with_changes may have replaced entries
+    loop_config = LoopConfig(dt=dt, mode=tm["mode"], delay_steps=tm["delay_steps"],
+                             substeps=tm["substeps"])
     n = check_whole_steps(scenario.duration, dt, src)
     t = np.arange(n + 1, dtype=np.float64) * dt
     ref = reference_from_config(scenario.reference, t, src, params.for_limits)
     base = base_motion_from_config(scenario.base_motion, dt, scenario.duration, params.g,
-                                   f"{src}: [base_motion]", base_dir=scenario.path.parent)
+                                   f"{src}: base_motion", base_dir=scenario.path.parent)
     if len(base) < n + 1:
         raise ParameterError(f"{src}: base motion covers {base.duration:.3f} s, the scenario "
                              f"needs {scenario.duration:.3f} s")

@@ -38,15 +38,17 @@ Layout (every key required; unknown keys are errors naming the file and the fiel
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from codegen.params import ParameterError, merge_tables, read_table, require_keys
+from adaptive.loop import TIMING_LIMITS, TIMING_MODES
+from codegen import validation as check
+from codegen.validation import ParameterError, merge_tables, read_table
 
-__all__ = ["Scenario", "load_scenario", "discover", "check_whole_steps", "SCENARIO_DIR"]
+__all__ = ["Scenario", "load_scenario", "discover", "check_timing", "check_whole_steps",
+           "SCENARIO_DIR"]
 
 SCENARIO_DIR = Path(__file__).resolve().parent
 _TOP = {"description", "duration_s", "controllers", "plant", "nominal", "timing", "reference",
@@ -90,6 +92,18 @@ class Scenario:
         return Scenario(**data)
 
 
+def check_timing(timing: Mapping[str, Any], src: str) -> float:
+    """Check a ``[timing]`` table's values (the ranges of :class:`adaptive.loop.LoopConfig`);
+    returns ``dt_s`` [s]."""
+    check.choice(timing["mode"], f"{src}: timing.mode", TIMING_MODES)
+    lo, hi = TIMING_LIMITS["dt"]
+    dt = check.number(timing["dt_s"], f"{src}: timing.dt_s", lo, hi, lo_open=True, unit="s")
+    for key in ("delay_steps", "substeps"):
+        lo, hi = TIMING_LIMITS[key]
+        check.integer(timing[key], f"{src}: timing.{key}", int(lo), int(hi))
+    return dt
+
+
 def check_whole_steps(duration: float, dt: float, where: str) -> int:
     """Number of steps ``dt`` [s] in ``duration`` [s]; an error unless it is a whole number."""
     steps = duration / dt
@@ -119,47 +133,31 @@ def load_scenario(name: str | Path) -> Scenario:
             raise ParameterError(f"no scenario {str(name)!r}; shipped: {discover()}")
     raw = read_table(path)
     src = path.name
-    top = set(raw)
-    missing = sorted((_TOP - {"controller_overrides"}) - top)
-    unknown = sorted(top - _TOP)
-    if missing or unknown:
-        raise ParameterError(f"{src}: missing field(s) {missing}, unknown field(s) {unknown}")
+    check.require_keys(raw, _TOP - {"controller_overrides"}, src,
+                       optional={"controller_overrides"})
     for section, keys in _SECTIONS.items():
-        require_keys(raw[section], keys, f"{src}: [{section}]")
-    duration = raw["duration_s"]
-    if (isinstance(duration, bool) or not isinstance(duration, int | float)
-            or not math.isfinite(duration) or not 0 < duration <= 3600):
-        raise ParameterError(f"{src}: duration_s = {duration!r} must be a number in (0, 3600] s")
+        check.require_keys(raw[section], keys, src, section=section)
+    description = check.string(raw["description"], f"{src}: description")
+    duration = check.number(raw["duration_s"], f"{src}: duration_s", 0.0, 3600.0, lo_open=True,
+                            unit="s")
     ctrls = raw["controllers"]
     if not isinstance(ctrls, list) or not ctrls or not all(isinstance(c, str) for c in ctrls):
-        raise ParameterError(f"{src}: controllers must be a non-empty list of names")
-    scale = raw["plant"]["disturbance_scale"]
-    if (not isinstance(scale, list) or len(scale) != 2
-            or not all(isinstance(v, int | float) and not isinstance(v, bool) and v >= 0
-                       for v in scale)):
-        raise ParameterError(f"{src}: plant.disturbance_scale = {scale!r} must be two numbers "
-                             ">= 0 [azimuth, elevation]")
-    if not isinstance(raw["plant"]["params_overrides"], list):
-        raise ParameterError(f"{src}: plant.params_overrides must be a list of table names")
-    if not isinstance(raw["nominal"]["ideal"], bool):
-        raise ParameterError(f"{src}: nominal.ideal must be true or false")
-    timing = raw["timing"]
-    for key in ("delay_steps", "substeps"):
-        value = timing[key]
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ParameterError(f"{src}: timing.{key} = {value!r} must be a whole number")
-    dt = timing["dt_s"]
-    if isinstance(dt, bool) or not isinstance(dt, int | float) or not 0 < dt <= 0.1:
-        raise ParameterError(f"{src}: timing.dt_s = {dt!r} must be a number in (0, 0.1] s")
+        raise ParameterError(f"{src}: controllers = {ctrls!r} must be a non-empty list of names")
+    check.numbers(raw["plant"]["disturbance_scale"], f"{src}: plant.disturbance_scale", 2,
+                  ("azimuth", "elevation"), lo=0.0)
+    overrides_list = raw["plant"]["params_overrides"]
+    if not isinstance(overrides_list, list) or not all(isinstance(t, str) for t in overrides_list):
+        raise ParameterError(f"{src}: plant.params_overrides = {overrides_list!r} must be a list "
+                             "of table names")
+    check.boolean(raw["nominal"]["ideal"], f"{src}: nominal.ideal")
+    dt = check_timing(raw["timing"], src)
     check_whole_steps(duration, dt, src)
-    seed = raw["sensors"]["noise_seed"]
-    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-        raise ParameterError(f"{src}: sensors.noise_seed = {seed!r} must be an integer >= 0")
+    check.integer(raw["sensors"]["noise_seed"], f"{src}: sensors.noise_seed", 0)
     overrides = raw.get("controller_overrides", {})
     if not isinstance(overrides, Mapping):
-        raise ParameterError(f"{src}: [controller_overrides] must be a table")
-    return Scenario(name=path.stem, path=path, description=str(raw["description"]),
-                    duration=float(duration), controllers=tuple(ctrls),
+        raise ParameterError(f"{src}: controller_overrides = {overrides!r} must be a table")
+    return Scenario(name=path.stem, path=path, description=description,
+                    duration=duration, controllers=tuple(ctrls),
                     plant=dict(raw["plant"]), nominal=dict(raw["nominal"]),
                     timing=dict(raw["timing"]), reference=dict(raw["reference"]),
                     base_motion=dict(raw["base_motion"]), sensors=dict(raw["sensors"]),

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from codegen import GimbalModel
-from codegen.params import require_keys
+from codegen import validation as check
 
 from ..adrc_blocks import (
     GAIN_VECTOR_FIELDS,
@@ -43,11 +43,12 @@ def gains_from_table(d: Mapping[str, Any], source: str) -> AdrcGains:
     :meth:`AdrcGains.from_bandwidth` (ESO poles at ``-omega_o``, WSEF poles at ``-omega_c``).
     """
     if "omega_o" in d:
-        require_keys(d, _BANDWIDTH_KEYS, f"{source} (bandwidth form)")
+        check.require_keys(d, _BANDWIDTH_KEYS, f"{source} (bandwidth form)")
+        values = {k: check.number(d[k], f"{source}.{k}") for k in _BANDWIDTH_KEYS}
         try:
-            return AdrcGains.from_bandwidth(**{k: d[k] for k in _BANDWIDTH_KEYS})
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{source}: {exc}") from None
+            return AdrcGains.from_bandwidth(**values)
+        except check.ParameterError as exc:
+            raise check.ParameterError(f"{source} (bandwidth form): {exc}") from None
     return AdrcGains.from_dict(d, source)
 
 
@@ -65,13 +66,10 @@ class AdrcConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str) -> AdrcConfig:
         """Read ``{feed_base_motion, azimuth = {...}, elevation = {...}}``."""
-        require_keys(d, {"feed_base_motion", "azimuth", "elevation"}, source)
-        if not isinstance(d["feed_base_motion"], bool):
-            raise ValueError(f"{source}: feed_base_motion = {d['feed_base_motion']!r} must be "
-                             "true or false")
+        check.require_keys(d, {"feed_base_motion", "azimuth", "elevation"}, source)
+        feed = check.boolean(d["feed_base_motion"], f"{source}.feed_base_motion")
         return cls(gains_from_table(d["azimuth"], f"{source}.azimuth"),
-                   gains_from_table(d["elevation"], f"{source}.elevation"),
-                   d["feed_base_motion"])
+                   gains_from_table(d["elevation"], f"{source}.elevation"), feed)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form; :meth:`from_dict` of it gives an equal object."""

@@ -22,6 +22,7 @@ from adaptive.adrc_blocks import (
     td_step,
     wsef,
 )
+from codegen.validation import ParameterError
 
 H = 1e-3  # sampling period of the paper [s]
 REPO = Path(__file__).resolve().parents[2]
@@ -263,14 +264,14 @@ def test_from_bandwidth_values() -> None:
 @pytest.mark.parametrize(
     ("field", "value", "fragment"),
     [
-        ("r", 0.0, "> 0"),
-        ("h0", -1e-3, "> 0"),
-        ("beta02", -1.0, "> 0"),
+        ("r", 0.0, "out of range (0, inf)"),
+        ("h0", -1e-3, "out of range (0, inf)"),
+        ("beta02", -1.0, "out of range (0, inf)"),
         ("delta", math.inf, "finite"),
         ("b0", math.nan, "finite"),
-        ("k2", 0.0, "> 0"),
-        ("alpha1", 1.5, "(0, 1]"),
-        ("alpha2", 0.0, "(0, 1]"),
+        ("k2", 0.0, "out of range (0, inf)"),
+        ("alpha1", 1.5, "out of range (0, 1]"),
+        ("alpha2", 0.0, "out of range (0, 1]"),
     ],
 )
 def test_gains_validation_names_field(field: str, value: float, fragment: str) -> None:
@@ -278,7 +279,7 @@ def test_gains_validation_names_field(field: str, value: float, fragment: str) -
     d[field] = value
     with pytest.raises(ValueError, match=rf"AdrcGains\.{field} .*{re.escape(fragment)}"):
         AdrcGains(**d)
-    with pytest.raises(TypeError, match=field):
+    with pytest.raises(ParameterError, match=rf"AdrcGains\.{field} = '1\.0' must be a number"):
         AdrcGains(**{**gains().to_dict(), field: "1.0"})
 
 
@@ -300,7 +301,7 @@ def test_from_dict_round_trip_and_key_errors() -> None:
     missing = {k: v for k, v in d.items() if k != "alpha2"}
     with pytest.raises(ValueError, match=r"table\.toml\[x\].*missing.*'alpha2'"):
         AdrcGains.from_dict(missing, "table.toml[x]")
-    with pytest.raises(ValueError, match=r"table\.toml\[x\].*AdrcGains\.k1"):
+    with pytest.raises(ValueError, match=r"table\.toml\[x\]\.k1 = -1\.0 out of range"):
         AdrcGains.from_dict({**d, "k1": -1.0}, "table.toml[x]")
 
 

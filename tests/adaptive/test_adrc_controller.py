@@ -11,7 +11,7 @@ from adaptive.controllers import AdrcConfig, AdrcController
 from adaptive.controllers.base import ctm_with_saturation
 from adaptive.hardware import TABLE_DIR
 from adaptive.loop import LoopConfig
-from codegen.params import read_table
+from codegen.validation import read_table
 
 LIMITS = np.array([0.5, 0.375])  # k_t i_max of paper_hardware.toml [N m]
 SHIPPED = read_table(TABLE_DIR / "controllers.toml")["adrc"]

@@ -368,26 +368,27 @@ def test_config_builds_each_kind(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("cfg", "field"), [
-    ({"kind": "wind"}, "'kind'"),
-    ({"seed": 1}, "'kind'"),
+    ({"kind": "wind"}, r"ex\.toml: base_motion\.kind = 'wind'; allowed: \['flight_csv', 'rest'"),
+    ({"seed": 1}, r"base_motion\.kind = None; allowed"),
     ({"kind": "synthetic", "seed": 1}, r"missing field\(s\) \['intensity'\]"),
     ({"kind": "synthetic", "seed": 1, "intensity": 1.0, "amplitude": 2.0}, "'amplitude'"),
     ({"kind": "rest", "seed": 1}, r"unknown field\(s\) \['seed'\]"),
-    ({"kind": "synthetic", "seed": "1", "intensity": 1.0}, "field 'seed'"),
-    ({"kind": "synthetic", "seed": 1, "intensity": -1.0}, "field 'intensity'"),
+    ({"kind": "synthetic", "seed": "1", "intensity": 1.0}, r"base_motion\.seed = '1' must be a whole number"),
+    ({"kind": "synthetic", "seed": 1, "intensity": -1.0}, r"base_motion\.intensity = -1\.0 out of range \[0, inf\)"),
     ({"kind": "flight_csv", "path": "x.csv", "start_s": 0.0}, r"\['max_gap_s'\]"),
     ({"kind": "flight_csv", "path": "none.csv", "start_s": 0.0, "max_gap_s": 0.1},
-     "field 'path': no such file"),
-    ({"kind": "flight_csv", "path": 3, "start_s": 0.0, "max_gap_s": 0.1}, "field 'path'"),
+     r"base_motion\.path = 'none\.csv': no such file"),
+    ({"kind": "flight_csv", "path": 3, "start_s": 0.0, "max_gap_s": 0.1}, r"base_motion\.path = 3 must be a string"),
+    ({"kind": "flight_csv", "path": "x.csv", "start_s": 0.0, "max_gap_s": 0.0}, r"base_motion\.max_gap_s = 0\.0 out of range \(0, inf\) s"),
 ])
 def test_config_errors_name_source_and_field(tmp_path: Path, cfg: dict, field: str) -> None:
     with pytest.raises(ValueError, match=field) as err:
-        base_motion_from_config(cfg, dt=1e-3, duration=0.5, g=G, source="ex.toml [base_motion]",
+        base_motion_from_config(cfg, dt=1e-3, duration=0.5, g=G, source="ex.toml: base_motion",
                                 base_dir=tmp_path)
-    assert str(err.value).startswith("ex.toml [base_motion]")
+    assert str(err.value).startswith("ex.toml: base_motion")
 
 
 def test_config_relative_path_needs_base_dir() -> None:
     cfg = {"kind": "flight_csv", "path": "logs/f.csv", "start_s": 0.0, "max_gap_s": 0.1}
-    with pytest.raises(ValueError, match="field 'path': relative path 'logs/f.csv' needs"):
+    with pytest.raises(ValueError, match="ex.toml.path = 'logs/f.csv': a relative path needs base_dir"):
         base_motion_from_config(cfg, dt=1e-3, duration=0.5, g=G, source="ex.toml")

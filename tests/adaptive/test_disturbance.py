@@ -18,7 +18,7 @@ from adaptive.disturbance import (
     joint_disturbance,
 )
 from adaptive.hardware import TABLE_DIR
-from codegen.params import read_table
+from codegen.validation import read_table
 
 
 @pytest.fixture
@@ -152,21 +152,21 @@ def test_table_round_trip_and_sparse_rule() -> None:
     assert len(dense["azimuth"]) == 37 and dense["unlisted_terms_zero"] is False
     # a sparse table without the explicit flag is refused
     strict = dict(table, unlisted_terms_zero=False)
-    with pytest.raises(ValueError, match=r"t\.toml: azimuth: missing Eq\. 7 term"):
+    with pytest.raises(ValueError, match=r"t\.toml: missing field\(s\) \['azimuth\..*unlisted_terms_zero = true"):
         DisturbanceParams.from_dict(strict, "t.toml")
-    with pytest.raises(ValueError, match="missing disturbance key.*unlisted_terms_zero"):
+    with pytest.raises(ValueError, match=r"t\.toml: missing field\(s\) \['unlisted_terms_zero'\]"):
         DisturbanceParams.from_dict({k: v for k, v in table.items()
                                      if k != "unlisted_terms_zero"}, "t.toml")
 
 
 @pytest.mark.parametrize(("change", "match"), [
-    ({"azimuth": {"psi_a_dott": 0.1}}, r"azimuth: unknown Eq\. 7 term.*psi_a_dott"),
-    ({"elevation": {"bias": "0.1"}}, r"elevation\.bias = '0\.1' must be a finite number"),
+    ({"azimuth": {"psi_a_dott": 0.1}}, r"t\.toml: unknown field\(s\) \['azimuth\.psi_a_dott'\].*EQ7_TERM_NAMES"),
+    ({"elevation": {"bias": "0.1"}}, r"t\.toml\.elevation\.bias = '0\.1' must be a number"),
     ({"elevation": {"bias": float("inf")}}, r"elevation\.bias = inf"),
-    ({"scale": {"azimuth": 2.0}}, "scale = .* exactly the keys"),
-    ({"scale": {"azimuth": -2.0, "elevation": 3.0}}, "scale = .* must be >= 0"),
+    ({"scale": {"azimuth": 2.0}}, r"t\.toml: missing field\(s\) \['scale\.elevation'\]"),
+    ({"scale": {"azimuth": -2.0, "elevation": 3.0}}, r"t\.toml\.scale\.azimuth = -2\.0 out of range \[0, inf\)"),
     ({"unlisted_terms_zero": "yes"}, "unlisted_terms_zero = 'yes'"),
-    ({"friction": {}}, "unknown disturbance key.*friction"),
+    ({"friction": {}}, r"t\.toml: unknown field\(s\) \['friction'\]"),
 ])
 def test_table_errors_name_the_field(change: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):

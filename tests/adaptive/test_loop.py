@@ -14,7 +14,7 @@ from adaptive.controllers import AdrcConfig, AdrcController
 from adaptive.hardware import TABLE_DIR, load_hardware
 from adaptive.loop import ClosedLoop, LoopConfig
 from adaptive.plant import GimbalPlant
-from codegen.params import merge_tables, read_table
+from codegen.validation import merge_tables, read_table
 from scenarios.runner import make_controller, run_scenario, setup_scenario, simulate
 from scenarios.scenario import load_scenario
 

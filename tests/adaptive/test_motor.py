@@ -20,7 +20,7 @@ from adaptive.motor import (
     motors_from_table,
     stable_substeps,
 )
-from codegen.params import read_table
+from codegen.validation import read_table
 
 TABLE = read_table(TABLE_DIR / "paper_hardware.toml")["motor"]
 AZ = MotorParams.from_dict(TABLE["azimuth"], "default [azimuth]")
@@ -73,7 +73,7 @@ def test_defaults_sized_for_the_gimbal() -> None:
 def test_round_trip_and_errors() -> None:
     assert MotorParams.from_dict(AZ.to_dict()) == AZ
     bad = dict(TABLE["azimuth"], inductance=-1.0)
-    with pytest.raises(ValueError, match=r"tbl\.toml.*inductance = -1\.0.*\(0\.0, 1\.0\]"):
+    with pytest.raises(ValueError, match=r"tbl\.toml\.inductance = -1\.0 out of range \(0, 1\] H"):
         MotorParams.from_dict(bad, "tbl.toml")
     with pytest.raises(ValueError, match="tbl.toml: missing .*'k_e'"):
         MotorParams.from_dict({k: v for k, v in TABLE["azimuth"].items() if k != "k_e"},
@@ -82,7 +82,7 @@ def test_round_trip_and_errors() -> None:
         MotorParams.from_dict(dict(TABLE["azimuth"], gear_ratio=1.0), "tbl.toml")
     with pytest.raises(ValueError, match="v_max = nan"):
         dataclasses.replace(AZ, v_max=math.nan)
-    with pytest.raises(ValueError, match="k_t must be a number"):
+    with pytest.raises(ValueError, match="MotorParams.k_t = '0.2' must be a number"):
         dataclasses.replace(AZ, k_t="0.2")
     with pytest.raises(ValueError, match=r"tbl\.toml: missing field\(s\) \['elevation'\]"):
         motors_from_table({"azimuth": TABLE["azimuth"]}, "tbl.toml")

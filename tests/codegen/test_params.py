@@ -78,7 +78,7 @@ def test_replace_returns_validated_copy(paper) -> None:
     other = paper.replace(r_Ga=[0.0, -0.01, 0.0575])
     np.testing.assert_allclose(other.r_Ga, [0.0, -0.01, 0.0575])
     np.testing.assert_allclose(paper.r_Ga, [0.0, 0.0, 0.0575])
-    with pytest.raises(ParameterError, match=r"elevation\.mass = -1\.0 kg must be > 0"):
+    with pytest.raises(ParameterError, match=r"elevation\.mass = -1\.0 out of range \(0, inf\) kg"):
         paper.replace(m_m=-1.0)
     with pytest.raises(ParameterError, match="unknown parameter"):
         paper.replace(mass=1.0)
@@ -112,8 +112,8 @@ def _bad(tmp_path: Path, mutate) -> Path:
         (lambda r: r["geometry"].update(r_xx=[0, 0, 0]), r"unknown field\(s\) \['geometry\.r_xx'\]"),
         (lambda r: r.update(colour="red"), r"unknown field\(s\) \['colour'\]"),
         (lambda r: r["geometry"].update(r_ab=[1.0, 2.0]), r"geometry\.r_ab must be a list of 3"),
-        (lambda r: r["azimuth"].update(mass="heavy"), r"azimuth\.mass must be a number"),
-        (lambda r: r["elevation"].update(mass=0.0), r"elevation\.mass = 0\.0 kg must be > 0"),
+        (lambda r: r["azimuth"].update(mass="heavy"), r"azimuth\.mass = 'heavy' must be a number"),
+        (lambda r: r["elevation"].update(mass=0.0), r"elevation\.mass = 0\.0 out of range \(0, inf\) kg"),
         (lambda r: r["elevation"].update(mass=float("nan")), r"elevation\.mass = nan must be finite"),
         (lambda r: r["azimuth"].update(mass=float("inf")), r"azimuth\.mass = inf must be finite"),
         (lambda r: r["azimuth"].update(inertia=[[0.002, 1e-4, 0], [0, 0.004, 0], [0, 0, 0.002]]),
@@ -122,7 +122,7 @@ def _bad(tmp_path: Path, mutate) -> Path:
          r"elevation\.inertia .*not positive definite.*allowed: a positive definite"),
         (lambda r: r["azimuth"]["inertia"].update(zz=0.01),
          r"azimuth\.inertia .*triangle inequality"),
-        (lambda r: r["azimuth"].update(for_limit_deg=270.0), r"for_limit_deg = 270\.0 .*\(0, 180\]"),
+        (lambda r: r["azimuth"].update(for_limit_deg=270.0), r"for_limit_deg = 270\.0 out of range \(0, 180\] deg"),
         (lambda r: r["geometry"].update(r_Ga=[0.0, 0.0, 57500.0]), r"geometry\.r_Ga .*mm out of range"),
         (lambda r: r.update(allow_nonphysical_inertia="yes"), r"must be true or false"),
     ],

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from codegen.params import ParameterError
+from codegen.validation import ParameterError
 from scenarios.runner import controller_table, run_scenario, setup_scenario
 from scenarios.scenario import SCENARIO_DIR, discover, load_scenario
 
@@ -69,17 +69,21 @@ def replaced(old: str, new: str) -> str:
     (replaced("duration_s = 10.0", "duration_s = -1.0"), "duration_s"),
     (replaced("noise_seed = 7", "noise_seed = -7"), "noise_seed"),
     (replaced("ideal = true", 'ideal = "yes"'), "ideal"),
-    (replaced("dt_s = 0.001", "dt_s = 0.5"), r"timing\.dt_s = 0\.5 must be .*\(0, 0\.1\]"),
+    (replaced("dt_s = 0.001", "dt_s = 0.5"), r"timing\.dt_s = 0\.5 out of range \(0, 0\.1\] s"),
     (replaced("delay_steps = 1", "delay_steps = 1.7"), r"timing\.delay_steps = 1\.7"),
     (replaced("substeps = 0", 'substeps = "3"'), r"timing\.substeps = '3'"),
     (replaced("duration_s = 10.0", "duration_s = true"), "duration_s = True"),
     (replaced("duration_s = 10.0", "duration_s = 0.0206"), "not a whole number of steps"),
     (replaced("disturbance_scale = [1.0, 1.0]", "disturbance_scale = [true, 1.0]"),
      "disturbance_scale"),
+    (replaced('mode = "continuous"', 'mode = "hybrid"'),
+     r"broken\.toml: timing\.mode = 'hybrid'; allowed: \['continuous', 'discrete'\]"),
+    (replaced("delay_steps = 1", "delay_steps = 101"),
+     r"broken\.toml: timing\.delay_steps = 101 out of range \[0, 100\]"),
 ], ids=["unknown_top", "missing_dt", "unknown_sensor", "negative_scale", "short_scale",
         "string_scale", "negative_duration", "negative_seed", "string_ideal", "dt_range",
         "fractional_delay", "string_substeps", "bool_duration", "duration_not_multiple",
-        "bool_scale"])
+        "bool_scale", "mode", "delay_range"])
 def test_loader_errors_name_file_and_field(tmp_path, text, named):
     path = write(tmp_path, text)
     with pytest.raises(ParameterError, match=named) as info:
@@ -89,17 +93,16 @@ def test_loader_errors_name_file_and_field(tmp_path, text, named):
 
 def test_missing_timing_key_names_the_section(tmp_path):
     path = write(tmp_path, replaced("delay_steps = 1\n", ""))
-    with pytest.raises(ParameterError, match=r"broken\.toml: \[timing\]: missing.*delay_steps"):
+    with pytest.raises(ParameterError, match=r"broken\.toml: missing field\(s\) \['timing\.delay_steps'\]"):
         load_scenario(path)
 
 
 @pytest.mark.parametrize(("old", "new", "pattern"), [
-    ('mode = "continuous"', 'mode = "hybrid"', r"broken\.toml: \[timing\].*mode = 'hybrid'"),
     ("offset_deg = [0.0, 0.0]", "offset_deg = [0.0, 30.0]",
      r"broken\.toml: reference reaches 35 deg on elevation.*20 deg"),
     ("amplitude_deg = [5.0, 5.0]", "amplitude_deg = [50.0, 5.0]",
      r"broken\.toml: reference reaches 50 deg on azimuth.*45 deg"),
-], ids=["mode", "reference_elevation", "reference_azimuth"])
+], ids=["reference_elevation", "reference_azimuth"])
 def test_setup_errors_name_file_and_field(tmp_path, old, new, pattern):
     """Values the loader keeps as written and the setup checks (timing, reference vs FOR)."""
     sc = load_scenario(write(tmp_path, replaced(old, new)))
