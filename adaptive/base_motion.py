@@ -20,7 +20,7 @@ from __future__ import annotations
 import csv
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,8 +31,10 @@ from scipy import signal
 
 from codegen import validation as check
 
-__all__ = ["BASE_NAMES", "CSV_COLUMNS", "CUTOFF_HZ", "BaseMotion", "at_rest", "synthetic_flight",
-           "load_flight_csv", "filtered_derivative", "base_motion_from_config"]
+__all__ = ["BASE_NAMES", "CSV_COLUMNS", "CUTOFF_HZ", "REPEAT_MODES", "BaseMotion",
+           "BaseMotionStream", "SyntheticSpec", "at_rest", "synthetic_flight", "load_flight_csv",
+           "repeat_motion", "filtered_derivative", "base_motion_from_config",
+           "base_stream_from_config"]
 
 #: Column order of ``BaseMotion.values`` (MODEL.md ``base`` vector).
 BASE_NAMES: tuple[str, ...] = ("phi", "theta", "psi", "p", "q", "r", "p_dot", "q_dot",
@@ -171,15 +173,24 @@ def at_rest(duration: float, dt: float) -> BaseMotion:
                       source="rest")
 
 
-def _sum_of_sines(rng: np.random.Generator, t: NDArray[np.float64], rms: float,
-                  band: tuple[float, float], n: int) -> tuple[NDArray[np.float64], ...]:
-    """Value, first and second derivative of a random-phase sum of ``n`` sines of RMS ``rms``."""
+def _draw_sines(rng: np.random.Generator, rms: float, band: tuple[float, float], n: int
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """Angular frequencies [rad/s], phases [rad] and amplitude of ``n`` random-phase sines."""
     freq = band[0] * (band[1] / band[0]) ** ((np.arange(n) + rng.uniform(size=n)) / n)
     phase = rng.uniform(0.0, 2 * np.pi, size=n)
-    w, amp = 2 * np.pi * freq, rms * math.sqrt(2.0 / n)
+    return 2 * np.pi * freq, phase, rms * math.sqrt(2.0 / n)
+
+
+def _sines(t: NDArray[np.float64], w: NDArray[np.float64], phase: NDArray[np.float64],
+           amp: float, derivatives: bool = True) -> tuple[NDArray[np.float64], ...]:
+    """Value (and first and second derivative) of ``sum amp sin(w t + phase)``, row by row,
+    so that a window of ``t`` gives exactly the rows of the whole grid."""
     arg = np.outer(t, w) + phase
-    s, c = np.sin(arg), np.cos(arg)
-    return amp * s.sum(axis=1), amp * (c @ w), -amp * (s @ w**2)
+    s = np.sin(arg)
+    if not derivatives:
+        return (amp * s.sum(axis=1),)
+    c = np.cos(arg)
+    return amp * s.sum(axis=1), amp * (c * w).sum(axis=1), -amp * (s * w**2).sum(axis=1)
 
 
 def _euler_body_rates(ang: NDArray[np.float64], d1: NDArray[np.float64],
@@ -195,6 +206,17 @@ def _euler_body_rates(ang: NDArray[np.float64], d1: NDArray[np.float64],
     q_dot = tdd * cf - td * sf * fd + sdd * sf * ct + sd * (cf * ct * fd - sf * st * td)
     r_dot = -tdd * sf - td * cf * fd + sdd * cf * ct - sd * (sf * ct * fd + cf * st * td)
     return np.stack([p, q, r], axis=1), np.stack([p_dot, q_dot, r_dot], axis=1)
+
+
+def _check_synthetic(dt: float, seed: Any, intensity: Any) -> None:
+    """Refuse a grid that cannot resolve the synthetic flight, a non-int seed, a bad intensity."""
+    if dt >= 0.5 / _ACC_BAND_HZ[1]:
+        raise ValueError(f"synthetic_flight: dt={dt} s does not resolve {_ACC_BAND_HZ[1]} Hz; "
+                         f"expected dt < {0.5 / _ACC_BAND_HZ[1]} s")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or isinstance(
+            intensity, bool) or not (math.isfinite(intensity) and intensity >= 0):
+        raise ValueError(f"synthetic_flight: need an int seed and a finite intensity >= 0, got "
+                         f"seed={seed!r}, intensity={intensity!r}")
 
 
 def synthetic_flight(duration: float, dt: float, seed: int, intensity: float = 1.0) -> BaseMotion:
@@ -230,27 +252,52 @@ def synthetic_flight(duration: float, dt: float, seed: int, intensity: float = 1
     BaseMotion
     """
     n = _n_samples(duration, dt, "synthetic_flight")
-    if dt >= 0.5 / _ACC_BAND_HZ[1]:
-        raise ValueError(f"synthetic_flight: dt={dt} s does not resolve {_ACC_BAND_HZ[1]} Hz; "
-                         f"expected dt < {0.5 / _ACC_BAND_HZ[1]} s")
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or isinstance(
-            intensity, bool) or not (math.isfinite(intensity) and intensity >= 0):
-        raise ValueError(f"synthetic_flight: need an int seed and a finite intensity >= 0, got "
-                         f"seed={seed!r}, intensity={intensity!r}")
-    rng = np.random.default_rng(seed)
+    _check_synthetic(dt, seed, intensity)
+    spec = SyntheticSpec.draw(seed, intensity)
     t = dt * np.arange(n, dtype=np.float64)
-    ang, d1, d2 = (np.empty((n, 3)) for _ in range(3))
-    for j, name in enumerate(("phi", "theta", "psi")):
-        ang[:, j], d1[:, j], d2[:, j] = _sum_of_sines(rng, t, intensity * _ATT_RMS[name],
-                                                      _ATT_BAND_HZ, _ATT_COMPONENTS)
-    drift = intensity * _YAW_DRIFT_MAX * rng.uniform(-1.0, 1.0)
-    ang[:, 2] += drift * t
-    d1[:, 2] += drift
-    acc = np.stack([_sum_of_sines(rng, t, intensity * rms, _ACC_BAND_HZ, _ACC_COMPONENTS)[0]
-                    for rms in _ACC_RMS], axis=1)
-    rates, rates_dot = _euler_body_rates(ang, d1, d2)
-    return BaseMotion(t=t, values=np.hstack([ang, rates, rates_dot, acc]), dt=dt,
-                      source=f"synthetic(seed={seed}, intensity={intensity})")
+    return BaseMotion(t=t, values=spec.evaluate(t), dt=dt, source=spec.source)
+
+
+@dataclass(frozen=True, eq=False)
+class SyntheticSpec:
+    """The random draw behind :func:`synthetic_flight`: evaluate it at any times, in any windows.
+
+    Built by :meth:`draw`; :meth:`evaluate` gives the same rows for a window of the grid as for
+    the whole grid, so a long run can compute its base motion window by window.
+    """
+
+    source: str
+    """``"synthetic(seed=..., intensity=...)"``."""
+    att: tuple[tuple[NDArray[np.float64], NDArray[np.float64], float], ...]
+    """Per Euler angle (phi, theta, psi): angular frequencies [rad/s], phases [rad], amplitude."""
+    acc: tuple[tuple[NDArray[np.float64], NDArray[np.float64], float], ...]
+    """Per acceleration axis (x, y, z): the same, amplitude in [m/s^2]."""
+    drift: float
+    """Yaw drift [rad/s]."""
+
+    @classmethod
+    def draw(cls, seed: int, intensity: float) -> SyntheticSpec:
+        """Draw the flight for ``seed`` and ``intensity`` (see :func:`synthetic_flight`)."""
+        rng = np.random.default_rng(seed)
+        att = tuple(_draw_sines(rng, intensity * _ATT_RMS[name], _ATT_BAND_HZ, _ATT_COMPONENTS)
+                    for name in ("phi", "theta", "psi"))
+        drift = intensity * _YAW_DRIFT_MAX * rng.uniform(-1.0, 1.0)
+        acc = tuple(_draw_sines(rng, intensity * rms, _ACC_BAND_HZ, _ACC_COMPONENTS)
+                    for rms in _ACC_RMS)
+        return cls(f"synthetic(seed={seed}, intensity={intensity})", att, acc, drift)
+
+    def evaluate(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Base vectors at the times ``t`` [s], shape (len(t), 12) (:data:`BASE_NAMES`)."""
+        n = t.size
+        ang, d1, d2 = (np.empty((n, 3)) for _ in range(3))
+        for j, (w, phase, amp) in enumerate(self.att):
+            ang[:, j], d1[:, j], d2[:, j] = _sines(t, w, phase, amp)
+        ang[:, 2] += self.drift * t
+        d1[:, 2] += self.drift
+        acc = np.stack([_sines(t, w, phase, amp, False)[0] for w, phase, amp in self.acc],
+                       axis=1)
+        rates, rates_dot = _euler_body_rates(ang, d1, d2)
+        return np.hstack([ang, rates, rates_dot, acc])
 
 
 def filtered_derivative(x: NDArray[np.float64], dt: float, cutoff_hz: float
@@ -428,6 +475,111 @@ def load_flight_csv(path: str | os.PathLike[str], dt: float, g: float, max_gap: 
 _CONFIG_KEYS: dict[str, tuple[str, ...]] = {
     "rest": ("kind",), "synthetic": ("kind", "seed", "intensity"),
     "flight_csv": ("kind", "path", "start_s", "max_gap_s")}
+#: Optional keys per kind.
+_OPTIONAL_KEYS: dict[str, tuple[str, ...]] = {"flight_csv": ("repeat",)}
+#: How a flight log shorter than the run is extended (:func:`repeat_motion`).
+REPEAT_MODES: tuple[str, ...] = ("none", "loop", "mirror")
+#: Rows evaluated at a time by :meth:`BaseMotionStream.window` (bounds its temporaries).
+_WINDOW_BLOCK = 20_000
+
+
+@dataclass(frozen=True, eq=False)
+class BaseMotionStream:
+    """Base motion of any length, evaluated window by window on its grid ``k dt``.
+
+    A one-hour run at 1 ms has 3.6 million samples (346 MB of base vectors); a stream computes
+    only the rows a chunk of the run needs. :meth:`motion` materialises the whole grid as a
+    :class:`BaseMotion` (the same rows) for short runs and analysis.
+    """
+
+    dt: float
+    """Grid step [s]."""
+    n: int
+    """Number of samples ``k = 0 .. n-1``."""
+    source: str
+    """As :attr:`BaseMotion.source`."""
+    rows: Callable[[int, int], NDArray[np.float64]]
+    """``rows(k0, k1)``: the base vectors of samples ``k0 .. k1-1``, shape (k1-k0, 12)."""
+    gaps: tuple[tuple[float, float], ...] = ()
+    """Interpolated gaps of the source log (:attr:`BaseMotion.gaps`)."""
+    t_offset: float = 0.0
+    """Time in the source at which ``t = 0`` [s]."""
+
+    def window(self, k0: int, k1: int) -> NDArray[np.float64]:
+        """Base vectors of samples ``k0 .. k1-1``, shape (k1 - k0, 12)."""
+        if not 0 <= k0 <= k1 <= self.n:
+            raise ValueError(f"BaseMotionStream ({self.source}): window [{k0}, {k1}) outside "
+                             f"[0, {self.n})")
+        if k1 - k0 <= _WINDOW_BLOCK:
+            return self.rows(k0, k1)
+        return np.vstack([self.rows(a, min(a + _WINDOW_BLOCK, k1))
+                          for a in range(k0, k1, _WINDOW_BLOCK)])
+
+    def motion(self) -> BaseMotion:
+        """The whole stream as a :class:`BaseMotion`."""
+        return BaseMotion(t=self.dt * np.arange(self.n, dtype=np.float64),
+                          values=self.window(0, self.n), dt=self.dt, source=self.source,
+                          gaps=self.gaps, t_offset=self.t_offset)
+
+    @classmethod
+    def of(cls, motion: BaseMotion) -> BaseMotionStream:
+        """A stream over an already sampled motion."""
+        return cls(motion.dt, len(motion), motion.source, lambda a, b: motion.values[a:b],
+                   motion.gaps, motion.t_offset)
+
+
+def repeat_motion(motion: BaseMotion, n: int, mode: str) -> BaseMotionStream:
+    """Extend a motion to ``n`` samples by looping or mirroring it.
+
+    ``"loop"`` plays the log again from its start after its last sample (the attitude jumps
+    at each seam unless the log ends where it starts). ``"mirror"`` plays it forward, then
+    backward in time, then forward, ...: the reversed passes are the same motion run backward,
+    so angles and accelerations are continuous at the seams and keep their values, the body
+    rates change sign (``omega(-t) = -omega``), and the angular accelerations keep theirs
+    (a second derivative is even under time reversal): a physically consistent motion. The
+    last sample of a pass is shared with the next (period ``2 (N - 1)`` samples).
+    ``"none"`` requires ``n <= len(motion)``.
+
+    Parameters
+    ----------
+    motion : BaseMotion
+        The motion to repeat (N samples).
+    n : int
+        Samples wanted.
+    mode : {"none", "loop", "mirror"}
+        How to extend it.
+
+    Returns
+    -------
+    BaseMotionStream
+    """
+    if mode not in REPEAT_MODES:
+        raise ValueError(f"repeat_motion: mode {mode!r}; allowed: {list(REPEAT_MODES)}")
+    size = len(motion)
+    if mode == "none":
+        if n > size:
+            raise ValueError(f"{motion.source}: covers {motion.duration:.6g} s, {n} samples "
+                             f"need {(n - 1) * motion.dt:.6g} s; set repeat = \"loop\" or "
+                             f"\"mirror\" to extend it")
+        return BaseMotionStream(motion.dt, n, motion.source, lambda a, b: motion.values[a:b],
+                                motion.gaps, motion.t_offset)
+    values = motion.values
+    sign = np.ones(len(BASE_NAMES))
+    sign[3:6] = -1.0                                    # body rates flip under time reversal
+
+    def rows(a: int, b: int) -> NDArray[np.float64]:
+        k = np.arange(a, b)
+        if mode == "loop":
+            return values[k % size]
+        period = 2 * (size - 1)
+        j = k % period
+        back = j >= size
+        out = values[np.where(back, period - j, j)]
+        out[back] *= sign
+        return out
+
+    return BaseMotionStream(motion.dt, n, f"{motion.source} ({mode}, {n} samples)", rows,
+                            motion.gaps, motion.t_offset)
 
 
 def base_motion_from_config(cfg: Mapping[str, Any], dt: float, duration: float, g: float,
@@ -440,6 +592,10 @@ def base_motion_from_config(cfg: Mapping[str, Any], dt: float, duration: float, 
         {kind = "rest"}
         {kind = "synthetic", seed = 1, intensity = 1.0}      # see synthetic_flight
         {kind = "flight_csv", path = "logs/f.csv", start_s = 0.0, max_gap_s = 0.1}
+
+    ``flight_csv`` takes an optional ``repeat = "none" | "loop" | "mirror"`` (absent: "none",
+    a log shorter than the run is an error) to extend a short log to the run's length
+    (:func:`repeat_motion`).
 
     Parameters
     ----------
@@ -464,14 +620,30 @@ def base_motion_from_config(cfg: Mapping[str, Any], dt: float, duration: float, 
     ParameterError
         For an unknown kind, missing or unknown keys, or a bad value, naming source and field.
     """
+    return base_stream_from_config(cfg, dt, duration, g, source, base_dir).motion()
+
+
+def base_stream_from_config(cfg: Mapping[str, Any], dt: float, duration: float, g: float,
+                            source: str, base_dir: str | os.PathLike[str] | None = None
+                            ) -> BaseMotionStream:
+    """As :func:`base_motion_from_config`, as a :class:`BaseMotionStream` of ``duration``.
+
+    Nothing is sampled beyond the flight log itself: synthetic and rest motions are computed
+    window by window, so a run of any length costs memory only for the windows it asks for.
+    """
     kind = check.choice(cfg.get("kind"), f"{source}.kind", _CONFIG_KEYS)
-    check.require_keys(cfg, _CONFIG_KEYS[kind], f"{source} (kind {kind!r})")
+    check.require_keys(cfg, _CONFIG_KEYS[kind], f"{source} (kind {kind!r})",
+                       optional=_OPTIONAL_KEYS.get(kind, ()))
+    n = _n_samples(duration, dt, source)
     if kind == "rest":
-        return at_rest(duration, dt)
+        return BaseMotionStream(dt, n, "rest", lambda a, b: np.zeros((b - a, len(BASE_NAMES))))
     if kind == "synthetic":
         seed = check.integer(cfg["seed"], f"{source}.seed")
-        return synthetic_flight(duration, dt, seed,
-                                check.number(cfg["intensity"], f"{source}.intensity", 0.0))
+        intensity = check.number(cfg["intensity"], f"{source}.intensity", 0.0)
+        _check_synthetic(dt, seed, intensity)
+        spec = SyntheticSpec.draw(seed, intensity)
+        return BaseMotionStream(dt, n, spec.source,
+                                lambda a, b: spec.evaluate(dt * np.arange(a, b, dtype=np.float64)))
     raw = check.string(cfg["path"], f"{source}.path")
     max_gap = check.number(cfg["max_gap_s"], f"{source}.max_gap_s", 0.0, lo_open=True, unit="s")
     start = check.number(cfg["start_s"], f"{source}.start_s", 0.0, unit="s")
@@ -481,4 +653,8 @@ def base_motion_from_config(cfg: Mapping[str, Any], dt: float, duration: float, 
     path = Path(raw) if base_dir is None else Path(base_dir) / raw  # an absolute raw wins
     if not path.is_file():
         raise check.ParameterError(f"{source}.path = {raw!r}: no such file {str(path)!r}")
-    return load_flight_csv(path, dt, g, max_gap, start=start, duration=duration)
+    repeat = check.choice(cfg.get("repeat", "none"), f"{source}.repeat", REPEAT_MODES)
+    if repeat == "none":
+        return BaseMotionStream.of(load_flight_csv(path, dt, g, max_gap, start=start,
+                                                   duration=duration))
+    return repeat_motion(load_flight_csv(path, dt, g, max_gap, start=start), n, repeat)

@@ -51,8 +51,8 @@ from codegen import validation as check
 from .controllers.base import Controller
 from .plant import GimbalPlant
 
-__all__ = ["LoopConfig", "ClosedLoop", "RolloutOutput", "DIVERGENCE_BOUNDS", "TIMING_MODES",
-           "TIMING_LIMITS"]
+__all__ = ["LoopConfig", "ClosedLoop", "RolloutOutput", "ChunkSink", "DIVERGENCE_BOUNDS",
+           "TIMING_MODES", "TIMING_LIMITS"]
 
 log = logging.getLogger(__name__)
 _HERE = Path(__file__).resolve().parent
@@ -94,15 +94,25 @@ class LoopConfig:
             check.integer(getattr(self, name), f"LoopConfig.{name}", int(lo), int(hi))
 
 
+#: ``sink(start, signals)``: called once per chunk with the index of the chunk's first sample
+#: and its signals (name -> (m, 2) array), in order; the arrays are the sink's to keep.
+ChunkSink = Callable[[int, dict[str, NDArray[np.float64]]], None]
+
+
 @dataclass
 class RolloutOutput:
-    """What :meth:`ClosedLoop.run` returns: samples up to the end or to a divergence."""
+    """What :meth:`ClosedLoop.run` returns: samples up to the end or to a divergence.
+
+    With a ``sink`` the samples went to the sink and ``t`` and ``signals`` are empty;
+    ``n_samples`` counts them either way.
+    """
 
     t: NDArray[np.float64]
     signals: dict[str, NDArray[np.float64]]
     final_state: NDArray[np.float64]
     status: str
     message: str
+    n_samples: int = 0
 
 
 class ClosedLoop:
@@ -270,7 +280,8 @@ class ClosedLoop:
             base: NDArray[np.float64], noise: NDArray[np.float64], p_true: NDArray[np.float64],
             p_nom: NDArray[np.float64], k_dist: NDArray[np.float64],
             p_ctrl: NDArray[np.float64], compiled: bool = True,
-            progress: Callable[[int, int], None] | None = None) -> RolloutOutput:
+            progress: Callable[[int, int], None] | None = None, *,
+            sink: ChunkSink | None = None, start_step: int = 0) -> RolloutOutput:
         """Simulate ``n = len(noise)`` control steps.
 
         Parameters
@@ -293,6 +304,14 @@ class ClosedLoop:
             Compiled chunked rollout (default) or the Python step-by-step reference loop.
         progress : callable, optional
             Called as ``progress(done, total)`` between chunks.
+        sink : callable, optional
+            ``sink(start, signals)`` receives each chunk's samples as it is computed (index of
+            its first sample, name -> (m, 2) arrays) instead of the run keeping them, so
+            memory does not grow with the run (:data:`ChunkSink`).
+        start_step : int
+            Index of the first step when this run continues an earlier one at
+            ``t = start_step dt``: shifts the sample indices given to ``sink``, the returned
+            ``t`` and the time in a divergence message.
 
         Returns
         -------
@@ -311,7 +330,7 @@ class ClosedLoop:
             raise ValueError(f"run: p_ctrl of {self.controller.name} must have shape ({n_ctrl},) "
                              f"({', '.join(self.controller.param_names)}), got {p_ctrl.shape}")
         chunk = min(self.config.chunk, n) if compiled else 1
-        outs: list[NDArray[np.float64]] = []
+        kept: list[NDArray[np.float64]] = []
         x = np.asarray(x0, dtype=float)
         done = 0
         status, message = "ok", ""
@@ -326,25 +345,32 @@ class ClosedLoop:
                 xs, ys = self.step(x, ref[done], ref[done + 1], base[done], base[done + 1],
                                    noise[done], p_true, p_nom, k_dist, p_ctrl)
             xs, ys = np.asarray(xs), np.asarray(ys)
-            outs.append(ys.T)
-            bad = self._first_divergence(ys.T, xs.T, done)
+            block = ys.T
+            bad = self._first_divergence(block, xs.T, done)
             if bad is not None:
                 k, what = bad
-                outs[-1] = outs[-1][: k - done]
+                block = block[: k - done]
                 status = "diverged"
-                message = (f"simulation diverged at t = {k * self.config.dt:.4f} s: {what}; "
-                           f"kept the {k} samples before it")
-                log.error(message)
+                message = (f"simulation diverged at t = {(start_step + k) * self.config.dt:.4f}"
+                           f" s: {what}; kept the {k} samples before it")
                 x = xs[:, k - done - 1] if k > done else x     # the state at sample k
+            if sink is None:
+                kept.append(block)
+            elif block.shape[0]:
+                sink(start_step + done, {name: block[:, 2 * j:2 * j + 2]
+                                         for j, name in enumerate(self.signal_names)})
+            if bad is not None:
+                log.error(message)
+                done = bad[0]
                 break
             x = xs[:, -1]
             done += m
             if progress is not None:
                 progress(done, n)
-        data = np.vstack(outs) if outs else np.zeros((0, 2 * len(self.signal_names)))
+        data = np.vstack(kept) if kept else np.zeros((0, 2 * len(self.signal_names)))
         signals = {name: data[:, 2 * j:2 * j + 2] for j, name in enumerate(self.signal_names)}
-        t = np.arange(data.shape[0], dtype=np.float64) * self.config.dt
-        return RolloutOutput(t, signals, x, status, message)
+        t = (start_step + np.arange(data.shape[0], dtype=np.float64)) * self.config.dt
+        return RolloutOutput(t, signals, x, status, message, done)
 
     def _first_divergence(self, ys: NDArray[np.float64], xs: NDArray[np.float64],
                           offset: int) -> tuple[int, str] | None:

@@ -11,9 +11,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["SimResult", "AXES"]
+__all__ = ["SimResult", "AXES", "csv_header", "CSV_FORMAT"]
 
 AXES = ("azimuth", "elevation")
+#: Number format of every CSV value written by the toolkit.
+CSV_FORMAT = "%.10g"
+
+
+def csv_header(names: list[str] | tuple[str, ...]) -> list[str]:
+    """CSV column names of the time axis and the channels ``names`` (one column per axis)."""
+    return ["t_s"] + [f"{n}_{a}" for n in names for a in AXES]
 
 
 @dataclass
@@ -85,10 +92,9 @@ class SimResult:
         """Write the channels as CSV, one column per axis (``q_azimuth_rad``, ...)."""
         path = Path(path)
         names = list(self.signals)
-        header = ["t_s"] + [f"{n}_{a}" for n in names for a in AXES]
         block = np.column_stack([self.t] + [self.signals[n] for n in names])
         with path.open("w", newline="") as fh:
             writer = csv.writer(fh)
-            writer.writerow(header)
-            writer.writerows(np.char.mod("%.10g", block).tolist())
+            writer.writerow(csv_header(names))
+            writer.writerows(np.char.mod(CSV_FORMAT, block).tolist())
         return path

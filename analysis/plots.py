@@ -19,6 +19,7 @@ intervals are shaded.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -29,7 +30,7 @@ from numpy.typing import NDArray
 
 from adaptive.results import AXES, SimResult
 
-__all__ = ["plot_error", "plot_torques", "plot_tracking"]
+__all__ = ["plot_error", "plot_torques", "plot_tracking", "plot_window_mte"]
 
 #: Torque channels drawn by :func:`plot_torques`, with their legend labels.
 _TORQUES: tuple[tuple[str, str], ...] = (("tau_motor", "motor"), ("tau_dist", "disturbance"),
@@ -198,7 +199,8 @@ def plot_error(results: Mapping[str, SimResult] | SimResult, axis: str | None = 
     for a, col in zip(axes, cols, strict=True):
         labelled = False
         for name, res in runs.items():
-            err = _channel_deg(res, "ref", col) - _channel_deg(res, "q", col)
+            err = (_channel_deg(res, "err", col) if "err" in res.signals     # an envelope
+                   else _channel_deg(res, "ref", col) - _channel_deg(res, "q", col))
             (line,) = a.plot(res.t, err, label=_label(name, res))
             labelled = _mark_contacts(a, res.t, err, _onsets(res, col), line.get_color(),
                                       labelled)
@@ -254,6 +256,34 @@ def plot_torques(result: SimResult, ax: Sequence[Axes] | None = None) -> Figure:
                           label="end-stop contact" if k == 0 else None)
         a.set_title(AXES[col])
         a.set_ylabel(f"{AXES[col]} torque [N m]")
+        a.grid(True, alpha=0.3)
+        a.legend(loc="best")
+    axes[-1].set_xlabel("time [s]")
+    return fig
+
+
+def plot_window_mte(windows: Mapping[str, Sequence[Mapping[str, Any]]]) -> Figure:
+    """MTE of each time window against time, per gimbal axis and controller (soak runs).
+
+    Parameters
+    ----------
+    windows : mapping of str to list of dict
+        Controller name to its windows (:meth:`analysis.streaming.MetricsAccumulator.windows`:
+        ``t0_s``, ``t1_s``, ``mte_deg`` per axis).
+
+    Returns
+    -------
+    Figure
+        Two subplots (azimuth, elevation); MTE in [deg] at the windows' mid times [s].
+    """
+    fig, axes = _axes_for(len(AXES), None, "plot_window_mte")
+    for col, a in enumerate(axes):
+        for name, rows in windows.items():
+            mid = [0.5 * (float(w["t0_s"]) + float(w["t1_s"])) for w in rows]
+            mte = [float(w["mte_deg"][AXES[col]]) for w in rows]
+            a.plot(mid, mte, marker=".", label=name)
+        a.set_title(AXES[col])
+        a.set_ylabel(f"{AXES[col]} MTE per window [deg]")
         a.grid(True, alpha=0.3)
         a.legend(loc="best")
     axes[-1].set_xlabel("time [s]")

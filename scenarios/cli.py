@@ -11,6 +11,7 @@ import json
 import logging
 import shutil
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -89,26 +90,6 @@ class _Progress:
         sys.stderr.flush()
 
 
-def _residual_log(result, setup, path: Path) -> Path:
-    """Write the run as an Eq. 7 fitting log: residual = nominal CTM torque - motor torque.
-
-    The plant obeys ``M qdd = h + tau_motor + T_d``, so the CTM at the measured motion minus
-    the motor torque is the joint disturbance ``T_d`` (plus any model mismatch).
-    """
-    from codegen import build_model
-
-    model = build_model()
-    s = result.signals
-    n = result.t.shape[0]
-    tau_ctm, _ = model.inverse(s["q"], s["qd"], s["qdd"], setup.base.values[:n],
-                               setup.nominal)
-    residual = tau_ctm - s["tau_motor"]
-    header = "t_s,psi_a_rad,theta_m_rad,psi_a_dot_rad_s,theta_m_dot_rad_s,tau_res_a_Nm,tau_res_m_Nm"
-    block = np.column_stack([result.t, s["q"], s["qd"], residual])
-    np.savetxt(path, block, delimiter=",", header=header, comments="", fmt="%.10g")
-    return path
-
-
 def _run(args: argparse.Namespace) -> int:
     import matplotlib
 
@@ -116,11 +97,20 @@ def _run(args: argparse.Namespace) -> int:
     import matplotlib.pyplot as plt
 
     from analysis.metrics import metrics_table
-    from analysis.plots import plot_error, plot_torques, plot_tracking
+    from analysis.plots import plot_error, plot_torques, plot_tracking, plot_window_mte
 
-    from .runner import run_scenario, setup_scenario
+    from .outputs import (
+        OutputOptions,
+        build_loops,
+        check_limits,
+        estimate_run,
+        resources_summary,
+        run_to_files,
+    )
+    from .runner import setup_scenario
     from .scenario import load_scenario
 
+    wall0 = time.perf_counter()
     scenario = load_scenario(args.scenario)
     changes = {}
     if args.mode:
@@ -131,23 +121,25 @@ def _run(args: argparse.Namespace) -> int:
         scenario = dataclasses.replace(scenario, duration=float(args.duration))
     controllers = ([c for group in args.controllers for c in group.split(",") if c]
                    if args.controllers else list(scenario.controllers))
+    options = OutputOptions(csv=args.csv, csv_every=args.csv_every,
+                            mte_window_s=args.mte_window, floor_signals=args.floor_signals)
     out = Path(args.out or f"runs/{scenario.name}")
-    out.mkdir(parents=True, exist_ok=True)
     print(f"gimbal run {scenario.name} ({scenario.timing['mode']}, {scenario.duration:g} s): "
           f"{', '.join(controllers)} -> {out}")
     progress = _Progress(enabled=not args.quiet and sys.stderr.isatty())
     setup = setup_scenario(scenario)
-    runs = run_scenario(scenario, controllers, compiled=not args.python_loop,
-                        progress=progress, setup=setup)
+    loops = build_loops(setup, controllers)
+    estimate = estimate_run(setup, loops, options)
+    check_limits(estimate, out, args.max_memory_gb, args.max_disk_gb)
+    print(f"  estimate: {estimate.describe()}")
+    runs = run_to_files(setup, loops, out, options, compiled=not args.python_loop,
+                        progress=progress)
     per_controller: dict[str, Any] = {}
     summary: dict[str, Any] = {"scenario": scenario.name, "description": scenario.description,
                "timing": dict(scenario.timing), "duration_s": scenario.duration,
                "controllers": per_controller}
     for name, run in runs.items():
-        run.result.to_npz(out / f"{name}.npz")
-        run.result.to_csv(out / f"{name}.csv")
-        _residual_log(run.result, setup, out / f"{name}_residual_log.csv")
-        fig = plot_torques(run.result)
+        fig = plot_torques(run.envelope)
         fig.savefig(out / f"{name}_torques.png", dpi=110)
         plt.close(fig)
         per_controller[name] = run.metrics
@@ -159,17 +151,25 @@ def _run(args: argparse.Namespace) -> int:
               f" | end-stop contacts {sum(m['end_stop_contacts'].values())} | {m['status']}")
         if run.result.message:
             print(f"    {run.result.message}")
-    results = {name: run.result for name, run in runs.items()}
-    for fn, stem in ((plot_tracking, "tracking"), (plot_error, "error")):
-        fig = fn(results)
+    views = {name: run.envelope for name, run in runs.items()}
+    figures = [(plot_tracking(views), "tracking"), (plot_error(views), "error")]
+    if any(len(run.windows) > 1 for run in runs.values()):
+        figures.append((plot_window_mte({n: r.windows for n, r in runs.items()}), "mte_windows"))
+    for fig, stem in figures:
         fig.savefig(out / f"{stem}.png", dpi=110)
         plt.close(fig)
     (out / "metrics.json").write_text(json.dumps(summary, indent=2))
     if "adrc" in runs and len(runs) > 1:
         (out / "metrics.md").write_text(metrics_table(per_controller) + "\n")
-    print(f"  wrote {out}/metrics.json, <controller>.npz/.csv/_residual_log.csv, tracking.png, "
-          "error.png, <controller>_torques.png")
-    return 3 if any(run.result.diverged for run in runs.values()) else 0
+    resources = resources_summary(estimate, runs, time.perf_counter() - wall0)
+    (out / "resources.json").write_text(json.dumps(resources, indent=2))
+    step = options.csv_step(scenario.duration)
+    csv_note = ("no CSV" if step is None else "CSV at full rate" if step == 1
+                else f"CSV every {step}th sample (full rate in the .h5)")
+    print(f"  wrote {out}/metrics.json, resources.json, <controller>.h5 (all signals, full "
+          f"rate), {csv_note}, _residual_log.csv, _mte_windows.csv, figures; peak memory "
+          f"{resources['peak_rss_bytes'] / 2**20:.0f} MB, {resources['wall_total_s']:.1f} s")
+    return 3 if any(run.diverged for run in runs.values()) else 0
 
 
 def _fit(args: argparse.Namespace) -> int:
@@ -222,6 +222,18 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--python-loop", action="store_true",
                      help="use the plain Python step loop instead of the compiled rollout")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--csv", choices=["auto", "full", "decimated", "none"], default="auto",
+                     help="CSV outputs: auto = full rate up to 60 s, decimated beyond (default)")
+    run.add_argument("--csv-every", type=int, default=10,
+                     help="decimated CSV: every n-th sample (default 10)")
+    run.add_argument("--mte-window", type=float, default=10.0,
+                     help="length of the per-window MTE [s] (default 10)")
+    run.add_argument("--floor-signals", action="store_true",
+                     help="also write the floor run's signals (<controller>_floor.h5)")
+    run.add_argument("--max-memory-gb", type=float, default=2.0,
+                     help="refuse a run estimated to need more memory (default 2)")
+    run.add_argument("--max-disk-gb", type=float, default=5.0,
+                     help="refuse a run estimated to write more (default 5)")
     run.set_defaults(func=_run)
     fit = sub.add_parser("fit-disturbance",
                          help="least-squares fit of the Eq. 7 coefficients from a logged run")

@@ -3,10 +3,17 @@
 Every run also measures its **floor**: the same loop with zero joint disturbance, the base at
 rest and no sensor noise. What remains is the error that the controller structure and timing
 alone cause; no disturbance compensator can go below it.
+
+Runs of any length take memory bounded by a constant: the inputs (reference, base motion,
+encoder noise) are computed segment by segment (:meth:`ScenarioSetup.inputs`), the loop
+hands each compiled chunk's signals to a sink, and the metrics are accumulated chunk by chunk
+(:class:`analysis.streaming.MetricsAccumulator`). A short run keeps its samples in memory
+through the same path (``keep=True``).
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -15,14 +22,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from adaptive.base_motion import BaseMotion, at_rest, base_motion_from_config
+from adaptive.base_motion import BaseMotion, BaseMotionStream, base_stream_from_config
 from adaptive.controllers import CONTROLLERS, Controller
 from adaptive.hardware import TABLE_DIR as HARDWARE_TABLES
 from adaptive.hardware import load_hardware
-from adaptive.loop import ClosedLoop, LoopConfig
+from adaptive.loop import ChunkSink, ClosedLoop, LoopConfig
 from adaptive.plant import GimbalPlant
 from adaptive.results import AXES, SimResult
-from analysis.metrics import tracking_metrics
+from analysis.streaming import MetricsAccumulator
 from codegen import GimbalParams, build_model, load_params
 from codegen.validation import ParameterError, merge_tables, read_table
 
@@ -30,26 +37,84 @@ from .scenario import Scenario, check_timing, check_whole_steps
 from .signals import reference_from_config
 
 __all__ = ["ScenarioSetup", "ControllerRun", "setup_scenario", "make_controller",
-           "simulate", "run_scenario", "controller_table"]
+           "simulate", "run_scenario", "controller_table", "SEGMENT_STEPS", "NOISE_BLOCK"]
 
 log = logging.getLogger(__name__)
+#: Steps whose inputs are computed at once by :func:`simulate` (a multiple of the loop chunk).
+SEGMENT_STEPS = 20_000
+#: Encoder noise is drawn in blocks of this many steps, block ``b`` from the generator seeded
+#: ``[noise_seed, b]``, so any window of a run's noise is computed without the rest.
+NOISE_BLOCK = 65_536
 
 
 @dataclass(frozen=True)
 class ScenarioSetup:
-    """Everything a scenario defines, loaded and in SI."""
+    """Everything a scenario defines, loaded and in SI.
+
+    The inputs are computed on demand, window by window (:meth:`inputs`); the whole-run
+    arrays :attr:`t`, :attr:`ref`, :attr:`noise` and :attr:`base` are the same rows,
+    materialised (and cached) on first use, for short runs and analysis.
+    """
 
     scenario: Scenario
     plant: GimbalPlant
     nominal: GimbalParams
     loop_config: LoopConfig
-    t: NDArray[np.float64]
-    """Step times including the final one, shape (n + 1,) [s]."""
-    ref: NDArray[np.float64]
-    """Reference at ``t``, shape (n + 1, 2) [rad]."""
-    base: BaseMotion
-    noise: NDArray[np.float64]
-    """Encoder noise per step, shape (n, 2) [rad]."""
+    n: int
+    """Number of control steps."""
+    reference: Callable[[NDArray[np.float64]], NDArray[np.float64]]
+    """Position reference at the given times [s] -> (len, 2) [rad] (checked against the FOR)."""
+    base_stream: BaseMotionStream
+    """Base motion over the ``n + 1`` step times."""
+    noise_std: float
+    """Encoder noise standard deviation [rad]."""
+    noise_seed: int
+    """Seed of the encoder noise (see :data:`NOISE_BLOCK`)."""
+
+    def noise_window(self, k0: int, k1: int) -> NDArray[np.float64]:
+        """Encoder noise of steps ``k0 .. k1-1``, shape (k1 - k0, 2) [rad]."""
+        if self.noise_std == 0.0:
+            return np.zeros((k1 - k0, 2))
+        blocks = []
+        for b in range(k0 // NOISE_BLOCK, (k1 - 1) // NOISE_BLOCK + 1 if k1 > k0 else 0):
+            rng = np.random.default_rng([self.noise_seed, b])
+            draw = rng.normal(0.0, self.noise_std, (NOISE_BLOCK, 2))
+            lo, hi = max(k0 - b * NOISE_BLOCK, 0), min(k1 - b * NOISE_BLOCK, NOISE_BLOCK)
+            blocks.append(draw[lo:hi])
+        return np.vstack(blocks) if blocks else np.zeros((0, 2))
+
+    def inputs(self, k0: int, k1: int, floor: bool = False
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Loop inputs of steps ``k0 .. k1-1``: reference and base motion at the step times
+        ``k0 .. k1`` (shapes (m + 1, 2), (m + 1, 12)) and the noise (m, 2), ``m = k1 - k0``.
+
+        ``floor``: the base at rest and no noise (the floor run)."""
+        if not 0 <= k0 < k1 <= self.n:
+            raise ValueError(f"inputs: steps [{k0}, {k1}) outside [0, {self.n})")
+        t = self.loop_config.dt * np.arange(k0, k1 + 1, dtype=np.float64)
+        if floor:
+            return self.reference(t), np.zeros((t.size, 12)), np.zeros((k1 - k0, 2))
+        return self.reference(t), self.base_stream.window(k0, k1 + 1), self.noise_window(k0, k1)
+
+    @functools.cached_property
+    def t(self) -> NDArray[np.float64]:
+        """Step times including the final one, shape (n + 1,) [s]."""
+        return self.loop_config.dt * np.arange(self.n + 1, dtype=np.float64)
+
+    @functools.cached_property
+    def ref(self) -> NDArray[np.float64]:
+        """Reference at :attr:`t`, shape (n + 1, 2) [rad]."""
+        return self.reference(self.t)
+
+    @functools.cached_property
+    def base(self) -> BaseMotion:
+        """Base motion at :attr:`t` (n + 1 samples)."""
+        return self.base_stream.motion()
+
+    @functools.cached_property
+    def noise(self) -> NDArray[np.float64]:
+        """Encoder noise per step, shape (n, 2) [rad]."""
+        return self.noise_window(0, self.n)
 
 
 @dataclass
@@ -78,16 +143,18 @@ def setup_scenario(scenario: Scenario) -> ScenarioSetup:
     loop_config = LoopConfig(dt=dt, mode=tm["mode"], delay_steps=tm["delay_steps"],
                              substeps=tm["substeps"])
     n = check_whole_steps(scenario.duration, dt, src)
-    t = np.arange(n + 1, dtype=np.float64) * dt
-    ref = reference_from_config(scenario.reference, t, src, params.for_limits)
-    base = base_motion_from_config(scenario.base_motion, dt, scenario.duration, params.g,
+    reference_from_config(scenario.reference, np.zeros(1), src, params.for_limits)  # checks
+
+    def reference(t: NDArray[np.float64]) -> NDArray[np.float64]:
+        return reference_from_config(scenario.reference, t, src, params.for_limits)
+
+    base = base_stream_from_config(scenario.base_motion, dt, scenario.duration, params.g,
                                    f"{src}: base_motion", base_dir=scenario.path.parent)
-    if len(base) < n + 1:
-        raise ParameterError(f"{src}: base motion covers {base.duration:.3f} s, the scenario "
-                             f"needs {scenario.duration:.3f} s")
-    rng = np.random.default_rng(scenario.sensors["noise_seed"])
-    noise = rng.normal(0.0, hardware.encoder.noise_std, (n, 2))
-    return ScenarioSetup(scenario, plant, nominal, loop_config, t, ref, base, noise)
+    if base.n < n + 1:
+        raise ParameterError(f"{src}: base motion covers {(base.n - 1) * dt:.3f} s, the "
+                             f"scenario needs {scenario.duration:.3f} s")
+    return ScenarioSetup(scenario, plant, nominal, loop_config, n, reference, base,
+                         float(hardware.encoder.noise_std), int(scenario.sensors["noise_seed"]))
 
 
 def controller_table(name: str, scenario: Scenario) -> dict[str, Any]:
@@ -113,41 +180,104 @@ def make_controller(name: str, setup: ScenarioSetup) -> Controller:
                           setup.loop_config)
 
 
-def _events(t: NDArray[np.float64], contact: NDArray[np.float64]) -> list[dict[str, Any]]:
-    events = []
-    for j, axis in enumerate(AXES):
-        onsets = np.flatnonzero(np.diff(np.concatenate([[0.0], contact[:, j]])) > 0.5)
-        events += [{"kind": "end_stop", "axis": axis, "t": float(t[k])} for k in onsets]
-    return sorted(events, key=lambda e: e["t"])
+class _Collector:
+    """A chunk sink that keeps every chunk (the in-memory run)."""
+
+    def __init__(self) -> None:
+        self.chunks: list[dict[str, NDArray[np.float64]]] = []
+
+    def __call__(self, start: int, signals: dict[str, NDArray[np.float64]]) -> None:
+        self.chunks.append(signals)
+
+    def signals(self, names: tuple[str, ...]) -> dict[str, NDArray[np.float64]]:
+        return {k: (np.vstack([c[k] for c in self.chunks]) if self.chunks
+                    else np.zeros((0, len(AXES)))) for k in names}
 
 
 def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
-             compiled: bool = True, progress: Callable[[int, int], None] | None = None
-             ) -> SimResult:
-    """One run of ``loop`` on the scenario's inputs (``floor``: no disturbance, base at rest)."""
+             compiled: bool = True, progress: Callable[[int, int], None] | None = None,
+             sink: ChunkSink | None = None, keep: bool = True) -> SimResult:
+    """One run of ``loop`` on the scenario's inputs (``floor``: no disturbance, base at rest).
+
+    The run goes segment by segment (:data:`SEGMENT_STEPS` steps of inputs at a time) and
+    chunk by chunk. Each chunk's signals, with the derived channel ``tau_res`` (the Eq. 7
+    residual: the nominal CTM's torque at the true motion minus the motor torque [N m], the
+    joint disturbance that :func:`analysis.disturbance_fit.fit_eq7_csv` fits), go to ``sink``.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+    setup : ScenarioSetup
+    floor : bool
+        The floor run: zero Eq. 7 disturbance, base at rest, no encoder noise.
+    compiled : bool
+        Compiled chunked rollout (default) or the Python step loop.
+    progress : callable, optional
+        ``progress(done, total)`` between chunks.
+    sink : callable, optional
+        ``sink(start, signals)`` per chunk (:data:`adaptive.loop.ChunkSink`).
+    keep : bool
+        Keep the samples in the returned result (default); ``False`` returns a result with
+        no samples, for runs whose samples went to ``sink`` (memory bounded by a constant).
+
+    Returns
+    -------
+    SimResult
+        Metadata, status, message and end-stop events (and the samples if ``keep``).
+    """
     plant = setup.plant
-    n = setup.noise.shape[0]
-    if floor:
-        base = at_rest(setup.scenario.duration, setup.loop_config.dt).values[: n + 1]
-        k_dist = np.zeros_like(plant.k_dist())
-        noise = np.zeros_like(setup.noise)
-    else:
-        base = setup.base.values[: n + 1]
-        k_dist = plant.k_dist()
-        noise = setup.noise
-    x0 = loop.initial_state(setup.ref[0])
-    out = loop.run(x0, setup.ref, base, noise, plant.p(), setup.nominal.to_vector(), k_dist,
-                   loop.controller.params(), compiled=compiled, progress=progress)
+    n = setup.n
+    k_dist = np.zeros_like(plant.k_dist()) if floor else plant.k_dist()
+    p_true, p_nom, p_ctrl = plant.p(), setup.nominal.to_vector(), loop.controller.params()
+    collector = _Collector() if keep else None
+    events: list[dict[str, Any]] = []
+    contact_prev = np.zeros(len(AXES), dtype=bool)
+    consumers = [c for c in (collector, sink) if c is not None]
+    x = loop.initial_state(setup.reference(np.zeros(1))[0])
+    out = None
+    for k0 in range(0, n, SEGMENT_STEPS):
+        k1 = min(k0 + SEGMENT_STEPS, n)
+        ref, base, noise = setup.inputs(k0, k1, floor)
+
+        def chunk(start: int, signals: dict[str, NDArray[np.float64]], k0: int = k0,
+                  base: NDArray[np.float64] = base) -> None:
+            nonlocal contact_prev
+            m = signals["q"].shape[0]
+            tau_ctm, _ = plant.model.inverse(signals["q"], signals["qd"], signals["qdd"],
+                                             base[start - k0:start - k0 + m], setup.nominal)
+            signals["tau_res"] = np.asarray(tau_ctm) - signals["tau_motor"]
+            contact = signals["contact"] > 0.5
+            prev = np.vstack([contact_prev, contact[:-1]])
+            for k, j in np.argwhere(contact & ~prev):
+                events.append({"kind": "end_stop", "axis": AXES[j],
+                               "t": float((start + k) * setup.loop_config.dt)})
+            contact_prev = contact[-1]
+            for consumer in consumers:
+                consumer(start, signals)
+
+        def seg_progress(done: int, total: int, k0: int = k0) -> None:
+            if progress is not None:
+                progress(k0 + done, n)
+
+        out = loop.run(x, ref, base, noise, p_true, p_nom, k_dist, p_ctrl, compiled=compiled,
+                       progress=seg_progress, sink=chunk, start_step=k0)
+        x = out.final_state
+        if out.status != "ok":
+            break
+    assert out is not None                                  # n >= 1 (check_whole_steps)
     meta = {"scenario": setup.scenario.name, "controller": loop.controller.name,
             "controller_config": loop.controller.config_dict(),
             "timing": {"mode": loop.config.mode, "dt_s": loop.config.dt,
                        "delay_steps": loop.delay, "substeps": loop.n_sub},
             "plant": plant.params.source, "hardware": plant.hardware.source,
-            "nominal": setup.nominal.source, "base_motion": setup.base.source,
-            "floor": floor}
-    result = SimResult(out.t, out.signals, meta, out.status, out.message)
-    result.events = _events(result.t, result.signals["contact"])
-    for event in result.events:
+            "nominal": setup.nominal.source,
+            "base_motion": "rest" if floor else setup.base_stream.source, "floor": floor}
+    names = (*loop.signal_names, "tau_res")
+    signals = collector.signals(names) if collector else {k: np.zeros((0, 2)) for k in names}
+    n_kept = signals["q"].shape[0]
+    t = np.arange(n_kept, dtype=np.float64) * setup.loop_config.dt
+    result = SimResult(t, signals, meta, out.status, out.message, events)
+    for event in events:
         log.warning("end stop touched: %s at t = %.4f s", event["axis"], event["t"])
     return result
 
@@ -158,7 +288,9 @@ def run_scenario(scenario: Scenario, controllers: list[str] | None = None,
                  setup: ScenarioSetup | None = None) -> dict[str, ControllerRun]:
     """Run each controller on the scenario (and its floor); return runs and metrics.
 
-    ``setup`` reuses an already loaded :func:`setup_scenario` of the same scenario.
+    The samples are kept in memory (for long runs, :func:`scenarios.outputs.run_to_files`
+    streams them to files instead). ``setup`` reuses an already loaded
+    :func:`setup_scenario` of the same scenario.
     """
     setup = setup or setup_scenario(scenario)
     runs = {}
@@ -170,10 +302,16 @@ def run_scenario(scenario: Scenario, controllers: list[str] | None = None,
             if progress is not None:
                 progress(name, done, total)
 
-        result = simulate(loop, setup, compiled=compiled, progress=report)
-        floor = simulate(loop, setup, floor=True, compiled=compiled) if with_floor else result
-        metrics: dict[str, Any] = tracking_metrics(result, allow_diverged=True)
-        metrics["floor_mte_deg"] = tracking_metrics(floor, allow_diverged=True)["mte_deg"]
+        acc = MetricsAccumulator(setup.loop_config.dt)
+        result = simulate(loop, setup, compiled=compiled, progress=report, sink=acc)
+        metrics: dict[str, Any] = acc.result()
+        if with_floor:
+            floor_acc = MetricsAccumulator(setup.loop_config.dt)
+            floor = simulate(loop, setup, floor=True, compiled=compiled, sink=floor_acc)
+            metrics["floor_mte_deg"] = floor_acc.result()["mte_deg"]
+        else:
+            floor = result
+            metrics["floor_mte_deg"] = metrics["mte_deg"]
         metrics["status"] = result.status
         if result.message:
             metrics["message"] = result.message

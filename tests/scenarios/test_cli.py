@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from adaptive.results import SimResult
+from adaptive.signal_file import read_signals
 from scenarios.cli import main
 
 
@@ -26,20 +26,26 @@ def test_regenerate_writes_matrices_and_summary(tmp_path, capsys) -> None:
 def test_run_writes_results_metrics_and_plots(tmp_path, capsys) -> None:
     out = tmp_path / "ex1"
     code = main(["run", "example1", "--controllers", "adrc", "--duration", "0.5", "--out",
-                 str(out), "--quiet"])
+                 str(out), "--quiet", "--mte-window", "0.1"])
     assert code == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["scenario"] == "example1"
     adrc = metrics["controllers"]["adrc"]
     for key in ("mte_deg", "max_err_deg", "rms_err_deg", "floor_mte_deg"):
         assert set(adrc[key]) == {"azimuth", "elevation"}
-    result = SimResult.from_npz(out / "adrc.npz")
+    result = read_signals(out / "adrc.h5")
+    assert result.meta["complete"] and result.meta["units"]["q"] == "rad"
     err = np.rad2deg(np.abs(result.signals["ref"] - result.signals["q"]))
     np.testing.assert_allclose(adrc["mte_deg"]["azimuth"], err[:, 0].mean(), rtol=1e-12)
     assert result.t.shape == (500,)
+    # Five windows of 100 samples: their mean MTE is the run's MTE (CSV: 10 digits).
+    windows = np.loadtxt(out / "adrc_mte_windows.csv", delimiter=",", skiprows=1, ndmin=2)
+    np.testing.assert_array_equal(windows[:, 2], 100)
+    np.testing.assert_allclose(windows[:, 3].mean(), adrc["mte_deg"]["azimuth"], rtol=1e-9)
+    np.testing.assert_allclose(windows[1, 3], err[100:200, 0].mean(), rtol=1e-9)
     header = (out / "adrc.csv").read_text().splitlines()[0].split(",")
     assert header[:3] == ["t_s", "ref_azimuth", "ref_elevation"]
-    for png in ("tracking.png", "error.png", "adrc_torques.png"):
+    for png in ("tracking.png", "error.png", "adrc_torques.png", "mte_windows.png"):
         assert (out / png).stat().st_size > 10_000
     assert "MTE az" in capsys.readouterr().out
 
@@ -60,7 +66,7 @@ def test_fit_recovers_coefficients_from_residual_log(tmp_path) -> None:
 
     fitted = DisturbanceParams.from_dict(tomllib.loads(table.read_text())["disturbance"], "fit")
     truth = load_hardware().disturbance
-    result = SimResult.from_npz(out / "adrc.npz")
+    result = read_signals(out / "adrc.h5")
     q, qd = result.signals["q"], result.signals["qd"]
     for k in range(0, q.shape[0], 97):
         got = joint_disturbance(q[k], qd[k], fitted.k_azimuth, fitted.k_elevation, fitted.scale)

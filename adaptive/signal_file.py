@@ -1,0 +1,209 @@
+"""Signal files: a run streamed chunk by chunk into HDF5, readable while and after it runs.
+
+Why HDF5 (through h5py): it is the format control engineers' tools already read (MATLAB's
+``h5read``, Python, Julia, HDFView, pandas), it stores n-dimensional datasets in chunks that
+grow by appending and are compressed one by one, and it keeps names, units and metadata as
+attributes inside the file. The file is opened in single-writer/multiple-reader (SWMR) mode,
+so every flushed chunk is on disk in a readable file while the run goes on, and a run that
+is interrupted (an exception, Ctrl-C, a killed process) leaves a file that still opens and
+holds every chunk written before. Parquet, the alternative, writes its footer only at the end:
+an interrupted Parquet file does not open at all, and appending means new files.
+
+Layout of one file (one run)::
+
+    /                attrs: format, format_version, complete (bool), status, message,
+                     samples, dt_s, axes, meta (JSON), events (JSON), metrics (JSON)
+    /t               (N,) float64, attrs unit = "s"
+    /signals/<name>  (N, 2) float64 [azimuth, elevation], attrs unit, description
+
+``complete`` is written ``False`` when the file is created and set ``True`` only after the
+last sample; :func:`read_signals` reports it in ``meta["complete"]``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import h5py
+import numpy as np
+from numpy.typing import NDArray
+
+from .results import AXES, SimResult
+
+__all__ = ["SIGNAL_UNITS", "FORMAT", "SignalWriter", "read_signals", "write_signals",
+           "bytes_per_sample"]
+
+#: Value of the root attribute ``format``.
+FORMAT = "gimbal-adrc signals"
+_VERSION = 1
+#: Unit and meaning of each channel (SI; per axis, [azimuth, elevation]).
+SIGNAL_UNITS: dict[str, tuple[str, str]] = {
+    "ref": ("rad", "position reference"),
+    "q": ("rad", "true joint angle"),
+    "qd": ("rad/s", "true joint rate"),
+    "qdd": ("rad/s^2", "true joint acceleration"),
+    "y": ("rad", "encoder reading"),
+    "tau_cmd": ("N m", "torque command after saturation"),
+    "tau_motor": ("N m", "motor torque"),
+    "tau_dist": ("N m", "Eq. 7 joint disturbance"),
+    "tau_stop": ("N m", "end-stop torque"),
+    "current": ("A", "motor current"),
+    "contact": ("1", "end-stop contact flag (0/1)"),
+    "u": ("rad/s^2", "WSEF acceleration command (Eq. 6)"),
+    "u_applied": ("rad/s^2", "acceleration the saturated torque stands for"),
+    "z3": ("rad/s^2", "ESO total-disturbance estimate (Eq. 4)"),
+    "v1": ("rad", "TD position (Eq. 2)"),
+    "v2": ("rad/s", "TD rate (Eq. 2)"),
+    "tau_ctm": ("N m", "CTM torque before saturation"),
+    "tau_res": ("N m", "Eq. 7 residual: nominal CTM torque at the true motion - motor torque"),
+}
+#: HDF5 chunk length [samples] of every dataset, and the writer's default flush size.
+CHUNK_ROWS = 10_000
+
+
+def bytes_per_sample(names: tuple[str, ...] | list[str]) -> int:
+    """Uncompressed bytes of one sample of ``names`` (two float64 per channel, plus ``t``)."""
+    return 8 * (1 + 2 * len(names))
+
+
+class SignalWriter:
+    """Chunk sink appending a run's signals to an HDF5 file (:data:`adaptive.loop.ChunkSink`).
+
+    Samples are buffered and written every ``rows`` samples (one HDF5 chunk, gzip level 1
+    with byte shuffling) and flushed; :meth:`close` writes the rest, the status, events and
+    metrics, and marks the file complete. Used as a context manager, an exception leaves the
+    file marked incomplete with everything received so far written.
+
+    Parameters
+    ----------
+    path : str or Path
+        File to create (replaced if it exists).
+    names : sequence of str
+        Channels, each (N, 2); units from :data:`SIGNAL_UNITS` ("unspecified" otherwise).
+    dt : float
+        Sample step [s]; sample ``k`` is at ``t = k dt``.
+    meta : dict
+        Run metadata (JSON-serialisable), stored as the ``meta`` attribute.
+    rows : int, optional
+        Samples per write and flush.
+    """
+
+    def __init__(self, path: str | Path, names: tuple[str, ...] | list[str], dt: float,
+                 meta: dict[str, Any], rows: int = CHUNK_ROWS) -> None:
+        self.path, self.names, self.dt, self.rows = Path(path), tuple(names), float(dt), rows
+        self.samples = 0                    # written to the file
+        self.received = 0                   # given to the sink
+        self._buffer: list[dict[str, NDArray[np.float64]]] = []
+        self._buffered = 0
+        self._file = h5py.File(self.path, "w", libver="latest")
+        f = self._file
+        f.attrs.update({"format": FORMAT, "format_version": _VERSION, "complete": False,
+                        "status": "running", "message": "", "samples": 0, "dt_s": self.dt,
+                        "axes": list(AXES), "meta": json.dumps(meta, default=str),
+                        "events": "[]", "metrics": "{}"})
+        opts: dict[str, Any] = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
+        t = f.create_dataset("t", shape=(0,), maxshape=(None,), chunks=(rows,), dtype="f8",
+                             **opts)
+        t.attrs["unit"] = "s"
+        group = f.create_group("signals", track_order=True)
+        self._ds = {}
+        for name in self.names:
+            unit, what = SIGNAL_UNITS.get(name, ("unspecified", name))
+            ds = group.create_dataset(name, shape=(0, len(AXES)), maxshape=(None, len(AXES)),
+                                      chunks=(rows, len(AXES)), dtype="f8", **opts)
+            ds.attrs.update({"unit": unit, "description": what, "columns": list(AXES)})
+            self._ds[name] = ds
+        self._t = t
+        f.swmr_mode = True                  # readers see every flushed chunk
+
+    def __call__(self, start: int, signals: dict[str, NDArray[np.float64]]) -> None:
+        """Append the chunk of samples ``start .. start + m - 1``."""
+        if start != self.received:
+            raise ValueError(f"SignalWriter: chunk starts at sample {start}, expected "
+                             f"{self.received} (chunks must arrive in order)")
+        m = signals[self.names[0]].shape[0]
+        self._buffer.append({k: signals[k] for k in self.names})
+        self.received += m
+        self._buffered += m
+        if self._buffered >= self.rows:
+            self._write()
+
+    def _write(self) -> None:
+        if not self._buffered:
+            return
+        a, b = self.samples, self.samples + self._buffered
+        self._t.resize((b,))
+        self._t[a:b] = np.arange(a, b, dtype=np.float64) * self.dt
+        for name, ds in self._ds.items():
+            ds.resize((b, len(AXES)))
+            ds[a:b] = np.vstack([c[name] for c in self._buffer])
+        self._buffer, self._buffered, self.samples = [], 0, b
+        self._file.flush()
+
+    def close(self, status: str = "ok", message: str = "", events: list[Any] | None = None,
+              metrics: dict[str, Any] | None = None, complete: bool = True) -> Path:
+        """Write what is buffered, then the run's outcome; mark the file complete (or not).
+
+        Returns
+        -------
+        Path
+            The file.
+        """
+        if self._file.id.valid:
+            self._write()
+            self._file.close()
+        with h5py.File(self.path, "r+", libver="latest") as f:
+            f.attrs.update({"complete": bool(complete), "status": status, "message": message,
+                            "samples": self.samples,
+                            "events": json.dumps(events or [], default=str),
+                            "metrics": json.dumps(metrics or {}, default=str)})
+        return self.path
+
+    def __enter__(self) -> SignalWriter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if exc_type is not None and self._file.id.valid:
+            self.close("interrupted", f"{exc_type.__name__}: {exc}", complete=False)
+
+
+def write_signals(result: SimResult, path: str | Path,
+                  metrics: dict[str, Any] | None = None) -> Path:
+    """Write an in-memory result as a signal file (one pass of :class:`SignalWriter`)."""
+    dt = float(result.meta.get("timing", {}).get("dt_s", 0.0)) or (
+        float(result.t[1] - result.t[0]) if result.t.size > 1 else 1.0)
+    with SignalWriter(path, list(result.signals), dt, result.meta) as writer:
+        if result.t.size:
+            writer(0, result.signals)
+        return writer.close(result.status, result.message, result.events, metrics)
+
+
+def read_signals(path: str | Path) -> SimResult:
+    """Read a signal file (complete or not) into memory.
+
+    ``meta`` gains ``complete`` (False for an interrupted run: the file holds every chunk
+    written before), ``metrics`` (as stored at the end) and ``units`` (channel -> unit).
+
+    Raises
+    ------
+    ValueError
+        If the file is not a signal file.
+    """
+    path = Path(path)
+    with h5py.File(path, "r", libver="latest", swmr=True) as f:
+        if f.attrs.get("format") != FORMAT:
+            raise ValueError(f"{path}: not a {FORMAT!r} file (format attribute "
+                             f"{f.attrs.get('format')!r})")
+        group = f["signals"]
+        n = f["t"].shape[0]
+        signals = {name: group[name][:n] for name in group}
+        meta = json.loads(f.attrs["meta"])
+        meta.update({"complete": bool(f.attrs["complete"]),
+                     "metrics": json.loads(f.attrs["metrics"]),
+                     "units": {name: str(group[name].attrs["unit"]) for name in group}})
+        return SimResult(t=f["t"][:n], signals=signals, meta=meta, status=str(f.attrs["status"]),
+                         message=str(f.attrs["message"]), events=json.loads(f.attrs["events"]))

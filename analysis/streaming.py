@@ -1,0 +1,281 @@
+"""Metrics and plot views of a run computed chunk by chunk, in memory bounded by a constant.
+
+A long run hands its signals to sinks one compiled chunk at a time
+(:data:`adaptive.loop.ChunkSink`: ``sink(start, signals)`` with the index of the chunk's first
+sample and name -> (m, 2) arrays). The sinks here keep only running sums, extrema and a fixed
+number of bins, so a one-hour run costs the same memory as a ten-second one:
+
+* :class:`MetricsAccumulator` gives the dict of :func:`analysis.metrics.tracking_metrics`
+  (same keys, same definitions: extrema, counts, settling and contact times exactly, means and
+  RMS values to rounding, since they sum chunk by chunk instead of pairwise over the whole
+  array), plus the MTE per time window (``window_s``) for soak runs;
+* :class:`Envelope` keeps the min/max of chosen channels in a fixed number of time bins and
+  returns them as a :class:`~adaptive.results.SimResult` the plot functions draw directly: a
+  line through each bin's min and max covers exactly the pixels of the full-rate line.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from adaptive.results import AXES, SimResult
+
+__all__ = ["MetricsAccumulator", "Envelope", "fan_out", "window_drift"]
+
+Signals = dict[str, NDArray[np.float64]]
+
+
+def fan_out(*sinks: Any) -> Any:
+    """One chunk sink that calls each of ``sinks`` in turn (``None`` entries are skipped)."""
+    active = [s for s in sinks if s is not None]
+
+    def sink(start: int, signals: Signals) -> None:
+        for s in active:
+            s(start, signals)
+
+    return sink
+
+
+def _finite(name: str, block: NDArray[np.float64], start: int, dt: float) -> None:
+    bad = ~np.isfinite(block)
+    if bad.any():
+        k = int(np.argmax(bad.any(axis=1)))
+        raise ValueError(f"channel {name!r} is not finite at t = {float(start + k) * dt!r} s")
+
+
+class MetricsAccumulator:
+    """Chunk sink computing :func:`analysis.metrics.tracking_metrics` incrementally.
+
+    Parameters
+    ----------
+    dt : float
+        Sample step [s]; sample ``k`` is at ``t = k dt`` (as in :class:`SimResult`).
+    settle_tol_deg : float, optional
+        Settling band half-width [deg] (default 0.05, as ``tracking_metrics``).
+    start : float, optional
+        Score only the samples with ``t >= start`` [s].
+    window_s : float or None, optional
+        Also keep the MTE of each window ``[i w, (i + 1) w)`` of this length [s]
+        (:meth:`windows`); whole samples per window.
+    """
+
+    def __init__(self, dt: float, settle_tol_deg: float = 0.05, start: float = 0.0,
+                 window_s: float | None = None) -> None:
+        if not settle_tol_deg > 0:
+            raise ValueError(f"settling tolerance must be > 0, got {settle_tol_deg!r}")
+        if not math.isfinite(start):
+            raise ValueError(f"start must be a finite time [s], got {start!r}")
+        self.dt, self.tol, self.start = float(dt), float(settle_tol_deg), float(start)
+        self.window_steps = None if window_s is None else max(1, round(window_s / dt))
+        self.n_total = 0                        # samples received
+        self.n = 0                              # samples with t >= start
+        self.first_k: int | None = None         # first sample with t >= start
+        z = np.zeros(len(AXES))
+        self.sum_abs, self.sum_sq, self.sum_tau_sq = z.copy(), z.copy(), z.copy()
+        self.max_abs, self.max_tau, self.max_cur = z.copy(), z.copy(), z.copy()
+        self.last_out = np.full(len(AXES), -1, dtype=np.int64)   # last k with |err| >= tol
+        self.contacts = np.zeros(len(AXES), dtype=np.int64)
+        self.first_contact: list[float | None] = [None] * len(AXES)
+        self.contact_prev = np.zeros(len(AXES), dtype=bool)
+        self.win_sum: dict[int, NDArray[np.float64]] = {}
+        self.win_n: dict[int, int] = {}
+
+    def __call__(self, start: int, signals: Signals) -> None:
+        """Add the chunk of samples ``start .. start + m - 1``."""
+        if start != self.n_total:
+            raise ValueError(f"MetricsAccumulator: chunk starts at sample {start}, expected "
+                             f"{self.n_total} (chunks must arrive in order)")
+        for name in ("ref", "q", "tau_motor", "current", "contact"):
+            if name not in signals:
+                raise ValueError(f"result has no {name!r} channel; channels present: "
+                                 f"{sorted(signals)}")
+            _finite(name, signals[name], start, self.dt)
+        m = signals["q"].shape[0]
+        k = start + np.arange(m)
+        t = k.astype(np.float64) * self.dt
+        err = np.rad2deg(signals["ref"] - signals["q"])
+        contact = signals["contact"] > 0.5
+        prev = np.vstack([self.contact_prev, contact[:-1]])
+        if m:
+            self.contact_prev = contact[-1]
+        self.n_total += m
+        keep = t >= self.start
+        if self.window_steps is not None:
+            self._windows(k, np.abs(err))
+        if not keep.any():
+            return
+        if self.first_k is None:
+            self.first_k = int(k[keep][0])
+        err, k, t = err[keep], k[keep], t[keep]
+        tau, cur = signals["tau_motor"][keep], signals["current"][keep]
+        abs_err = np.abs(err)
+        self.n += int(keep.sum())
+        self.sum_abs += abs_err.sum(axis=0)
+        self.sum_sq += (err**2).sum(axis=0)
+        self.sum_tau_sq += (tau**2).sum(axis=0)
+        self.max_abs = np.maximum(self.max_abs, abs_err.max(axis=0))
+        self.max_tau = np.maximum(self.max_tau, np.abs(tau).max(axis=0))
+        self.max_cur = np.maximum(self.max_cur, np.abs(cur).max(axis=0))
+        onset = (contact & ~prev)[keep]
+        for j in range(len(AXES)):
+            out = np.flatnonzero(abs_err[:, j] >= self.tol)
+            if out.size:
+                self.last_out[j] = k[out[-1]]
+            rows = np.flatnonzero(onset[:, j])
+            if rows.size and self.first_contact[j] is None:
+                self.first_contact[j] = float(t[rows[0]])
+            self.contacts[j] += rows.size
+
+    def _windows(self, k: NDArray[np.int64], abs_err: NDArray[np.float64]) -> None:
+        assert self.window_steps is not None
+        idx = k // self.window_steps
+        for w in np.unique(idx):
+            rows = idx == w
+            self.win_sum[int(w)] = self.win_sum.get(int(w), 0.0) + abs_err[rows].sum(axis=0)
+            self.win_n[int(w)] = self.win_n.get(int(w), 0) + int(rows.sum())
+
+    def _settling(self, j: int) -> float | None:
+        assert self.first_k is not None
+        last = int(self.last_out[j])
+        if last < 0:
+            return float(self.first_k) * self.dt
+        return None if last == self.n_total - 1 else float(last + 1) * self.dt
+
+    def result(self) -> dict[str, dict[str, Any]]:
+        """The :func:`analysis.metrics.tracking_metrics` dict of the samples received.
+
+        Raises
+        ------
+        ValueError
+            If no sample lies at or after ``start``.
+        """
+        if self.n == 0:
+            last = (self.n_total - 1) * self.dt if self.n_total else None
+            raise ValueError(f"no samples at or after start = {self.start!r} s (run ends at "
+                             f"{last!r} s)")
+
+        def axes(values: Sequence[Any]) -> dict[str, Any]:
+            return dict(zip(AXES, values, strict=True))
+
+        n = self.n
+        return {
+            "mte_deg": axes([float(v) for v in self.sum_abs / n]),
+            "max_err_deg": axes([float(v) for v in self.max_abs]),
+            "rms_err_deg": axes([float(v) for v in np.sqrt(self.sum_sq / n)]),
+            "settling_s": axes([self._settling(j) for j in range(len(AXES))]),
+            "rms_torque_Nm": axes([float(v) for v in np.sqrt(self.sum_tau_sq / n)]),
+            "peak_torque_Nm": axes([float(v) for v in self.max_tau]),
+            "peak_current_A": axes([float(v) for v in self.max_cur]),
+            "end_stop_contacts": axes([int(v) for v in self.contacts]),
+            "first_contact_s": axes(self.first_contact),
+        }
+
+    def windows(self) -> list[dict[str, Any]]:
+        """MTE per window: ``[{"t0_s", "t1_s", "samples", "mte_deg": {axis: deg}}, ...]``.
+
+        Raises
+        ------
+        ValueError
+            If the accumulator was built without ``window_s``.
+        """
+        if self.window_steps is None:
+            raise ValueError("MetricsAccumulator was built without window_s")
+        w = self.window_steps
+        return [{"t0_s": float(i * w) * self.dt, "t1_s": float((i + 1) * w) * self.dt,
+                 "samples": self.win_n[i],
+                 "mte_deg": dict(zip(AXES, (float(v) for v in self.win_sum[i] / self.win_n[i]),
+                                     strict=True))}
+                for i in sorted(self.win_sum)]
+
+
+class Envelope:
+    """Chunk sink keeping the min and max of some channels in ``bins`` time bins.
+
+    Parameters
+    ----------
+    n_total : int
+        Samples the run will have (sets the bin width, ``ceil(n_total / bins)`` samples).
+    dt : float
+        Sample step [s].
+    channels : sequence of str
+        Channels to keep; ``"err"`` is the tracking error ``ref - q`` [rad].
+    bins : int, optional
+        Number of bins (default 2000: finer than a figure's pixel columns).
+    """
+
+    def __init__(self, n_total: int, dt: float, channels: Sequence[str],
+                 bins: int = 2000) -> None:
+        if n_total < 1 or bins < 1:
+            raise ValueError(f"Envelope: need n_total >= 1 and bins >= 1, got {n_total}, {bins}")
+        self.dt, self.channels = float(dt), tuple(channels)
+        self.width = -(-n_total // bins)
+        n_bins = -(-n_total // self.width)
+        self.lo = {c: np.full((n_bins, len(AXES)), np.inf) for c in self.channels}
+        self.hi = {c: np.full((n_bins, len(AXES)), -np.inf) for c in self.channels}
+        self.filled = np.zeros(n_bins, dtype=bool)
+
+    def __call__(self, start: int, signals: Signals) -> None:
+        """Fold the chunk of samples ``start ..`` into the bins."""
+        m = signals["q"].shape[0]
+        if m == 0:
+            return
+        idx = (start + np.arange(m)) // self.width
+        first = np.flatnonzero(np.r_[True, np.diff(idx) > 0])
+        bins = idx[first]
+        self.filled[bins] = True
+        for c in self.channels:
+            x = signals["ref"] - signals["q"] if c == "err" else signals[c]
+            self.lo[c][bins] = np.minimum(self.lo[c][bins], np.minimum.reduceat(x, first))
+            self.hi[c][bins] = np.maximum(self.hi[c][bins], np.maximum.reduceat(x, first))
+
+    def view(self, meta: dict[str, Any] | None = None, status: str = "ok",
+             message: str = "") -> SimResult:
+        """The envelope as a result to plot: per bin its min at the bin's start and its max
+        half a bin later (bins of one sample give the samples themselves)."""
+        bins = np.flatnonzero(self.filled)
+        t0 = bins.astype(np.float64) * self.width * self.dt
+        if self.width == 1:
+            return SimResult(t0, {c: self.lo[c][bins] for c in self.channels}, dict(meta or {}),
+                             status, message)
+        t = np.column_stack([t0, t0 + 0.5 * self.width * self.dt]).ravel()
+        signals = {c: np.stack([self.lo[c][bins], self.hi[c][bins]], axis=1).reshape(-1, 2)
+                   for c in self.channels}
+        return SimResult(t, signals, dict(meta or {}), status, message)
+
+
+def window_drift(windows: list[dict[str, Any]]) -> dict[str, dict[str, float] | None]:
+    """Drift of the per-window MTE over a run, per axis.
+
+    The first window holds the start-up transient and is left out; the rest give the
+    least-squares slope of the MTE against the windows' mid times, in deg per hour, with the
+    spread (min, max) and the first and last of them. ``None`` for an axis with fewer than
+    three windows after the first.
+
+    Parameters
+    ----------
+    windows : list of dict
+        :meth:`MetricsAccumulator.windows`.
+
+    Returns
+    -------
+    dict
+        ``{axis: {"slope_deg_per_h", "first_deg", "last_deg", "min_deg", "max_deg"} or None}``.
+    """
+    rest = windows[1:]
+    out: dict[str, dict[str, float] | None] = {}
+    for axis in AXES:
+        if len(rest) < 3:
+            out[axis] = None
+            continue
+        mid = np.array([0.5 * (w["t0_s"] + w["t1_s"]) for w in rest]) / 3600.0
+        mte = np.array([w["mte_deg"][axis] for w in rest])
+        slope = float(np.polyfit(mid, mte, 1)[0])
+        out[axis] = {"slope_deg_per_h": slope, "first_deg": float(mte[0]),
+                     "last_deg": float(mte[-1]), "min_deg": float(mte.min()),
+                     "max_deg": float(mte.max())}
+    return out

@@ -1,0 +1,368 @@
+"""Output files of ``gimbal run``, streamed while the run goes: memory bounded by a constant.
+
+Per controller ``<name>``, all written chunk by chunk as the loop computes them:
+
+``<name>.h5``
+    Every signal at full rate (:mod:`adaptive.signal_file`: HDF5, chunked, compressed, with
+    names, units and metadata; marked incomplete until the run ends).
+``<name>.csv``, ``<name>_residual_log.csv``
+    The signals and the Eq. 7 fitting log (``t, q, qd, tau_res``) as CSV: at full rate for
+    runs up to :data:`FULL_CSV_MAX_S`, every ``csv_every``-th sample beyond (``csv = "auto"``),
+    or as chosen (``"full"``, ``"decimated"``, ``"none"``).
+``<name>_mte_windows.csv``
+    The MTE of each ``mte_window_s`` window (soak runs: drift of the tracking error).
+``<name>_floor.h5``
+    The floor run's signals, only with ``floor_signals`` (its metrics are always computed).
+
+Figures are drawn from min/max envelopes (:class:`analysis.streaming.Envelope`, 2000 bins),
+so a one-hour run gives its figures in about a second. :func:`estimate_run` predicts the
+memory and disk a run needs, and :func:`check_limits` refuses one that does not fit.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import resource
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from adaptive.loop import ClosedLoop
+from adaptive.results import AXES, CSV_FORMAT, SimResult, csv_header
+from adaptive.signal_file import SignalWriter, bytes_per_sample
+from analysis.streaming import Envelope, MetricsAccumulator, fan_out, window_drift
+
+from .runner import SEGMENT_STEPS, ScenarioSetup, make_controller, simulate
+
+__all__ = ["CSV_MODES", "FULL_CSV_MAX_S", "OutputOptions", "RunEstimate", "ResourceLimitError",
+           "StreamedRun", "build_loops", "estimate_run", "check_limits", "run_to_files",
+           "peak_rss_bytes", "resources_summary"]
+
+CSV_MODES = ("auto", "full", "decimated", "none")
+#: ``csv = "auto"`` writes full-rate CSV for runs up to this length [s], decimated beyond.
+FULL_CSV_MAX_S = 60.0
+#: Columns of the Eq. 7 fitting log (read by :func:`analysis.disturbance_fit.fit_eq7_csv`).
+RESIDUAL_HEADER = ["t_s", "psi_a_rad", "theta_m_rad", "psi_a_dot_rad_s", "theta_m_dot_rad_s",
+                   "tau_res_a_Nm", "tau_res_m_Nm"]
+#: Channels kept as envelopes for the figures (``err`` = ref - q).
+PLOT_CHANNELS = ("ref", "q", "err", "tau_motor", "tau_dist", "tau_stop", "contact")
+#: Measured sizes used by :func:`estimate_run`: compressed HDF5 / raw float64 (0.63 measured
+#: on Example 1, rounded up), and bytes per CSV value (``%.10g`` and a comma: 12-17).
+H5_RATIO, CSV_VALUE_BYTES = 0.75, 17
+#: Memory of a run beyond the process at the estimate and the stream buffers: matplotlib
+#: figures, the compiled loop, HDF5 caches (measured 60-110 MB, rounded up) [bytes].
+FIXED_OVERHEAD = 200 * 2**20
+
+
+class ResourceLimitError(ValueError):
+    """A run would need more memory or disk than allowed; the message gives the figures."""
+
+
+@dataclass(frozen=True)
+class OutputOptions:
+    """What ``gimbal run`` writes."""
+
+    csv: str = "auto"
+    """``"auto"`` (full rate up to :data:`FULL_CSV_MAX_S`, decimated beyond), ``"full"``,
+    ``"decimated"`` or ``"none"``."""
+    csv_every: int = 10
+    """Decimation of the CSV files: every n-th sample [-] (10: 100 Hz at 1 ms)."""
+    mte_window_s: float = 10.0
+    """Length of the MTE windows [s]."""
+    floor_signals: bool = False
+    """Also write the floor run's signals (``<name>_floor.h5``)."""
+
+    def __post_init__(self) -> None:
+        if self.csv not in CSV_MODES:
+            raise ValueError(f"csv = {self.csv!r}; allowed: {list(CSV_MODES)}")
+        if isinstance(self.csv_every, bool) or not isinstance(self.csv_every, int) or not (
+                1 <= self.csv_every <= 1_000_000):
+            raise ValueError(f"csv_every = {self.csv_every!r} must be an integer in [1, 1e6]")
+        if not (math.isfinite(self.mte_window_s) and self.mte_window_s > 0):
+            raise ValueError(f"mte_window_s = {self.mte_window_s!r} must be > 0 [s]")
+
+    def csv_step(self, duration: float) -> int | None:
+        """Every how many samples a CSV row is written (None: no CSV)."""
+        if self.csv == "none":
+            return None
+        if self.csv == "full" or (self.csv == "auto" and duration <= FULL_CSV_MAX_S):
+            return 1
+        return self.csv_every
+
+
+class _CsvSink:
+    """Chunk sink writing every ``every``-th sample's row of ``columns(signals)`` to CSV."""
+
+    def __init__(self, path: Path, header: list[str], every: int, dt: float,
+                 columns: Callable[[dict[str, NDArray[np.float64]]], list[NDArray[np.float64]]]
+                 ) -> None:
+        self.path, self.every, self.dt, self.columns = path, every, dt, columns
+        self.fh = path.open("w", newline="")
+        self.fh.write(",".join(header) + "\n")
+        self.row = ",".join([CSV_FORMAT] * len(header)) + "\n"
+
+    def __call__(self, start: int, signals: dict[str, NDArray[np.float64]]) -> None:
+        m = signals["q"].shape[0]
+        k = np.arange(-start % self.every, m, self.every)
+        if not k.size:
+            return
+        t = (start + k).astype(np.float64) * self.dt
+        block = np.column_stack([t] + [c[k] for c in self.columns(signals)])
+        self.fh.write("".join(self.row % tuple(r) for r in block.tolist()))
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+@dataclass(frozen=True)
+class RunEstimate:
+    """Predicted resources of a ``gimbal run`` (:func:`estimate_run`)."""
+
+    steps: int
+    """Control steps per run."""
+    runs: int
+    """Simulations (controllers and their floor runs)."""
+    memory_bytes: int
+    """Peak resident memory of the process [bytes]."""
+    disk_bytes: int
+    """Output files [bytes]."""
+    files: dict[str, int] = field(default_factory=dict)
+    """Predicted size per output file [bytes]."""
+
+    def describe(self) -> str:
+        """One line: steps, memory and disk in MB."""
+        return (f"{self.runs} run(s) of {self.steps} steps: about "
+                f"{self.memory_bytes / 2**20:.0f} MB of memory, "
+                f"{self.disk_bytes / 2**20:.0f} MB of disk")
+
+
+def peak_rss_bytes() -> int:
+    """Peak resident memory of this process so far [bytes] (``getrusage``, Linux KiB)."""
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
+
+
+def _current_rss_bytes() -> int:
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def build_loops(setup: ScenarioSetup, controllers: list[str]) -> dict[str, ClosedLoop]:
+    """The closed loop of each controller (nothing is compiled until it runs)."""
+    return {name: ClosedLoop(setup.plant, make_controller(name, setup), setup.loop_config)
+            for name in controllers}
+
+
+def estimate_run(setup: ScenarioSetup, loops: dict[str, ClosedLoop],
+                 options: OutputOptions) -> RunEstimate:
+    """Predict the peak memory and the disk use of :func:`run_to_files`.
+
+    Memory: the process as it is now, the stream buffers (a segment of inputs, the synthetic
+    base motion's temporaries, the HDF5 write buffer, the envelopes) and
+    :data:`FIXED_OVERHEAD`; none of it grows with the run length. Disk: the signal files at
+    :data:`H5_RATIO` of their raw size, CSV rows at :data:`CSV_VALUE_BYTES` per value.
+    """
+    n = setup.n
+    step = options.csv_step(setup.scenario.duration)
+    files: dict[str, int] = {}
+    buffers = 0
+    for name, loop in loops.items():
+        names = (*loop.signal_names, "tau_res")
+        raw = bytes_per_sample(names) * n
+        files[f"{name}.h5"] = int(H5_RATIO * raw)
+        if options.floor_signals:
+            files[f"{name}_floor.h5"] = int(H5_RATIO * raw)
+        if step is not None:
+            rows = -(-n // step)
+            files[f"{name}.csv"] = rows * CSV_VALUE_BYTES * len(csv_header(names))
+            files[f"{name}_residual_log.csv"] = rows * CSV_VALUE_BYTES * len(RESIDUAL_HEADER)
+        files[f"{name}_mte_windows.csv"] = 64 * (1 + int(n * setup.loop_config.dt
+                                                         / options.mte_window_s))
+        buffers = max(buffers, 3 * bytes_per_sample(names) * 10_000)   # HDF5 buffer + stack
+    inputs = 8 * (SEGMENT_STEPS + 1) * (2 + 12 + 2 + 1) * 3           # inputs + conversions
+    synthetic = 8 * 20_000 * 24 * 5                                   # one window's sines
+    envelopes = len(loops) * len(PLOT_CHANNELS) * 2000 * 2 * 2 * 8
+    memory = _current_rss_bytes() + inputs + synthetic + buffers + envelopes + FIXED_OVERHEAD
+    runs = len(loops) * 2
+    return RunEstimate(n, runs, int(memory), int(sum(files.values())), files)
+
+
+def check_limits(estimate: RunEstimate, out: Path, max_memory_gb: float,
+                 max_disk_gb: float) -> None:
+    """Refuse a run whose estimate exceeds the limits or what the machine has free.
+
+    Raises
+    ------
+    ResourceLimitError
+        Naming the estimate, the limit, what is available and the option that raises it.
+    """
+    mem_limit, disk_limit = max_memory_gb * 2**30, max_disk_gb * 2**30
+    problems = []
+    if estimate.memory_bytes > mem_limit:
+        problems.append(f"memory {estimate.memory_bytes / 2**30:.2f} GB > limit "
+                        f"{max_memory_gb:g} GB (raise it with --max-memory-gb)")
+    if estimate.disk_bytes > disk_limit:
+        problems.append(f"disk {estimate.disk_bytes / 2**30:.2f} GB > limit {max_disk_gb:g} GB "
+                        "(raise it with --max-disk-gb, or write less: --csv decimated|none)")
+    folder = out if out.exists() else next((p for p in out.parents if p.exists()), Path("."))
+    free = shutil.disk_usage(folder).free
+    if estimate.disk_bytes > free:
+        problems.append(f"disk {estimate.disk_bytes / 2**30:.2f} GB > {free / 2**30:.2f} GB "
+                        f"free in {folder}")
+    available = _mem_available()
+    if available is not None and estimate.memory_bytes > available:
+        problems.append(f"memory {estimate.memory_bytes / 2**30:.2f} GB > "
+                        f"{available / 2**30:.2f} GB available on this machine")
+    if problems:
+        files = ", ".join(f"{k} {v / 2**20:.0f} MB" for k, v in estimate.files.items())
+        raise ResourceLimitError(f"refusing the run: {estimate.describe()}; "
+                                 + "; ".join(problems) + f". Files: {files}")
+
+
+def _mem_available() -> int | None:
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        return None
+    return None
+
+
+@dataclass
+class StreamedRun:
+    """One controller's streamed run: where it went and what was measured on the way."""
+
+    name: str
+    metrics: dict[str, Any]
+    """:func:`analysis.metrics.tracking_metrics` layout, plus ``floor_mte_deg``, ``status``,
+    ``mte_drift`` (:func:`analysis.streaming.window_drift`)."""
+    windows: list[dict[str, Any]]
+    """MTE per window (:meth:`analysis.streaming.MetricsAccumulator.windows`)."""
+    envelope: SimResult
+    """Min/max view of the run for plotting (:meth:`analysis.streaming.Envelope.view`)."""
+    files: dict[str, Path]
+    """Written files by role."""
+    wall_s: dict[str, float]
+    """Wall time of the run and of its floor run [s]."""
+    result: SimResult
+    """Status, message, events and metadata (no samples)."""
+
+    @property
+    def diverged(self) -> bool:
+        """True if the run stopped early because a signal left its bounds."""
+        return self.result.diverged
+
+
+def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
+                options: OutputOptions, floor: bool, compiled: bool,
+                progress: Callable[[int, int], None] | None
+                ) -> tuple[SimResult, MetricsAccumulator, Envelope, dict[str, Path]]:
+    dt = setup.loop_config.dt
+    acc = MetricsAccumulator(dt, window_s=options.mte_window_s)
+    env = Envelope(setup.n, dt, PLOT_CHANNELS)
+    names = (*loop.signal_names, "tau_res")
+    files: dict[str, Path] = {}
+    sinks: list[Any] = [acc, env]
+    csvs: list[_CsvSink] = []
+    writer = None
+    if not floor or options.floor_signals:
+        stem = f"{name}_floor" if floor else name
+        files["signals"] = out / f"{stem}.h5"
+        meta = {"scenario": setup.scenario.name, "controller": name, "floor": floor,
+                "duration_s": setup.scenario.duration}
+        writer = SignalWriter(files["signals"], names, dt, meta)
+        sinks.insert(0, writer)
+    step = None if floor else options.csv_step(setup.scenario.duration)
+    if step is not None:
+        files["csv"], files["residual_log"] = out / f"{name}.csv", out / f"{name}_residual_log.csv"
+        csvs = [_CsvSink(files["csv"], csv_header(names), step, dt,
+                         lambda s: [s[k] for k in names]),
+                _CsvSink(files["residual_log"], RESIDUAL_HEADER, step, dt,
+                         lambda s: [s["q"], s["qd"], s["tau_res"]])]
+    try:
+        result = simulate(loop, setup, floor=floor, compiled=compiled, progress=progress,
+                          sink=fan_out(*sinks, *csvs), keep=False)
+    except BaseException as exc:
+        if writer is not None:
+            writer.close("interrupted", f"{type(exc).__name__}: {exc}", complete=False)
+        raise
+    finally:
+        for c in csvs:
+            c.close()
+    if writer is not None:
+        metrics = acc.result() if acc.n else {}
+        writer.close(result.status, result.message, result.events, metrics)
+    return result, acc, env, files
+
+
+def run_to_files(setup: ScenarioSetup, loops: dict[str, ClosedLoop], out: Path,
+                 options: OutputOptions, compiled: bool = True,
+                 progress: Callable[[str, int, int], None] | None = None
+                 ) -> dict[str, StreamedRun]:
+    """Run each loop and its floor run on the scenario, streaming the outputs into ``out``.
+
+    Returns
+    -------
+    dict of str to StreamedRun
+        Per controller: metrics (incremental, equal to the batch metrics), MTE windows and
+        their drift, the plotting envelope, the files and the wall times.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    runs = {}
+    for name, loop in loops.items():
+        def report(done: int, total: int, label: str = name) -> None:
+            if progress is not None:
+                progress(label, done, total)
+
+        t0 = time.perf_counter()
+        result, acc, env, files = _stream_one(loop, setup, out, name, options, False,
+                                              compiled, report)
+        t1 = time.perf_counter()
+
+        def report_floor(done: int, total: int, label: str = f"{name} floor") -> None:
+            report(done, total, label)
+
+        floor, floor_acc, _, floor_files = _stream_one(loop, setup, out, name, options, True,
+                                                       compiled, report_floor)
+        t2 = time.perf_counter()
+        metrics: dict[str, Any] = acc.result()
+        metrics["floor_mte_deg"] = floor_acc.result()["mte_deg"]
+        metrics["status"] = result.status
+        if result.message:
+            metrics["message"] = result.message
+        windows = acc.windows()
+        metrics["mte_drift"] = window_drift(windows)
+        files["mte_windows"] = out / f"{name}_mte_windows.csv"
+        _write_windows(files["mte_windows"], windows)
+        if "signals" in floor_files:
+            files["floor_signals"] = floor_files["signals"]
+        view = env.view({"controller": name}, result.status, result.message)
+        runs[name] = StreamedRun(name, metrics, windows, view, files,
+                                 {"run": t1 - t0, "floor": t2 - t1}, result)
+    return runs
+
+
+def _write_windows(path: Path, windows: list[dict[str, Any]]) -> None:
+    rows = [f"{w['t0_s']:.10g},{w['t1_s']:.10g},{w['samples']},"
+            + ",".join(f"{w['mte_deg'][a]:.10g}" for a in AXES) for w in windows]
+    path.write_text("t0_s,t1_s,samples," + ",".join(f"mte_{a}_deg" for a in AXES) + "\n"
+                    + "".join(r + "\n" for r in rows))
+
+
+def resources_summary(estimate: RunEstimate, runs: dict[str, StreamedRun],
+                      wall_total_s: float) -> dict[str, Any]:
+    """The resources a run used next to the estimate (``resources.json``)."""
+    sizes = {str(p.name): p.stat().st_size for run in runs.values() for p in run.files.values()
+             if p.exists()}
+    return {"estimate": asdict(estimate), "peak_rss_bytes": peak_rss_bytes(),
+            "wall_total_s": wall_total_s,
+            "wall_s": {name: run.wall_s for name, run in runs.items()},
+            "file_bytes": sizes}

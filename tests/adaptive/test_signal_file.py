@@ -1,0 +1,54 @@
+"""HDF5 signal files: exact round trip, units and metadata inside, incomplete marking."""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+
+from adaptive.results import SimResult
+from adaptive.signal_file import SignalWriter, read_signals, write_signals
+
+
+def test_round_trip_is_exact_and_self_describing(tmp_path, rng) -> None:
+    n = 23_456                                               # more than two HDF5 chunks
+    t = np.arange(n, dtype=np.float64) * 1e-3
+    signals = {"q": rng.standard_normal((n, 2)), "tau_motor": rng.standard_normal((n, 2)),
+               "mystery": rng.standard_normal((n, 2))}
+    result = SimResult(t, signals, {"controller": "adrc", "timing": {"dt_s": 1e-3}},
+                       events=[{"kind": "end_stop", "axis": "azimuth", "t": 1.5}])
+    path = write_signals(result, tmp_path / "r.h5", metrics={"mte_deg": {"azimuth": 0.1}})
+    got = read_signals(path)
+    np.testing.assert_array_equal(got.t, t)
+    assert list(got.signals) == ["q", "tau_motor", "mystery"]
+    for k, v in signals.items():
+        np.testing.assert_array_equal(got.signals[k], v)
+    assert got.events == result.events and got.meta["controller"] == "adrc"
+    assert got.meta["complete"] and got.meta["metrics"] == {"mte_deg": {"azimuth": 0.1}}
+    assert got.meta["units"] == {"q": "rad", "tau_motor": "N m", "mystery": "unspecified"}
+    with h5py.File(path) as f:                               # what other tools see
+        assert f["signals/q"].compression == "gzip" and f["signals/q"].chunks == (10_000, 2)
+        assert list(f["signals/q"].attrs["columns"]) == ["azimuth", "elevation"]
+        assert f["t"].attrs["unit"] == "s"
+
+
+def test_exception_marks_the_file_incomplete(tmp_path) -> None:
+    block = {"q": np.ones((300, 2))}
+    with pytest.raises(RuntimeError), SignalWriter(tmp_path / "x.h5", ["q"], 0.01, {},
+                                                    rows=500) as w:
+        for k in range(5):
+            w(300 * k, {"q": block["q"] * k})
+        raise RuntimeError("disk on fire")
+    got = read_signals(tmp_path / "x.h5")
+    assert not got.meta["complete"] and got.status == "interrupted"
+    assert "disk on fire" in got.message
+    np.testing.assert_array_equal(got.signals["q"][:, 0], np.repeat(np.arange(5.0), 300))
+    np.testing.assert_allclose(got.t[-1], 1499 * 0.01)
+    with pytest.raises(ValueError, match="chunk starts at sample 0, expected 300"):
+        with SignalWriter(tmp_path / "y.h5", ["q"], 0.01, {}) as w:
+            w(0, block)
+            w(0, block)
+    other = tmp_path / "other.h5"
+    h5py.File(other, "w").close()
+    with pytest.raises(ValueError, match="not a 'gimbal-adrc signals' file"):
+        read_signals(other)

@@ -1,0 +1,134 @@
+"""Streamed runs: chunked files equal the in-memory run, incremental metrics equal the batch
+ones, an interrupted run leaves a readable file marked incomplete, and the resource check."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import scenarios.runner as runner
+from adaptive.signal_file import read_signals
+from analysis.metrics import tracking_metrics
+from scenarios.cli import main
+from scenarios.outputs import (
+    OutputOptions,
+    ResourceLimitError,
+    build_loops,
+    check_limits,
+    estimate_run,
+    run_to_files,
+)
+from scenarios.runner import setup_scenario, simulate
+from scenarios.scenario import load_scenario
+
+N = 1500                                                  # three chunks of 500 steps
+
+
+@pytest.fixture(scope="module")
+def setup():
+    sc = dataclasses.replace(load_scenario("example1"), duration=N * 1e-3)
+    return setup_scenario(sc)
+
+
+@pytest.fixture(scope="module")
+def loop(setup):
+    return build_loops(setup, ["adrc"])["adrc"]
+
+
+@pytest.fixture(scope="module")
+def memory_runs(setup, loop):
+    return simulate(loop, setup), simulate(loop, setup, floor=True)
+
+
+def test_segments_join_seamlessly(setup, loop, memory_runs, monkeypatch) -> None:
+    # simulate() computes the inputs SEGMENT_STEPS steps at a time; with segments of 1000
+    # steps (1000 + 500) the run equals one loop.run over the whole-run input arrays.
+    monkeypatch.setattr(runner, "SEGMENT_STEPS", 1000)
+    segmented = simulate(loop, setup)
+    whole = loop.run(loop.initial_state(setup.ref[0]), setup.ref, setup.base.values,
+                     setup.noise, setup.plant.p(), setup.nominal.to_vector(),
+                     setup.plant.k_dist(), loop.controller.params())
+    assert segmented.t.size == whole.n_samples == N
+    for name, sig in whole.signals.items():
+        np.testing.assert_array_equal(segmented.signals[name], sig, err_msg=name)
+        np.testing.assert_array_equal(memory_runs[0].signals[name], sig, err_msg=name)
+
+
+def test_streamed_files_equal_the_in_memory_run(setup, loop, memory_runs, tmp_path) -> None:
+    result, floor = memory_runs
+    runs = run_to_files(setup, {"adrc": loop}, tmp_path, OutputOptions(floor_signals=True))
+    for path, want in ((tmp_path / "adrc.h5", result), (tmp_path / "adrc_floor.h5", floor)):
+        got = read_signals(path)
+        assert got.meta["complete"] and got.status == "ok"
+        assert list(got.signals) == list(want.signals)
+        np.testing.assert_array_equal(got.t, want.t)
+        for name in want.signals:
+            np.testing.assert_array_equal(got.signals[name], want.signals[name], err_msg=name)
+        assert got.meta["units"]["tau_res"] == "N m"
+    # Incremental metrics equal the batch metrics of the in-memory samples (to rounding of
+    # the sums: chunk sums instead of numpy's pairwise sum).
+    metrics = runs["adrc"].metrics
+    batch = tracking_metrics(result)
+    for key, per_axis in batch.items():
+        for axis, value in per_axis.items():
+            assert metrics[key][axis] == pytest.approx(value, rel=1e-12, abs=0), (key, axis)
+    assert metrics["floor_mte_deg"] == pytest.approx(tracking_metrics(floor)["mte_deg"],
+                                                     rel=1e-12)
+    assert read_signals(tmp_path / "adrc.h5").meta["metrics"]["mte_deg"] == {
+        a: metrics["mte_deg"][a] for a in ("azimuth", "elevation")}
+    # The residual log is the stream's q, qd and tau_res (full rate for a short run).
+    log = np.loadtxt(tmp_path / "adrc_residual_log.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose(log[:, 5:7], result.signals["tau_res"], rtol=1e-9, atol=1e-15)
+    # tau_res is the joint disturbance when the CTM model is the plant: here it tracks tau_dist
+    # up to the products of inertia the ideal CTM drops and the Eq. 1 base terms.
+    rms = np.sqrt(np.mean((result.signals["tau_res"] - result.signals["tau_dist"]) ** 2))
+    assert rms < 0.05 * np.sqrt(np.mean(result.signals["tau_dist"] ** 2))
+
+
+def test_decimated_csv_keeps_every_nth_sample(setup, loop, memory_runs, tmp_path) -> None:
+    run_to_files(setup, {"adrc": loop}, tmp_path, OutputOptions(csv="decimated", csv_every=7))
+    rows = np.loadtxt(tmp_path / "adrc.csv", delimiter=",", skiprows=1)
+    result = memory_runs[0]
+    assert rows.shape[0] == -(-N // 7)
+    np.testing.assert_allclose(rows[:, 0], result.t[::7], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(rows[:, 3:5], result.signals["q"][::7], rtol=1e-9, atol=1e-15)
+
+
+def test_interrupted_run_leaves_an_incomplete_file(setup, loop, memory_runs, tmp_path) -> None:
+    seen = []
+
+    def progress(name: str, done: int, total: int) -> None:
+        seen.append(done)
+        if done >= 1000:
+            raise KeyboardInterrupt("stopped by the user")
+
+    with pytest.raises(KeyboardInterrupt):
+        run_to_files(setup, {"adrc": loop}, tmp_path, OutputOptions(), progress=progress)
+    got = read_signals(tmp_path / "adrc.h5")
+    assert not got.meta["complete"]
+    assert got.status == "interrupted" and "stopped by the user" in got.message
+    assert seen == [500, 1000] and got.t.size == 1000       # both finished chunks
+    for name, sig in memory_runs[0].signals.items():
+        np.testing.assert_array_equal(got.signals[name], sig[:1000], err_msg=name)
+
+
+def test_estimate_scales_and_refuses(setup, loop, tmp_path, capsys) -> None:
+    opts = OutputOptions(csv="none")
+    short = estimate_run(setup, {"adrc": loop}, opts)
+    long_setup = setup_scenario(dataclasses.replace(setup.scenario, duration=3600.0))
+    long = estimate_run(long_setup, {"adrc": loop}, opts)
+    # Disk grows with the run, memory does not (the process is the same, buffers are fixed).
+    assert long.files["adrc.h5"] == pytest.approx(short.files["adrc.h5"] * 3600 / 1.5, rel=1e-6)
+    assert abs(long.memory_bytes - short.memory_bytes) < 20 * 2**20
+    with pytest.raises(ResourceLimitError, match=r"disk .* GB > limit 0.1 GB \(raise it with "
+                                                 r"--max-disk-gb"):
+        check_limits(long, tmp_path, max_memory_gb=100.0, max_disk_gb=0.1)
+    check_limits(long, tmp_path, max_memory_gb=100.0, max_disk_gb=100.0)
+    code = main(["run", "example1", "--duration", "3600", "--csv", "full", "--out",
+                 str(tmp_path / "x"), "--quiet", "--max-disk-gb", "1"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "refusing the run" in err and "adrc.csv" in err and "--max-disk-gb" in err
+    assert not (tmp_path / "x").exists()
