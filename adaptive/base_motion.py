@@ -384,6 +384,31 @@ def _read_log(path: Path) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     return data, line_no
 
 
+#: Allowed median |specific force| of a log, in units of g: a vehicle at rest or in flight
+#: reads about 1 g; a log in g instead of m/s^2 reads 1/9.8 of that.
+_GRAVITY_BAND = (0.5, 2.0)
+
+
+def _check_gravity(f: NDArray[np.float64], g: float, path: Path) -> None:
+    """The accelerometer columns by consistency: their median magnitude must be about ``g``."""
+    if g == 0.0:
+        return
+    median = float(np.median(np.linalg.norm(f, axis=1)))
+    lo, hi = _GRAVITY_BAND
+    if lo * g <= median <= hi * g:
+        return
+    if abs(median - 1.0) < 0.5:
+        likely = f"specific force in g instead of m/s^2 (multiply by {g:g})?"
+    elif median < lo * g:
+        likely = "gravity already removed (acceleration a instead of specific force f)?"
+    else:
+        likely = "a unit other than m/s^2?"
+    raise check.ParameterError(
+        f"{path}: columns 'fx_m_s2', 'fy_m_s2', 'fz_m_s2': median |f| = {median:.4g} m/s^2 over "
+        f"{f.shape[0]} rows, outside [{lo * g:.4g}, {hi * g:.4g}] m/s^2 ({lo:g}-{hi:g} g; an "
+        f"accelerometer at rest or in flight reads about g = {g:g}): {likely}")
+
+
 def load_flight_csv(path: str | os.PathLike[str], dt: float, g: float, max_gap: float = 0.1, *,
                     start: float = 0.0, duration: float | None = None,
                     cutoff_hz: float = CUTOFF_HZ) -> BaseMotion:
@@ -394,7 +419,8 @@ def load_flight_csv(path: str | os.PathLike[str], dt: float, g: float, max_gap: 
     [rad], ``p_rad_s, q_rad_s, r_rad_s`` gyroscope, body rates in b [rad/s], ``fx_m_s2,
     fy_m_s2, fz_m_s2`` accelerometer specific force in b [m/s^2] (about -g on z at rest).
     Bounds: abs(phi) <= pi, abs(theta) <= pi/2, abs(psi) <= 2 pi, abs(rate) <= 35 rad/s,
-    abs(f) <= 16 g per axis; at least 10 rows.
+    abs(f) <= 16 g per axis; at least 10 rows; the median of ``|f|`` within 0.5-2 g (a log in
+    g, or with gravity removed, is refused).
 
     Processing: yaw is unwrapped, then all columns are linearly interpolated to the grid
     ``t_s[0] + start + k dt``. Body rates pass the zero-phase 20 Hz low-pass of
@@ -438,6 +464,7 @@ def load_flight_csv(path: str | os.PathLike[str], dt: float, g: float, max_gap: 
         raise ValueError(f"{path}: need g >= 0 [m/s^2], max_gap > 0 [s], start >= 0 [s]; got "
                          f"g={g}, max_gap={max_gap}, start={start}")
     data, line_no = _read_log(path)
+    _check_gravity(data[:, 7:10], g, path)
     ts = data[:, 0]
     span = ts[-1] - ts[0]
     if duration is None:

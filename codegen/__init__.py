@@ -18,6 +18,7 @@ from .params import (
     GimbalParams,
     NonphysicalInertiaWarning,
     ParameterError,
+    UnusualScaleWarning,
     available_tables,
     load_params,
 )
@@ -32,6 +33,7 @@ __all__ = [
     "GimbalParams",
     "NonphysicalInertiaWarning",
     "ParameterError",
+    "UnusualScaleWarning",
     "available_tables",
     "build_model",
     "cache_root",

@@ -8,6 +8,7 @@ Table layout (units as written in the file)::
 
     description = "..."
     allow_nonphysical_inertia = false   # true lets Example 2's Jxy = 0.02 through, with a warning
+    allow_unusual_scale = false         # true runs a table that fails the unit checks, warning
 
     [environment]
     g = 9.80665                         # gravity [m/s^2], >= 0
@@ -29,17 +30,26 @@ Table layout (units as written in the file)::
 
 A second table (``overrides``) or a dict may replace any subset of these entries; it is
 merged key by key and the result is validated as a whole.
+
+Unit mistakes are caught by consistency, not only by fixed ranges: a geometry whose largest
+offset is below 1 mm was written in metres, and each body's radius of gyration
+``sqrt(trace(J) / (2 m))`` (the RMS distance of its mass from its CoG) must lie within
+:data:`GYRATION_RATIO` times the geometry's scale (the largest offset), which masses in grams or
+inertias in kg mm^2 miss by factors of 30 and 1000.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
+import re
+import sys
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from types import FrameType
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -51,6 +61,7 @@ __all__ = [
     "GimbalParams",
     "ParameterError",
     "NonphysicalInertiaWarning",
+    "UnusualScaleWarning",
     "load_params",
     "table_path",
     "available_tables",
@@ -74,8 +85,8 @@ PARAM_NAMES: tuple[str, ...] = (
 
 _INERTIA_KEYS = ("xx", "yy", "zz", "xy", "xz", "yz")
 _BODY_KEYS = {"mass", "for_limit_deg", "inertia"}
-_TOP_KEYS = {"description", "allow_nonphysical_inertia", "environment", "geometry", "azimuth",
-             "elevation"}
+_TOP_KEYS = {"description", "allow_nonphysical_inertia", "allow_unusual_scale", "environment",
+             "geometry", "azimuth", "elevation"}
 _GEOMETRY_KEYS = ("r_ab", "r_ma", "r_Ga", "r_Gm")
 #: Tables print inertias to one significant figure, so a principal-moment triangle that is
 #: closed on paper (Jxx + Jzz = Jyy for the azimuth ring) opens by O(off-diagonal^2) once the
@@ -83,6 +94,12 @@ _GEOMETRY_KEYS = ("r_ab", "r_ma", "r_Ga", "r_Gm")
 TRIANGLE_SLACK = 1e-3
 #: Largest CoG offset or joint distance accepted [m]: the bodies are camera gimbals.
 MAX_DISTANCE_M = 2.0
+#: A geometry whose largest offset is below this [m] was written in metres, not mm.
+MIN_SCALE_M = 1e-3
+#: Allowed range of (radius of gyration) / (geometry scale) of each body [-]. The paper's
+#: bodies have 1.5 and 1.2; grams instead of kg give 1/32 of that, kg mm^2 instead of
+#: kg m^2 give 1000 times, metres written as mm 1000 times.
+GYRATION_RATIO = (0.1, 10.0)
 
 
 #: (field, tensor) pairs already warned about: the non-physical warning is given once.
@@ -91,6 +108,10 @@ _WARNED: set[tuple[str, bytes]] = set()
 
 class NonphysicalInertiaWarning(UserWarning):
     """An inertia tensor no rigid body can have was accepted because the table allows it."""
+
+
+class UnusualScaleWarning(UserWarning):
+    """A table that fails the unit-consistency checks was accepted because it says so."""
 
 
 @dataclass(frozen=True)
@@ -123,6 +144,8 @@ class GimbalParams:
     """Field-of-regard half ranges ``[azimuth, elevation]`` [rad] (Table II)."""
     allow_nonphysical_inertia: bool = False
     """Accept inertia tensors that are not positive definite or break the triangle inequality."""
+    allow_unusual_scale: bool = False
+    """Accept masses, inertias and offsets that fail the unit-consistency checks (warning)."""
     source: str = "<dict>"
     """Where the parameters came from (file names), used in error messages."""
 
@@ -237,16 +260,51 @@ def load_params(table: str | Path = "paper",
         layers = [overrides]
     else:
         layers = list(overrides)
+    files: list[tuple[Path | None, Mapping[str, Any]]] = [(path, raw)]
     for layer in layers:
         if isinstance(layer, Mapping):
-            extra, extra_src = dict(layer), "<overrides dict>"
+            opath, extra, extra_src = None, dict(layer), "<overrides dict>"
         else:
             opath = table_path(layer)
             extra, extra_src = read_table(opath), opath.name
         _check_keys(extra, extra_src, partial=True)
+        files.append((opath, extra))
         raw = merge_tables(raw, extra)
         source = f"{source} + {extra_src}"
-    return _from_table(raw, source)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        params = _from_table(raw, source)
+    for w in caught:  # point each table warning at the file and line that set the field
+        where = _field_location(files, getattr(w.message, "field", None))
+        filename, lineno = (str(where[0]), where[1]) if where else (w.filename, w.lineno)
+        warnings.warn_explicit(w.message, w.category, filename, lineno)
+    return params
+
+
+def _field_location(files: Sequence[tuple[Path | None, Mapping[str, Any]]], field: str | None
+                    ) -> tuple[Path, int] | None:
+    """The last table file that sets ``field`` (``"azimuth.inertia"``), and the line."""
+    if field is None:
+        return None
+    section, _, key = field.rpartition(".")
+    for path, table in reversed(files):
+        sub = table.get(section, {}) if section else table
+        if not isinstance(sub, Mapping) or key not in sub:
+            continue
+        if path is None:
+            return None
+        current = ""
+        for number, line in enumerate(path.read_text().splitlines(), start=1):
+            text = line.split("#", 1)[0].strip()
+            header = re.fullmatch(r"\[\s*([^\]]+?)\s*\]", text)
+            if header:
+                current = header.group(1)
+                if current == field:
+                    return path, number
+            elif current == section and re.match(rf"{re.escape(key)}\s*[=.]", text):
+                return path, number
+        return path, 1
+    return None
 
 
 def _check_keys(raw: Mapping[str, Any], source: str, partial: bool) -> None:
@@ -286,6 +344,7 @@ def _inertia(value: Any, source: str, field: str) -> NDArray[np.float64]:
 def _from_table(raw: dict[str, Any], source: str) -> GimbalParams:
     _check_keys(raw, source, partial=False)
     allow = check.boolean(raw["allow_nonphysical_inertia"], f"{source}: allow_nonphysical_inertia")
+    unusual = check.boolean(raw["allow_unusual_scale"], f"{source}: allow_unusual_scale")
     check.string(raw["description"], f"{source}: description")
     geo = raw["geometry"]
     vectors = {k: check.numbers(geo[k], f"{source}: geometry.{k}", 3, "xyz") * 1e-3
@@ -307,7 +366,7 @@ def _from_table(raw: dict[str, Any], source: str) -> GimbalParams:
         r_ab=vectors["r_ab"], r_ma=vectors["r_ma"], r_Ga=vectors["r_Ga"], r_Gm=vectors["r_Gm"],
         J_a=bodies["azimuth"][1], J_m=bodies["elevation"][1],
         for_limits=np.deg2rad([bodies["azimuth"][2], bodies["elevation"][2]]),
-        allow_nonphysical_inertia=allow, source=source,
+        allow_nonphysical_inertia=allow, allow_unusual_scale=unusual, source=source,
     )
 
 
@@ -327,14 +386,74 @@ def _validate(p: GimbalParams) -> None:
             raise ParameterError(f"{src}: geometry.{name} must be 3 finite numbers, got {vec}")
         if np.max(np.abs(vec)) > MAX_DISTANCE_M:
             raise ParameterError(
-                f"{src}: geometry.{name} = {vec * 1e3} mm out of range |x| <= "
-                f"{MAX_DISTANCE_M * 1e3:g} mm (were metres entered as mm?)")
+                f"{src}: geometry.{name} = {(vec * 1e3).tolist()} mm out of range |x| <= "
+                f"{MAX_DISTANCE_M * 1e3:g} mm for a camera gimbal (micrometres written as mm?)")
     if p.for_limits.shape != (2,) or not np.all((p.for_limits > 0) & (p.for_limits <= np.pi)):
         raise ParameterError(
             f"{src}: for_limits = {p.for_limits} rad must be 2 values in (0, pi]")
     for name in ("J_a", "J_m"):
         _validate_inertia(getattr(p, name), src, _FIELD_IN_TABLE[name],
                           p.allow_nonphysical_inertia)
+    _validate_scale(p)
+
+
+def _validate_scale(p: GimbalParams) -> None:
+    """Unit mistakes by consistency: offsets below 1 mm, radii of gyration far off the geometry."""
+    src = p.source
+    largest = {k: float(np.max(np.abs(getattr(p, k)))) for k in _GEOMETRY_KEYS}
+    where = max(largest, key=lambda k: largest[k])
+    scale = largest[where]
+    if scale == 0.0:  # every offset zero: coincident axes, nothing to compare against
+        return
+    if scale < MIN_SCALE_M:
+        _accept_or_raise(
+            f"{src}: geometry.{where} = {(getattr(p, where) * 1e3).tolist()} mm is the largest "
+            f"offset of the geometry, {scale * 1e3:.4g} mm; a gimbal below {MIN_SCALE_M * 1e3:g}"
+            " mm is not plausible: written in metres? (geometry is in mm)",
+            p.allow_unusual_scale, f"geometry.{where}", getattr(p, where))
+        return
+    lo, hi = GYRATION_RATIO
+    for body, m, J in (("azimuth", p.m_a, p.J_a), ("elevation", p.m_m, p.J_m)):
+        trace = float(np.trace(J))
+        radius = float(np.sqrt(trace / (2.0 * m)))
+        ratio = radius / scale
+        if lo <= ratio <= hi:
+            continue
+        likely = ("mass in grams instead of kg, or inertia too small" if ratio < lo else
+                  "inertia in kg mm^2 (or g cm^2) instead of kg m^2, or mass too small")
+        _accept_or_raise(
+            f"{src}: {body}.mass = {m:g} kg with {body}.inertia (trace {trace:.4g} kg m^2) "
+            f"gives a radius of gyration sqrt(trace / (2 m)) = {radius * 1e3:.4g} mm, "
+            f"{ratio:.3g} times the geometry's scale {scale * 1e3:.4g} mm (geometry.{where}); "
+            f"allowed ratio [{lo:g}, {hi:g}]: {likely}?",
+            p.allow_unusual_scale, f"{body}.mass" if ratio < lo else f"{body}.inertia",
+            [m, trace, scale])
+
+
+def _accept_or_raise(text: str, allowed: bool, field: str, values: ArrayLike) -> None:
+    """A unit-consistency failure: an error, or (``allow_unusual_scale``) a warning once."""
+    if not allowed:
+        raise ParameterError(text + " (set allow_unusual_scale = true to run it anyway)")
+    _warn_once(UnusualScaleWarning(
+        f"UNUSUAL SCALE accepted because allow_unusual_scale = true: {text}"), field,
+        np.asarray(values, dtype=np.float64).tobytes())
+
+
+def _warn_once(warning: Warning, field: str, values: bytes) -> None:
+    """Warn once per field and values, at the first caller outside this module (not at the
+    generated dataclass ``__init__``); ``warning.field`` lets :func:`load_params` point at the
+    table line instead."""
+    key = (field, values)
+    if key in _WARNED:
+        return
+    _WARNED.add(key)
+    warning.field = field  # type: ignore[attr-defined]
+    level, frame = 1, cast(FrameType | None, sys._getframe(0))
+    internal = (__file__, dataclasses.__file__)
+    while frame is not None and (frame.f_code.co_filename in internal
+                                 or frame.f_code.co_filename.startswith("<")):
+        frame, level = frame.f_back, level + 1
+    warnings.warn(warning, stacklevel=level)
 
 
 def _validate_inertia(J: NDArray[np.float64], src: str, field: str, allow: bool) -> None:
@@ -364,13 +483,9 @@ def _validate_inertia(J: NDArray[np.float64], src: str, field: str, allow: bool)
         raise ParameterError(
             text + "; allowed: a positive definite tensor with principal moments satisfying "
             "J1 + J2 >= J3 (set allow_nonphysical_inertia = true to run it anyway)")
-    key = (field, J.tobytes())
-    if key in _WARNED:
-        return
-    _WARNED.add(key)
-    warnings.warn(
-        f"NON-PHYSICAL INERTIA accepted because allow_nonphysical_inertia = true: {text}",
-        NonphysicalInertiaWarning, stacklevel=4)
+    _warn_once(NonphysicalInertiaWarning(
+        f"NON-PHYSICAL INERTIA accepted because allow_nonphysical_inertia = true: {text}"), field,
+        J.tobytes())
 
 
 def as_vector(params: GimbalParams | ArrayLike) -> NDArray[np.float64]:

@@ -392,3 +392,21 @@ def test_config_relative_path_needs_base_dir() -> None:
     cfg = {"kind": "flight_csv", "path": "logs/f.csv", "start_s": 0.0, "max_gap_s": 0.1}
     with pytest.raises(ValueError, match="ex.toml.path = 'logs/f.csv': a relative path needs base_dir"):
         base_motion_from_config(cfg, dt=1e-3, duration=0.5, g=G, source="ex.toml")
+
+
+@pytest.mark.parametrize(("scale", "likely"), [
+    (1 / G, r"median \|f\| = 1 m/s\^2 .*specific force in g instead of m/s\^2"),
+    (0.0, r"median \|f\| = 0 m/s\^2 .*gravity already removed"),
+    (3.28084, r"median \|f\| = 32\.17 m/s\^2 .*a unit other than m/s\^2"),
+])
+def test_specific_force_unit_is_checked_by_its_median(tmp_path: Path, scale: float,
+                                                      likely: str) -> None:
+    """A log at rest reads |f| = g; one in g (or feet, or without gravity) passes the fixed
+    16 g bound but not the median."""
+    cols = _rest_columns(30)
+    cols["fz_m_s2"] = cols["fz_m_s2"] * scale
+    path = _write_log(tmp_path / "units.csv", cols)
+    with pytest.raises(ValueError, match=r"units\.csv: columns 'fx_m_s2', 'fy_m_s2', 'fz_m_s2'"
+                                         r": " + likely):
+        load_flight_csv(path, dt=1e-3, g=G)
+    assert load_flight_csv(path, dt=1e-3, g=0.0).values.shape == (117, 12)  # no gravity to match

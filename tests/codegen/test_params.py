@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen import NonphysicalInertiaWarning, ParameterError, load_params
+from codegen import NonphysicalInertiaWarning, ParameterError, UnusualScaleWarning, load_params
 from codegen.params import TABLE_DIR
 
 
@@ -156,3 +156,44 @@ def test_invalid_toml_names_file(tmp_path) -> None:
     path.write_text("mass = = 3\n")
     with pytest.raises(ParameterError, match="broken.toml: not valid TOML"):
         load_params(path)
+
+
+def _in_metres(r: dict) -> None:
+    for key, vec in r["geometry"].items():
+        r["geometry"][key] = [v * 1e-3 for v in vec]
+
+
+@pytest.mark.parametrize(("mutate", "pattern"), [
+    (_in_metres, r"geometry\.r_ab = .* is the largest offset .*0\.0575 mm.*written in metres\?"),
+    (lambda r: r["azimuth"].update(mass=550.0),
+     r"azimuth\.mass = 550 kg .*radius of gyration .* 2\.697 mm.*mass in grams instead of kg"),
+    (lambda r: r["elevation"].update(inertia={k: v * 1e6 for k, v in r["elevation"]["inertia"].items()}),
+     r"elevation\.mass = 1\.138 kg .*1\.21e\+03 times .*inertia in kg mm\^2"),
+])
+def test_unit_mistakes_are_caught_by_consistency(tmp_path, mutate, pattern) -> None:
+    """Each table passes every fixed range; only the consistency checks see the mistake."""
+    path = _bad(tmp_path, mutate)
+    with pytest.raises(ParameterError, match=pattern) as err:
+        load_params(path)
+    assert str(err.value).startswith("bad.toml: ")
+    assert str(err.value).endswith("(set allow_unusual_scale = true to run it anyway)")
+    # a table that is unusual on purpose says so, and runs with a warning naming its line
+    raw = tomllib.loads(path.read_text())
+    raw["allow_unusual_scale"] = True
+    dump(raw, path)
+    with pytest.warns(UnusualScaleWarning, match="UNUSUAL SCALE") as seen:
+        load_params(path)
+    assert seen[0].filename == str(path) and seen[0].lineno > 1
+
+
+def test_table_warnings_point_at_the_file_and_line_that_set_the_field() -> None:
+    """Not at the generated dataclass __init__ ("<string>:15")."""
+    with pytest.warns(NonphysicalInertiaWarning) as seen:
+        load_params("paper", overrides="example2_distorted")
+    path = TABLE_DIR / "example2_distorted.toml"
+    assert seen[0].filename == str(path)
+    assert path.read_text().splitlines()[seen[0].lineno - 1].startswith("inertia = { xy = 0.02")
+    with pytest.warns(NonphysicalInertiaWarning) as seen:  # the Python API: the caller's line
+        load_params("paper").replace(J_a=np.array([[1e-3, 2e-2, 0], [2e-2, 1e-3, 0], [0, 0, 1e-3]]),
+                                     allow_nonphysical_inertia=True)
+    assert seen[0].filename == __file__
