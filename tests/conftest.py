@@ -32,6 +32,18 @@ def _fresh_warning_memory():
     params._WARNED.update(saved)
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _torch_one_thread():
+    """torch on one thread: on this shared 2-core machine two OpenMP threads make the small
+    matrix products of NN training up to 25x slower (benchmarks/nn_training.py); restored after."""
+    import torch
+
+    saved = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(saved)
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     """A fresh, seeded generator per test."""

@@ -8,7 +8,7 @@ import pkgutil
 
 import pytest
 
-PACKAGES = ("codegen", "adaptive", "adaptive.controllers", "analysis", "scenarios")
+PACKAGES = ("codegen", "adaptive", "adaptive.controllers", "adaptive.nn", "analysis", "scenarios")
 
 
 def modules() -> list[str]:

@@ -1,0 +1,422 @@
+"""The NN compensator: a small ReLU MLP with its normalisation, in torch and in CasADi.
+
+The paper's network (Sec. IV): 6 inputs (r, r_dot, r_ddot of both axes), two hidden layers of 20
+neurons with ``poslin`` (ReLU) transfer functions, and 2 linear outputs (the compensating
+accelerations Delta r_ddot of both axes, Fig. 6-7). Inputs and outputs are normalised per
+feature with the training split's mean and standard deviation, and that normalisation is part
+of the model (stored with the weights), so ``forward`` maps raw inputs in SI to raw outputs in SI.
+
+Everything the network computes is one flat vector ``theta`` in one documented order
+(:class:`MlpLayout`)::
+
+    theta = [x_mean (n_in), x_std (n_in), y_mean (n_out), y_std (n_out),
+             W1 (h1 x n_in, row-major), b1 (h1), W2 (h2 x h1), b2 (h2), ..., W_L (n_out x h_L), b_L]
+
+The first ``layout.n_norm`` entries are the normalisation, the rest (``layout.weights``) the
+trainable weights. The same forward pass is written twice, once in torch
+(:meth:`MlpCompensator.forward`, trained with LM or Adam) and once in CasADi operations
+(:func:`casadi_mlp`) with ``theta`` a symbolic input, so the compiled closed loop takes new
+weights as data and never recompiles; a test pins the two together to 1e-12.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import TypeVar
+
+import casadi as ca
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "PAPER_INPUTS",
+    "PAPER_OUTPUTS",
+    "MlpCompensator",
+    "MlpLayout",
+    "casadi_mlp",
+    "mlp_function",
+    "mlp_jacobian",
+    "mlp_normalised",
+]
+
+PAPER_INPUTS: tuple[str, ...] = ("r_a", "r_e", "rd_a", "rd_e", "rdd_a", "rdd_e")
+"""The paper's input layout: reference angle [rad], rate [rad/s], acceleration [rad/s^2] of
+azimuth (a) and elevation (e), Fig. 6."""
+
+PAPER_OUTPUTS: tuple[str, ...] = ("drdd_a", "drdd_e")
+"""The paper's outputs: compensating accelerations Delta r_ddot [rad/s^2] of both axes."""
+
+
+@dataclass(frozen=True)
+class MlpLayout:
+    """Shape of the MLP and the order of its flat parameter vector ``theta``.
+
+    Parameters
+    ----------
+    n_in : int
+        Number of inputs (the paper: 6).
+    hidden : tuple of int
+        Neurons per hidden layer, each followed by ReLU (the paper: (20, 20)).
+    n_out : int
+        Number of linear outputs (the paper: 2).
+    """
+
+    n_in: int = 6
+    """Number of inputs."""
+    hidden: tuple[int, ...] = (20, 20)
+    """Neurons per hidden ReLU layer."""
+    n_out: int = 2
+    """Number of linear outputs."""
+    _blocks: dict[str, slice] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.hidden, list):
+            object.__setattr__(self, "hidden", tuple(self.hidden))
+        for name, value in (("n_in", self.n_in), ("n_out", self.n_out)):
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+                raise ValueError(f"MlpLayout.{name} must be a positive integer, got {value!r}")
+        if not isinstance(self.hidden, tuple) or not all(
+            isinstance(h, int | np.integer) and not isinstance(h, bool) and h >= 1
+            for h in self.hidden
+        ):
+            raise ValueError(
+                f"MlpLayout.hidden must be a tuple of positive integers, got {self.hidden!r}"
+            )
+        blocks: dict[str, slice] = {}
+        pos = 0
+        for name, n in (("x_mean", self.n_in), ("x_std", self.n_in),
+                        ("y_mean", self.n_out), ("y_std", self.n_out)):
+            blocks[name] = slice(pos, pos + n)
+            pos += n
+        for k, (rows, cols) in enumerate(self.layer_shapes, start=1):
+            blocks[f"W{k}"] = slice(pos, pos + rows * cols)
+            pos += rows * cols
+            blocks[f"b{k}"] = slice(pos, pos + rows)
+            pos += rows
+        object.__setattr__(self, "_blocks", blocks)
+
+    @property
+    def layer_shapes(self) -> tuple[tuple[int, int], ...]:
+        """(rows, cols) of each weight matrix W_k, input layer first."""
+        sizes = (self.n_in, *self.hidden, self.n_out)
+        return tuple((sizes[k + 1], sizes[k]) for k in range(len(sizes) - 1))
+
+    @property
+    def n_layers(self) -> int:
+        """Number of affine layers (hidden layers + the output layer)."""
+        return len(self.hidden) + 1
+
+    @property
+    def n_norm(self) -> int:
+        """Length of the normalisation block at the start of ``theta``."""
+        return 2 * (self.n_in + self.n_out)
+
+    @property
+    def n_weights(self) -> int:
+        """Number of trainable weights and biases."""
+        return sum(r * c + r for r, c in self.layer_shapes)
+
+    @property
+    def size(self) -> int:
+        """Length of the flat parameter vector ``theta``."""
+        return self.n_norm + self.n_weights
+
+    @property
+    def weights(self) -> slice:
+        """Slice of ``theta`` holding the trainable weights (all W_k and b_k)."""
+        return slice(self.n_norm, self.size)
+
+    def block(self, name: str) -> slice:
+        """Slice of ``theta`` for one block.
+
+        Parameters
+        ----------
+        name : str
+            ``"x_mean"``, ``"x_std"``, ``"y_mean"``, ``"y_std"``, ``"W1"``, ``"b1"``, ...
+
+        Returns
+        -------
+        slice
+        """
+        if name not in self._blocks:
+            raise KeyError(f"MlpLayout has no block {name!r}; blocks are {list(self._blocks)}")
+        return self._blocks[name]
+
+    def block_names(self) -> tuple[str, ...]:
+        """Names of the blocks in ``theta`` order."""
+        return tuple(self._blocks)
+
+    def block_shape(self, name: str) -> tuple[int, ...]:
+        """Shape of one block (matrices (rows, cols), vectors (n,))."""
+        if name.startswith("W"):
+            return self.layer_shapes[int(name[1:]) - 1]
+        s = self.block(name)
+        return (s.stop - s.start,)
+
+    def weight_block(self, name: str) -> slice:
+        """Slice of one weight block inside the trainable part ``theta[layout.weights]``."""
+        s = self.block(name)
+        if s.start < self.n_norm:
+            raise KeyError(f"{name!r} is a normalisation block, not a trainable weight")
+        return slice(s.start - self.n_norm, s.stop - self.n_norm)
+
+    def to_dict(self) -> dict[str, object]:
+        """The layout as plain data (JSON-ready)."""
+        return {"n_in": self.n_in, "hidden": list(self.hidden), "n_out": self.n_out}
+
+
+_T = TypeVar("_T", ca.SX, ca.MX, ca.DM)
+
+
+def mlp_normalised(weights: torch.Tensor, xn: torch.Tensor, layout: MlpLayout) -> torch.Tensor:
+    """Forward pass in normalised units, as a pure function of the flat trainable weights.
+
+    This is the function LM differentiates (with ``torch.func``) and Adam trains.
+
+    Parameters
+    ----------
+    weights : torch.Tensor, shape (layout.n_weights,)
+        ``theta[layout.weights]``.
+    xn : torch.Tensor, shape (..., n_in)
+        Normalised inputs ``(x - x_mean) / x_std``.
+    layout : MlpLayout
+
+    Returns
+    -------
+    torch.Tensor, shape (..., n_out)
+        Normalised outputs.
+    """
+    h = xn
+    for k, shape in enumerate(layout.layer_shapes, start=1):
+        W = weights[layout.weight_block(f"W{k}")].reshape(shape)
+        b = weights[layout.weight_block(f"b{k}")]
+        h = h @ W.T + b
+        if k < layout.n_layers:
+            h = torch.relu(h)
+    return h
+
+
+def mlp_jacobian(weights: torch.Tensor, xn: torch.Tensor, layout: MlpLayout) -> torch.Tensor:
+    """Jacobian of :func:`mlp_normalised` over a batch, by back-propagation written out.
+
+    Row ``n * n_out + o`` is d y_o(x_n) / d weights, the order LM stacks the errors in. It
+    equals ``vmap(jacrev(mlp_normalised))`` (a test pins them to 1e-12) and is about 5x faster
+    for the paper's net, because it forms each layer's block as one outer product instead of
+    scattering per-sample gradients into the flat vector (``benchmarks/nn_training.py``).
+
+    Parameters
+    ----------
+    weights : torch.Tensor, shape (layout.n_weights,)
+    xn : torch.Tensor, shape (N, n_in)
+        Normalised inputs.
+    layout : MlpLayout
+
+    Returns
+    -------
+    torch.Tensor, shape (N * n_out, layout.n_weights)
+    """
+    N, n_out = xn.shape[0], layout.n_out
+    Ws = [weights[layout.weight_block(f"W{k}")].reshape(shape)
+          for k, shape in enumerate(layout.layer_shapes, start=1)]
+    layer_in, masks = [xn], []
+    h = xn
+    for k, W in enumerate(Ws[:-1], start=1):
+        a = h @ W.T + weights[layout.weight_block(f"b{k}")]
+        mask = (a > 0).to(a.dtype)  # ReLU'(a), 0 at a = 0 as torch's relu backward
+        h = a * mask
+        masks.append(mask)
+        layer_in.append(h)
+    # d[n, o, j] = d y_o / d a_j of the current layer's pre-activation a, output layer first.
+    d = torch.eye(n_out, dtype=xn.dtype, device=xn.device).expand(N, n_out, n_out)
+    blocks: list[torch.Tensor] = []
+    for k in range(layout.n_layers - 1, -1, -1):
+        dW = d[:, :, :, None] * layer_in[k][:, None, None, :]
+        blocks = [dW.reshape(N, n_out, -1), d, *blocks]
+        if k > 0:
+            d = (d @ Ws[k]) * masks[k - 1][:, None, :]
+    return torch.cat(blocks, dim=2).reshape(N * n_out, layout.n_weights)
+
+
+class MlpCompensator(torch.nn.Module):
+    """The NN compensator: normalise, ReLU MLP, un-normalise (float64).
+
+    Parameters
+    ----------
+    layout : MlpLayout, optional
+        Network shape (default the paper's 6 -> 20 -> 20 -> 2).
+    seed : int or torch.Generator, optional
+        Source of the initial weights, uniform in +-1/sqrt(fan_in) per layer (torch's
+        ``nn.Linear`` default); the global RNG is never used. Default seed 0.
+    device : str or torch.device, optional
+        Where the tensors live (default CPU).
+    input_names, output_names : sequence of str, optional
+        Signal names of the inputs and outputs, stored in weight files and checked on load.
+        Default the paper's (:data:`PAPER_INPUTS`, :data:`PAPER_OUTPUTS`), which only fit
+        layouts with 6 inputs and 2 outputs; other layouts must name their signals.
+
+    Attributes
+    ----------
+    weights_ : torch.nn.Parameter, shape (layout.n_weights,)
+        The trainable weights, ``theta[layout.weights]``.
+    x_mean_, x_std_, y_mean_, y_std_ : torch.Tensor (buffers)
+        Input and output normalisation (SI units of each signal).
+    """
+
+    x_mean_: torch.Tensor
+    x_std_: torch.Tensor
+    y_mean_: torch.Tensor
+    y_std_: torch.Tensor
+
+    def __init__(
+        self,
+        layout: MlpLayout | None = None,
+        seed: int | torch.Generator = 0,
+        device: str | torch.device = "cpu",
+        input_names: Sequence[str] | None = None,
+        output_names: Sequence[str] | None = None,
+    ) -> None:
+        super().__init__()
+        self.layout = MlpLayout() if layout is None else layout
+        self.input_names = _names("input_names", input_names, PAPER_INPUTS, self.layout.n_in)
+        self.output_names = _names("output_names", output_names, PAPER_OUTPUTS,
+                                   self.layout.n_out)
+        gen = seed if isinstance(seed, torch.Generator) else torch.Generator().manual_seed(seed)
+        init = torch.empty(self.layout.n_weights, dtype=torch.float64)
+        for k, (_, fan_in) in enumerate(self.layout.layer_shapes, start=1):
+            for name in (f"W{k}", f"b{k}"):
+                s = self.layout.weight_block(name)
+                bound = 1.0 / np.sqrt(fan_in)
+                init[s] = (torch.rand(s.stop - s.start, generator=gen, dtype=torch.float64)
+                           * 2.0 - 1.0) * bound
+        self.weights_ = torch.nn.Parameter(init.to(device))
+        n_in, n_out, f64 = self.layout.n_in, self.layout.n_out, torch.float64
+        self.register_buffer("x_mean_", torch.zeros(n_in, dtype=f64, device=device))
+        self.register_buffer("x_std_", torch.ones(n_in, dtype=f64, device=device))
+        self.register_buffer("y_mean_", torch.zeros(n_out, dtype=f64, device=device))
+        self.register_buffer("y_std_", torch.ones(n_out, dtype=f64, device=device))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Raw inputs (..., n_in) [SI] -> raw outputs (..., n_out) [SI]."""
+        yn = mlp_normalised(self.weights_, self.normalise_inputs(x), self.layout)
+        return yn * self.y_std_ + self.y_mean_
+
+    def normalise_inputs(self, x: torch.Tensor) -> torch.Tensor:
+        """(x - x_mean) / x_std."""
+        return (x - self.x_mean_) / self.x_std_
+
+    def normalise_outputs(self, y: torch.Tensor) -> torch.Tensor:
+        """(y - y_mean) / y_std."""
+        return (y - self.y_mean_) / self.y_std_
+
+    def set_normalisation(self, x_mean: ArrayLike, x_std: ArrayLike, y_mean: ArrayLike,
+                          y_std: ArrayLike) -> None:
+        """Set the input and output normalisation (std must be finite and > 0)."""
+        for name, value, n in (("x_mean", x_mean, self.layout.n_in),
+                               ("x_std", x_std, self.layout.n_in),
+                               ("y_mean", y_mean, self.layout.n_out),
+                               ("y_std", y_std, self.layout.n_out)):
+            arr = np.asarray(value, dtype=np.float64)
+            if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name} must be {n} finite numbers, got {arr!r}")
+            if name.endswith("std") and np.any(arr <= 0.0):
+                raise ValueError(f"{name} must be > 0, got {arr!r}")
+            buffer: torch.Tensor = getattr(self, f"{name}_")
+            buffer.copy_(torch.as_tensor(arr))
+
+    def predict(self, x: ArrayLike) -> NDArray[np.float64]:
+        """NumPy in, NumPy out: raw inputs (..., n_in) -> raw outputs (..., n_out), no grad."""
+        with torch.no_grad():
+            xt = torch.as_tensor(np.asarray(x, dtype=np.float64), device=self.weights_.device)
+            return self.forward(xt).cpu().numpy()
+
+    def flat_parameters(self) -> NDArray[np.float64]:
+        """The flat vector ``theta`` (normalisation, then weights), see :class:`MlpLayout`."""
+        with torch.no_grad():
+            parts = [self.x_mean_, self.x_std_, self.y_mean_, self.y_std_, self.weights_]
+            return torch.cat([p.detach().cpu() for p in parts]).numpy().copy()
+
+    def load_flat_(self, theta: ArrayLike) -> MlpCompensator:
+        """Overwrite normalisation and weights from a flat vector ``theta`` (in place).
+
+        Raises
+        ------
+        ValueError
+            Wrong length, non-finite entries or a std <= 0.
+        """
+        th = np.asarray(theta, dtype=np.float64)
+        L = self.layout
+        if th.shape != (L.size,):
+            raise ValueError(f"theta must have shape ({L.size},) for {L}, got {th.shape}")
+        if not np.all(np.isfinite(th)):
+            raise ValueError(f"theta has non-finite entries at {np.flatnonzero(~np.isfinite(th))}")
+        self.set_normalisation(*(th[L.block(n)] for n in ("x_mean", "x_std", "y_mean", "y_std")))
+        with torch.no_grad():
+            self.weights_.copy_(torch.as_tensor(th[L.weights]))
+        return self
+
+    @classmethod
+    def from_flat(cls, layout: MlpLayout, theta: ArrayLike, device: str | torch.device = "cpu",
+                  input_names: Sequence[str] | None = None,
+                  output_names: Sequence[str] | None = None) -> MlpCompensator:
+        """A compensator built from a flat vector ``theta`` of ``layout``."""
+        model = cls(layout, seed=0, device=device, input_names=input_names,
+                    output_names=output_names)
+        return model.load_flat_(theta)
+
+
+def _names(what: str, names: Sequence[str] | None, paper: tuple[str, ...],
+           n: int) -> tuple[str, ...]:
+    if names is None:
+        if len(paper) != n:
+            raise ValueError(f"{what} must be given for a layout with {n} of them "
+                             f"(the default {list(paper)} has {len(paper)})")
+        return paper
+    out = tuple(str(s) for s in names)
+    if len(out) != n or len(set(out)) != n:
+        raise ValueError(f"{what} must be {n} distinct names, got {list(out)}")
+    return out
+
+
+def casadi_mlp(x: _T, theta: _T, layout: MlpLayout) -> _T:
+    """The compensator's forward pass in CasADi operations (raw in, raw out).
+
+    Parameters
+    ----------
+    x : ca.SX, ca.MX or ca.DM, shape (n_in, 1)
+        Raw inputs [SI].
+    theta : ca.SX, ca.MX or ca.DM, shape (layout.size, 1)
+        Flat parameter vector in :class:`MlpLayout` order, typically a symbolic input of the
+        compiled loop (new weights need no recompile).
+    layout : MlpLayout
+
+    Returns
+    -------
+    same type as ``x``, shape (n_out, 1)
+        Raw outputs; ReLU is ``ca.fmax(0, .)``. Equals :meth:`MlpCompensator.forward`.
+    """
+    if x.shape != (layout.n_in, 1):
+        raise ValueError(f"x must have shape ({layout.n_in}, 1), got {x.shape}")
+    if theta.shape != (layout.size, 1):
+        raise ValueError(f"theta must have shape ({layout.size}, 1), got {theta.shape}")
+
+    def blk(name: str) -> _T:
+        return theta[layout.block(name)]
+
+    h = (x - blk("x_mean")) / blk("x_std")
+    for k, (rows, cols) in enumerate(layout.layer_shapes, start=1):
+        # theta stores W row-major; CasADi reshapes column-major, hence the transpose.
+        W = ca.reshape(blk(f"W{k}"), cols, rows).T
+        h = ca.mtimes(W, h) + blk(f"b{k}")
+        if k < layout.n_layers:
+            h = ca.fmax(0, h)
+    return h * blk("y_std") + blk("y_mean")
+
+
+def mlp_function(layout: MlpLayout, name: str = "nn_compensator") -> ca.Function:
+    """A named ``ca.Function`` ``(x[n_in], theta[size]) -> (y[n_out])`` of :func:`casadi_mlp`."""
+    x = ca.SX.sym("x", layout.n_in)
+    theta = ca.SX.sym("theta", layout.size)
+    return ca.Function(name, [x, theta], [casadi_mlp(x, theta, layout)],
+                       ["x", "theta"], ["y"])
