@@ -19,7 +19,7 @@ from .mlp import (
     mlp_jacobian,
     mlp_normalised,
 )
-from .training import TrainingConfig, TrainingReport, fit_compensator
+from .training import TrainingConfig, TrainingReport, fit_compensator, split_samples
 
 __all__ = [
     "FORMAT_VERSION",
@@ -41,4 +41,5 @@ __all__ = [
     "mlp_jacobian",
     "mlp_normalised",
     "save_compensator",
+    "split_samples",
 ]

@@ -16,24 +16,24 @@ stopping, trainlm's default 6).
 ``J`` is by default computed per sample as ``vmap(jacrev(f))`` (one reverse pass per output,
 batched over the samples), reshaped to (N * n_out, n_weights); a caller may pass a closed-form
 Jacobian instead (the MLP's is :func:`~adaptive.nn.mlp.mlp_jacobian`, pinned to the torch.func
-one by a test and about 5x faster).
+one by a test and 6-8x faster).
 
 For the online trainer (issue 7) the loop takes a warm start ``w0`` and an optional prior
 ``lambda ||w - w_prior||^2`` that keeps new weights near the running ones; it enters the normal
 equations as ``(J^T J + (lambda + mu) I) delta = J^T e + lambda (w_prior - w)``, which is LM on
 the residuals stacked with ``sqrt(lambda) (w_prior - w)``.
 
-Why an own loop rather than ``scipy.optimize.least_squares(method="lm")``: measured by
-``benchmarks/nn_training.py`` on the gimbal-shaped regression (6 -> 20 -> 20 -> 2, 602 weights,
-N = 3000 samples after subsampling, the same torch.func Jacobian for both), MINPACK's ``lmder``
-reaches the same training loss per Jacobian evaluation but (a) it has no validation-based early
-stopping, so it runs to its tolerances and over-fits or must be stopped by a callback that can
-only abort, not return the best-validation weights; (b) it factors the (N * n_out) x n_weights
-Jacobian by QR each iteration, which costs several times the ``J^T J`` product plus a 602 x 602
-Cholesky that this loop pays (see the benchmark's per-iteration times); (c) its damping is a trust
-region in scaled variables, not trainlm's ``mu`` schedule, so the iteration log (``mu`` per
-iteration, the progress bar of ``gimbal train``) has nothing to show. The loop here is 60 lines
-and tested against the closed-form step and a linear ridge problem.
+Why an own loop rather than ``scipy.optimize.least_squares(method="lm")`` (MINPACK ``lmder``),
+measured by ``benchmarks/nn_training.py`` (6 -> 20 -> 20 -> 2, 602 weights, 2550 training
+samples, both fed the same closed-form Jacobian, one torch thread): MINPACK reaches the same
+validation loss (1.61e-4 vs 1.64e-4) but takes 88 s against 4.3 s, because it factors the
+(N * n_out) x n_weights Jacobian by QR in every iteration (417 ms at N = 2000, against 38 ms for
+``J^T J`` plus 3 ms per damped Cholesky solve here) and needs more iterations (54 Jacobians
+against 35). It also has no validation-based early stopping (a callback can abort it but not
+return the best-validation weights), and its damping is a trust radius in scaled variables, so
+the per-iteration ``mu`` log that ``gimbal train`` shows has no counterpart. Forming ``J^T J``
+squares the condition number of the step; in float64, with the damping mu added, that has not
+limited any fit measured here.
 """
 
 from __future__ import annotations

@@ -202,7 +202,7 @@ def mlp_jacobian(weights: torch.Tensor, xn: torch.Tensor, layout: MlpLayout) -> 
     """Jacobian of :func:`mlp_normalised` over a batch, by back-propagation written out.
 
     Row ``n * n_out + o`` is d y_o(x_n) / d weights, the order LM stacks the errors in. It
-    equals ``vmap(jacrev(mlp_normalised))`` (a test pins them to 1e-12) and is about 5x faster
+    equals ``vmap(jacrev(mlp_normalised))`` (a test pins them to 1e-12) and is 6-8x faster
     for the paper's net, because it forms each layer's block as one outer product instead of
     scattering per-sample gradients into the flat vector (``benchmarks/nn_training.py``).
 

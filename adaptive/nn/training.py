@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from .lm import LmConfig, levenberg_marquardt
 from .mlp import MlpCompensator, MlpLayout, mlp_jacobian, mlp_normalised
 
-__all__ = ["TrainingConfig", "TrainingReport", "fit_compensator"]
+__all__ = ["TrainingConfig", "TrainingReport", "fit_compensator", "split_samples"]
 
 _log = logging.getLogger(__name__)
 
@@ -172,10 +172,8 @@ def fit_compensator(
         raise ValueError("TrainingConfig.lm.prior_weight > 0 needs init (the weights to stay near)")
 
     Xs, Ys = Xa[:: config.stride], Ya[:: config.stride]
-    rng = np.random.default_rng(int(seed))
-    perm = rng.permutation(len(Xs))
-    n_val = int(round(config.val_fraction * len(Xs)))
-    val_idx, train_idx = np.sort(perm[:n_val]), np.sort(perm[n_val:])
+    train_idx, val_idx = split_samples(len(Xs), config.val_fraction, int(seed))
+    n_val = len(val_idx)
     if len(train_idx) < config.min_train_samples:
         raise ValueError(
             f"{len(train_idx)} training samples after stride {config.stride} and validation "
@@ -234,6 +232,28 @@ def fit_compensator(
         constant_inputs=constant, val_rms=tuple(float(v) for v in rms),
     )
     return model, report
+
+
+def split_samples(n: int, val_fraction: float,
+                  seed: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Seeded random train/validation split of ``n`` samples (MATLAB ``dividerand``).
+
+    Parameters
+    ----------
+    n : int
+        Number of (already subsampled) samples.
+    val_fraction : float
+        Fraction for validation; ``round(val_fraction * n)`` samples.
+    seed : int
+
+    Returns
+    -------
+    train_idx, val_idx : ndarray of int
+        Sorted, disjoint, together ``range(n)``.
+    """
+    perm = np.random.default_rng(seed).permutation(n)
+    n_val = int(round(val_fraction * n))
+    return np.sort(perm[n_val:]), np.sort(perm[:n_val])
 
 
 def _check_data(X: ArrayLike, Y: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
