@@ -226,7 +226,7 @@ class ClosedLoop:
         hw = self.plant.hardware
         desc = {"model": self.plant.model.info.get("digest", self.plant.model.backend),
                 "motors": [asdict(m) for m in hw.motors],
-                "encoder_counts": hw.encoder.counts_per_rev,
+                "encoder_counts": hw.encoder.counts_per_rev, "quantize": self.plant.quantize,
                 "end_stop": asdict(hw.end_stop), "for": self.plant.params.for_limits.tolist(),
                 "controller": self.controller.name, "ctrl": self.controller.structure(),
                 "loop": asdict(self.config), "n_sub": self.n_sub, "chunk": chunk,

@@ -42,13 +42,19 @@ class GimbalPlant:
         True rigid-body parameters (the plant, not the controller's nominal model).
     hardware : PlantHardware
         Motors, Eq. 7 coefficients, encoders and end stops.
+    quantize : bool
+        Quantise the encoder angles (default). ``False`` gives the identity measurement
+        ``y = q + noise``: the quantiser's derivative is zero almost everywhere, so a loop
+        linearised through it would look open (``analysis.closed_loop_linear`` uses this).
     """
 
     model: GimbalModel
     params: GimbalParams
     hardware: PlantHardware
+    quantize: bool = True
 
     n_states = len(PLANT_STATE_NAMES)
+    state_names = PLANT_STATE_NAMES
 
     @property
     def torque_limits(self) -> NDArray[np.float64]:
@@ -134,7 +140,10 @@ class GimbalPlant:
     def measure(self, x: ca.SX, noise: ca.SX) -> ca.SX:
         """Encoder outputs: angles quantised to the encoder resolution, plus ``noise`` [rad].
 
-        The controller sees only these, never the simulator's true angles.
+        The controller sees only these, never the simulator's true angles. With
+        ``quantize = False`` the angles pass unquantised (for linearisation).
         """
+        if not self.quantize:
+            return x[0:2] + noise
         res = self.hardware.encoder.resolution
         return ca.floor(x[0:2] / res + 0.5) * res + noise

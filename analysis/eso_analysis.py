@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import control as ct
@@ -33,6 +34,9 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq
 
 from adaptive.adrc_blocks import AdrcGains, fal
+
+from ._json import json_complex, json_number
+from .frequency import frequency_response
 
 __all__ = [
     "EsoLinearisation",
@@ -122,7 +126,7 @@ def asymptotic_bandwidth(sys: ct.LTI, w_max: float | None = None) -> float:
     w0 = 1e-6 * scale
 
     def gain(w: float) -> float:
-        return float(np.abs(sys(1j * w if dt is None else np.exp(1j * w * dt))))
+        return float(np.abs(frequency_response(sys, w)[0]))
 
     k = round(math.log(gain(2 * w0) / gain(w0)) / math.log(2.0))
     c = gain(w0) / w0**k
@@ -131,7 +135,7 @@ def asymptotic_bandwidth(sys: ct.LTI, w_max: float | None = None) -> float:
         return 20.0 * math.log10(gain(w) / (c * w**k)) + 3.0103
 
     grid = np.geomspace(w0, top, 600)
-    values = np.array([excess_db(w) for w in grid])
+    values = 20.0 * np.log10(np.abs(frequency_response(sys, grid)) / (c * grid**k)) + 3.0103
     below = np.flatnonzero(values < 0)
     if below.size == 0:
         return float("nan")
@@ -162,6 +166,15 @@ class EsoLinearisation:
     poles' natural frequencies (discrete)."""
     system: ct.StateSpace
     """Inputs ``y`` [rad], ``u`` [rad/s^2]; outputs ``z1, z2, z3``; all states output."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Every number as plain JSON data (``null`` for inf/nan, complex as ``[re, im]``)."""
+        n = json_number
+        return {"poles": json_complex(self.poles), "bandwidth_rad_s": n(self.bandwidth_rad_s),
+                "gains": list(self.gains), "b0": self.b0, "dt_s": self.dt,
+                "char_poly": self.char_poly.tolist(), "damping": [n(v) for v in self.damping],
+                "natural_freq_rad_s": [n(v) for v in self.natural_freq_rad_s],
+                "tf_bandwidth_rad_s": {k: n(v) for k, v in self.tf_bandwidths().items()}}
 
     def transfer_function(self, inp: str, out: str) -> ct.TransferFunction:
         """SISO transfer function from input ``"y"`` or ``"u"`` to output ``"z1".."z3"``."""

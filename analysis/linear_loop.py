@@ -24,18 +24,21 @@ margins read from ``ct.stability_margins``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import control as ct
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize_scalar
 
 from adaptive.adrc_blocks import AdrcGains
 from adaptive.motor import MotorParams
 
+from ._json import json_complex, json_number
 from .eso_analysis import asymptotic_bandwidth, linearise_eso
+from .frequency import frequency_response
 
 __all__ = [
     "LinearLoopResult",
@@ -45,6 +48,7 @@ __all__ = [
     "LoopMargins",
     "loop_margins",
     "stable_gain_interval",
+    "gain_sweep",
     "margin_sweep",
 ]
 
@@ -104,6 +108,19 @@ def _controller(gains: Sequence[float], kp: float, kd: float, b0: float, dt: flo
     return ct.ss(ac, bc, cc, dr, dt, inputs=["r", "y"], outputs=["u"])
 
 
+def _gain_stability(loop: ct.LTI) -> Callable[[float], bool]:
+    """``k ->`` is ``1/(1 + k L)`` stable, decided by the roots (eigenvalues of ``A - k B C``)."""
+    ss = ct.ss(loop)
+    a, b, c, d = (np.asarray(m, dtype=float) for m in (ss.A, ss.B, ss.C, ss.D))
+    discrete = ss.isdtime(strict=True)
+
+    def stable(k: float) -> bool:
+        ev = np.linalg.eigvals(a - k * b @ c / (1.0 + k * d[0, 0]))
+        return bool(np.all(np.abs(ev) < 1.0) if discrete else np.all(ev.real < 0.0))
+
+    return stable
+
+
 def stable_gain_interval(loop: ct.LTI, gain_range: tuple[float, float] = _GAIN_RANGE
                          ) -> tuple[float, float] | None:
     """Interval of gain factors ``k`` around 1 for which ``1 / (1 + k L)`` is stable.
@@ -113,15 +130,7 @@ def stable_gain_interval(loop: ct.LTI, gain_range: tuple[float, float] = _GAIN_R
     ``None`` if ``k = 1`` itself is unstable; an end at ``gain_range`` is returned as
     ``0`` or ``inf``.
     """
-    ss = ct.ss(loop)
-    a, b, c, d = (np.asarray(m, dtype=float) for m in (ss.A, ss.B, ss.C, ss.D))
-    discrete = ss.isdtime(strict=True)
-
-    def stable(kk: float) -> bool:
-        acl = a - kk * b @ c / (1.0 + kk * d[0, 0])
-        ev = np.linalg.eigvals(acl)
-        return bool(np.all(np.abs(ev) < 1.0) if discrete else np.all(ev.real < 0.0))
-
+    stable = _gain_stability(loop)
     if not stable(1.0):
         return None
 
@@ -205,14 +214,33 @@ class LinearLoopResult:
         """The smaller of the two gain margins [dB]."""
         return min(self.gain_margins_db)
 
+    def to_dict(self) -> dict[str, Any]:
+        """Every number as plain JSON data (``null`` for inf/nan, complex as ``[re, im]``)."""
+        lo, hi = self.gain_margins
+        n = json_number
+        return {"gain_margin_db": n(self.gain_margin_db),
+                "gain_margins_db": [n(v) for v in self.gain_margins_db],
+                "gain_margins": [n(lo), n(hi)], "phase_margin_deg": n(self.phase_margin_deg),
+                "crossover_rad_s": n(self.crossover_rad_s),
+                "delay_margin_s": n(self.delay_margin_s), "ms": n(self.ms),
+                "bandwidth_rad_s": n(self.bandwidth_rad_s),
+                "disturbance_peak_s2": n(self.disturbance_peak),
+                "disturbance_peak_rad_s": n(self.disturbance_peak_rad_s),
+                "disturbance_gain_1hz_s2": n(self.disturbance_gain(2 * math.pi)),
+                "b_ratio_stable": (None if self.b_ratio_stable is None
+                                   else [n(v) for v in self.b_ratio_stable]),
+                "stable": self.stable, "failing": list(self.failing),
+                "closed_loop_poles": json_complex(self.closed_loop_poles),
+                "dt_s": self.dt, "delay_steps": self.delay_steps}
+
     def disturbance_gain(self, w: float) -> float:
         """``|y / d|`` at ``w`` [rad/s]: angle per unit input acceleration disturbance."""
-        return float(np.abs(_response(self.closed_loop[0, 1], np.array([w]))[0]))
+        return float(np.abs(frequency_response(self.closed_loop[0, 1], np.array([w]))[0]))
 
 
 def _frequency_grid(sys: ct.LTI) -> NDArray[np.float64]:
     top = math.pi / sys.dt if sys.isdtime(strict=True) else 1e6
-    return np.geomspace(1e-2, top * (1 - 1e-9), 3000)
+    return np.geomspace(1e-2, top * (1 - 1e-9), 1000)
 
 
 def adrc_loop_from_gains(gains: AdrcGains, plant: ct.LTI, dt: float | None = None,
@@ -285,7 +313,7 @@ def _analyse(eso_gains: Sequence[float], kp: float, kd: float, b0: float, plant:
     m = loop_margins(loop)
     w = _frequency_grid(loop)
     t_ry, t_yd = cl[0, 0], cl[0, 1]
-    yd = np.abs(_response(t_yd, w))
+    yd = np.abs(frequency_response(t_yd, w))
     k = int(np.argmax(yd))
     bandwidth = asymptotic_bandwidth(t_ry)
     failing = []
@@ -340,7 +368,8 @@ def loop_margins(loop: ct.LTI) -> LoopMargins:
     LoopMargins
     """
     w = _frequency_grid(loop)
-    data = ct.frd(_response(loop, w), w, smooth=True) if loop.isdtime(strict=True) else loop
+    discrete = loop.isdtime(strict=True)
+    data = ct.frd(frequency_response(loop, w), w, smooth=True) if discrete else loop
     gm, pm, _, _, wgc, _ = ct.stability_margins(data, returnall=True)
     gm = np.atleast_1d(np.asarray(gm, dtype=float))
     gm = gm[np.isfinite(gm) & (gm > 0)]
@@ -358,24 +387,59 @@ def loop_margins(loop: ct.LTI) -> LoopMargins:
                        _peak_sensitivity(loop, w), stable_gain_interval(loop))
 
 
-def _response(sys: ct.LTI, w: NDArray[np.float64]) -> NDArray[np.complex128]:
-    """Frequency response of a SISO system at ``w`` [rad/s] (``z = exp(j w dt)`` if discrete)."""
-    x = np.exp(1j * w * sys.dt) if sys.isdtime(strict=True) else 1j * w
-    return np.asarray(sys(x), dtype=complex).ravel()
-
-
 def _peak_sensitivity(loop: ct.LTI, w: NDArray[np.float64]) -> float:
     """``max |1/(1 + L)|``: the grid's best point, refined between its neighbours."""
-    dist = np.abs(1.0 + _response(loop, w))
+    dist = np.abs(1.0 + frequency_response(loop, w))
     i = int(np.argmin(dist))
     lo, hi = w[max(i - 1, 0)], w[min(i + 1, w.size - 1)]
-    best = minimize_scalar(lambda x: float(np.abs(1.0 + _response(loop, np.array([x]))[0])),
-                           bounds=(lo, hi), method="bounded", options={"xatol": 1e-10 * hi})
+    def dist_at(x: float) -> float:
+        return float(np.abs(1.0 + frequency_response(loop, np.array([x]))[0]))
+
+    best = minimize_scalar(dist_at, bounds=(lo, hi), method="bounded",
+                           options={"xatol": 1e-10 * hi})
     return 1.0 / min(float(best.fun), float(dist[i]))
 
 
-def margin_sweep(gains: AdrcGains, plant: ct.LTI, omega_o: Sequence[float],
-                 omega_c: Sequence[float], dt: float | None = None, delay_steps: int = 0
+def gain_sweep(res: LinearLoopResult, ratios: ArrayLike) -> dict[str, NDArray[np.float64]]:
+    """Phase margin and Ms of the loop with the plant gain scaled by each factor ``b/b0``.
+
+    Stability from the closed-loop roots; phase margin and Ms read on a dense frequency grid
+    (crossovers interpolated in log frequency), which is accurate to plotting resolution.
+
+    Parameters
+    ----------
+    res : LinearLoopResult
+        The loop at ``b = b0``.
+    ratios : array_like
+        Plant-gain factors ``b/b0`` [-].
+
+    Returns
+    -------
+    dict
+        ``ratio``, ``stable`` (1/0), ``phase_margin_deg``, ``ms``.
+    """
+    w = _frequency_grid(res.loop)
+    resp = frequency_response(res.loop, w)
+    stable = _gain_stability(res.loop)
+    ks = np.asarray(ratios, dtype=float)
+    pm = np.full(ks.size, np.inf)
+    ms = np.empty(ks.size)
+    ok = np.empty(ks.size)
+    for n, k in enumerate(ks):
+        kl = k * resp
+        ms[n] = 1.0 / np.abs(1.0 + kl).min()
+        ok[n] = float(stable(float(k)))
+        lm = np.log(np.abs(kl))
+        for i in np.flatnonzero(lm[:-1] * lm[1:] < 0):
+            f = lm[i] / (lm[i] - lm[i + 1])
+            c = kl[i] + f * (kl[i + 1] - kl[i])
+            margin = 180.0 + np.degrees(np.angle(c))
+            pm[n] = min(pm[n], margin - 360.0 if margin > 180.0 else margin)
+    return {"ratio": ks, "stable": ok, "phase_margin_deg": pm, "ms": ms}
+
+
+def margin_sweep(gains: AdrcGains, plant: ct.LTI, omega_o: ArrayLike, omega_c: ArrayLike,
+                 dt: float | None = None, delay_steps: int = 0
                  ) -> dict[str, NDArray[np.float64]]:
     """Margins of the linear ADRC over a grid of observer and controller bandwidths.
 
@@ -385,7 +449,7 @@ def margin_sweep(gains: AdrcGains, plant: ct.LTI, omega_o: Sequence[float],
         Supplies ``b0`` (the bandwidths replace the other gains, Gao's form).
     plant : ct.LTI
         Continuous plant (:func:`axis_plant`).
-    omega_o, omega_c : sequence of float
+    omega_o, omega_c : array_like
         Observer and controller bandwidths [rad/s].
     dt, delay_steps : optional
         As :func:`linear_adrc_loop`.
@@ -399,10 +463,12 @@ def margin_sweep(gains: AdrcGains, plant: ct.LTI, omega_o: Sequence[float],
     """
     keys = ("phase_margin_deg", "gain_margin_db", "delay_margin_s", "ms", "b_ratio_low",
             "b_ratio_high")
-    out = {k: np.full((len(omega_c), len(omega_o)), np.nan) for k in keys}
-    for i, wc in enumerate(omega_c):
-        for j, wo in enumerate(omega_o):
-            r = linear_adrc_loop(wc, wo, gains.b0, plant, dt, delay_steps)
+    wos = np.atleast_1d(np.asarray(omega_o, dtype=float))
+    wcs = np.atleast_1d(np.asarray(omega_c, dtype=float))
+    out = {k: np.full((wcs.size, wos.size), np.nan) for k in keys}
+    for i, wc in enumerate(wcs):
+        for j, wo in enumerate(wos):
+            r = linear_adrc_loop(float(wc), float(wo), gains.b0, plant, dt, delay_steps)
             if not r.stable:
                 continue
             out["phase_margin_deg"][i, j] = r.phase_margin_deg
@@ -411,5 +477,4 @@ def margin_sweep(gains: AdrcGains, plant: ct.LTI, omega_o: Sequence[float],
             out["ms"][i, j] = r.ms
             if r.b_ratio_stable is not None:
                 out["b_ratio_low"][i, j], out["b_ratio_high"][i, j] = r.b_ratio_stable
-    return {"omega_o_rad_s": np.asarray(omega_o, dtype=float),
-            "omega_c_rad_s": np.asarray(omega_c, dtype=float), **out}
+    return {"omega_o_rad_s": wos, "omega_c_rad_s": wcs, **out}
