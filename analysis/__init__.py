@@ -10,6 +10,7 @@ from .eso_analysis import (
     linear_eso,
     linearise_eso,
 )
+from .frequency import frequency_response
 from .linear_loop import (
     LinearLoopResult,
     LoopMargins,
@@ -33,6 +34,7 @@ __all__ = [
     "discrete_eso_gains",
     "eso_bandwidth_vs_amplitude",
     "fal_describing_gain",
+    "frequency_response",
     "linear_adrc_loop",
     "linear_eso",
     "linearise_eso",

@@ -1,4 +1,4 @@
-"""The ``gimbal`` command: regenerate the model, run scenarios, fit disturbances.
+"""The ``gimbal`` command: regenerate the model, run scenarios, fit disturbances, analyse.
 
 The CLI is the only place that writes result files; it uses the Agg backend for plots.
 """
@@ -190,6 +190,38 @@ def _fit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _analyze(args: argparse.Namespace) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from analysis.stability_report import analyse_stability, report_json, write_stability_report
+
+    from .scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    compare = args.compare or ("example1" if scenario.name == "example2" else "example2")
+    report = analyse_stability(scenario, load_scenario(compare), sweep_points=args.points)
+    written = write_stability_report(report, args.out)
+    data = report_json(report)
+    print(f"gimbal analyze {scenario.name} (comparison plant: {compare}) -> {args.out}")
+    for mode in ("continuous", "discrete"):
+        for axis, ax in data["axes"].items():
+            lp = ax["loop_by_mode"][mode]
+            lo, hi = lp["gain_margins_db"]
+            interval = lp["b_ratio_stable"]
+            span = "unstable" if interval is None else f"[{interval[0]:.3f}, {interval[1]:.3f}]"
+            print(f"  {axis:9s} {mode:10s} GM -{lo:.2f}/+{hi:.2f} dB, PM "
+                  f"{lp['phase_margin_deg']:.1f} deg, delay margin "
+                  f"{1e3 * lp['delay_margin_s']:.2f} ms, Ms {lp['ms']:.2f}, b/b0 {span}"
+                  + ("" if lp["stable"] else f"  UNSTABLE: {'; '.join(lp['failing'])}"))
+    cl = data["closed_loop"]
+    print(f"  real loop: spectral radius {cl['spectral_radius']:.6f} ({cl['operating_point']}); "
+          f"worst over {len(cl['operating_points'])} operating points "
+          f"{cl['worst_spectral_radius']:.6f}")
+    print(f"  wrote {', '.join(p.name for p in written)}")
+    return 0
+
+
 def _list(args: argparse.Namespace) -> int:
     from adaptive.controllers import CONTROLLERS
 
@@ -241,6 +273,16 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--out", default="eq7_fit.toml", help="TOML file to write")
     fit.add_argument("--ridge", type=float, default=0.0, help="ridge regularisation (0: none)")
     fit.set_defaults(func=_fit)
+    ana = sub.add_parser("analyze", help="stability report of the ADRC tuning: linearised "
+                         "ESO, loop margins, b/b0 interval, real closed-loop eigenvalues")
+    ana.add_argument("--scenario", default="example1",
+                     help="scenario whose plant, controller table and timing are analysed")
+    ana.add_argument("--compare", help="scenario supplying the comparison plant (default: "
+                     "example2, or example1 when analysing example2)")
+    ana.add_argument("--points", type=int, default=9,
+                     help="points of the omega_o and omega_c margin sweeps")
+    ana.add_argument("--out", default="runs/analysis", help="output folder")
+    ana.set_defaults(func=_analyze)
     lst = sub.add_parser("list", help="list the shipped scenarios and controllers")
     lst.set_defaults(func=_list)
     return parser
