@@ -110,8 +110,9 @@ def pole_damping(poles: ArrayLike, dt: float | None = None
 def asymptotic_bandwidth(sys: ct.LTI, w_max: float | None = None) -> float:
     """Lowest frequency [rad/s] where ``|G|`` is 3 dB below its low-frequency asymptote.
 
-    The asymptote ``c w^k`` is read off the response at a frequency far below every pole
-    (``k`` rounded to an integer, so ``y -> z2`` is compared with a differentiator). Returns
+    The asymptote ``c w^k`` is read off the response far below every pole (``k`` rounded to
+    an integer, so ``y -> z2`` is compared with a differentiator; ``c`` extrapolated to
+    ``w -> 0``). Returns
     ``nan`` if the gain never falls that far below ``w_max`` (default: 1000 times the
     largest pole magnitude, or the Nyquist frequency of a discrete system).
     """
@@ -123,13 +124,14 @@ def asymptotic_bandwidth(sys: ct.LTI, w_max: float | None = None) -> float:
     scale = mags.min() if mags.size else 1.0
     top = math.pi / dt if dt is not None else 1e3 * (mags.max() if mags.size else 1.0)
     top = min(top, w_max) if w_max is not None else top
-    w0 = 1e-6 * scale
+    w0 = 1e-3 * scale    # lower, and the response drowns in cancellation (|G| ~ w^k)
 
     def gain(w: float) -> float:
         return float(np.abs(frequency_response(sys, w)[0]))
 
     k = round(math.log(gain(2 * w0) / gain(w0)) / math.log(2.0))
-    c = gain(w0) / w0**k
+    # |G|^2 is a function of w^2, so |G| / (c w^k) = 1 + O(w^2): one Richardson step in w^2
+    c = (4.0 * gain(w0) / w0**k - gain(2 * w0) / (2 * w0) ** k) / 3.0
 
     def excess_db(w: float) -> float:
         return 20.0 * math.log10(gain(w) / (c * w**k)) + 3.0103

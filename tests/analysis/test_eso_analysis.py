@@ -108,7 +108,12 @@ def test_eso_transfer_functions_and_their_bandwidths():
     eso = linear_eso(wo, b0)
     # u -> z3 = -b0 wo^3 / (s + wo)^3: -3 dB at wo sqrt(2^(1/3) - 1)
     bw = eso.tf_bandwidths()
-    assert bw["u->z3"] == pytest.approx(wo * math.sqrt(2 ** (1 / 3) - 1), rel=1e-8)
+    cube = wo * math.sqrt(2 ** (1 / 3) - 1)     # where |wo^3 / (s + wo)^3| = 1/sqrt(2)
+    assert bw["u->z3"] == pytest.approx(cube, rel=1e-8)
+    # y -> z3 = wo^3 s^2 / (s + wo)^3 and u -> z1 = b0 s / (s + wo)^3: the same against their
+    # asymptotes s^2 and b0 s / wo^3
+    assert bw["y->z3"] == pytest.approx(cube, rel=1e-8)
+    assert bw["u->z1"] == pytest.approx(cube, rel=1e-8)
     for w in (1.0, 30.0, 500.0):
         s = 1j * w
         g_uz3 = complex(eso.transfer_function("u", "z3")(s))
