@@ -181,7 +181,7 @@ def test_step_eigenvalues_are_rk4_images_of_the_designed_poles():
 
 
 def test_unstable_loop_is_reported_not_raised():
-    lin = linearise(make_loop("discrete", delay=40))
+    lin = linearise(make_loop("discrete", delay=16))       # 16 ms: beyond the delay margin
     assert lin.residual < 1e-12
     assert not lin.stable and lin.spectral_radius > 1.0
 
