@@ -340,10 +340,13 @@ def _read_log(path: Path) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
         header = [h.strip() for h in next(reader, [])]
         missing = [c for c in CSV_COLUMNS if c not in header]
         extra = [f"{h!r} (column {j + 1})" for j, h in enumerate(header) if h not in CSV_COLUMNS]
-        if missing or extra or len(set(header)) != len(header):
-            raise ValueError(f"{path}: line 1 (header): missing columns {missing}, unexpected or "
-                             f"duplicate columns {extra or header}; expected exactly the columns "
-                             f"{', '.join(CSV_COLUMNS)}")
+        twice = [f"{h!r} (column {j + 1})" for j, h in enumerate(header) if h in header[:j]]
+        problems = [f"{what} {cols}" for what, cols in (
+            ("missing columns", missing), ("unexpected columns", extra),
+            ("duplicate columns", twice)) if cols]
+        if problems:
+            raise check.ParameterError(f"{path}: line 1 (header): {'; '.join(problems)}; "
+                                       f"expected exactly the columns {', '.join(CSV_COLUMNS)}")
         order = [header.index(c) for c in CSV_COLUMNS]
         rows, lines = [], []
         for row in reader:

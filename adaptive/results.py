@@ -11,16 +11,45 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["SimResult", "AXES", "csv_header", "CSV_FORMAT"]
+__all__ = ["SimResult", "AXES", "csv_header", "CSV_FORMAT", "SIGNAL_UNITS"]
 
 AXES = ("azimuth", "elevation")
 #: Number format of every CSV value written by the toolkit.
 CSV_FORMAT = "%.10g"
+#: Unit and meaning of each channel (SI; per axis, [azimuth, elevation]).
+SIGNAL_UNITS: dict[str, tuple[str, str]] = {
+    "ref": ("rad", "position reference"),
+    "q": ("rad", "true joint angle"),
+    "qd": ("rad/s", "true joint rate"),
+    "qdd": ("rad/s^2", "true joint acceleration"),
+    "y": ("rad", "encoder reading"),
+    "tau_cmd": ("N m", "torque command after saturation"),
+    "tau_motor": ("N m", "motor torque"),
+    "tau_dist": ("N m", "Eq. 7 joint disturbance"),
+    "tau_stop": ("N m", "end-stop torque"),
+    "current": ("A", "motor current"),
+    "contact": ("1", "end-stop contact flag (0/1)"),
+    "u": ("rad/s^2", "WSEF acceleration command (Eq. 6)"),
+    "u_applied": ("rad/s^2", "acceleration the saturated torque stands for"),
+    "z3": ("rad/s^2", "ESO total-disturbance estimate (Eq. 4)"),
+    "v1": ("rad", "TD position (Eq. 2)"),
+    "v2": ("rad/s", "TD rate (Eq. 2)"),
+    "tau_ctm": ("N m", "CTM torque before saturation"),
+    "tau_res": ("N m", "Eq. 7 residual: nominal CTM torque at the true motion - motor torque"),
+}
+#: Unit as written in a CSV column name (``rad/s^2`` -> ``rad_s2``, as in the flight logs).
+_CSV_UNIT = {"rad": "rad", "rad/s": "rad_s", "rad/s^2": "rad_s2", "N m": "Nm", "A": "A"}
 
 
 def csv_header(names: list[str] | tuple[str, ...]) -> list[str]:
-    """CSV column names of the time axis and the channels ``names`` (one column per axis)."""
-    return ["t_s"] + [f"{n}_{a}" for n in names for a in AXES]
+    """CSV column names of the time axis and the channels ``names``: one column per axis, the
+    unit last (``t_s``, ``q_azimuth_rad``, ``tau_cmd_elevation_Nm``; none for a 0/1 flag or
+    a channel without a listed unit)."""
+    def column(name: str, axis: str) -> str:
+        unit = _CSV_UNIT.get(SIGNAL_UNITS.get(name, ("", ""))[0])
+        return f"{name}_{axis}_{unit}" if unit else f"{name}_{axis}"
+
+    return ["t_s"] + [column(n, a) for n in names for a in AXES]
 
 
 @dataclass

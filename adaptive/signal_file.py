@@ -31,7 +31,7 @@ import h5py
 import numpy as np
 from numpy.typing import NDArray
 
-from .results import AXES, SimResult
+from .results import AXES, SIGNAL_UNITS, SimResult
 
 __all__ = ["SIGNAL_UNITS", "FORMAT", "SignalWriter", "read_signals", "write_signals",
            "bytes_per_sample"]
@@ -39,27 +39,6 @@ __all__ = ["SIGNAL_UNITS", "FORMAT", "SignalWriter", "read_signals", "write_sign
 #: Value of the root attribute ``format``.
 FORMAT = "gimbal-adrc signals"
 _VERSION = 1
-#: Unit and meaning of each channel (SI; per axis, [azimuth, elevation]).
-SIGNAL_UNITS: dict[str, tuple[str, str]] = {
-    "ref": ("rad", "position reference"),
-    "q": ("rad", "true joint angle"),
-    "qd": ("rad/s", "true joint rate"),
-    "qdd": ("rad/s^2", "true joint acceleration"),
-    "y": ("rad", "encoder reading"),
-    "tau_cmd": ("N m", "torque command after saturation"),
-    "tau_motor": ("N m", "motor torque"),
-    "tau_dist": ("N m", "Eq. 7 joint disturbance"),
-    "tau_stop": ("N m", "end-stop torque"),
-    "current": ("A", "motor current"),
-    "contact": ("1", "end-stop contact flag (0/1)"),
-    "u": ("rad/s^2", "WSEF acceleration command (Eq. 6)"),
-    "u_applied": ("rad/s^2", "acceleration the saturated torque stands for"),
-    "z3": ("rad/s^2", "ESO total-disturbance estimate (Eq. 4)"),
-    "v1": ("rad", "TD position (Eq. 2)"),
-    "v2": ("rad/s", "TD rate (Eq. 2)"),
-    "tau_ctm": ("N m", "CTM torque before saturation"),
-    "tau_res": ("N m", "Eq. 7 residual: nominal CTM torque at the true motion - motor torque"),
-}
 #: HDF5 chunk length [samples] of every dataset, and the writer's default flush size.
 CHUNK_ROWS = 10_000
 

@@ -8,12 +8,16 @@ Line order (useful when inspecting ``ax.lines``):
 
 * :func:`plot_tracking` -- per subplot, the reference first (once per distinct reference
   signal, normally once), then one angle line per controller in the order given;
-* :func:`plot_error` -- one error line per controller, in the order given;
+* :func:`plot_error` -- one error line per controller, in the order given; with ``metrics``
+  then, per controller, its ``+-MTE`` pair (dashed) and its floor pair (dotted);
 * :func:`plot_torques` -- motor, disturbance and stop torque.
 
 End-stop contact onsets are marked with ``x`` markers on each controller's curve (a scatter
 collection, so they do not appear in ``ax.lines``); in :func:`plot_torques` the contact
 intervals are shaded.
+
+Figures are titled with the scenario, the timing mode and the controllers, read from the
+results' ``meta`` (as :func:`scenarios.runner.simulate` fills it).
 """
 
 from __future__ import annotations
@@ -75,6 +79,19 @@ def _axes_for(n: int, ax: Axes | Sequence[Axes] | None, ylabel_hint: str) -> tup
     if not isinstance(root, Figure):
         raise ValueError("the given Axes do not belong to a Figure")
     return root, axes
+
+
+def _title(fig: Figure, runs: Mapping[str, SimResult], what: str) -> None:
+    """Suptitle naming what is drawn, the scenario, the timing mode and the controllers."""
+    meta = next(iter(runs.values())).meta
+    parts = [what]
+    if meta.get("scenario"):
+        parts.append(str(meta["scenario"]))
+    timing = meta.get("timing")
+    if isinstance(timing, Mapping) and timing.get("mode"):
+        parts.append(f"{timing['mode']} timing")
+    parts.append(", ".join(runs))
+    fig.suptitle(" | ".join(parts))
 
 
 def _label(name: str, result: SimResult) -> str:
@@ -164,11 +181,14 @@ def plot_tracking(results: Mapping[str, SimResult] | SimResult, axis: str | None
         a.grid(True, alpha=0.3)
         a.legend(loc="best")
     axes[-1].set_xlabel("time [s]")
+    if ax is None:
+        _title(fig, runs, "tracking")
     return fig
 
 
 def plot_error(results: Mapping[str, SimResult] | SimResult, axis: str | None = None,
-               ax: Axes | Sequence[Axes] | None = None) -> Figure:
+               ax: Axes | Sequence[Axes] | None = None,
+               metrics: Mapping[str, Mapping[str, Any]] | None = None) -> Figure:
     """Tracking error ``ref - q`` against time, for one or several controllers.
 
     Parameters
@@ -180,6 +200,10 @@ def plot_error(results: Mapping[str, SimResult] | SimResult, axis: str | None = 
         The gimbal axis to draw; None (default) draws both, in two subplots.
     ax : Axes or sequence of Axes, optional
         Axes to draw into: one for a single gimbal axis, two for both. New ones by default.
+    metrics : mapping of str to dict, optional
+        Controller name to its metrics (``mte_deg`` and ``floor_mte_deg`` per axis, as
+        :func:`scenarios.runner.run_scenario` gives them): each controller's ``+-MTE`` and
+        floor are drawn as horizontal lines and quoted in the legend.
 
     Returns
     -------
@@ -189,12 +213,16 @@ def plot_error(results: Mapping[str, SimResult] | SimResult, axis: str | None = 
     Raises
     ------
     ValueError
-        For an unknown axis, a wrong number of Axes, or a missing ``ref``/``q`` channel.
+        For an unknown axis, a wrong number of Axes, a missing ``ref``/``q`` channel, or a
+        controller without metrics.
     TypeError
         If ``results`` is not a SimResult or a mapping of them.
     """
     runs = _as_mapping(results)
     cols = _axis_indices(axis)
+    missing = sorted(set(runs) - set(metrics)) if metrics is not None else []
+    if missing:
+        raise ValueError(f"metrics has no entry for {missing}; given: {sorted(metrics or {})}")
     fig, axes = _axes_for(len(cols), ax, "plot_error")
     for a, col in zip(axes, cols, strict=True):
         labelled = False
@@ -204,12 +232,30 @@ def plot_error(results: Mapping[str, SimResult] | SimResult, axis: str | None = 
             (line,) = a.plot(res.t, err, label=_label(name, res))
             labelled = _mark_contacts(a, res.t, err, _onsets(res, col), line.get_color(),
                                       labelled)
+        for name, (line, m) in _with_metrics(a, runs, metrics).items():
+            for key, style, what in (("mte_deg", "--", "MTE"), ("floor_mte_deg", ":", "floor")):
+                level = float(m[key][AXES[col]])
+                for sign in (1.0, -1.0):
+                    a.axhline(sign * level, color=line.get_color(), linestyle=style,
+                              linewidth=1.0,
+                              label=f"{name} {what} {level:.4f} deg" if sign > 0 else None)
         a.set_title(AXES[col])
         a.set_ylabel(f"{AXES[col]} error [deg]")
         a.grid(True, alpha=0.3)
         a.legend(loc="best")
     axes[-1].set_xlabel("time [s]")
+    if ax is None:
+        _title(fig, runs, "tracking error")
     return fig
+
+
+def _with_metrics(a: Axes, runs: Mapping[str, SimResult],
+                  metrics: Mapping[str, Mapping[str, Any]] | None
+                  ) -> dict[str, tuple[Any, Mapping[str, Any]]]:
+    """Each controller's error line (for its colour) and metrics, if metrics were given."""
+    if metrics is None:
+        return {}
+    return {name: (a.lines[k], metrics[name]) for k, name in enumerate(runs)}
 
 
 def plot_torques(result: SimResult, ax: Sequence[Axes] | None = None) -> Figure:
@@ -259,6 +305,9 @@ def plot_torques(result: SimResult, ax: Sequence[Axes] | None = None) -> Figure:
         a.grid(True, alpha=0.3)
         a.legend(loc="best")
     axes[-1].set_xlabel("time [s]")
+    if ax is None:
+        name = str(result.meta.get("controller", "result"))
+        _title(fig, {name: result}, "torques")
     return fig
 
 

@@ -207,15 +207,17 @@ def available_tables() -> list[str]:
     return sorted(p.stem for p in TABLE_DIR.glob("*.toml"))
 
 
-def table_path(table: str | Path, folder: Path = TABLE_DIR) -> Path:
+def table_path(table: str | Path, folder: Path = TABLE_DIR, where: str = "") -> Path:
     """Resolve a shipped table name (``"paper"``) or a path to an existing ``.toml`` file.
+
+    ``where`` names the field that referenced it (e.g. a scenario's ``plant.params``).
 
     Raises
     ------
     ParameterError
         If neither a shipped table nor an existing file has that name.
     """
-    return check.table_path(table, folder)
+    return check.table_path(table, folder, where=where)
 
 
 Override = str | Path | Mapping[str, Any]
@@ -342,6 +344,17 @@ def _inertia(value: Any, source: str, field: str) -> NDArray[np.float64]:
 
 
 def _from_table(raw: dict[str, Any], source: str) -> GimbalParams:
+    _check_keys(raw, source, partial=True)
+    sections = ("environment", "geometry", "azimuth", "elevation")
+    absent = [k for k in sections if k not in raw]
+    if absent:
+        name = source.split(" + ")[0]
+        stem = name.removesuffix(".toml")
+        raise ParameterError(
+            f"{name} is an overrides table, not a full parameter table (with its overrides it "
+            f"has no {', '.join(f'[{k}]' for k in absent)}): apply it on top of a full table, "
+            f"e.g. load_params(\"paper\", overrides=\"{stem}\") or, in a scenario, "
+            f"params = \"paper\" with params_overrides = [\"{stem}\"]")
     _check_keys(raw, source, partial=False)
     allow = check.boolean(raw["allow_nonphysical_inertia"], f"{source}: allow_nonphysical_inertia")
     unusual = check.boolean(raw["allow_unusual_scale"], f"{source}: allow_unusual_scale")

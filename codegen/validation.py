@@ -65,23 +65,30 @@ def merge_tables(base: Mapping[str, Any], extra: Mapping[str, Any]) -> dict[str,
     return out
 
 
-def table_path(table: str | Path, folder: Path, what: str = "parameter table") -> Path:
+def table_path(table: Any, folder: Path, what: str = "parameter table", where: str = ""
+               ) -> Path:
     """Resolve a shipped table name (a stem in ``folder``) or a path to an existing ``.toml``.
+
+    ``where`` names the field that referenced the table (``"example1.toml: plant.params"``).
 
     Raises
     ------
     ParameterError
-        If neither a shipped table nor an existing file has that name.
+        If ``table`` is not a string or path, or neither a shipped table nor an existing file
+        has that name.
     """
+    shipped_names = sorted(p.stem for p in folder.glob("*.toml"))
+    prefix = f"{where} = {table!r}: " if where else ""
+    if not isinstance(table, str | Path) or not str(table):
+        raise ParameterError(f"{prefix}a {what} is a name {shipped_names} or a .toml path")
     path = Path(table)
     if path.suffix == ".toml" and path.is_file():
         return path.resolve()
     shipped = folder / f"{table}.toml"
     if shipped.is_file():
         return shipped
-    raise ParameterError(
-        f"no {what} {str(table)!r}: not a file and not one of the shipped tables "
-        f"{sorted(p.stem for p in folder.glob('*.toml'))}")
+    raise ParameterError(f"{prefix}no {what} {str(table)!r}: not a file and not one of the "
+                         f"shipped tables {shipped_names}")
 
 
 def require_keys(d: Any, keys: Collection[str], where: str, *, section: str = "",

@@ -6,11 +6,11 @@ The CLI is the only place that writes result files; it uses the Agg backend for 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import logging
 import shutil
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,21 +18,83 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["main"]
+from .scenario import MAX_DURATION_S
+
+__all__ = ["main", "build_parser"]
 
 log = logging.getLogger("gimbal")
 #: Scaled condition number above which a fit's coefficients are reported as not identifiable.
 ILL_CONDITIONED = 1e6
 
 
+class _Outputs:
+    """The folders a command creates: checked before any work, removed again if the command
+    fails while they are still empty."""
+
+    def __init__(self) -> None:
+        self.created: list[Path] = []
+
+    def folder(self, path: Path, option: str) -> Path:
+        """Create (or accept) the folder ``path`` and check that it can be written.
+
+        Raises
+        ------
+        ParameterError
+            Naming ``option`` if ``path`` or a parent is a file, or the folder cannot be made
+            or written.
+        """
+        from codegen.validation import ParameterError
+
+        for parent in (path, *path.parents):
+            if parent.exists():
+                if not parent.is_dir():
+                    where = "is a file" if parent == path else f"lies below {parent}, a file"
+                    raise ParameterError(f"{option} {path}: {where}, not a folder")
+                break
+        missing = [p for p in (path, *path.parents) if not p.exists()]
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+            self.created += reversed(missing)
+            with tempfile.TemporaryFile(dir=path):
+                pass
+        except OSError as exc:
+            raise ParameterError(f"{option} {path}: cannot write there "
+                                 f"({exc.strerror or exc})") from None
+        return path
+
+    def file(self, path: Path, option: str) -> Path:
+        """Check an output file: not a folder, in a folder that can be written."""
+        from codegen.validation import ParameterError
+
+        if path.is_dir():
+            raise ParameterError(f"{option} {path}: is a folder, not a file")
+        self.folder(path.parent, option)
+        return path
+
+    def remove_empty(self) -> None:
+        """Remove the created folders that are still empty (deepest first)."""
+        for folder in reversed(self.created):
+            try:
+                folder.rmdir()
+            except OSError:
+                break
+
+
+def _check_cache(outputs: _Outputs) -> None:
+    """The cache folder (``$GIMBAL_CACHE_DIR``) must be a folder that can be written."""
+    from codegen import cache_root
+
+    outputs.folder(cache_root(), "cache folder ($GIMBAL_CACHE_DIR)")
+
+
 def _regenerate(args: argparse.Namespace) -> int:
     from codegen import build_model, load_params
 
     params = load_params(args.table)
+    out = args.outputs.folder(Path(args.out), "--out")
+    _check_cache(args.outputs)
     model = build_model(force=args.force)
     info = model.info
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     folder = Path(info["folder"])
     shutil.copy2(folder / "eq1_matrices.md", out / "eq1_matrices.md")
     zero2, rest = np.zeros(2), np.zeros(12)
@@ -111,19 +173,20 @@ def _run(args: argparse.Namespace) -> int:
     from .scenario import load_scenario
 
     wall0 = time.perf_counter()
-    scenario = load_scenario(args.scenario)
+    _check_run_options(args)
+    scenario = load_scenario(args.scenario, max_duration=args.max_duration)
     changes = {}
     if args.mode:
         changes["timing"] = {"mode": args.mode}
     if changes:
         scenario = scenario.with_changes(**changes)
-    if args.duration:
-        scenario = dataclasses.replace(scenario, duration=float(args.duration))
-    controllers = ([c for group in args.controllers for c in group.split(",") if c]
-                   if args.controllers else list(scenario.controllers))
+    if args.duration is not None:
+        scenario = scenario.with_duration(args.duration, "--duration", args.max_duration)
+    controllers = _controllers(args.controllers, list(scenario.controllers))
     options = OutputOptions(csv=args.csv, csv_every=args.csv_every,
                             mte_window_s=args.mte_window, floor_signals=args.floor_signals)
-    out = Path(args.out or f"runs/{scenario.name}")
+    out = args.outputs.folder(Path(args.out or f"runs/{scenario.name}"), "--out")
+    _check_cache(args.outputs)
     print(f"gimbal run {scenario.name} ({scenario.timing['mode']}, {scenario.duration:g} s): "
           f"{', '.join(controllers)} -> {out}")
     progress = _Progress(enabled=not args.quiet and sys.stderr.isatty())
@@ -152,7 +215,8 @@ def _run(args: argparse.Namespace) -> int:
         if run.result.message:
             print(f"    {run.result.message}")
     views = {name: run.envelope for name, run in runs.items()}
-    figures = [(plot_tracking(views), "tracking"), (plot_error(views), "error")]
+    figures = [(plot_tracking(views), "tracking"),
+               (plot_error(views, metrics={n: r.metrics for n, r in runs.items()}), "error")]
     if any(len(run.windows) > 1 for run in runs.values()):
         figures.append((plot_window_mte({n: r.windows for n, r in runs.items()}), "mte_windows"))
     for fig, stem in figures:
@@ -172,9 +236,36 @@ def _run(args: argparse.Namespace) -> int:
     return 3 if any(run.diverged for run in runs.values()) else 0
 
 
+def _check_run_options(args: argparse.Namespace) -> None:
+    """Each numeric option of ``gimbal run`` checked like a table field, named as the option."""
+    from codegen import validation as check
+
+    check.number(args.max_duration, "--max-duration", 0.0, lo_open=True, unit="s")
+    check.integer(args.csv_every, "--csv-every", 1, 1_000_000)
+    check.number(args.mte_window, "--mte-window", 0.0, lo_open=True, unit="s")
+    check.number(args.max_memory_gb, "--max-memory-gb", 0.0, lo_open=True, unit="GB")
+    check.number(args.max_disk_gb, "--max-disk-gb", 0.0, lo_open=True, unit="GB")
+
+
+def _controllers(option: list[str] | None, default: list[str]) -> list[str]:
+    """The ``--controllers`` names (comma separated, repeatable), each a known controller."""
+    from adaptive.controllers import CONTROLLERS
+    from codegen import validation as check
+
+    if not option:
+        return default
+    names = [c.strip() for group in option for c in group.split(",") if c.strip()]
+    if not names:
+        raise check.ParameterError(f"--controllers {','.join(option)!r}: no controller named")
+    return [check.choice(c, "--controllers", CONTROLLERS) for c in names]
+
+
 def _fit(args: argparse.Namespace) -> int:
     from analysis.disturbance_fit import fit_eq7_csv, write_fit_table
+    from codegen import validation as check
 
+    check.number(args.ridge, "--ridge", 0.0)
+    args.outputs.file(Path(args.out), "--out")
     fits = fit_eq7_csv(args.log, ridge=args.ridge)
     for axis, fit in fits.items():
         print(f"{axis:9s}: r2 = {fit.r2:.6f}, rms residual = {fit.rms_residual:.3g} N m, "
@@ -251,6 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", help="output folder (default runs/<scenario>)")
     run.add_argument("--mode", choices=["continuous", "discrete"], help="override the timing")
     run.add_argument("--duration", type=float, help="override the duration [s]")
+    run.add_argument("--max-duration", type=float, default=MAX_DURATION_S,
+                     help=f"refuse longer runs (default {MAX_DURATION_S:g} s; raise it on purpose)")
     run.add_argument("--python-loop", action="store_true",
                      help="use the plain Python step loop instead of the compiled rollout")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -285,6 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
     ana.set_defaults(func=_analyze)
     lst = sub.add_parser("list", help="list the shipped scenarios and controllers")
     lst.set_defaults(func=_list)
+    for command in sub.choices.values():  # -v after the sub-command too: `gimbal run x -v`
+        command.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
+                             help="log progress details")
     return parser
 
 
@@ -293,11 +389,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
+    args.outputs = _Outputs()
     try:
         return int(args.func(args))
     except (ValueError, FileNotFoundError) as exc:
+        args.outputs.remove_empty()
         print(f"gimbal {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except BaseException:
+        args.outputs.remove_empty()
+        raise
 
 
 if __name__ == "__main__":

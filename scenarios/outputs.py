@@ -344,7 +344,7 @@ def run_to_files(setup: ScenarioSetup, loops: dict[str, ClosedLoop], out: Path,
         _write_windows(files["mte_windows"], windows)
         if "signals" in floor_files:
             files["floor_signals"] = floor_files["signals"]
-        view = env.view({"controller": name}, result.status, result.message)
+        view = env.view(result.meta, result.status, result.message)
         runs[name] = StreamedRun(name, metrics, windows, view, files,
                                  {"run": t1 - t0, "floor": t2 - t1}, result)
     return runs

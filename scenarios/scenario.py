@@ -38,19 +38,26 @@ Layout (every key required; unknown keys are errors naming the file and the fiel
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from adaptive.controllers import CONTROLLERS
+from adaptive.hardware import TABLE_DIR as HARDWARE_TABLES
 from adaptive.loop import TIMING_LIMITS, TIMING_MODES
 from codegen import validation as check
+from codegen.params import TABLE_DIR as PARAM_TABLES
 from codegen.validation import ParameterError, merge_tables, read_table
 
 __all__ = ["Scenario", "load_scenario", "discover", "check_timing", "check_whole_steps",
-           "SCENARIO_DIR"]
+           "check_duration", "SCENARIO_DIR", "MAX_DURATION_S"]
 
 SCENARIO_DIR = Path(__file__).resolve().parent
+#: Longest run accepted unless raised explicitly (``load_scenario(max_duration=...)``,
+#: ``gimbal run --max-duration``) [s]: an hour at 1 ms is 3.6 million steps.
+MAX_DURATION_S = 3600.0
 _TOP = {"description", "duration_s", "controllers", "plant", "nominal", "timing", "reference",
         "base_motion", "sensors", "controller_overrides"}
 _SECTIONS = {
@@ -82,6 +89,13 @@ class Scenario:
     sensors: dict[str, Any]
     controller_overrides: dict[str, Any] = field(default_factory=dict)
 
+    def with_duration(self, duration: Any, where: str,
+                      max_duration: float = MAX_DURATION_S) -> Scenario:
+        """A copy running ``duration`` [s], checked like ``duration_s`` (``where`` names the
+        option or field that set it, e.g. ``"--duration"``)."""
+        value = check_duration(duration, where, float(self.timing["dt_s"]), max_duration)
+        return dataclasses.replace(self, duration=value)
+
     def with_changes(self, **sections: Mapping[str, Any]) -> Scenario:
         """A copy with the given sections' entries replaced (e.g. ``timing={"mode": ...}``)."""
         data = {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -105,12 +119,46 @@ def check_timing(timing: Mapping[str, Any], src: str) -> float:
 
 
 def check_whole_steps(duration: float, dt: float, where: str) -> int:
-    """Number of steps ``dt`` [s] in ``duration`` [s]; an error unless it is a whole number."""
+    """Number of steps ``dt`` [s] in ``duration`` [s]; an error unless it is a whole number.
+
+    ``where`` is the file; the message names its ``duration_s``.
+    """
+    return _whole_steps(duration, dt, f"{where}: duration_s")
+
+
+def _whole_steps(duration: float, dt: float, field: str) -> int:
     steps = duration / dt
     if abs(steps - round(steps)) > 1e-9 * steps:
-        raise ParameterError(f"{where}: duration_s = {duration!r} is not a whole number of steps "
+        raise ParameterError(f"{field} = {duration!r} is not a whole number of steps "
                              f"of timing.dt_s = {dt!r}")
     return int(round(steps))
+
+
+def check_duration(value: Any, where: str, dt: float, max_duration: float = MAX_DURATION_S
+                   ) -> float:
+    """A run length [s]: a number in ``(0, max_duration]`` and a whole number of steps ``dt``.
+
+    ``where`` is ``"<file>: duration_s"`` or the option that set it (``"--duration"``).
+    """
+    limit = check.number(max_duration, "max_duration", 0.0, lo_open=True, unit="s")
+    duration = check.number(value, where, 0.0, lo_open=True, unit="s")
+    if duration > limit:
+        raise ParameterError(f"{where} = {value!r} out of range (0, {limit:g}] s: a longer run "
+                             "needs the limit raised explicitly (gimbal run --max-duration, "
+                             "load_scenario(max_duration=...))")
+    _whole_steps(duration, dt, where)
+    return duration
+
+
+def _table_refs(raw: Mapping[str, Any], src: str) -> None:
+    """Every table the scenario names must exist (the message names the field)."""
+    plant, nominal = raw["plant"], raw["nominal"]
+    check.table_path(plant["params"], PARAM_TABLES, where=f"{src}: plant.params")
+    for i, name in enumerate(plant["params_overrides"]):
+        check.table_path(name, PARAM_TABLES, where=f"{src}: plant.params_overrides[{i}]")
+    check.table_path(plant["hardware"], HARDWARE_TABLES, "hardware table",
+                     where=f"{src}: plant.hardware")
+    check.table_path(nominal["params"], PARAM_TABLES, where=f"{src}: nominal.params")
 
 
 def discover() -> list[str]:
@@ -118,8 +166,10 @@ def discover() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
-def load_scenario(name: str | Path) -> Scenario:
+def load_scenario(name: str | Path, max_duration: float = MAX_DURATION_S) -> Scenario:
     """Load and validate a scenario by name (``example1``) or path.
+
+    ``max_duration`` [s] bounds ``duration_s`` (raise it on purpose for long runs).
 
     Raises
     ------
@@ -138,24 +188,27 @@ def load_scenario(name: str | Path) -> Scenario:
     for section, keys in _SECTIONS.items():
         check.require_keys(raw[section], keys, src, section=section)
     description = check.string(raw["description"], f"{src}: description")
-    duration = check.number(raw["duration_s"], f"{src}: duration_s", 0.0, 3600.0, lo_open=True,
-                            unit="s")
     ctrls = raw["controllers"]
-    if not isinstance(ctrls, list) or not ctrls or not all(isinstance(c, str) for c in ctrls):
+    if not isinstance(ctrls, list) or not ctrls:
         raise ParameterError(f"{src}: controllers = {ctrls!r} must be a non-empty list of names")
+    for i, ctrl in enumerate(ctrls):
+        check.choice(ctrl, f"{src}: controllers[{i}]", CONTROLLERS)
     check.numbers(raw["plant"]["disturbance_scale"], f"{src}: plant.disturbance_scale", 2,
                   ("azimuth", "elevation"), lo=0.0)
     overrides_list = raw["plant"]["params_overrides"]
     if not isinstance(overrides_list, list) or not all(isinstance(t, str) for t in overrides_list):
         raise ParameterError(f"{src}: plant.params_overrides = {overrides_list!r} must be a list "
                              "of table names")
+    _table_refs(raw, src)
     check.boolean(raw["nominal"]["ideal"], f"{src}: nominal.ideal")
     dt = check_timing(raw["timing"], src)
-    check_whole_steps(duration, dt, src)
+    duration = check_duration(raw["duration_s"], f"{src}: duration_s", dt, max_duration)
     check.integer(raw["sensors"]["noise_seed"], f"{src}: sensors.noise_seed", 0)
     overrides = raw.get("controller_overrides", {})
     if not isinstance(overrides, Mapping):
         raise ParameterError(f"{src}: controller_overrides = {overrides!r} must be a table")
+    for ctrl in overrides:
+        check.choice(ctrl, f"{src}: controller_overrides.{ctrl}", CONTROLLERS)
     return Scenario(name=path.stem, path=path, description=description,
                     duration=duration, controllers=tuple(ctrls),
                     plant=dict(raw["plant"]), nominal=dict(raw["nominal"]),

@@ -231,8 +231,8 @@ def _bad_log(kind: str, path: Path) -> Path:
 
 
 @pytest.mark.parametrize(("kind", "expected"), [
-    ("missing column", r"line 1 \(header\): missing columns \['q_rad_s'\].*expected exactly"),
-    ("misnamed column", r"missing columns \['fz_m_s2'\], unexpected.*'fz' \(column 10\)"),
+    ("missing column", r"line 1 \(header\): missing columns \['q_rad_s'\]; expected exactly"),
+    ("misnamed column", r"missing columns \['fz_m_s2'\]; unexpected columns \[\"'fz' \(column 10\)"),
     ("nan", r"line 7, column 'theta_rad': non-finite value nan"),
     ("non-numeric", r"line 9, column 'r_rad_s': non-numeric value 'abc'"),
     ("time not increasing", r"line 12, column 't_s': time 0.036 s not after 0.036 s at line 11"),

@@ -166,3 +166,28 @@ def test_bad_arguments(rng, call, exc, match):
         call(res)
     for num in set(plt.get_fignums()) - before:  # the plt.gca() case made one
         plt.close(num)
+
+
+def test_figures_name_scenario_mode_and_controller_and_the_error_plot_shows_mte(runs):
+    for res in runs.values():
+        res.meta.update(scenario="example9", timing={"mode": "discrete"})
+    fig = plot_tracking(runs)
+    assert fig.get_suptitle() == f"tracking | example9 | discrete timing | {', '.join(runs)}"
+    plt.close(fig)
+    metrics = {name: {"mte_deg": {"azimuth": 0.1 + k, "elevation": 0.2 + k},
+                      "floor_mte_deg": {"azimuth": 0.01, "elevation": 0.02}}
+               for k, name in enumerate(runs)}
+    fig = plot_error(runs, metrics=metrics)
+    assert fig.get_suptitle().startswith("tracking error | example9 | discrete timing")
+    for col, ax in enumerate(fig.axes):
+        axis = ("azimuth", "elevation")[col]
+        levels = [line.get_ydata()[0] for line in ax.lines[len(runs):]]
+        expected = [s * m[key][axis] for m in metrics.values()
+                    for key in ("mte_deg", "floor_mte_deg") for s in (1, -1)]
+        np.testing.assert_allclose(levels, expected, rtol=0, atol=1e-15)
+        labels = ax.get_legend_handles_labels()[1]
+        name = next(iter(runs))
+        assert f"{name} MTE {metrics[name]['mte_deg'][axis]:.4f} deg" in labels
+    plt.close(fig)
+    with pytest.raises(ValueError, match="metrics has no entry"):
+        plot_error(runs, metrics={})

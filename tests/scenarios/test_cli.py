@@ -44,7 +44,7 @@ def test_run_writes_results_metrics_and_plots(tmp_path, capsys) -> None:
     np.testing.assert_allclose(windows[:, 3].mean(), adrc["mte_deg"]["azimuth"], rtol=1e-9)
     np.testing.assert_allclose(windows[1, 3], err[100:200, 0].mean(), rtol=1e-9)
     header = (out / "adrc.csv").read_text().splitlines()[0].split(",")
-    assert header[:3] == ["t_s", "ref_azimuth", "ref_elevation"]
+    assert header[:3] == ["t_s", "ref_azimuth_rad", "ref_elevation_rad"]
     for png in ("tracking.png", "error.png", "adrc_torques.png", "mte_windows.png"):
         assert (out / png).stat().st_size > 10_000
     assert "MTE az" in capsys.readouterr().out
