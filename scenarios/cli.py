@@ -286,10 +286,14 @@ def _analyze(args: argparse.Namespace) -> int:
 
     matplotlib.use("Agg")
     from analysis.stability_report import analyse_stability, report_json, write_stability_report
+    from codegen import validation as check
 
     from .scenario import load_scenario
 
+    check.integer(args.points, "--points", 2, 1000)
     scenario = load_scenario(args.scenario)
+    args.outputs.folder(Path(args.out), "--out")
+    _check_cache(args.outputs)
     compare = args.compare or ("example1" if scenario.name == "example2" else "example2")
     report = analyse_stability(scenario, load_scenario(compare), sweep_points=args.points)
     written = write_stability_report(report, args.out)

@@ -66,6 +66,15 @@ def test_fit_options_are_checked_and_named(tmp_path, capsys):
     assert f"--out {tmp_path}: is a folder, not a file" in err
 
 
+def test_analyze_options_are_checked_and_named(tmp_path, capsys):
+    err = error_of(capsys, ["analyze", "--points", "1", "--out", str(tmp_path / "a")])
+    assert err == "gimbal analyze: error: --points = 1 out of range [2, 1000]"
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    err = error_of(capsys, ["analyze", "--out", str(blocker)])
+    assert err == f"gimbal analyze: error: --out {blocker}: is a file, not a folder"
+
+
 def test_run_length_bound_is_raised_only_explicitly(tmp_path):
     long = scenario_file(tmp_path, "duration_s = 10.0", "duration_s = 7200.0")
     with pytest.raises(ParameterError, match=r"user\.toml: duration_s = 7200\.0 out of range "
