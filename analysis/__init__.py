@@ -3,6 +3,7 @@ the Eq. 7 fit, and the ESO, loop and closed-loop stability analysis."""
 
 from .closed_loop_linear import (
     LoopLinearisation,
+    axis_mechanics,
     identity_measurement_loop,
     linear_prediction,
     linearise_closed_loop,
@@ -24,6 +25,7 @@ from .frequency import frequency_response
 from .linear_loop import (
     LinearLoopResult,
     LoopMargins,
+    adrc_closed_loop,
     adrc_loop_from_gains,
     axis_plant,
     gain_sweep,
@@ -34,6 +36,7 @@ from .linear_loop import (
 )
 from .metrics import improvement_percent, metrics_table, mte, tracking_metrics
 from .plots import plot_error, plot_torques, plot_tracking
+from .stability_markdown import report_markdown
 from .stability_plots import (
     plot_eso_bandwidth,
     plot_eso_poles,
@@ -44,6 +47,7 @@ from .stability_plots import (
     plot_margins_vs_gain,
 )
 from .stability_report import (
+    RealLoopPoint,
     StabilityReport,
     analyse_stability,
     report_json,
@@ -56,9 +60,12 @@ __all__ = [
     "LinearLoopResult",
     "LoopLinearisation",
     "LoopMargins",
+    "RealLoopPoint",
     "StabilityReport",
+    "adrc_closed_loop",
     "adrc_loop_from_gains",
     "analyse_stability",
+    "axis_mechanics",
     "axis_plant",
     "discrete_eso_gains",
     "eso_bandwidth_vs_amplitude",
@@ -92,6 +99,7 @@ __all__ = [
     "plot_torques",
     "plot_tracking",
     "report_json",
+    "report_markdown",
     "rk4_factor",
     "stable_gain_interval",
     "tracking_metrics",

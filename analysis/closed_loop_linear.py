@@ -29,6 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import casadi as ca
+import control as ct
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
@@ -36,10 +37,11 @@ from scipy.optimize import linear_sum_assignment
 from adaptive.adrc_blocks import AdrcGains
 from adaptive.loop import ClosedLoop
 
-from .linear_loop import adrc_loop_from_gains, axis_plant
+from .linear_loop import adrc_closed_loop, axis_plant
 
 __all__ = [
     "LoopLinearisation",
+    "axis_mechanics",
     "identity_measurement_loop",
     "loop_state_names",
     "linearise_closed_loop",
@@ -189,15 +191,18 @@ def linearise_closed_loop(loop: ClosedLoop, q_ref: ArrayLike, base: ArrayLike,
 
 
 def linear_prediction(loop: ClosedLoop, gains: Sequence[AdrcGains],
-                      b: Sequence[float] = (1.0, 1.0)) -> NDArray[np.complex128]:
+                      b: ArrayLike = (1.0, 1.0), damping: ArrayLike = (0.0, 0.0),
+                      stiffness: ArrayLike = (0.0, 0.0)) -> NDArray[np.complex128]:
     """The step eigenvalues that the per-axis linear analysis predicts for ``loop``.
 
-    Per axis: the closed-loop poles of :func:`analysis.linear_loop.adrc_loop_from_gains` on
-    :func:`analysis.linear_loop.axis_plant` (plant gain ``b``), the TD's two modes and the
-    current PI's cancelled armature mode ``-R/L``; continuous poles are mapped through the
-    loop's RK4 (:func:`rk4_factor`). Left out, by construction: the Eq. 7 stiffness and
-    friction, the back-emf, the axes' inertial coupling and (discrete mode) the difference
-    between the exact zero-order hold and the plant's RK4.
+    Per axis: the closed-loop poles of the linearised ADRC
+    (:func:`analysis.linear_loop.adrc_closed_loop`) on
+    :func:`analysis.linear_loop.axis_plant` (plant gain ``b``, and optionally the axis's own
+    linearised ``damping`` and ``stiffness``, :func:`axis_mechanics`), the TD's two modes and
+    the current PI's cancelled armature mode ``-R/L``; continuous poles are mapped through the
+    loop's RK4 (:func:`rk4_factor`). Left out, by construction: the axes' coupling (inertial
+    and through Eq. 7), the back-emf, and (discrete mode) the difference between the exact
+    zero-order hold and the plant's RK4.
 
     Parameters
     ----------
@@ -205,8 +210,9 @@ def linear_prediction(loop: ClosedLoop, gains: Sequence[AdrcGains],
         The loop (timing, sub-steps, delay, motors).
     gains : sequence of AdrcGains
         The azimuth and elevation gains of its ADRC.
-    b : sequence of float
-        Plant acceleration per commanded acceleration per axis [-].
+    b, damping, stiffness : array_like, shape (2,)
+        Per axis: plant acceleration per commanded acceleration [-], and the own-axis
+        mechanics ``qdd = b u - damping qd - stiffness q`` [1/s], [1/s^2].
 
     Returns
     -------
@@ -215,21 +221,44 @@ def linear_prediction(loop: ClosedLoop, gains: Sequence[AdrcGains],
     """
     cfg = loop.config
     h = cfg.dt / loop.n_sub
+    b, damping, stiffness = (np.asarray(v, dtype=float) for v in (b, damping, stiffness))
     out = []
-    for g, motor, bj in zip(gains, loop.plant.hardware.motors, b, strict=True):
-        plant = axis_plant(motor, bj)
+    for j, (g, motor) in enumerate(zip(gains, loop.plant.hardware.motors, strict=True)):
+        plant = axis_plant(motor, float(b[j]), float(damping[j]), float(stiffness[j]))
         armature = rk4_factor([-motor.resistance / motor.inductance], h, loop.n_sub)
         if cfg.mode == "continuous":
-            res = adrc_loop_from_gains(g, plant)
-            poles = rk4_factor(res.closed_loop_poles, h, loop.n_sub)
+            poles = rk4_factor(ct.poles(adrc_closed_loop(g, plant)), h, loop.n_sub)
             td = rk4_factor([-1.0 / g.h0] * 2, h, loop.n_sub)
         else:
-            res = adrc_loop_from_gains(g, plant, cfg.dt, loop.delay)
-            poles = res.closed_loop_poles
+            poles = np.asarray(ct.poles(adrc_closed_loop(g, plant, cfg.dt, loop.delay)))
             dt = cfg.dt     # Han's discrete TD in its linear zone (fhan = -x1/h0^2 - 2 x2/h0)
             td = np.linalg.eigvals(np.array([[1.0, dt], [-dt / g.h0**2, 1.0 - 2 * dt / g.h0]]))
         out += [poles, td, armature]
     return np.concatenate(out).astype(np.complex128)
+
+
+def axis_mechanics(loop: ClosedLoop, lin: LoopLinearisation, p_true: ArrayLike,
+                   k_dist: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Each axis's own linearised mechanics at an operating point: damping and stiffness.
+
+    ``damping_j = -d qdd_j / d qd_j``, ``stiffness_j = -d qdd_j / d q_j`` of the plant's
+    right-hand side (Eq. 1 with the motor torque held, Eq. 7, end stops, base motion) at the
+    fixed point of ``lin``: what the ESO has to estimate beyond ``b/s^2``. The Eq. 7 viscous
+    friction and cable springs dominate (azimuth ``0.1 / 0.006 = 16.7 1/s`` and
+    ``0.15 / 0.006 = 25 1/s^2`` at rest).
+
+    Returns
+    -------
+    damping, stiffness : ndarray, shape (2,)
+        [1/s], [1/s^2].
+    """
+    plant = loop.plant
+    x = ca.SX.sym("x", plant.n_states)
+    _, signals = plant.rhs(x, ca.SX.zeros(2), ca.SX(ca.DM(lin.base)),
+                           ca.SX(ca.DM(np.asarray(p_true))), ca.SX(ca.DM(np.asarray(k_dist))))
+    jac = ca.Function("dqdd", [x], [ca.jacobian(signals["qdd"], x[0:4])])
+    d = np.asarray(jac(lin.x[:plant.n_states]))
+    return -np.array([d[0, 2], d[1, 3]]), -np.array([d[0, 0], d[1, 1]])
 
 
 def plant_gain_ratio(loop: ClosedLoop, p_true: ArrayLike, p_nom: ArrayLike, q: ArrayLike,

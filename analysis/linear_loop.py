@@ -43,6 +43,7 @@ from .frequency import frequency_response
 __all__ = [
     "LinearLoopResult",
     "linear_adrc_loop",
+    "adrc_closed_loop",
     "adrc_loop_from_gains",
     "axis_plant",
     "LoopMargins",
@@ -55,7 +56,8 @@ __all__ = [
 _GAIN_RANGE = (1e-4, 1e4)  # factors searched for the b/b0 stability interval
 
 
-def axis_plant(motor: MotorParams | None = None, b: float = 1.0) -> ct.TransferFunction:
+def axis_plant(motor: MotorParams | None = None, b: float = 1.0, damping: float = 0.0,
+               stiffness: float = 0.0) -> ct.TransferFunction:
     """The plant one ADRC channel sees with the CTM in place: ``b wi / (s^2 (s + wi))``.
 
     Parameters
@@ -63,19 +65,25 @@ def axis_plant(motor: MotorParams | None = None, b: float = 1.0) -> ct.TransferF
     motor : MotorParams, optional
         The axis's drive; its current-loop bandwidth ``wi`` [rad/s] is the lag
         ``i / i_cmd = wi / (s + wi)`` (pole-zero cancelling PI, :mod:`adaptive.motor`).
-        ``None``: no lag, ``b / s^2``.
+        ``None``: no lag.
     b : float
         Plant acceleration per commanded acceleration [-] (1 with an exact CTM).
+    damping, stiffness : float
+        The axis's own linearised mechanics left after the CTM, ``qdd = b u - damping qd -
+        stiffness q`` [1/s], [1/s^2] (Eq. 7 friction and springs, gravity; see
+        :func:`analysis.closed_loop_linear.axis_mechanics`); 0 for the ideal ``b/s^2``.
 
     Returns
     -------
     ct.TransferFunction
-        From the acceleration command ``u`` [rad/s^2] to the angle [rad].
+        From the acceleration command ``u`` [rad/s^2] to the angle [rad]:
+        ``b wi / ((s + wi)(s^2 + damping s + stiffness))``.
     """
+    mech = ct.tf([b], [1.0, damping, stiffness])
     if motor is None:
-        return ct.tf([b], [1.0, 0.0, 0.0])
+        return mech
     wi = motor.current_bandwidth
-    return ct.tf([b * wi], [1.0, wi, 0.0, 0.0])
+    return ct.tf([wi], [1.0, wi]) * mech
 
 
 def _controller(gains: Sequence[float], kp: float, kd: float, b0: float, dt: float | None,
@@ -290,8 +298,20 @@ def linear_adrc_loop(omega_c: float, omega_o: float, b0: float, plant: ct.LTI,
                     plant, dt, delay_steps)
 
 
-def _analyse(eso_gains: Sequence[float], kp: float, kd: float, b0: float, plant: ct.LTI,
-             dt: float | None, delay_steps: int) -> LinearLoopResult:
+def adrc_closed_loop(gains: AdrcGains, plant: ct.LTI, dt: float | None = None,
+                     delay_steps: int = 0) -> ct.StateSpace:
+    """The linearised ADRC's closed loop only (no margins): inputs ``(r, d)``, outputs ``(y, u)``.
+
+    As :func:`adrc_loop_from_gains`, for when only its poles are needed.
+    """
+    eso = linearise_eso(gains)
+    return _interconnect(eso.gains, gains.k1, gains.k2, gains.b0, plant, dt, delay_steps)[3]
+
+
+def _interconnect(eso_gains: Sequence[float], kp: float, kd: float, b0: float, plant: ct.LTI,
+                  dt: float | None, delay_steps: int
+                  ) -> tuple[ct.StateSpace, ct.StateSpace, ct.StateSpace, ct.StateSpace]:
+    """Controller, (discretised, delayed) plant, loop ``L`` and closed loop."""
     if plant.isdtime(strict=True) or plant.ninputs != 1 or plant.noutputs != 1:
         raise ValueError("linear_adrc_loop: plant must be a continuous-time SISO system")
     if dt is None and delay_steps:
@@ -307,6 +327,12 @@ def _analyse(eso_gains: Sequence[float], kp: float, kd: float, b0: float, plant:
     loop = ct.series(p, -ctrl[0, 1])                     # w -> y -> -C_y: L = C_y P
     junction = ct.summing_junction(["u", "d"], "w")
     cl = ct.interconnect([ctrl, p, junction], inplist=["r", "d"], outlist=["y", "u"])
+    return ctrl, p, loop, cl
+
+
+def _analyse(eso_gains: Sequence[float], kp: float, kd: float, b0: float, plant: ct.LTI,
+             dt: float | None, delay_steps: int) -> LinearLoopResult:
+    ctrl, p, loop, cl = _interconnect(eso_gains, kp, kd, b0, plant, dt, delay_steps)
     poles = np.asarray(ct.poles(cl), dtype=complex)
     stable = bool(np.all(np.abs(poles) < 1) if dt else np.all(poles.real < 0))
 

@@ -30,13 +30,15 @@ from typing import TYPE_CHECKING, Any
 import matplotlib.pyplot as plt
 import numpy as np
 from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
 
 from adaptive.adrc_blocks import AdrcGains
 from adaptive.loop import ClosedLoop
 
-from ._json import json_complex
+from ._json import json_complex, json_number
 from .closed_loop_linear import (
     LoopLinearisation,
+    axis_mechanics,
     linear_prediction,
     linearise_closed_loop,
     match_eigenvalues,
@@ -50,6 +52,7 @@ from .linear_loop import (
     gain_sweep,
     margin_sweep,
 )
+from .stability_markdown import report_markdown
 from .stability_plots import (
     plot_eso_bandwidth,
     plot_eso_poles,
@@ -64,7 +67,8 @@ if TYPE_CHECKING:
     from scenarios.runner import ScenarioSetup
     from scenarios.scenario import Scenario
 
-__all__ = ["StabilityReport", "analyse_stability", "report_json", "write_stability_report"]
+__all__ = ["RealLoopPoint", "StabilityReport", "analyse_stability", "report_json",
+           "write_stability_report"]
 
 AXES = ("azimuth", "elevation")
 MODES = ("continuous", "discrete")
@@ -72,6 +76,43 @@ MODES = ("continuous", "discrete")
 ANGLES_DEG = ((0.0, 0.0), (30.0, 10.0), (-40.0, -15.0))
 #: Plant-gain factors b/b0 of the margin-against-mismatch sweep.
 GAIN_RATIOS = np.geomspace(0.1, 10.0, 121)
+
+
+@dataclass(frozen=True)
+class RealLoopPoint:
+    """One linearised operating point of the real loop with the linear analysis's predictions."""
+
+    lin: LoopLinearisation
+    """The linearised step (eigenvalues, fixed point)."""
+    b: NDArray[np.float64]
+    """Per axis ``b/b0`` at this point (:func:`~analysis.closed_loop_linear.plant_gain_ratio`)."""
+    damping: NDArray[np.float64]
+    """Per axis own-axis damping [1/s] (:func:`~analysis.closed_loop_linear.axis_mechanics`)."""
+    stiffness: NDArray[np.float64]
+    """Per axis own-axis stiffness [1/s^2]."""
+    predicted: NDArray[np.complex128]
+    """Item 2's eigenvalues on ``b/s^2`` (with the lag), paired with :attr:`lin`'s."""
+    predicted_mechanics: NDArray[np.complex128]
+    """The same with the axis's own damping and stiffness in the plant, paired likewise."""
+
+    @property
+    def distance(self) -> float:
+        """Largest distance between a real eigenvalue and its partner in :attr:`predicted`."""
+        return float(np.abs(self.lin.eigenvalues - self.predicted).max())
+
+    @property
+    def distance_mechanics(self) -> float:
+        """Largest distance to :attr:`predicted_mechanics`."""
+        return float(np.abs(self.lin.eigenvalues - self.predicted_mechanics).max())
+
+
+def _paired(lin: LoopLinearisation, predicted: NDArray[np.complex128]
+            ) -> NDArray[np.complex128]:
+    """``predicted`` reordered to pair with ``lin.eigenvalues`` (least total distance)."""
+    rows, cols = linear_sum_assignment(np.abs(lin.eigenvalues[:, None] - predicted[None, :]))
+    out = np.empty_like(predicted)
+    out[rows] = predicted[cols]
+    return out
 
 
 @dataclass(frozen=True)
@@ -98,13 +139,9 @@ class StabilityReport:
     """``{"omega_o" | "omega_c": {mode: {axis: margin_sweep output}}}``."""
     comparison_b: dict[str, float]
     """Per axis, ``b/b0`` of the comparison plant (diagonal of ``M_true^-1 M_nom`` at 0)."""
-    closed_loop: list[LoopLinearisation]
-    """All real-loop operating points; the first is the reference point."""
-    prediction_distance: list[float]
-    """Per operating point, the largest distance to its paired predicted eigenvalue."""
-    predictions: dict[str, NDArray[np.complex128]]
-    """Per mode, item 2's predicted step eigenvalues for the scenario's plant (its ``b/b0``
-    from :func:`~analysis.closed_loop_linear.plant_gain_ratio`)."""
+    closed_loop: list[RealLoopPoint]
+    """All real-loop operating points; the first is the reference point (the scenario's plant
+    and mode, q = 0, base at rest)."""
     without_eq7: dict[str, tuple[LoopLinearisation, float]]
     """Per mode, the reference point with ``k_dist = 0`` and its distance to the prediction."""
 
@@ -146,11 +183,8 @@ def analyse_stability(scenario: Scenario, comparison: Scenario, sweep_points: in
     gains, eso, loops, gsw = {}, {}, {}, {}
     bsw: dict[str, dict[str, dict[str, dict[str, NDArray[np.float64]]]]] = {
         "omega_o": {}, "omega_c": {}}
-    lins: list[LoopLinearisation] = []
-    distances: list[float] = []
-    predictions: dict[str, NDArray[np.complex128]] = {}
+    points: list[RealLoopPoint] = []
     without: dict[str, tuple[LoopLinearisation, float]] = {}
-    comparison_b: dict[str, float] = {}
     factors = np.geomspace(0.25, 4.0, sweep_points)
     motors = base_setup.plant.hardware.motors
     frozen = _frozen_base(base_setup)
@@ -174,45 +208,59 @@ def analyse_stability(scenario: Scenario, comparison: Scenario, sweep_points: in
                 bsw[key][mode][ax] = margin_sweep(g[j], axis_plant(motors[j]),
                                                   np.ravel(grid_o), np.ravel(grid_c), mdt,
                                                   mdelay)
-        # the real loop, on both plants
         for name, plant_setup in ((scenario.name, setup), (comparison.name, other)):
-            # the same plant with the encoder quantiser bypassed (identity measurement)
-            plant = dataclasses.replace(plant_setup.plant, quantize=False)
-            loop = ClosedLoop(plant, ctrl, setup.loop_config)
-            p_true, k_dist = plant.p(), plant.k_dist()
-            p_nom, p_ctrl = setup.nominal.to_vector(), ctrl.params()
-            ratio = plant_gain_ratio(loop, p_true, p_nom, np.zeros(2), np.zeros(12))
-            b = (float(ratio[0, 0]), float(ratio[1, 1]))
-            predicted = linear_prediction(loop, g, b)
-            if name == comparison.name:
-                comparison_b = dict(zip(AXES, b, strict=True))
-            else:
-                predictions[mode] = predicted
-            for q_deg in ANGLES_DEG:
-                for base_label, base in (("base at rest", np.zeros(12)), frozen):
-                    label = (f"{name} plant, {mode}, q = ({q_deg[0]:g}, {q_deg[1]:g}) deg, "
-                             f"{base_label}")
-                    lin = linearise_closed_loop(loop, np.deg2rad(q_deg), base, p_true, p_nom,
-                                                k_dist, p_ctrl, label)
-                    lins.append(lin)
-                    distances.append(float(match_eigenvalues(lin.eigenvalues, predicted)[2]
-                                           .max()))
-            if name == scenario.name:
-                lin0 = linearise_closed_loop(loop, np.zeros(2), np.zeros(12), p_true, p_nom,
-                                             np.zeros_like(k_dist), p_ctrl,
-                                             f"{name} plant, {mode}, q = 0, no Eq. 7")
-                d0 = float(match_eigenvalues(lin0.eigenvalues, predictions[mode])[2].max())
-                without[mode] = (lin0, d0)
+            points += _real_loop_points(name, mode, plant_setup, setup, ctrl, frozen)
+        without[mode] = _without_eq7(scenario.name, mode, setup, ctrl)
     amp = np.geomspace(0.1, 1e3, 60)                     # in units of each axis's delta
     eso_amp = {ax: eso_bandwidth_vs_amplitude(g, amp * g.delta)
                for ax, g in zip(AXES, gains[MODES[0]], strict=True)}
     # the reference point first: the scenario's plant and mode, q = 0, base at rest
-    first = next(k for k, lin in enumerate(lins) if lin.label.startswith(
+    first = next(k for k, pt in enumerate(points) if pt.lin.label.startswith(
         f"{scenario.name} plant, {timing['mode']}, q = (0, 0) deg, base at rest"))
-    order = [first] + [k for k in range(len(lins)) if k != first]
+    order = [first] + [k for k in range(len(points)) if k != first]
+    comparison_b = dict(zip(AXES, next(pt.b for pt in points
+                                       if pt.lin.label.startswith(comparison.name)), strict=True))
     return StabilityReport(scenario.name, comparison.name, timing, gains, eso, eso_amp, loops,
-                           gsw, bsw, comparison_b, [lins[k] for k in order],
-                           [distances[k] for k in order], predictions, without)
+                           gsw, bsw, {ax: float(v) for ax, v in comparison_b.items()},
+                           [points[k] for k in order], without)
+
+
+def _real_loop_points(name: str, mode: str, plant_setup: ScenarioSetup, setup: ScenarioSetup,
+                      ctrl: Any, frozen: tuple[str, NDArray[np.float64]]
+                      ) -> list[RealLoopPoint]:
+    """Linearise the real loop (``plant_setup``'s plant, ``setup``'s controller and timing) at
+    every angle of :data:`ANGLES_DEG`, base at rest and frozen, and predict each point."""
+    # the same plant with the encoder quantiser bypassed (identity measurement)
+    plant = dataclasses.replace(plant_setup.plant, quantize=False)
+    loop = ClosedLoop(plant, ctrl, setup.loop_config)
+    p_true, k_dist = plant.p(), plant.k_dist()
+    p_nom, p_ctrl = setup.nominal.to_vector(), ctrl.params()
+    out = []
+    for q_deg in ANGLES_DEG:
+        for base_label, base in (("base at rest", np.zeros(12)), frozen):
+            label = f"{name} plant, {mode}, q = ({q_deg[0]:g}, {q_deg[1]:g}) deg, {base_label}"
+            q = np.deg2rad(q_deg)
+            lin = linearise_closed_loop(loop, q, base, p_true, p_nom, k_dist, p_ctrl, label)
+            b = np.diag(plant_gain_ratio(loop, p_true, p_nom, q, base)).copy()
+            damping, stiffness = axis_mechanics(loop, lin, p_true, k_dist)
+            plain = _paired(lin, linear_prediction(loop, ctrl.gains, b))
+            mech = _paired(lin, linear_prediction(loop, ctrl.gains, b, damping, stiffness))
+            out.append(RealLoopPoint(lin, b, damping, stiffness, plain, mech))
+    return out
+
+
+def _without_eq7(name: str, mode: str, setup: ScenarioSetup, ctrl: Any
+                 ) -> tuple[LoopLinearisation, float]:
+    """The scenario's loop at rest at q = 0 with ``k_dist = 0``, against item 2 on ``b/s^2``."""
+    plant = dataclasses.replace(setup.plant, quantize=False)
+    loop = ClosedLoop(plant, ctrl, setup.loop_config)
+    p_nom = setup.nominal.to_vector()
+    lin = linearise_closed_loop(loop, np.zeros(2), np.zeros(12), plant.p(), p_nom,
+                                np.zeros_like(plant.k_dist()), ctrl.params(),
+                                f"{name} plant, {mode}, q = 0, no Eq. 7")
+    b = np.diag(plant_gain_ratio(loop, plant.p(), p_nom, np.zeros(2), np.zeros(12)))
+    dist = match_eigenvalues(lin.eigenvalues, linear_prediction(loop, ctrl.gains, b))[2]
+    return lin, float(dist.max())
 
 
 def _frozen_base(setup: ScenarioSetup) -> tuple[str, NDArray[np.float64]]:
@@ -237,126 +285,39 @@ def report_json(report: StabilityReport) -> dict[str, Any]:
                     "loop_by_mode": {m: report.loops[m][ax].to_dict() for m in MODES},
                     "comparison_plant_b_ratio": report.comparison_b[ax]}
     ref = report.closed_loop[0]
-    points = [{"label": lin.label, "mode": lin.mode,
-               "q_deg": np.degrees(lin.q_ref).tolist(), "base": lin.base.tolist(),
-               "spectral_radius": lin.spectral_radius, "stable": lin.stable,
-               "fixed_point_residual": lin.residual, "max_distance_to_prediction": d,
-               "eigenvalues": json_complex(lin.eigenvalues)}
-              for lin, d in zip(report.closed_loop, report.prediction_distance, strict=True)]
-    closed = {"spectral_radius": ref.spectral_radius, "eigenvalues": json_complex(ref.eigenvalues),
-              "operating_point": ref.label,
+    points = [{"label": pt.lin.label, "mode": pt.lin.mode,
+               "q_deg": np.degrees(pt.lin.q_ref).tolist(), "base": pt.lin.base.tolist(),
+               "spectral_radius": pt.lin.spectral_radius, "stable": pt.lin.stable,
+               "fixed_point_residual": pt.lin.residual, "b_ratio": pt.b.tolist(),
+               "damping_1_s": pt.damping.tolist(), "stiffness_1_s2": pt.stiffness.tolist(),
+               "max_distance_to_prediction": pt.distance,
+               "max_distance_to_prediction_with_mechanics": pt.distance_mechanics,
+               "eigenvalues": json_complex(pt.lin.eigenvalues),
+               "predicted": json_complex(pt.predicted),
+               "predicted_with_mechanics": json_complex(pt.predicted_mechanics)}
+              for pt in report.closed_loop]
+    closed = {"spectral_radius": ref.lin.spectral_radius,
+              "eigenvalues": json_complex(ref.lin.eigenvalues), "operating_point": ref.lin.label,
               "worst_spectral_radius": max(p["spectral_radius"] for p in points),
               "quantiser": "bypassed (GimbalPlant(quantize=False): y = q, no noise)",
               "operating_points": points,
-              "prediction": {m: json_complex(v) for m, v in report.predictions.items()},
               "without_eq7": {m: {"spectral_radius": lin.spectral_radius,
                                   "max_distance_to_prediction": d}
                               for m, (lin, d) in report.without_eq7.items()}}
+    sweeps = {"b_ratio": {m: {ax: _arrays(report.gain_sweeps[m][ax]) for ax in AXES}
+                          for m in MODES},
+              **{key: {m: {ax: _arrays(report.bandwidth_sweeps[key][m][ax]) for ax in AXES}
+                       for m in MODES} for key in ("omega_o", "omega_c")}}
     return {"scenario": report.scenario, "comparison_plant": report.comparison,
-            "timing": report.timing, "axes": axes, "closed_loop": closed}
+            "timing": report.timing, "axes": axes, "sweeps": sweeps, "closed_loop": closed}
 
 
-# -- Markdown and files ----------------------------------------------------------------------
-def _f(x: float | None, fmt: str = ".3g") -> str:
-    return "-" if x is None or not math.isfinite(x) else format(x, fmt)
+def _arrays(d: dict[str, NDArray[np.float64]]) -> dict[str, Any]:
+    """A sweep's arrays as lists, ``null`` where a value is not finite (unstable)."""
+    return {k: np.vectorize(json_number, otypes=[object])(v).tolist() for k, v in d.items()}
 
 
-def _loop_rows(report: StabilityReport) -> list[str]:
-    rows = ["| axis | mode | GM low [dB] (b/b0) | GM high [dB] (b/b0) | PM [deg] | crossover "
-            "[rad/s] | delay margin [ms] | Ms | bandwidth y/r [rad/s] | max y/d [s^2] | "
-            "b/b0 stable (roots) | status |", "|" + "---|" * 12]
-    for mode in MODES:
-        for ax in AXES:
-            r = report.loops[mode][ax]
-            (lo_db, hi_db), (lo, hi) = r.gain_margins_db, r.gain_margins
-            interval = ("none (unstable)" if r.b_ratio_stable is None
-                        else f"[{_f(r.b_ratio_stable[0], '.4f')}, "
-                             f"{_f(r.b_ratio_stable[1], '.4f')}]")
-            status = "stable" if not r.failing else "; ".join(r.failing)
-            label = mode if mode == "continuous" else (
-                f"discrete ({r.delay_steps} sample delay)")
-            rows.append(
-                f"| {ax} | {label} | {_f(lo_db, '.2f')} ({_f(lo, '.4f')}) | {_f(hi_db, '.2f')} "
-                f"({_f(hi, '.4f')}) | {_f(r.phase_margin_deg, '.2f')} | "
-                f"{_f(r.crossover_rad_s, '.1f')} | {_f(1e3 * r.delay_margin_s, '.3f')} | "
-                f"{_f(r.ms, '.3f')} | {_f(r.bandwidth_rad_s, '.1f')} | "
-                f"{_f(r.disturbance_peak, '.3g')} | {interval} | {status} |")
-    return rows
-
-
-def _markdown(report: StabilityReport, figures: dict[str, str]) -> str:
-    mode = report.timing["mode"]
-    lines = [f"# Stability analysis: {report.scenario}", "",
-             f"Scenario `{report.scenario}` (timing mode `{mode}`; discrete analysis at "
-             f"dt = {1e3 * report.timing['dt_s']:g} ms with {report.timing['delay_steps']} "
-             "sample(s) of computation delay). Every number is also in `analysis.json`.", "",
-             "## 1. ESO, linearised (Eq. 4-5)", "",
-             "In the fal linear zone |e| <= delta the ESO is linear with gains l1 = beta01, "
-             "l2 = beta02 delta^(alpha1-1), l3 = beta03 delta^(alpha2-1). Equivalent bandwidth "
-             "= l3^(1/3); -3 dB bandwidths relative to each transfer function's low-frequency "
-             "asymptote.", "",
-             "| axis | mode | l1, l2, l3 | poles | damping | bandwidth [rad/s] | -3 dB y->z1, "
-             "y->z2, y->z3, u->z3 [rad/s] |", "|" + "---|" * 7]
-    for m in MODES:
-        for ax in AXES:
-            e = report.eso[m][ax]
-            bw = e.tf_bandwidths()
-            tf_bw = ", ".join(_f(bw[k], ".1f") for k in ("y->z1", "y->z2", "y->z3", "u->z3"))
-            poles = ", ".join(f"{p.real:.4g}{p.imag:+.2g}j" for p in e.poles)
-            lines.append(f"| {ax} | {m} | {', '.join(f'{v:.4g}' for v in e.gains)} | {poles} | "
-                         f"{', '.join(f'{v:.3f}' for v in e.damping)} | "
-                         f"{e.bandwidth_rad_s:.2f} | "
-                         f"{tf_bw} |")
-    lines += ["", "Outside the linear zone fal's describing-function gain falls like "
-              "A^(alpha-1): the ESO slows down for large estimation errors.", "",
-              f"![ESO poles]({figures['eso_poles']})", "",
-              f"![ESO bandwidth]({figures['eso_bandwidth']})", "",
-              "## 2. Loop, linearised (two-degree-of-freedom linear ADRC)", "",
-              "Plant as the controller sees it with the CTM in place: b wi/(s^2 (s + wi)), "
-              "b = b0, wi = current-loop bandwidth. Loop broken at the plant input. Gain "
-              "margins are factors on the plant gain (b/b0); the b/b0 interval is found from "
-              "the closed-loop roots.", ""]
-    lines += _loop_rows(report)
-    lines += ["", f"Comparison plant `{report.comparison}`: b/b0 = "
-              + ", ".join(f"{ax} {report.comparison_b[ax]:.4f}" for ax in AXES)
-              + " (diagonal of M_true^-1 M_nom at q = 0).", "",
-              f"![Bode]({figures['bode']})", "", f"![Nyquist]({figures['nyquist']})", "",
-              f"![margins vs b/b0]({figures['margins_gain']})", "",
-              f"![margins vs omega_o]({figures['margins_omega_o']})", "",
-              f"![margins vs omega_c]({figures['margins_omega_c']})", "",
-              "## 3. The real closed loop, linearised", "",
-              "CasADi Jacobian of the full closed-loop step (Eq. 1 plant, motors and current "
-              "loops, Eq. 7, end stops, ADRC with CTM, RK4 sub-steps, delay buffers) at its "
-              "fixed point for a held reference and a frozen base. **The encoder quantiser is "
-              "bypassed** (`GimbalPlant(quantize=False)`: identity measurement y = q, no "
-              "noise): its derivative is zero almost everywhere, through it the loop would "
-              "look open.", "",
-              "| operating point | spectral radius | stable | fixed-point residual | max "
-              "distance to item-2 prediction |", "|---|---|---|---|---|"]
-    for lin, d in zip(report.closed_loop, report.prediction_distance, strict=True):
-        lines.append(f"| {lin.label} | {lin.spectral_radius:.6f} | {lin.stable} | "
-                     f"{lin.residual:.1e} | {d:.4f} |")
-    ref = report.closed_loop[0]
-    slow = -math.log(ref.spectral_radius) / report.timing["dt_s"]
-    lines += ["", "Item 2 predicts the step eigenvalues as its closed-loop poles mapped through "
-              "the loop's RK4 (continuous) or taken as they are (discrete), plus the two TD "
-              "modes and the current PI's cancelled armature mode -R/L. Without the Eq. 7 "
-              "disturbance the real loop matches that prediction closely:", ""]
-    for m, (lin, d) in report.without_eq7.items():
-        lines.append(f"- {m}: k_dist = 0, spectral radius {lin.spectral_radius:.6f}, largest "
-                     f"distance to the prediction {d:.2g}")
-    lines += ["", "With Eq. 7 the slowest mode moves towards z = 1 (reference point: spectral "
-              f"radius {ref.spectral_radius:.6f}, time constant {1e3 / slow:.1f} ms, "
-              f"{slow:.1f} rad/s): the viscous friction and cable springs are part of the real "
-              "plant's linearisation but not of b/s^2; the ESO has to estimate them as "
-              "disturbance, and its finite bandwidth leaves a slow mode near the friction "
-              "pole c/J. The remaining small differences come from the back-emf in the current "
-              "loop, the inertial coupling of the axes, and, in discrete mode, the plant's RK4 "
-              "against the exact zero-order hold.", "",
-              f"![eigenvalues]({figures['eigenvalues']})", ""]
-    return "\n".join(lines)
-
-
+# -- files ---------------------------------------------------------------------------------
 def write_stability_report(report: StabilityReport, out_dir: str | Path) -> list[Path]:
     """Write ``report.md``, the PNG figures and ``analysis.json`` into ``out_dir``.
 
@@ -371,9 +332,9 @@ def write_stability_report(report: StabilityReport, out_dir: str | Path) -> list
     gsw = {f"{ax}, {m}": report.gain_sweeps[m][ax] for m in MODES for ax in AXES}
     bsw = {key: {f"{ax}, {m}": report.bandwidth_sweeps[key][m][ax] for m in MODES for ax in AXES}
            for key in ("omega_o", "omega_c")}
-    ref_mode = report.timing["mode"]
-    shown = [lin for lin in report.closed_loop if lin.label.endswith("base at rest")
-             and "q = (0, 0)" in lin.label]
+    shown = [pt.lin for pt in report.closed_loop if pt.lin.label.endswith("base at rest")
+             and "q = (0, 0)" in pt.lin.label]
+    ref = report.closed_loop[0]
     figs = {
         "eso_poles": plot_eso_poles({ax: report.eso[MODES[0]][ax] for ax in AXES},
                                     {ax: report.eso["discrete"][ax] for ax in AXES}),
@@ -385,7 +346,8 @@ def write_stability_report(report: StabilityReport, out_dir: str | Path) -> list
         "margins_gain": plot_margins_vs_gain(gsw),
         "margins_omega_o": plot_margins_vs_bandwidth(bsw["omega_o"], "omega_o_rad_s"),
         "margins_omega_c": plot_margins_vs_bandwidth(bsw["omega_c"], "omega_c_rad_s"),
-        "eigenvalues": plot_loop_eigenvalues(shown, {ref_mode: report.predictions[ref_mode]}),
+        "eigenvalues": plot_loop_eigenvalues(shown, {
+            "b/s^2": ref.predicted, "with own-axis mechanics": ref.predicted_mechanics}),
     }
     written = []
     names = {}
@@ -395,6 +357,6 @@ def write_stability_report(report: StabilityReport, out_dir: str | Path) -> list
         plt.close(fig)
         written.append(path)
         names[key] = path.name
-    (out / "report.md").write_text(_markdown(report, names))
+    (out / "report.md").write_text(report_markdown(report, names))
     (out / "analysis.json").write_text(json.dumps(report_json(report), indent=1))
     return [out / "report.md", out / "analysis.json", *written]

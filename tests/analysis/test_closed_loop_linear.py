@@ -15,10 +15,12 @@ from adaptive.adrc_blocks import AdrcGains
 from adaptive.controllers import AdrcConfig, AdrcController
 from adaptive.loop import ClosedLoop, LoopConfig
 from analysis.closed_loop_linear import (
+    axis_mechanics,
     identity_measurement_loop,
     linear_prediction,
     linearise_closed_loop,
     match_eigenvalues,
+    plant_gain_ratio,
     rk4_factor,
 )
 
@@ -209,3 +211,18 @@ def test_quantised_loop_is_refused(model, paper):
     _, _, dist = match_eigenvalues(lin.eigenvalues, predicted)
     assert dist.max() < 3e-3
     assert math.isclose(float(np.abs(predicted).max()), lin.spectral_radius, abs_tol=3e-3)
+    # with Eq. 7 each axis's own mechanics at rest are its viscous friction and cable spring
+    # over its inertia (paper_hardware.toml; M(0) = diag(0.002 + 0.004, 0.003) kg m^2)
+    k_dist = plant.k_dist()
+    lin7 = linearise_closed_loop(ideal, np.zeros(2), np.zeros(12), plant.p(),
+                                 paper.ideal().to_vector(), k_dist, ideal.controller.params())
+    damping, stiffness = axis_mechanics(ideal, lin7, plant.p(), k_dist)
+    np.testing.assert_allclose(damping, [0.1 / 0.006, 0.075 / 0.003], rtol=2e-4)
+    np.testing.assert_allclose(stiffness, [0.15 / 0.006, 0.2 / 0.003], rtol=2e-4)
+    b = np.diag(plant_gain_ratio(ideal, plant.p(), paper.ideal().to_vector(), np.zeros(2),
+                                 np.zeros(12)))
+    np.testing.assert_allclose(b, 1.0, atol=1e-5)    # the CTM drops only the tiny products
+    plain = match_eigenvalues(lin7.eigenvalues, linear_prediction(ideal, GAINS, b))[2]
+    mech = match_eigenvalues(lin7.eigenvalues, linear_prediction(ideal, GAINS, b, damping,
+                                                                 stiffness))[2]
+    assert plain.max() > 0.02 and mech.max() < 3e-3

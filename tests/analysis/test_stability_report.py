@@ -94,6 +94,25 @@ def test_closed_loop_numbers(analysis_dir):
     assert cl["worst_spectral_radius"] == max(p["spectral_radius"] for p in points)
     for mode in ("continuous", "discrete"):
         assert cl["without_eq7"][mode]["max_distance_to_prediction"] < 3e-3
+    # with each axis's own damping and stiffness in item 2's plant the prediction holds at
+    # every point; on b/s^2 alone it misses the slow modes that Eq. 7's friction sets
+    for p in points:
+        assert p["max_distance_to_prediction_with_mechanics"] < 3e-3, p["label"]
+        assert p["max_distance_to_prediction"] > 0.02, p["label"]
+        assert len(p["predicted"]) == len(p["eigenvalues"])
+    ref = points[0]
+    np.testing.assert_allclose(ref["damping_1_s"], [0.1 / 0.006, 0.075 / 0.003], rtol=2e-4)
+
+
+def test_sweeps_are_in_the_json(analysis_dir):
+    sw = json.loads((analysis_dir / "analysis.json").read_text())["sweeps"]
+    gain = sw["b_ratio"]["continuous"]["azimuth"]
+    ratio = np.array(gain["ratio"])
+    stable = np.array(gain["stable"]) > 0.5
+    lo, hi = json.loads((analysis_dir / "analysis.json").read_text())[
+        "axes"]["azimuth"]["loop"]["b_ratio_stable"]
+    np.testing.assert_array_equal(stable, (ratio > lo) & (ratio < hi))
+    assert len(sw["omega_o"]["discrete"]["elevation"]["omega_o_rad_s"]) == 2
 
 
 def test_unstable_loop_serialises_with_what_fails():
