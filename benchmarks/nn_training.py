@@ -1,8 +1,8 @@
 """NN compensator training: Levenberg–Marquardt vs Adam (and MINPACK's LM), same data, one run.
 
-Run ``python benchmarks/nn_training.py [--data FILE.npz] [--threads 1]``. Trains the paper's
-6 -> 20 -> 20 -> 2 ReLU net on the same subsampled data, the same train/validation split, the
-same normalisation and the same initial weights with
+Run ``python benchmarks/nn_training.py [--data FILE.npz] [--threads 1] [--repeats 1]``.
+Trains the paper's 6 -> 20 -> 20 -> 2 ReLU net on the same subsampled data, the same
+train/validation split, the same normalisation and the same initial weights with
 
 - ``fit_compensator`` (trainlm-style LM, early stopping after 6 rising validation losses),
 - Adam (full batch, lr 1e-2 then 1e-3, early stopping with a patience of 200 epochs),
@@ -10,9 +10,10 @@ same normalisation and the same initial weights with
   same closed-form Jacobian, given as many Jacobian evaluations as LM used,
 
 and prints the best validation loss (MSE of the normalised outputs; 1 = predicting the mean) and
-the wall time of each, then the cost of one LM iteration's parts for N = 2000 and 5000 samples:
-the Jacobian by the closed form (``mlp_jacobian``) and by ``torch.func`` (``vmap(jacrev)``),
-``J^T J`` and the damped Cholesky solve, and MINPACK's QR-based step on the same Jacobian.
+the wall time of each, then the cost of one whole LM iteration and of its parts for N = 2000
+and 5000 samples: the Jacobian by the closed form (``mlp_jacobian``) and by ``torch.func``
+(``vmap(jacrev)``), ``J^T J`` and the damped Cholesky solve, and MINPACK's QR-based step on the
+same Jacobian.
 
 The data set: ``--data FILE`` (an NPZ with ``X`` (N, 6) and ``Y`` (N, 2) at 1 kHz, e.g. the
 training set of ``gimbal train``), or by default a synthetic regression shaped like the gimbal
@@ -32,9 +33,11 @@ import torch
 from torch.func import jacrev, vmap
 
 from adaptive.nn import (
+    LmConfig,
     MlpCompensator,
     TrainingConfig,
     fit_compensator,
+    levenberg_marquardt,
     lm_step,
     mlp_jacobian,
     mlp_normalised,
@@ -111,6 +114,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="split, init and data seed")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--adam-epochs", type=int, default=20000, help="Adam epoch budget")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="repeat LM and Adam, report the shortest wall time of each")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -126,9 +131,11 @@ def main() -> None:
           f"{torch.get_num_threads()}")
 
     # --- LM (ours) -------------------------------------------------------------------------
-    t0 = time.perf_counter()
-    lm_model, rep = fit_compensator(X, Y, config, seed=args.seed)
-    t_lm = time.perf_counter() - t0
+    t_lm = np.inf
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        lm_model, rep = fit_compensator(X, Y, config, seed=args.seed)
+        t_lm = min(t_lm, time.perf_counter() - t0)
     n_it = len(rep.train_loss) - 1
     print(f"  {'method':34s} {'best val MSE':>12s} {'train MSE':>10s} {'iters':>6s} "
           f"{'wall [s]':>9s}")
@@ -155,8 +162,11 @@ def main() -> None:
         Yv = ref.normalise_outputs(torch.as_tensor(Ys[val_idx]))
 
     # --- Adam ------------------------------------------------------------------------------
-    best, epoch, t_adam, at_lm = train_adam(fresh(), Xt, Yt, Xv, Yv, args.adam_epochs,
-                                            patience=200, t_mark=t_lm)
+    t_adam = np.inf
+    for _ in range(args.repeats):
+        best, epoch, t_run, at_lm = train_adam(fresh(), Xt, Yt, Xv, Yv, args.adam_epochs,
+                                               patience=200, t_mark=t_lm)
+        t_adam = min(t_adam, t_run)
     print(f"  {'Adam (full batch, lr 1e-2/1e-3)':34s} {best:12.3e} {'':>10s} {epoch:6d} "
           f"{t_adam:9.2f}   best epoch {epoch}; best val MSE within LM's wall time "
           f"{at_lm:.3e}")
@@ -190,11 +200,21 @@ def main() -> None:
     # --- One LM iteration's parts ------------------------------------------------------------
     print(f"one LM iteration, {layout.n_in} -> {layout.hidden} -> {layout.n_out} "
           f"({layout.n_weights} weights), milliseconds (best of 3):")
-    print(f"  {'N':>5s} {'J closed form':>14s} {'J torch.func':>13s} {'JtJ':>7s} "
-          f"{'chol solve':>11s} {'MINPACK QR':>11s}")
+    print(f"  {'N':>5s} {'whole iteration':>16s} {'J closed form':>14s} {'J torch.func':>13s} "
+          f"{'JtJ':>7s} {'chol solve':>11s} {'MINPACK QR':>11s}")
     per_sample = vmap(jacrev(lambda w, x: mlp_normalised(w, x, layout)), in_dims=(None, 0))
     w = ref.weights_.detach().clone()
     for n in (2000, 5000):
+        # The whole LM iteration (Jacobian, J^T J, every trial mu, validation-free) on n samples
+        # of the data itself, 10 iterations from the same start.
+        step = max(1, len(X) // n)
+        with torch.no_grad():
+            xd = ref.normalise_inputs(torch.as_tensor(X[::step][:n]))
+            yd = ref.normalise_outputs(torch.as_tensor(Y[::step][:n]))
+        res = levenberg_marquardt(lambda w_, x_: mlp_normalised(w_, x_, layout), w, xd, yd,
+                                  LmConfig(max_iter=10, min_grad=0.0),
+                                  jacobian=lambda w_, x_: mlp_jacobian(w_, x_, layout))
+        t_it = (res.wall_time_s[-1] - res.wall_time_s[0]) / (len(res.wall_time_s) - 1)
         xn = torch.as_tensor(np.random.default_rng(1).normal(size=(n, layout.n_in)))
         J = mlp_jacobian(w, xn, layout)
         e = torch.as_tensor(np.random.default_rng(2).normal(size=J.shape[0]))
@@ -205,8 +225,8 @@ def main() -> None:
         t_sol = best_of(lambda: lm_step_from_normal(JtJ, g))  # noqa: B023
         Jn = J.numpy()
         t_qr = best_of(lambda: np.linalg.qr(Jn, mode="r"))  # noqa: B023
-        print(f"  {n:5d} {t_cf * 1e3:14.1f} {t_tf * 1e3:13.1f} {t_jtj * 1e3:7.1f} "
-              f"{t_sol * 1e3:11.1f} {t_qr * 1e3:11.1f}")
+        print(f"  {len(xd):5d} {t_it * 1e3:16.1f} {t_cf * 1e3:14.1f} {t_tf * 1e3:13.1f} "
+              f"{t_jtj * 1e3:7.1f} {t_sol * 1e3:11.1f} {t_qr * 1e3:11.1f}")
         assert torch.allclose(lm_step(J, e, 1e-2), torch.linalg.solve(
             JtJ + 1e-2 * torch.eye(JtJ.shape[0], dtype=JtJ.dtype), g))
 

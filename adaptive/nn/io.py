@@ -105,6 +105,10 @@ def save_compensator(path: str | os.PathLike[str], model: MlpCompensator,
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     save_file(tensors, str(tmp), metadata=header)
+    # safetensors creates its files owner-only (0600); give weights the usual mode (umask).
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
     os.replace(tmp, path)
     return path
 

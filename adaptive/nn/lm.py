@@ -24,16 +24,16 @@ equations as ``(J^T J + (lambda + mu) I) delta = J^T e + lambda (w_prior - w)``,
 the residuals stacked with ``sqrt(lambda) (w_prior - w)``.
 
 Why an own loop rather than ``scipy.optimize.least_squares(method="lm")`` (MINPACK ``lmder``),
-measured by ``benchmarks/nn_training.py`` (6 -> 20 -> 20 -> 2, 602 weights, 2550 training
-samples, both fed the same closed-form Jacobian, one torch thread): MINPACK reaches the same
-validation loss (1.61e-4 vs 1.64e-4) but takes 88 s against 4.3 s, because it factors the
-(N * n_out) x n_weights Jacobian by QR in every iteration (417 ms at N = 2000, against 38 ms for
-``J^T J`` plus 3 ms per damped Cholesky solve here) and needs more iterations (54 Jacobians
-against 35). It also has no validation-based early stopping (a callback can abort it but not
-return the best-validation weights), and its damping is a trust radius in scaled variables, so
-the per-iteration ``mu`` log that ``gimbal train`` shows has no counterpart. Forming ``J^T J``
-squares the condition number of the step; in float64, with the damping mu added, that has not
-limited any fit measured here.
+measured by ``benchmarks/nn_training.py`` (6 -> 20 -> 20 -> 2, 602 weights, 2550 training samples,
+both fed the same closed-form Jacobian, one torch thread): MINPACK reaches the same validation loss
+(1.61e-4 vs 1.64e-4; on a ``gimbal train`` set 2.79e-5 vs 2.63e-5) but takes 88 s against 4.3 s
+(405 s against 39 s), because it factors the (N * n_out) x n_weights Jacobian by QR in every
+iteration (0.4 s or more at N = 2000, against 40-80 ms for ``J^T J`` plus 3 ms per damped Cholesky
+solve here) and needed more iterations on the synthetic set (54 Jacobians against 35). It also has
+no validation-based early stopping (a callback can abort it but not return the best-validation
+weights), and its damping is a trust radius in scaled variables, so the per-iteration ``mu`` log
+that ``gimbal train`` shows has no counterpart. Forming ``J^T J`` squares the condition number of
+the step; in float64, with the damping mu added, that has not limited any fit measured here.
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """Compensator weights files (adaptive.nn.io): round trip and every kind of damage refused."""
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +58,10 @@ def test_round_trip_gives_identical_outputs_and_metadata(saved, rng) -> None:
     np.testing.assert_array_equal(loaded.predict(x), model.predict(x))
     assert loaded.input_names == model.input_names and loaded.output_names == model.output_names
     assert not path.with_name(path.name + ".tmp").exists()
+    # Readable like any other output (safetensors alone writes 0600), under the process umask.
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask
 
 
 def test_round_trip_keeps_other_layouts_and_names(tmp_path, rng) -> None:
