@@ -129,6 +129,19 @@ def _gain_stability(loop: ct.LTI) -> Callable[[float], bool]:
     return stable
 
 
+def _stable_factors(loop: ct.LTI) -> str:
+    """Where on a log grid of plant-gain factors an unstable loop would be stable, in words."""
+    grid = np.geomspace(*_GAIN_RANGE, 161)
+    stable = _gain_stability(loop)
+    ok = np.array([stable(float(k)) for k in grid])
+    if not ok.any():
+        return f"no b/b0 in [{_GAIN_RANGE[0]:g}, {_GAIN_RANGE[1]:g}] stabilises it"
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(int), [0]])))
+    runs = [f"[{grid[a]:.3g}, {grid[b - 1]:.3g}]" for a, b in zip(edges[::2], edges[1::2],
+                                                                     strict=True)]
+    return "stable for b/b0 in about " + ", ".join(runs)
+
+
 def stable_gain_interval(loop: ct.LTI, gain_range: tuple[float, float] = _GAIN_RANGE
                          ) -> tuple[float, float] | None:
     """Interval of gain factors ``k`` around 1 for which ``1 / (1 + k L)`` is stable.
@@ -345,7 +358,8 @@ def _analyse(eso_gains: Sequence[float], kp: float, kd: float, b0: float, plant:
     failing = []
     if not stable:
         worst = poles[np.argmax(np.abs(poles) if dt else poles.real)]
-        failing.append(f"closed loop unstable (pole {worst:.4g})")
+        failing.append(f"closed loop unstable at b = b0 (pole {worst:.4g}); the margins read "
+                       f"from L do not apply; {_stable_factors(loop)}")
     if m.phase_margin_deg <= 0:
         failing.append(f"phase margin {m.phase_margin_deg:.2f} deg <= 0")
     lower, upper = m.gain_margins
@@ -494,13 +508,17 @@ def margin_sweep(gains: AdrcGains, plant: ct.LTI, omega_o: ArrayLike, omega_c: A
     out = {k: np.full((wcs.size, wos.size), np.nan) for k in keys}
     for i, wc in enumerate(wcs):
         for j, wo in enumerate(wos):
-            r = linear_adrc_loop(float(wc), float(wo), gains.b0, plant, dt, delay_steps)
-            if not r.stable:
+            # margins only: the loop of linear_adrc_loop without its other figures
+            loop = _interconnect((3 * wo, 3 * wo**2, wo**3), wc**2, 2 * wc, gains.b0, plant, dt,
+                                 delay_steps)[2]
+            m = loop_margins(loop)
+            if m.gain_interval is None:                      # unstable at b = b0
                 continue
-            out["phase_margin_deg"][i, j] = r.phase_margin_deg
-            out["gain_margin_db"][i, j] = r.gain_margin_db
-            out["delay_margin_s"][i, j] = r.delay_margin_s
-            out["ms"][i, j] = r.ms
-            if r.b_ratio_stable is not None:
-                out["b_ratio_low"][i, j], out["b_ratio_high"][i, j] = r.b_ratio_stable
+            lo, hi = m.gain_margins
+            out["phase_margin_deg"][i, j] = m.phase_margin_deg
+            out["gain_margin_db"][i, j] = min(-20 * math.log10(lo) if lo > 0 else math.inf,
+                                              20 * math.log10(hi))
+            out["delay_margin_s"][i, j] = m.delay_margin_s
+            out["ms"][i, j] = m.ms
+            out["b_ratio_low"][i, j], out["b_ratio_high"][i, j] = m.gain_interval
     return {"omega_o_rad_s": wos, "omega_c_rad_s": wcs, **out}

@@ -299,20 +299,27 @@ def _analyze(args: argparse.Namespace) -> int:
     written = write_stability_report(report, args.out)
     data = report_json(report)
     print(f"gimbal analyze {scenario.name} (comparison plant: {compare}) -> {args.out}")
+    def num(x: float | None, fmt: str, scale: float = 1.0) -> str:
+        return "-" if x is None else format(scale * x, fmt)    # null: infinite or undefined
+
     for mode in ("continuous", "discrete"):
         for axis, ax in data["axes"].items():
             lp = ax["loop_by_mode"][mode]
             lo, hi = lp["gain_margins_db"]
             interval = lp["b_ratio_stable"]
-            span = "unstable" if interval is None else f"[{interval[0]:.3f}, {interval[1]:.3f}]"
-            print(f"  {axis:9s} {mode:10s} GM -{lo:.2f}/+{hi:.2f} dB, PM "
-                  f"{lp['phase_margin_deg']:.1f} deg, delay margin "
-                  f"{1e3 * lp['delay_margin_s']:.2f} ms, Ms {lp['ms']:.2f}, b/b0 {span}"
-                  + ("" if lp["stable"] else f"  UNSTABLE: {'; '.join(lp['failing'])}"))
+            span = ("unstable" if interval is None
+                    else f"[{num(interval[0], '.3f')}, {num(interval[1], '.3f')}]")
+            print(f"  {axis:9s} {mode:10s} GM -{num(lo, '.2f')}/+{num(hi, '.2f')} dB, PM "
+                  f"{num(lp['phase_margin_deg'], '.1f')} deg, delay margin "
+                  f"{num(lp['delay_margin_s'], '.2f', 1e3)} ms, Ms {num(lp['ms'], '.2f')}, "
+                  f"b/b0 {span}"
+                  + ("" if not lp["failing"] else f"  FAILS: {'; '.join(lp['failing'])}"))
     cl = data["closed_loop"]
+    unstable = sum(not p["stable"] for p in cl["operating_points"])
     print(f"  real loop: spectral radius {cl['spectral_radius']:.6f} ({cl['operating_point']}); "
           f"worst over {len(cl['operating_points'])} operating points "
-          f"{cl['worst_spectral_radius']:.6f}")
+          f"{cl['worst_spectral_radius']:.6f}"
+          + (f"; UNSTABLE at {unstable} of them" if unstable else ""))
     print(f"  wrote {', '.join(p.name for p in written)}")
     return 0
 

@@ -117,6 +117,18 @@ def test_unstable_tuning_is_reported_not_raised():
     assert any("unstable" in f for f in res.failing)
     assert np.abs(res.closed_loop_poles).max() > 1.0
     assert stable_gain_interval(res.loop) is None
+    assert "no b/b0 in [0.0001, 10000] stabilises it" in res.failing[0]
+
+
+def test_mismatched_plant_gain_says_where_it_would_be_stable():
+    """b = 5 b0 lies above the upper margin (3.72 at b = b0): stable again for factors in
+    about [0.2498, 3.724] / 5 (read on the coarse grid of the message)."""
+    res = linear_adrc_loop(100.0, 50.0, 1.0, 5.0 * axis_plant(MOTOR))
+    assert not res.stable and res.b_ratio_stable is None
+    msg = res.failing[0]
+    lo, hi = (float(v) for v in msg.split("about [")[1].rstrip("]").split(", "))
+    ref = linear_adrc_loop(100.0, 50.0, 1.0, axis_plant(MOTOR)).b_ratio_stable
+    assert ref[0] / 5 <= lo < 1.13 * ref[0] / 5 and ref[1] / 5 / 1.13 < hi <= ref[1] / 5
 
 
 def test_bad_arguments_are_refused():
