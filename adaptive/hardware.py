@@ -12,21 +12,24 @@ read, merged and checked with the same helpers as the rigid-body tables
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from codegen import validation as check
-from codegen.validation import merge_tables, read_table, table_path
+from codegen.params import UnusualScaleWarning
+from codegen.validation import ParameterError, merge_tables, read_table, table_path
 
 from .disturbance import DisturbanceParams
-from .motor import MotorParams, motors_from_table
+from .motor import MotorParams, motors_from_table, unit_problems
 
 __all__ = ["EncoderParams", "EndStopParams", "PlantHardware", "load_hardware", "TABLE_DIR"]
 
 TABLE_DIR = Path(__file__).resolve().parent / "tables"
-_SECTIONS = {"description", "motor", "disturbance", "encoder", "end_stop"}
+_SECTIONS = {"description", "allow_unusual_scale", "motor", "disturbance", "encoder",
+             "end_stop"}
 
 
 @dataclass(frozen=True)
@@ -98,7 +101,17 @@ def load_hardware(table: str | Path = "paper_hardware",
         raw = merge_tables(raw, overrides)
     check.require_keys(raw, _SECTIONS, source)
     check.string(raw["description"], f"{source}: description")
+    allow_unusual = check.boolean(raw["allow_unusual_scale"], f"{source}: allow_unusual_scale")
     motors = motors_from_table(raw["motor"], f"{source}: motor")
+    for axis, motor in motors.items():
+        for field, text in unit_problems(motor):
+            message = f"{source}: motor.{axis}.{field}: {text}"
+            if not allow_unusual:
+                raise ParameterError(f"{message} (set allow_unusual_scale = true to run it "
+                                     "anyway)")
+            warnings.warn_explicit(UnusualScaleWarning(
+                f"UNUSUAL SCALE accepted because allow_unusual_scale = true: {message}"),
+                UnusualScaleWarning, str(path), check.field_line(path, f"motor.{axis}.{field}"))
     disturbance = DisturbanceParams.from_dict(raw["disturbance"], f"{source}: disturbance")
     enc = raw["encoder"]
     check.require_keys(enc, {"counts_per_rev", "noise_std_deg"}, source, section="encoder")

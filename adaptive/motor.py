@@ -38,6 +38,9 @@ __all__ = [
     "motor_voltage",
     "motors_from_table",
     "stable_substeps",
+    "unit_problems",
+    "KT_KE_RATIO",
+    "TIME_CONSTANT_S",
 ]
 
 #: Where the classical RK4 stability region crosses the negative real axis: |R(z)| = 1 at
@@ -56,6 +59,39 @@ _RANGES: dict[str, tuple[float, float, str]] = {
     "i_max": (0.0, 1.0e3, "A"),
     "current_bandwidth": (0.0, 1.0e6, "rad/s"),
 }
+
+
+#: Plausible ``k_t / k_e`` [-]: equal in SI for one winding convention (per-phase against
+#: line-to-line values differ by up to 3/2). ``k_e`` in V/krpm gives 1/105, ``k_t`` in
+#: mN m/A 1000 times.
+KT_KE_RATIO = (0.5, 2.0)
+#: Plausible armature time constant ``L / R`` [s] of a gimbal motor; ``L`` written in mH
+#: where H is expected makes it 1000 times too long.
+TIME_CONSTANT_S = (1e-5, 0.1)
+
+
+def unit_problems(motor: MotorParams) -> list[tuple[str, str]]:
+    """Unit mistakes seen by consistency: ``(field, what is wrong and the likely mistake)``.
+
+    Each field passes its own range; together they must make a motor: ``k_t`` [N m/A] and
+    ``k_e`` [V s/rad] agree within :data:`KT_KE_RATIO` (both are the flux linkage in SI), and
+    ``L / R`` lies within :data:`TIME_CONSTANT_S`.
+    """
+    out = []
+    ratio = motor.k_t / motor.k_e
+    lo, hi = KT_KE_RATIO
+    if not lo <= ratio <= hi:
+        likely = "k_e in V/krpm or V/rpm, or k_t in mN m/A?"
+        out.append(("k_e", f"k_t = {motor.k_t:g} N m/A and k_e = {motor.k_e:g} V s/rad differ "
+                           f"by a factor {ratio:.3g} (allowed [{lo:g}, {hi:g}]: both are the "
+                           f"flux linkage in SI): {likely}"))
+    tau = motor.electrical_time_constant
+    lo, hi = TIME_CONSTANT_S
+    if not lo <= tau <= hi:
+        likely = "inductance in mH written as H?" if tau > hi else "inductance in uH as mH?"
+        out.append(("inductance", f"L / R = {motor.inductance:g} H / {motor.resistance:g} ohm "
+                                  f"= {tau:.3g} s outside [{lo:g}, {hi:g}] s: {likely}"))
+    return out
 
 
 def _checked(values: Mapping[str, Any], where: str) -> dict[str, float]:

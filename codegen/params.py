@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import re
 import sys
 import warnings
 from collections.abc import Mapping, Sequence
@@ -293,19 +292,7 @@ def _field_location(files: Sequence[tuple[Path | None, Mapping[str, Any]]], fiel
         sub = table.get(section, {}) if section else table
         if not isinstance(sub, Mapping) or key not in sub:
             continue
-        if path is None:
-            return None
-        current = ""
-        for number, line in enumerate(path.read_text().splitlines(), start=1):
-            text = line.split("#", 1)[0].strip()
-            header = re.fullmatch(r"\[\s*([^\]]+?)\s*\]", text)
-            if header:
-                current = header.group(1)
-                if current == field:
-                    return path, number
-            elif current == section and re.match(rf"{re.escape(key)}\s*[=.]", text):
-                return path, number
-        return path, 1
+        return None if path is None else (path, check.field_line(path, field))
     return None
 
 

@@ -29,6 +29,7 @@ codegen, adaptive and scenarios loaders all use it without reaching into one ano
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from collections.abc import Collection, Iterable, Mapping
 from pathlib import Path
@@ -37,7 +38,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["ParameterError", "read_table", "merge_tables", "table_path", "require_keys",
+__all__ = ["ParameterError", "read_table", "merge_tables", "table_path", "field_line",
+           "require_keys",
            "number", "integer", "boolean", "string", "numbers", "choice", "interval"]
 
 
@@ -89,6 +91,23 @@ def table_path(table: Any, folder: Path, what: str = "parameter table", where: s
         return shipped
     raise ParameterError(f"{prefix}no {what} {str(table)!r}: not a file and not one of the "
                          f"shipped tables {shipped_names}")
+
+
+def field_line(path: Path, field: str) -> int:
+    """Line number of ``field`` (``"azimuth.inertia"``, ``"motor.azimuth"``) in a TOML file:
+    its ``key = ...`` line in its section, or its ``[section]`` header; 1 if not found."""
+    section, _, key = field.rpartition(".")
+    current = ""
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        text = line.split("#", 1)[0].strip()
+        header = re.fullmatch(r"\[\s*([^\]]+?)\s*\]", text)
+        if header:
+            current = header.group(1)
+            if current == field:
+                return number
+        elif current == section and re.match(rf"{re.escape(key)}\s*[=.]", text):
+            return number
+    return 1
 
 
 def require_keys(d: Any, keys: Collection[str], where: str, *, section: str = "",

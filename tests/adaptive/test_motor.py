@@ -219,3 +219,31 @@ def test_rk4_with_substeps_stable_and_without_unstable() -> None:
     err = np.abs(x1[0] - i_cmd)
     assert err[9] > 100 * i_cmd            # ~1.68^10 = 180 times the step
     assert np.all(np.diff(err[:10]) > 0)
+
+
+@pytest.mark.parametrize(("old", "new", "pattern"), [
+    ("k_e = 0.20 ", "k_e = 20.94 ",  # 0.2 V s/rad in V/krpm
+     r"motor\.azimuth\.k_e: k_t = 0\.2 N m/A and k_e = 20\.94 V s/rad differ by a factor "
+     r"0\.00955 .*k_e in V/krpm"),
+    ("inductance = 1.0e-3", "inductance = 1.0",  # 1 mH written as 1 H
+     r"motor\.azimuth\.inductance: L / R = 1 H / 2\.5 ohm = 0\.4 s outside .*in mH written "
+     r"as H\?"),
+])
+def test_motor_unit_mistakes_are_caught_by_consistency(tmp_path, old, new, pattern) -> None:
+    """Each value passes its own range; k_t against k_e and L against R do not."""
+    from adaptive.hardware import load_hardware
+    from codegen import ParameterError, UnusualScaleWarning
+
+    text = (TABLE_DIR / "paper_hardware.toml").read_text()
+    assert old in text
+    path = tmp_path / "hw.toml"
+    path.write_text(text.replace(old, new, 1))
+    with pytest.raises(ParameterError, match=r"^hw\.toml: " + pattern) as err:
+        load_hardware(path)
+    assert str(err.value).endswith("(set allow_unusual_scale = true to run it anyway)")
+    path.write_text(path.read_text().replace("allow_unusual_scale = false",
+                                             "allow_unusual_scale = true"))
+    with pytest.warns(UnusualScaleWarning, match="UNUSUAL SCALE") as seen:
+        load_hardware(path)
+    line = path.read_text().splitlines()[seen[0].lineno - 1]
+    assert seen[0].filename == str(path) and line.startswith(new.split(" =")[0])
