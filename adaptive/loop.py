@@ -161,15 +161,18 @@ class ClosedLoop:
         xp = s["X"][:n_p]
         xc = s["X"][n_p:n_p + len(ctrl.state_names)]
         y = plant.measure(xp, s["noise"])
+        truth = (self._truth(xp, base_t if self.config.mode == "continuous" else s["base0"], s)
+                 if getattr(ctrl, "reads_truth", False) else {})
         if self.config.mode == "continuous":
-            xc_dot, tau, sig_c = ctrl.rhs(xc, y, ref_t, base_t, s["p_nom"], s["p_ctrl"])
+            xc_dot, tau, sig_c = ctrl.rhs(xc, y, ref_t, base_t, s["p_nom"], s["p_ctrl"],
+                                          **truth)
             xp_dot, sig_p = plant.rhs(xp, tau, base_t, s["p_true"], s["k_dist"])
             deriv = ca.Function("deriv", [s["X"], theta, *self._const_in(s)],
                                 [ca.vertcat(xp_dot, xc_dot)])
             x_next = self._rk4(deriv, s["X"], self._const_in(s), n_sub, h)
         else:
             xc_next, tau_now, sig_c = ctrl.update(xc, y, s["ref0"], s["base0"], s["p_nom"],
-                                                s["p_ctrl"])
+                                                s["p_ctrl"], **truth)
             buf = s["X"][n_p + len(ctrl.state_names):]
             tau = buf[0:2] if self.delay else tau_now
             new_buf = ca.vertcat(buf[2:], tau_now) if self.delay else ca.SX(0, 1)
@@ -187,6 +190,15 @@ class ClosedLoop:
         names = list(s)
         return ca.Function("loop_step", list(s.values()), [x_next, out], names,
                            ["X_next", "out"], {"cse": True})
+
+    def _truth(self, xp: ca.SX, base: ca.SX, s: dict[str, ca.SX]) -> dict[str, Any]:
+        """The plant's true ``q, qd, qdd`` for an oracle controller (``reads_truth``).
+
+        The acceleration depends on the plant state only (the motor currents are states),
+        not on the torque command being computed, so reading it closes no algebraic loop.
+        """
+        _, sig = self.plant.rhs(xp, ca.SX.zeros(2), base, s["p_true"], s["k_dist"])
+        return {"truth": {"q": xp[0:2], "qd": xp[2:4], "qdd": sig["qdd"]}}
 
     def _const_in(self, s: dict[str, ca.SX]) -> list[ca.SX]:
         return [s[k] for k in ("ref0", "ref1", "base0", "base1", "noise", "p_true", "p_nom",

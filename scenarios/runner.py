@@ -166,7 +166,11 @@ def controller_table(name: str, scenario: Scenario) -> dict[str, Any]:
     table = defaults[name]
     if scenario.timing["mode"] == "discrete":
         table = merge_tables(table, defaults.get(f"{name}_discrete", {}))
-    return merge_tables(table, scenario.controller_overrides.get(name, {}))
+    table = merge_tables(table, scenario.controller_overrides.get(name, {}))
+    if "base" in table:    # an assisted controller: the ADRC it assists, as that one runs
+        table = {**{k: v for k, v in table.items() if k != "base"},
+                 "adrc": controller_table(str(table["base"]), scenario)}
+    return table
 
 
 def make_controller(name: str, setup: ScenarioSetup) -> Controller:
@@ -176,6 +180,8 @@ def make_controller(name: str, setup: ScenarioSetup) -> Controller:
     config_cls, controller_cls = CONTROLLERS[name]
     config = config_cls.from_dict(controller_table(name, setup.scenario),
                                   f"controllers.toml [{name}]")
+    if hasattr(controller_cls, "build"):     # controllers that read the plant's sensors
+        return controller_cls.build(config, setup.plant, setup.loop_config)
     return controller_cls(config, setup.plant.model, setup.plant.torque_limits,
                           setup.loop_config)
 

@@ -1,9 +1,19 @@
 """Controllers by name. Each module here registers its controller class in CONTROLLERS."""
 
 from .adrc import AdrcConfig, AdrcController
+from .assisted import AssistedAdrc, AssistedConfig
 from .base import Controller
+from .ctm_adrc import CtmAdrcConfig, CtmAdrcController, IdealCtmAdrcController
+from .nn_adrc import NnAdrcConfig, NnAdrcController
 
 #: name -> (configuration class, controller class)
-CONTROLLERS = {"adrc": (AdrcConfig, AdrcController)}
+CONTROLLERS: dict[str, tuple[type, type]] = {
+    "adrc": (AdrcConfig, AdrcController),
+    "nn_adrc": (NnAdrcConfig, NnAdrcController),
+    "ctm_adrc": (CtmAdrcConfig, CtmAdrcController),
+    "ctm_adrc_ideal": (CtmAdrcConfig, IdealCtmAdrcController),
+}
 
-__all__ = ["CONTROLLERS", "AdrcConfig", "AdrcController", "Controller"]
+__all__ = ["CONTROLLERS", "AdrcConfig", "AdrcController", "AssistedAdrc", "AssistedConfig",
+           "Controller", "CtmAdrcConfig", "CtmAdrcController", "IdealCtmAdrcController",
+           "NnAdrcConfig", "NnAdrcController"]

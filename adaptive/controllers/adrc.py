@@ -95,7 +95,8 @@ class AdrcController:
     -----
     State per axis: TD ``v1, v2``, ESO ``z1, z2, z3``; in the discrete mode also the applied
     accelerations of the last ``delay_steps`` samples, so that the ESO sees the command that
-    is acting on the plant, not the one still waiting in the computation delay.
+    is acting on the plant, not the one still waiting in the computation delay. Assisted
+    variants append their own states (the estimator's) after these.
 
     Parameter vector ``p_ctrl``: the azimuth gains, then the elevation gains, each in
     :data:`adaptive.adrc_blocks.GAIN_VECTOR_FIELDS` order (``r, h0, beta01, beta02, beta03,
@@ -103,6 +104,10 @@ class AdrcController:
     """
 
     name = "adrc"
+    #: Feed the ESO the assist's acceleration too (NN-ADRC's ``eso_input = "total"``).
+    eso_sees_assist = False
+    #: The loop passes the plant's true ``q, qd, qdd`` (an oracle: the ideal CTM-ADRC only).
+    reads_truth = False
 
     def __init__(self, config: AdrcConfig, model: GimbalModel,
                  torque_limit: NDArray[np.float64], timing: Timing) -> None:
@@ -151,30 +156,62 @@ class AdrcController:
         x[4:6] = y0
         return x
 
-    def command(self, xc: ca.SX, base: ca.SX, p_nom: ca.SX, p_ctrl: ca.SX
+    def command(self, xc: ca.SX, base: ca.SX, p_nom: ca.SX, p_ctrl: ca.SX,
+                y: ca.SX | None = None, truth: Mapping[str, ca.SX] | None = None
                 ) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
-        """WSEF (Eq. 6) per axis, then the CTM: ``(tau_sat, u_applied, signals)``."""
+        """WSEF (Eq. 6) per axis, the assist, then the CTM: ``(tau_sat, u_eso, signals)``.
+
+        The CTM turns ``u + du`` into torque and adds ``dtau`` (:meth:`assist`). ``u_eso``,
+        what the ESO is fed, is the ADRC's own command ``u`` after saturation: the assist's
+        share is left out, so that ``z3`` estimates what the assist leaves instead of
+        cancelling a disturbance the assist already cancels (Fig. 7). When the total
+        saturates, both shares are scaled by the same factor ``lim / |tau|`` per axis, so the
+        ESO never hears of a command of the opposite sign to the one the ADRC gave.
+        """
         gains = self.symbolic_gains(p_ctrl)
         v1, v2, z1, z2, z3 = xc[0:2], xc[2:4], xc[4:6], xc[6:8], xc[8:10]
         u = ca.vertcat(*(wsef(v1[j], v2[j], z1[j], z2[j], z3[j], gains[j])[1]
                          for j in range(2)))
-        u = self.compensate(u, xc, p_ctrl)
         ctm_base = base if self.config.feed_base_motion else ca.SX.zeros(12)
-        tau, tau_sat, u_applied = ctm_with_saturation(self.mass_bias, v1, v2, u, ctm_base,
-                                                      p_nom, self.torque_limit)
-        signals = {"u": u, "u_applied": u_applied, "z3": z3, "v1": v1, "v2": v2,
-                   "tau_ctm": tau}
-        return tau_sat, u_applied, signals
+        du, dtau, extra = self.assist(u, xc, y, ctm_base, p_nom, p_ctrl, truth)
+        tau, tau_sat, u_applied = ctm_with_saturation(
+            self.mass_bias, v1, v2, u if du is None else u + du, ctm_base, p_nom,
+            self.torque_limit, dtau)
+        u_eso = u_applied
+        if (du is not None or dtau is not None) and not self.eso_sees_assist:
+            M, h = self.mass_bias(v1, v2, ctm_base, p_nom)
+            lim = ca.DM(self.torque_limit)
+            scale = lim / ca.fmax(ca.fabs(tau), lim)
+            u_eso = ca.solve(M, scale * (M @ u - h) + h)
+        signals = {"u": u, "u_applied": u_eso, "z3": z3, "v1": v1, "v2": v2,
+                   "tau_ctm": tau, **extra}
+        return tau_sat, u_eso, signals
 
-    def compensate(self, u: ca.SX, xc: ca.SX, p_ctrl: ca.SX) -> ca.SX:
-        """Hook for assisted variants (NN, CTM): the classical ADRC adds nothing."""
-        return u
+    def assist(self, u: ca.SX, xc: ca.SX, y: ca.SX | None, base: ca.SX, p_nom: ca.SX,
+               p_ctrl: ca.SX, truth: Mapping[str, ca.SX] | None = None
+               ) -> tuple[ca.SX | None, ca.SX | None, dict[str, ca.SX]]:
+        """Hook of the assisted variants (NN-ADRC, CTM-ADRC): ``(du, dtau, signals)``.
 
-    def rhs(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX, p_ctrl: ca.SX
-            ) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
+        ``du`` [rad/s^2] (or None) is added to the ADRC's acceleration command before the CTM
+        (Fig. 7), ``dtau`` [N m] (or None) to its torque after it (Fig. 8); ``base`` is what the CTM
+        sees; ``truth`` the plant's true motion for controllers with :attr:`reads_truth`.
+        The classical ADRC adds nothing.
+        """
+        return None, None, {}
+
+    def extra_rhs(self, xc: ca.SX, y: ca.SX) -> ca.SX:
+        """Derivative of the variant's own states (after the ADRC's); none here."""
+        return ca.SX(0, 1)
+
+    def extra_update(self, xc: ca.SX, y: ca.SX) -> ca.SX:
+        """Next value of the variant's own states (discrete mode); none here."""
+        return ca.SX(0, 1)
+
+    def rhs(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX, p_ctrl: ca.SX,
+            truth: Mapping[str, ca.SX] | None = None) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
         """Continuous mode: Eq. 2 and Eq. 4 as differential equations."""
         gains = self.symbolic_gains(p_ctrl)
-        tau_sat, u_applied, signals = self.command(xc, base, p_nom, p_ctrl)
+        tau_sat, u_applied, signals = self.command(xc, base, p_nom, p_ctrl, y, truth)
         dv1, dv2, dz1, dz2, dz3 = [], [], [], [], []
         for j in range(2):
             g = gains[j]
@@ -185,15 +222,17 @@ class AdrcController:
             dz1.append(c)
             dz2.append(d)
             dz3.append(e)
-        return ca.vertcat(*dv1, *dv2, *dz1, *dz2, *dz3), tau_sat, signals
+        return (ca.vertcat(*dv1, *dv2, *dz1, *dz2, *dz3, self.extra_rhs(xc, y)), tau_sat,
+                signals)
 
     def update(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX,
-               p_ctrl: ca.SX) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
+               p_ctrl: ca.SX, truth: Mapping[str, ca.SX] | None = None
+               ) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
         """Discrete mode: Han's discrete TD and ESO, one step of ``timing.dt``."""
         h = self.timing.dt
         gains = self.symbolic_gains(p_ctrl)
-        tau_sat, u_applied, signals = self.command(xc, base, p_nom, p_ctrl)
-        buf = xc[10:]
+        tau_sat, u_applied, signals = self.command(xc, base, p_nom, p_ctrl, y, truth)
+        buf = xc[10:10 + 2 * self.delay]
         acting = buf[0:2] if self.delay else u_applied
         nxt: list[list[ca.SX]] = [[], [], [], [], []]
         for j in range(2):
@@ -203,4 +242,5 @@ class AdrcController:
             for slot, value in zip(nxt, (*v, *z), strict=True):
                 slot.append(value)
         new_buf = ca.vertcat(buf[2:], u_applied) if self.delay else ca.SX(0, 1)
-        return ca.vertcat(*(s for slot in nxt for s in slot), new_buf), tau_sat, signals
+        return (ca.vertcat(*(s for slot in nxt for s in slot), new_buf,
+                           self.extra_update(xc, y)), tau_sat, signals)

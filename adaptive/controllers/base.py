@@ -80,14 +80,15 @@ class Controller(Protocol):
 
 
 def ctm_with_saturation(mass_bias: ca.Function, q: ca.SX, qd: ca.SX, u: ca.SX, base: ca.SX,
-                        p_nom: ca.SX, torque_limit: NDArray[np.float64]
-                        ) -> tuple[ca.SX, ca.SX, ca.SX]:
+                        p_nom: ca.SX, torque_limit: NDArray[np.float64],
+                        extra_torque: ca.SX | None = None) -> tuple[ca.SX, ca.SX, ca.SX]:
     """Computed Torque Model (Fig. 2) with the drives' torque limits.
 
-    ``tau = M(q) u - h(q, qd, base)`` is the inverse of Eq. 1 for the nominal parameters.
-    The command is clipped to ``+-torque_limit``; the acceleration that the clipped torque
-    produces in the nominal model, ``u_applied = u + M^-1 (tau_sat - tau)``, is what the ESO
-    must be told was applied (it equals ``u`` whenever nothing saturates).
+    ``tau = M(q) u - h(q, qd, base) (+ extra_torque)`` is the inverse of Eq. 1 for the nominal
+    parameters (plus, for CTM-ADRC, Fig. 8, a torque added after the CTM). The command is
+    clipped to ``+-torque_limit``; ``u_applied = u + M^-1 (tau_sat - tau)`` is the
+    acceleration command ``u`` after saturation, what the ESO must be told was applied (it
+    equals ``u`` whenever nothing saturates; ``extra_torque`` is not part of it).
 
     Returns
     -------
@@ -96,10 +97,12 @@ def ctm_with_saturation(mass_bias: ca.Function, q: ca.SX, qd: ca.SX, u: ca.SX, b
     tau_sat : ca.SX, shape (2,)
         Torque command after saturation [N m].
     u_applied : ca.SX, shape (2,)
-        Acceleration the saturated command stands for [rad/s^2].
+        Acceleration command after saturation [rad/s^2].
     """
     M, h = mass_bias(q, qd, base, p_nom)
     tau = M @ u - h
+    if extra_torque is not None:
+        tau = tau + extra_torque
     lim = ca.DM(torque_limit)
     tau_sat = ca.fmax(ca.fmin(tau, lim), -lim)
     return tau, tau_sat, u + ca.solve(M, tau_sat - tau)
