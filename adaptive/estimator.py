@@ -173,6 +173,9 @@ class KinematicEstimator:
         S = float((kf.H @ P_prior @ kf.H.T + kf.R)[0, 0])
         self.F: NDArray[np.float64] = kf.F
         self.K: NDArray[np.float64] = (P_prior @ kf.H.T / S).ravel()
+        P_post = (np.eye(n) - np.outer(self.K, kf.H)) @ P_prior
+        # steady-state Rauch-Tung-Striebel gain, for offline (non-causal) smoothing
+        self.C_rts: NDArray[np.float64] = P_post @ kf.F.T @ np.linalg.inv(P_prior)
         A, G, C = _chain(n)
         L, _, _ = ct.lqe(A, G, C, np.array([[config.process_psd]]),
                          np.array([[config.measurement_var * config.dt]]))
@@ -228,3 +231,15 @@ class KinematicEstimator:
             x = prior + np.outer(y[k] - prior[:, 0], self.K)
             out[k] = x
         return out
+
+    def smooth(self, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Steady-state Rauch-Tung-Striebel smoother over samples ``y`` (N, 2) [rad].
+
+        Offline only (it uses the future): ``x_s[k] = x_f[k] + C (x_s[k+1] - F x_f[k])`` with
+        ``C = P F^T P_prior^-1``. Returns the smoothed estimates like :meth:`filter`.
+        """
+        xf = self.filter(y)
+        xs = xf.copy()
+        for k in range(len(y) - 2, -1, -1):
+            xs[k] = xf[k] + (xs[k + 1] - xf[k] @ self.F.T) @ self.C_rts.T
+        return xs

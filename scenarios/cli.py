@@ -152,6 +152,22 @@ class _Progress:
         sys.stderr.flush()
 
 
+def _learning_block(per_controller: dict[str, Any]) -> dict[str, Any]:
+    """``decrease_pct`` / ``ceiling_pct`` against ADRC, printed and for metrics.json."""
+    from .train_job import learning_summary
+
+    block = learning_summary(per_controller)
+    if block and len(per_controller) > 1:
+        ceiling = block["ceiling_pct"]
+        print(f"  ceiling (ADRC - floor) / ADRC: az {ceiling['azimuth']:.1f} %, el "
+              f"{ceiling['elevation']:.1f} %")
+        for name, dec in block["decrease_pct"].items():
+            if name != "adrc":
+                print(f"  {name:14s} decrease vs adrc: az {dec['azimuth']:.1f} %, el "
+                      f"{dec['elevation']:.1f} %")
+    return block
+
+
 def _run(args: argparse.Namespace) -> int:
     import matplotlib
 
@@ -191,7 +207,7 @@ def _run(args: argparse.Namespace) -> int:
           f"{', '.join(controllers)} -> {out}")
     progress = _Progress(enabled=not args.quiet and sys.stderr.isatty())
     setup = setup_scenario(scenario)
-    loops = build_loops(setup, controllers)
+    loops = build_loops(setup, controllers, weights=args.weights)
     estimate = estimate_run(setup, loops, options)
     check_limits(estimate, out, args.max_memory_gb, args.max_disk_gb)
     print(f"  estimate: {estimate.describe()}")
@@ -222,6 +238,7 @@ def _run(args: argparse.Namespace) -> int:
     for fig, stem in figures:
         fig.savefig(out / f"{stem}.png", dpi=110)
         plt.close(fig)
+    summary.update(_learning_block(per_controller))
     (out / "metrics.json").write_text(json.dumps(summary, indent=2))
     if "adrc" in runs and len(runs) > 1:
         (out / "metrics.md").write_text(metrics_table(per_controller) + "\n")
@@ -258,6 +275,14 @@ def _controllers(option: list[str] | None, default: list[str]) -> list[str]:
     if not names:
         raise check.ParameterError(f"--controllers {','.join(option)!r}: no controller named")
     return [check.choice(c, "--controllers", CONTROLLERS) for c in names]
+
+
+def _train(args: argparse.Namespace) -> int:
+    from .train_job import run_train_job
+
+    run_train_job(args.scenario, Path(args.out), args.seed, args.max_iter, args.stride,
+                  duration=args.duration, mode=args.mode, reuse=not args.retrain)
+    return 0
 
 
 def _fit(args: argparse.Namespace) -> int:
@@ -370,7 +395,18 @@ def build_parser() -> argparse.ArgumentParser:
                      help="refuse a run estimated to need more memory (default 2)")
     run.add_argument("--max-disk-gb", type=float, default=5.0,
                      help="refuse a run estimated to write more (default 5)")
+    run.add_argument("--weights", help="nn_adrc network file (default: the last `gimbal train`)")
     run.set_defaults(func=_run)
+    tr = sub.add_parser("train", help="train the NN compensator (data run + LM fit)")
+    tr.add_argument("--scenario", default="training", help="training scenario (name or path)")
+    tr.add_argument("--out", default="runs/train", help="output folder (default runs/train)")
+    tr.add_argument("--seed", type=int, default=0, help="split and initial-weight seed")
+    tr.add_argument("--max-iter", type=int, default=200, help="LM iterations at most")
+    tr.add_argument("--stride", type=int, default=10, help="keep every N-th sample")
+    tr.add_argument("--mode", choices=["continuous", "discrete"], help="override the timing")
+    tr.add_argument("--duration", type=float, help="override the duration [s]")
+    tr.add_argument("--retrain", action="store_true", help="train even if a cached net fits")
+    tr.set_defaults(func=_train)
     fit = sub.add_parser("fit-disturbance",
                          help="least-squares fit of the Eq. 7 coefficients from a logged run")
     fit.add_argument("log", help="CSV log (columns: see analysis.disturbance_fit)")
@@ -403,7 +439,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.outputs = _Outputs()
     try:
         return int(args.func(args))
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, FileNotFoundError) as exc:   # includes WeightsFileError
         args.outputs.remove_empty()
         print(f"gimbal {args.command}: error: {exc}", file=sys.stderr)
         return 2

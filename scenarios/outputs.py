@@ -153,9 +153,12 @@ def _current_rss_bytes() -> int:
         return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
-def build_loops(setup: ScenarioSetup, controllers: list[str]) -> dict[str, ClosedLoop]:
-    """The closed loop of each controller (nothing is compiled until it runs)."""
-    return {name: ClosedLoop(setup.plant, make_controller(name, setup), setup.loop_config)
+def build_loops(setup: ScenarioSetup, controllers: list[str],
+                weights: str | Path | None = None) -> dict[str, ClosedLoop]:
+    """The closed loop of each controller (nothing is compiled until it runs); ``weights``
+    is the network file of ``nn_adrc`` (see :func:`scenarios.runner.make_controller`)."""
+    return {name: ClosedLoop(setup.plant, make_controller(name, setup, weights),
+                             setup.loop_config)
             for name in controllers}
 
 

@@ -17,16 +17,18 @@ import functools
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from adaptive.base_motion import BaseMotion, BaseMotionStream, base_stream_from_config
-from adaptive.controllers import CONTROLLERS, Controller
+from adaptive.controllers import CONTROLLERS, Controller, NnAdrcController
 from adaptive.hardware import TABLE_DIR as HARDWARE_TABLES
 from adaptive.hardware import load_hardware
 from adaptive.loop import ChunkSink, ClosedLoop, LoopConfig
+from adaptive.nn import load_compensator
 from adaptive.plant import GimbalPlant
 from adaptive.results import AXES, SimResult
 from analysis.streaming import MetricsAccumulator
@@ -173,17 +175,32 @@ def controller_table(name: str, scenario: Scenario) -> dict[str, Any]:
     return table
 
 
-def make_controller(name: str, setup: ScenarioSetup) -> Controller:
-    """Build the named controller for a scenario (see ``adaptive.controllers.CONTROLLERS``)."""
+def make_controller(name: str, setup: ScenarioSetup, weights: str | Path | None = None,
+                    untrained: bool = False) -> Controller:
+    """Build the named controller for a scenario (see ``adaptive.controllers.CONTROLLERS``).
+
+    A controller with a network (``nn_adrc``) loads ``weights`` (default: the weights
+    ``gimbal train`` wrote last, :func:`scenarios.training.default_weights`); ``untrained``
+    gives it the zero network instead (the legacy ADRC plus the estimator).
+    """
     if name not in CONTROLLERS:
         raise ParameterError(f"unknown controller {name!r}; available: {sorted(CONTROLLERS)}")
     config_cls, controller_cls = CONTROLLERS[name]
     config = config_cls.from_dict(controller_table(name, setup.scenario),
                                   f"controllers.toml [{name}]")
-    if hasattr(controller_cls, "build"):     # controllers that read the plant's sensors
-        return controller_cls.build(config, setup.plant, setup.loop_config)
-    return controller_cls(config, setup.plant.model, setup.plant.torque_limits,
-                          setup.loop_config)
+    if not hasattr(controller_cls, "build"):
+        return controller_cls(config, setup.plant.model, setup.plant.torque_limits,
+                              setup.loop_config)
+    controller = controller_cls.build(config, setup.plant, setup.loop_config)
+    if isinstance(controller, NnAdrcController) and not untrained:
+        from .training import default_weights
+
+        path = Path(weights) if weights is not None else default_weights()
+        model, meta = load_compensator(path, expect_inputs=controller.input_names,
+                                       expect_outputs=controller.output_names,
+                                       expect_layout=controller.layout)
+        controller.set_compensator(model, {**meta, "weights_file": str(path)})
+    return controller
 
 
 class _Collector:
@@ -291,17 +308,19 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
 def run_scenario(scenario: Scenario, controllers: list[str] | None = None,
                  compiled: bool = True, with_floor: bool = True,
                  progress: Callable[[str, int, int], None] | None = None,
-                 setup: ScenarioSetup | None = None) -> dict[str, ControllerRun]:
+                 setup: ScenarioSetup | None = None,
+                 weights: str | Path | None = None) -> dict[str, ControllerRun]:
     """Run each controller on the scenario (and its floor); return runs and metrics.
 
     The samples are kept in memory (for long runs, :func:`scenarios.outputs.run_to_files`
     streams them to files instead). ``setup`` reuses an already loaded
     :func:`setup_scenario` of the same scenario.
+    ``weights`` is the network file of ``nn_adrc`` (see :func:`make_controller`).
     """
     setup = setup or setup_scenario(scenario)
     runs = {}
     for name in controllers or list(scenario.controllers):
-        controller = make_controller(name, setup)
+        controller = make_controller(name, setup, weights)
         loop = ClosedLoop(setup.plant, controller, setup.loop_config)
 
         def report(done: int, total: int, name: str = name) -> None:
