@@ -130,8 +130,9 @@ def filterpy_filter(config: EstimatorConfig, x0: NDArray[np.float64] | None = No
                     ) -> KalmanFilter:
     """The discrete design as a filterpy :class:`KalmanFilter` (one axis).
 
-    ``P`` starts at the steady-state prior covariance, so the filter's gain is constant from
-    the first step and equals the compiled fixed-gain filter's.
+    ``P`` starts at the steady-state posterior covariance, so that ``predict`` gives the
+    steady-state prior and the gain is constant from the first step: the compiled fixed-gain
+    filter's. :attr:`KinematicEstimator.P_prior` holds the prior.
     """
     n = config.n
     A, _, C = _chain(n)
@@ -140,7 +141,9 @@ def filterpy_filter(config: EstimatorConfig, x0: NDArray[np.float64] | None = No
     kf.H = C.copy()
     kf.Q = Q_continuous_white_noise(dim=n, dt=config.dt, spectral_density=config.process_psd)
     kf.R = np.array([[config.measurement_var]])
-    kf.P = scipy.linalg.solve_discrete_are(kf.F.T, kf.H.T, kf.Q, kf.R)
+    P_prior = scipy.linalg.solve_discrete_are(kf.F.T, kf.H.T, kf.Q, kf.R)
+    K = P_prior @ kf.H.T / (kf.H @ P_prior @ kf.H.T + kf.R)[0, 0]
+    kf.P = (np.eye(n) - K @ kf.H) @ P_prior
     kf.x = np.zeros((n, 1)) if x0 is None else np.asarray(x0, dtype=float).reshape(n, 1)
     return kf
 
@@ -157,6 +160,8 @@ class KinematicEstimator:
     ----------
     F, K : ndarray
         Discrete transition matrix and steady-state (posterior) gain, shape (n, n), (n,).
+    P_prior : ndarray
+        Steady-state prior covariance (the discrete Riccati equation's solution).
     A, L : ndarray
         Continuous system matrix and Kalman-Bucy gain, shape (n, n), (n,).
 
@@ -169,11 +174,12 @@ class KinematicEstimator:
         self.config = config
         n = config.n
         kf = filterpy_filter(config)
-        P_prior = kf.P
+        P_post = kf.P
+        P_prior = kf.F @ P_post @ kf.F.T + kf.Q
         S = float((kf.H @ P_prior @ kf.H.T + kf.R)[0, 0])
         self.F: NDArray[np.float64] = kf.F
         self.K: NDArray[np.float64] = (P_prior @ kf.H.T / S).ravel()
-        P_post = (np.eye(n) - np.outer(self.K, kf.H)) @ P_prior
+        self.P_prior: NDArray[np.float64] = P_prior
         # steady-state Rauch-Tung-Striebel gain, for offline (non-causal) smoothing
         self.C_rts: NDArray[np.float64] = P_post @ kf.F.T @ np.linalg.inv(P_prior)
         A, G, C = _chain(n)

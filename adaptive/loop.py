@@ -6,7 +6,9 @@ One control step of length ``dt`` is a CasADi function
 
 with ``X`` the plant state, the controller state and (discrete mode) the computation-delay
 buffer; ``ref0/ref1`` and ``base0/base1`` the reference and base motion at the start and end
-of the step (linearly interpolated inside it); ``noise`` the encoder noise of the step; and the
+of the step (linearly interpolated inside it); ``noise`` the encoder noise of the step (with an
+IMU, ``base_noise = True``, also the IMU's error of the 12 base signals the controller sees);
+and the
 true-plant parameters, the controller's nominal parameters, the Eq. 7 coefficients and the
 controller parameter vector (gains, network weights) as inputs, so that none of them needs a
 recompile. Two timing modes:
@@ -123,12 +125,19 @@ class ClosedLoop:
     plant : GimbalPlant
     controller : Controller
     config : LoopConfig
+    base_noise : bool, optional
+        The controller sees the base motion through an IMU: ``noise`` then has 14 columns,
+        the encoders' 2 and the IMU's error of the 12 base signals
+        (:func:`adaptive.imu.ImuModel.error`), added to what the controller is given.
     """
 
-    def __init__(self, plant: GimbalPlant, controller: Controller, config: LoopConfig) -> None:
+    def __init__(self, plant: GimbalPlant, controller: Controller, config: LoopConfig,
+                 base_noise: bool = False) -> None:
         self.plant = plant
         self.controller = controller
         self.config = config
+        self.base_noise = base_noise
+        self.n_noise = 14 if base_noise else 2
         self.n_sub = config.substeps or plant.substeps(config.dt)
         self.delay = config.delay_steps if config.mode == "discrete" else 0
         self.n_x = plant.n_states + len(controller.state_names) + 2 * self.delay
@@ -142,7 +151,7 @@ class ClosedLoop:
         n_p = self.plant.p().size
         return {"X": ca.SX.sym("X", self.n_x), "ref0": ca.SX.sym("ref0", 2),
                 "ref1": ca.SX.sym("ref1", 2), "base0": ca.SX.sym("base0", 12),
-                "base1": ca.SX.sym("base1", 12), "noise": ca.SX.sym("noise", 2),
+                "base1": ca.SX.sym("base1", 12), "noise": ca.SX.sym("noise", self.n_noise),
                 "p_true": ca.SX.sym("p_true", n_p), "p_nom": ca.SX.sym("p_nom", n_p),
                 "k_dist": ca.SX.sym("k_dist", self.plant.k_dist().size),
                 "p_ctrl": ca.SX.sym("p_ctrl", len(self.controller.param_names))}
@@ -160,18 +169,22 @@ class ClosedLoop:
         base_t = s["base0"] + theta * (s["base1"] - s["base0"])
         xp = s["X"][:n_p]
         xc = s["X"][n_p:n_p + len(ctrl.state_names)]
-        y = plant.measure(xp, s["noise"])
+        y = plant.measure(xp, s["noise"][0:2])
+        if self.base_noise:    # the controller sees the base through its IMU
+            base_c, base_c0 = base_t + s["noise"][2:14], s["base0"] + s["noise"][2:14]
+        else:
+            base_c, base_c0 = base_t, s["base0"]
         truth = (self._truth(xp, base_t if self.config.mode == "continuous" else s["base0"], s)
                  if getattr(ctrl, "reads_truth", False) else {})
         if self.config.mode == "continuous":
-            xc_dot, tau, sig_c = ctrl.rhs(xc, y, ref_t, base_t, s["p_nom"], s["p_ctrl"],
+            xc_dot, tau, sig_c = ctrl.rhs(xc, y, ref_t, base_c, s["p_nom"], s["p_ctrl"],
                                           **truth)
             xp_dot, sig_p = plant.rhs(xp, tau, base_t, s["p_true"], s["k_dist"])
             deriv = ca.Function("deriv", [s["X"], theta, *self._const_in(s)],
                                 [ca.vertcat(xp_dot, xc_dot)])
             x_next = self._rk4(deriv, s["X"], self._const_in(s), n_sub, h)
         else:
-            xc_next, tau_now, sig_c = ctrl.update(xc, y, s["ref0"], s["base0"], s["p_nom"],
+            xc_next, tau_now, sig_c = ctrl.update(xc, y, s["ref0"], base_c0, s["p_nom"],
                                                 s["p_ctrl"], **truth)
             buf = s["X"][n_p + len(ctrl.state_names):]
             tau = buf[0:2] if self.delay else tau_now
@@ -242,6 +255,7 @@ class ClosedLoop:
                 "end_stop": asdict(hw.end_stop), "for": self.plant.params.for_limits.tolist(),
                 "controller": self.controller.name, "ctrl": self.controller.structure(),
                 "loop": asdict(self.config), "n_sub": self.n_sub, "chunk": chunk,
+                "base_noise": self.base_noise,
                 "torque_limit": self.plant.torque_limits.tolist()}
         h.update(json.dumps(desc, sort_keys=True, default=str).encode())
         return h.hexdigest()[:16]
@@ -249,7 +263,7 @@ class ClosedLoop:
     def _rollout_function(self, chunk: int) -> ca.Function:
         """``chunk`` steps of :attr:`step` by ``mapaccum``.
 
-        Inputs ``(X0, ref (2, chunk+1), base (12, chunk+1), noise (2, chunk), p_true, p_nom,
+        Inputs ``(X0, ref (2, chunk+1), base (12, chunk+1), noise (2 or 14, chunk), p_true, p_nom,
         k_dist, p_ctrl)``: each sample and each constant crosses the Python-C boundary once; the
         start/end views of the step sequences and the repeated constants are formed inside.
         """
@@ -257,7 +271,7 @@ class ClosedLoop:
         x0 = ca.MX.sym("X0", self.n_x)
         ref = ca.MX.sym("ref", 2, chunk + 1)
         base = ca.MX.sym("base", 12, chunk + 1)
-        noise = ca.MX.sym("noise", 2, chunk)
+        noise = ca.MX.sym("noise", self.n_noise, chunk)
         consts = [ca.MX.sym(n, self.step.size1_in(n))
                   for n in ("p_true", "p_nom", "k_dist", "p_ctrl")]
         xs, ys = acc(x0, ref[:, :chunk], ref[:, 1:], base[:, :chunk], base[:, 1:], noise,
@@ -304,8 +318,9 @@ class ClosedLoop:
             Position references at the step times [rad].
         base : ndarray, shape (n + 1, 12)
             Base motion at the step times (MODEL.md order).
-        noise : ndarray, shape (n, 2)
-            Encoder noise per step [rad].
+        noise : ndarray, shape (n, 2) or (n, 14)
+            Encoder noise per step [rad]; with ``base_noise`` then the IMU's error of the
+            base signals (MODEL.md order).
         p_true, p_nom : ndarray, shape (27,)
             Plant and controller-model parameter vectors.
         k_dist : ndarray, shape (76,)

@@ -27,6 +27,7 @@ from adaptive.base_motion import BaseMotion, BaseMotionStream, base_stream_from_
 from adaptive.controllers import CONTROLLERS, Controller, NnAdrcController
 from adaptive.hardware import TABLE_DIR as HARDWARE_TABLES
 from adaptive.hardware import load_hardware
+from adaptive.imu import ImuModel
 from adaptive.loop import ChunkSink, ClosedLoop, LoopConfig
 from adaptive.nn import load_compensator
 from adaptive.plant import GimbalPlant
@@ -72,9 +73,34 @@ class ScenarioSetup:
     """Encoder noise standard deviation [rad]."""
     noise_seed: int
     """Seed of the encoder noise (see :data:`NOISE_BLOCK`)."""
+    imu: ImuModel | None = None
+    """The IMU through which the controllers see the base, if the scenario has one."""
+
+    @property
+    def n_noise(self) -> int:
+        """Noise columns per step: the encoders' 2, with an IMU also its 12 base errors."""
+        return 2 if self.imu is None else 14
+
+    def loop(self, controller: Controller) -> ClosedLoop:
+        """The closed loop of ``controller`` on this scenario's plant, timing and sensors."""
+        return ClosedLoop(self.plant, controller, self.loop_config,
+                          base_noise=self.imu is not None)
+
+    @functools.cached_property
+    def imu_error(self) -> NDArray[np.float64]:
+        """The IMU's error of the base signals per step, shape (n, 12) (held in memory: the
+        IMU's filters run over the whole run)."""
+        if self.imu is None:
+            raise ValueError(f"{self.scenario.path.name} has no IMU")
+        return self.imu.error(self.base.values[:self.n], self.loop_config.dt)
 
     def noise_window(self, k0: int, k1: int) -> NDArray[np.float64]:
-        """Encoder noise of steps ``k0 .. k1-1``, shape (k1 - k0, 2) [rad]."""
+        """Encoder noise of steps ``k0 .. k1-1``, shape (k1 - k0, 2) [rad]; with an IMU
+        followed by its base errors (:attr:`imu_error`), shape (k1 - k0, 14)."""
+        enc = self._encoder_noise(k0, k1)
+        return enc if self.imu is None else np.hstack([enc, self.imu_error[k0:k1]])
+
+    def _encoder_noise(self, k0: int, k1: int) -> NDArray[np.float64]:
         if self.noise_std == 0.0:
             return np.zeros((k1 - k0, 2))
         blocks = []
@@ -95,7 +121,7 @@ class ScenarioSetup:
             raise ValueError(f"inputs: steps [{k0}, {k1}) outside [0, {self.n})")
         t = self.loop_config.dt * np.arange(k0, k1 + 1, dtype=np.float64)
         if floor:
-            return self.reference(t), np.zeros((t.size, 12)), np.zeros((k1 - k0, 2))
+            return self.reference(t), np.zeros((t.size, 12)), np.zeros((k1 - k0, self.n_noise))
         return self.reference(t), self.base_stream.window(k0, k1 + 1), self.noise_window(k0, k1)
 
     @functools.cached_property
@@ -115,7 +141,8 @@ class ScenarioSetup:
 
     @functools.cached_property
     def noise(self) -> NDArray[np.float64]:
-        """Encoder noise per step, shape (n, 2) [rad]."""
+        """Encoder noise per step, shape (n, 2) [rad] (with an IMU (n, 14), see
+        :meth:`noise_window`)."""
         return self.noise_window(0, self.n)
 
 
@@ -155,8 +182,12 @@ def setup_scenario(scenario: Scenario) -> ScenarioSetup:
     if base.n < n + 1:
         raise ParameterError(f"{src}: base motion covers {(base.n - 1) * dt:.3f} s, the "
                              f"scenario needs {scenario.duration:.3f} s")
+    imu = None
+    if "imu" in scenario.sensors:
+        imu = ImuModel.from_dict(scenario.sensors["imu"], f"{src}: sensors.imu")
     return ScenarioSetup(scenario, plant, nominal, loop_config, n, reference, base,
-                         float(hardware.encoder.noise_std), int(scenario.sensors["noise_seed"]))
+                         float(hardware.encoder.noise_std), int(scenario.sensors["noise_seed"]),
+                         imu)
 
 
 def controller_table(name: str, scenario: Scenario) -> dict[str, Any]:
@@ -321,7 +352,7 @@ def run_scenario(scenario: Scenario, controllers: list[str] | None = None,
     runs = {}
     for name in controllers or list(scenario.controllers):
         controller = make_controller(name, setup, weights)
-        loop = ClosedLoop(setup.plant, controller, setup.loop_config)
+        loop = setup.loop(controller)
 
         def report(done: int, total: int, name: str = name) -> None:
             if progress is not None:

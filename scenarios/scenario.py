@@ -32,6 +32,8 @@ Layout (every key required; unknown keys are errors naming the file and the fiel
 
     [sensors]
     noise_seed = 7                         # encoder noise stream (std from the hardware table)
+    imu = {...}                            # optional: the controllers see the base through an
+                                           # IMU (adaptive.imu.ImuModel fields)
 
     [controller_overrides]                 # optional entries replacing controllers.toml ones
 """
@@ -46,6 +48,7 @@ from typing import Any
 
 from adaptive.controllers import CONTROLLERS
 from adaptive.hardware import TABLE_DIR as HARDWARE_TABLES
+from adaptive.imu import ImuModel
 from adaptive.loop import TIMING_LIMITS, TIMING_MODES
 from codegen import validation as check
 from codegen.params import TABLE_DIR as PARAM_TABLES
@@ -64,8 +67,9 @@ _SECTIONS = {
     "plant": {"params", "params_overrides", "hardware", "disturbance_scale"},
     "nominal": {"params", "ideal"},
     "timing": {"mode", "dt_s", "delay_steps", "substeps"},
-    "sensors": {"noise_seed"},
 }
+#: Required keys of [sensors]; ``imu`` (:class:`adaptive.imu.ImuModel`) is optional.
+_SENSORS = {"noise_seed"}
 
 
 @dataclass(frozen=True)
@@ -203,7 +207,13 @@ def load_scenario(name: str | Path, max_duration: float = MAX_DURATION_S) -> Sce
     check.boolean(raw["nominal"]["ideal"], f"{src}: nominal.ideal")
     dt = check_timing(raw["timing"], src)
     duration = check_duration(raw["duration_s"], f"{src}: duration_s", dt, max_duration)
+    check.require_keys(raw["sensors"], _SENSORS, src, section="sensors", optional={"imu"})
     check.integer(raw["sensors"]["noise_seed"], f"{src}: sensors.noise_seed", 0)
+    if "imu" in raw["sensors"]:
+        try:
+            ImuModel.from_dict(raw["sensors"]["imu"], f"{src}: sensors.imu")
+        except ValueError as exc:
+            raise ParameterError(str(exc)) from None
     overrides = raw.get("controller_overrides", {})
     if not isinstance(overrides, Mapping):
         raise ParameterError(f"{src}: controller_overrides = {overrides!r} must be a table")

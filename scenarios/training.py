@@ -34,10 +34,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
-
-from adaptive.controllers import NnAdrcController
-from adaptive.loop import ClosedLoop
 from adaptive.nn import (
     PAPER_INPUTS,
     PAPER_OUTPUTS,
@@ -49,6 +45,9 @@ from adaptive.nn import (
     load_compensator,
     save_compensator,
 )
+from numpy.typing import NDArray
+
+from adaptive.controllers import NnAdrcController
 from adaptive.results import SimResult
 from codegen import cache
 from codegen.params import ParameterError
@@ -155,7 +154,7 @@ def collect_training_set(scenario: Scenario,
     controller = make_controller("nn_adrc", setup, untrained=True)
     if not isinstance(controller, NnAdrcController):
         raise TypeError("nn_adrc must be an NnAdrcController")
-    loop = ClosedLoop(setup.plant, controller, setup.loop_config)
+    loop = setup.loop(controller)
     result = simulate(loop, setup, progress=progress)
     src = scenario.path.name
     if result.diverged:
@@ -181,7 +180,7 @@ def collect_training_set(scenario: Scenario,
             "scenario_sha256": hashlib.sha256(scenario.path.read_bytes()).hexdigest(),
             "duration_s": scenario.duration, "settle_s": SETTLE_S,
             "timing": dict(scenario.timing), "base_motion": dict(scenario.base_motion),
-            "noise_seed": scenario.sensors["noise_seed"],
+            "noise_seed": scenario.sensors["noise_seed"], "imu": scenario.sensors.get("imu"),
             "controller": controller.config_dict(), "envelope": env,
             "estimator_rms": estimation_errors(result),
             "target_rdd_rms_error": np.sqrt(np.mean(

@@ -104,8 +104,6 @@ class AdrcController:
     """
 
     name = "adrc"
-    #: Feed the ESO the assist's acceleration too (NN-ADRC's ``eso_input = "total"``).
-    eso_sees_assist = False
     #: The loop passes the plant's true ``q, qd, qdd`` (an oracle: the ideal CTM-ADRC only).
     reads_truth = False
 
@@ -178,11 +176,12 @@ class AdrcController:
             self.mass_bias, v1, v2, u if du is None else u + du, ctm_base, p_nom,
             self.torque_limit, dtau)
         u_eso = u_applied
-        if (du is not None or dtau is not None) and not self.eso_sees_assist:
+        if du is not None or dtau is not None:
             M, h = self.mass_bias(v1, v2, ctm_base, p_nom)
             lim = ca.DM(self.torque_limit)
             scale = lim / ca.fmax(ca.fabs(tau), lim)
-            u_eso = ca.solve(M, scale * (M @ u - h) + h)
+            share = self.eso_assist_share(p_ctrl)
+            u_eso = share * u_applied + (1 - share) * ca.solve(M, scale * (M @ u - h) + h)
         signals = {"u": u, "u_applied": u_eso, "z3": z3, "v1": v1, "v2": v2,
                    "tau_ctm": tau, **extra}
         return tau_sat, u_eso, signals
@@ -198,6 +197,10 @@ class AdrcController:
         The classical ADRC adds nothing.
         """
         return None, None, {}
+
+    def eso_assist_share(self, p_ctrl: ca.SX) -> ca.SX | float:
+        """Share of the assist's acceleration the ESO is told of: 0 (the ADRC's part only)."""
+        return 0.0
 
     def extra_rhs(self, xc: ca.SX, y: ca.SX) -> ca.SX:
         """Derivative of the variant's own states (after the ADRC's); none here."""

@@ -105,9 +105,9 @@ class AssistedAdrc(AdrcController):
         return self.assisted_config.to_dict()
 
     def structure(self) -> dict[str, Any]:
-        """The ADRC's structure plus the estimator's design (its gains are constants)."""
-        return {**super().structure(), "estimator": self.estimator.config.to_dict(),
-                "extra": self.assisted_config.extra}
+        """The ADRC's structure plus the estimator's design (its gains are constants; the
+        variants' own numbers are in ``p_ctrl``)."""
+        return {**super().structure(), "estimator": self.estimator.config.to_dict()}
 
     def initial_state(self, y0: NDArray[np.float64], ref0: NDArray[np.float64]
                       ) -> NDArray[np.float64]:

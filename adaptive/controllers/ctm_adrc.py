@@ -18,14 +18,19 @@ Two variants:
 Why a gain ``g`` on ``dT``. With ``T2 ~ tau_motor + T_d`` and ``tau_motor`` following the
 command, the loop is ``tau = (1 + g) T1 - g (tau_motor + T_d)``: in equilibrium
 ``tau = T1 - g / (1 + g) T_d`` (half the disturbance at ``g = 1``, the rest is left to the
-ESO). In continuous mode the current loop makes this a first-order lag with pole
-``-(1 + g) omega_i``, stable for every ``g >= 0``. Sampled, ``tau_motor`` at ``t_k`` is the
-command of ``1 + delay_steps`` samples before, so ``tau_k = -g tau_{k-1-d} + ...`` has its
-poles on ``|z| = g^(1/(1+d))``: ``g = 1`` puts them on the unit circle (the edge of
-stability, undamped oscillation at the Nyquist rate for ``d = 1``), any ``g < 1`` is stable,
-with a decay ``g^(1/(1+d))`` per sample. The estimated variant adds the estimator's lag. The
-shipped tables use ``g = 1`` in continuous mode (the paper) and ``g = 0.5`` in discrete mode
-(poles at ``|z| = 0.71``). ``g`` is part of ``p_ctrl``.
+ESO). In continuous mode the current loop (bandwidth ``omega_i``) makes this a first-order
+lag with pole ``-(1 + g) omega_i``, stable for every ``g >= 0``. Sampled (``dt``, one sample
+of computation delay), the motor torque at ``t_k`` follows the command computed at
+``t_{k-2}`` through the current loop's step response ``a = exp(-omega_i dt)``:
+``tau_m,k = a tau_m,k-1 + (1 - a) tau_{k-2}`` and ``tau_k = -g tau_m,k + ...`` give
+``z^2 - a z + g (1 - a) = 0``, poles at ``|z| = sqrt(g (1 - a))`` near ``+-j``: a ring at a
+quarter of the sampling rate. With the 500 Hz current loops (``a = 0.04``) ``g = 1`` puts
+them at ``|z| = 0.98`` (the edge of stability: a 250 Hz ring decaying over ~50 samples, which
+the noise keeps excited); ``g = 0.5`` at 0.69 (1 % in 13 samples). The estimated variant adds
+the estimator's lag. The shipped tables use ``g = 1`` in continuous mode (the paper) and
+``g = 0.5`` in discrete mode; ``g`` is part of ``p_ctrl``. The test suite checks that the
+discrete loop with ``g = 0.5`` keeps the torque's 250 Hz content at the ADRC's level while
+``g = 1`` rings.
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ vector ``p_ctrl``, so new weights (a retrained or online-updated net) need no re
 The ESO is fed the ADRC's part of the command only (``u0`` after saturation, ``eso_input =
 "adrc"``): with ``qdd = u0 + du + f`` the ESO's model ``qdd = u + z3`` then puts into ``z3``
 what the NN leaves, ``du + f``, which is zero for a perfect net. Fed the whole command
-(``eso_input = "total"``) the ESO would estimate ``f`` itself and the ADRC would cancel it a
+(``eso_input = "total"``, entry ``eso_assist_share = 1`` of ``p_ctrl``) the ESO would estimate ``f`` itself and the ADRC would cancel it a
 second time on top of the NN (the test suite shows the difference on a short run).
 
 With no weights (:meth:`NnAdrcController.null_theta`) the network outputs exactly zero and
@@ -65,7 +65,7 @@ class NnAdrcController(AssistedAdrc):
 
     Notes
     -----
-    ``p_ctrl = [ADRC gains (18), theta (layout.size)]``. Inputs in
+    ``p_ctrl = [ADRC gains (18), eso_assist_share, theta (layout.size)]``. Inputs in
     :data:`adaptive.nn.PAPER_INPUTS` order, outputs :data:`adaptive.nn.PAPER_OUTPUTS`.
     """
 
@@ -76,9 +76,8 @@ class NnAdrcController(AssistedAdrc):
                  layout: MlpLayout | None = None) -> None:
         super().__init__(config, model, torque_limit, timing, encoder)
         self.layout = layout or MlpLayout()
-        self.eso_sees_assist = config.extra["eso_input"] == "total"
         self.signal_names = self.signal_names + ("du_nn",)
-        self.param_names = self.param_names + tuple(
+        self.param_names = self.param_names + ("eso_assist_share",) + tuple(
             f"theta{k}" for k in range(self.layout.size))
         self.theta_: NDArray[np.float64] = self.null_theta(self.layout)
         self.weights_meta_: dict[str, Any] = {"weights": "none (zero compensator)"}
@@ -110,8 +109,13 @@ class NnAdrcController(AssistedAdrc):
         return PAPER_OUTPUTS
 
     def params(self) -> NDArray[np.float64]:
-        """ADRC gains, then the network's flat parameter vector."""
-        return np.concatenate([super().params(), self.theta_])
+        """ADRC gains, the ESO's share of the NN term (0 or 1), the network's parameters."""
+        share = 1.0 if self.assisted_config.extra["eso_input"] == "total" else 0.0
+        return np.concatenate([super().params(), [share], self.theta_])
+
+    def eso_assist_share(self, p_ctrl: ca.SX) -> ca.SX:
+        """``p_ctrl`` entry: 0 feeds the ESO the ADRC's part, 1 the whole command."""
+        return p_ctrl[self.n_adrc_params]
 
     def structure(self) -> dict[str, Any]:
         """The assisted structure plus the network shape (not its weights)."""
@@ -123,7 +127,7 @@ class NnAdrcController(AssistedAdrc):
         """``du = MLP(r, r_dot, r_ddot; theta)`` with ``theta`` read from ``p_ctrl``."""
         signals = self.estimate_signals(xc, y)
         x = ca.vertcat(signals["r_hat"], signals["rd_hat"], signals["rdd_hat"])
-        theta = p_ctrl[self.n_adrc_params:self.n_adrc_params + self.layout.size]
+        theta = p_ctrl[self.n_adrc_params + 1:self.n_adrc_params + 1 + self.layout.size]
         du = casadi_mlp(x, theta, self.layout)
         signals["du_nn"] = du
         return du, None, signals
