@@ -44,7 +44,7 @@ from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
-from codegen.params import require_keys
+from codegen.validation import require_keys
 
 from .hardware import EncoderParams
 

@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
-from codegen.params import require_keys
+from codegen.validation import require_keys
 
 __all__ = ["ImuModel"]
 

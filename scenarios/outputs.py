@@ -157,9 +157,7 @@ def build_loops(setup: ScenarioSetup, controllers: list[str],
                 weights: str | Path | None = None) -> dict[str, ClosedLoop]:
     """The closed loop of each controller (nothing is compiled until it runs); ``weights``
     is the network file of ``nn_adrc`` (see :func:`scenarios.runner.make_controller`)."""
-    return {name: ClosedLoop(setup.plant, make_controller(name, setup, weights),
-                             setup.loop_config)
-            for name in controllers}
+    return {name: setup.loop(make_controller(name, setup, weights)) for name in controllers}
 
 
 def estimate_run(setup: ScenarioSetup, loops: dict[str, ClosedLoop],

@@ -9,9 +9,10 @@
    estimated acceleration. Training is offline, so that estimate is the estimator's
    Rauch-Tung-Striebel smoother over the logged encoder samples (same design; it uses the
    future, and has no lag: 0.04 rad/s^2 RMS error on the training run against 1 rad/s^2 for
-   the causal filter, see README); the inputs stay causal, as at run time. The first :data:`SETTLE_S` seconds (the estimator and the TD
-   starting from rest) are left out. The set is stored as NPZ with its metadata (scenario
-   and its file hash, seeds, timing, envelope) and a content hash.
+   the causal filter, see README); the inputs stay causal, as at run time. The first
+   :data:`SETTLE_S` seconds (the estimator and the TD starting from rest) are left out.
+   The set is stored as NPZ with its metadata (scenario and its file hash, seeds, timing,
+   envelope) and a content hash.
 2. **Fit** (:func:`adaptive.nn.fit_compensator`): subsampling, train/validation split,
    Levenberg-Marquardt with early stopping, seeded.
 3. **Store**: the weights are kept in the cache, ``$GIMBAL_CACHE_DIR/nn/<key>/`` (default
@@ -34,6 +35,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
+
+from adaptive.controllers import NnAdrcController
 from adaptive.nn import (
     PAPER_INPUTS,
     PAPER_OUTPUTS,
@@ -45,9 +49,6 @@ from adaptive.nn import (
     load_compensator,
     save_compensator,
 )
-from numpy.typing import NDArray
-
-from adaptive.controllers import NnAdrcController
 from adaptive.results import SimResult
 from codegen import cache
 from codegen.params import ParameterError

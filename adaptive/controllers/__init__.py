@@ -1,5 +1,7 @@
 """Controllers by name. Each module here registers its controller class in CONTROLLERS."""
 
+from typing import Any
+
 from .adrc import AdrcConfig, AdrcController
 from .assisted import AssistedAdrc, AssistedConfig
 from .base import Controller
@@ -7,7 +9,7 @@ from .ctm_adrc import CtmAdrcConfig, CtmAdrcController, IdealCtmAdrcController
 from .nn_adrc import NnAdrcConfig, NnAdrcController
 
 #: name -> (configuration class, controller class)
-CONTROLLERS: dict[str, tuple[type, type]] = {
+CONTROLLERS: dict[str, tuple[Any, Any]] = {
     "adrc": (AdrcConfig, AdrcController),
     "nn_adrc": (NnAdrcConfig, NnAdrcController),
     "ctm_adrc": (CtmAdrcConfig, CtmAdrcController),

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from codegen import GimbalModel
-from codegen.params import require_keys
+from codegen.validation import require_keys
 
 from ..estimator import EstimatorConfig, KinematicEstimator
 from ..hardware import EncoderParams

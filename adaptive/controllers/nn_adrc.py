@@ -10,8 +10,9 @@ vector ``p_ctrl``, so new weights (a retrained or online-updated net) need no re
 The ESO is fed the ADRC's part of the command only (``u0`` after saturation, ``eso_input =
 "adrc"``): with ``qdd = u0 + du + f`` the ESO's model ``qdd = u + z3`` then puts into ``z3``
 what the NN leaves, ``du + f``, which is zero for a perfect net. Fed the whole command
-(``eso_input = "total"``, entry ``eso_assist_share = 1`` of ``p_ctrl``) the ESO would estimate ``f`` itself and the ADRC would cancel it a
-second time on top of the NN (the test suite shows the difference on a short run).
+(``eso_input = "total"``, entry ``eso_assist_share = 1`` of ``p_ctrl``) the ESO would
+estimate ``f`` itself and the ADRC would cancel it a second time on top of the NN (the test
+suite shows the difference on a short run).
 
 With no weights (:meth:`NnAdrcController.null_theta`) the network outputs exactly zero and
 the controller is the legacy ADRC with an estimator riding along: the training runs use it.

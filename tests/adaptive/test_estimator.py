@@ -88,7 +88,7 @@ def test_estimates_converge_to_a_polynomial(encoder, mode):
     c0, c1, c2 = np.array([0.01, -0.02]), np.array([0.3, 0.1]), np.array([2.0, -1.5])
     r = c0 + c1 * t[:, None] + c2 * t[:, None] ** 2
     rd, rdd = c1 + 2 * c2 * t[:, None], np.broadcast_to(2 * c2, r.shape)
-    xe, yk = ca.SX.sym("xe", 6), ca.SX.sym("y", 2)
+    xe = ca.SX.sym("xe", 6)
     if mode == "discrete":
         x = est.filter(r)
         got = x[-1]

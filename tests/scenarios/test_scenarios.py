@@ -131,8 +131,12 @@ def test_controller_table_applies_discrete_entries_only_in_discrete_mode():
                            controller_overrides={"adrc": {"elevation": {"h0": 0.004}}})
     table = controller_table("adrc", over)
     assert table["elevation"]["h0"] == 0.004 and table["azimuth"]["h0"] == 0.001
-    with pytest.raises(ParameterError, match="nn_adrc"):
-        controller_table("nn_adrc", sc)
+    with pytest.raises(ParameterError, match="fuzzy_adrc"):
+        controller_table("fuzzy_adrc", sc)
+    # an assisted controller carries the ADRC it assists, as that one runs in this mode
+    assisted = controller_table("ctm_adrc", over)
+    assert assisted["adrc"] == table and assisted["dtau_gain"] == [0.5, 0.5]
+    assert controller_table("ctm_adrc", sc)["dtau_gain"] == [1.0, 1.0]
 
 
 def test_with_changes_rejects_unknown_sections():
