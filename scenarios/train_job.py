@@ -76,8 +76,10 @@ def plot_loss_curve(train_loss: np.ndarray, val_loss: np.ndarray, best: int, pat
 
 def run_train_job(scenario_name: str, out: Path, seed: int, max_iter: int, stride: int,
                   duration: float | None = None, mode: str | None = None,
-                  reuse: bool = True, stream: TextIO = sys.stderr) -> dict[str, Any]:
-    """The ``gimbal train`` job; returns what it writes to ``training.json``."""
+                  reuse: bool = True, stream: TextIO | None = None) -> dict[str, Any]:
+    """The ``gimbal train`` job; returns what it writes to ``training.json``.
+
+    Progress goes to ``stream`` (default ``sys.stderr``)."""
     import dataclasses
 
     scenario = load_scenario(scenario_name)
@@ -94,7 +96,7 @@ def run_train_job(scenario_name: str, out: Path, seed: int, max_iter: int, strid
     print(f"  training set: {data.X.shape[0]} samples ({t_data:.1f} s), content "
           f"{data.content_hash[:12]}")
     config = TrainingConfig(stride=stride, lm=LmConfig(max_iter=max_iter))
-    progress = _LmProgress(stream, max_iter)
+    progress = _LmProgress(stream or sys.stderr, max_iter)
     net = train(data, config, seed, callback=progress, reuse=reuse)
     progress.close()
     meta = net.metadata
