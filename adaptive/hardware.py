@@ -111,7 +111,8 @@ def load_hardware(table: str | Path = "paper_hardware",
                                      "anyway)")
             warnings.warn_explicit(UnusualScaleWarning(
                 f"UNUSUAL SCALE accepted because allow_unusual_scale = true: {message}"),
-                UnusualScaleWarning, str(path), check.field_line(path, f"motor.{axis}.{field}"))
+                UnusualScaleWarning, str(path), check.field_line(path, f"motor.{axis}.{field}"),
+                module=__name__)
     disturbance = DisturbanceParams.from_dict(raw["disturbance"], f"{source}: disturbance")
     enc = raw["encoder"]
     check.require_keys(enc, {"counts_per_rev", "noise_std_deg"}, source, section="encoder")

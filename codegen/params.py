@@ -45,6 +45,7 @@ import hashlib
 import sys
 import warnings
 from collections.abc import Mapping, Sequence
+from contextvars import ContextVar
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
@@ -103,6 +104,9 @@ GYRATION_RATIO = (0.1, 10.0)
 
 #: (field, tensor) pairs already warned about: the non-physical warning is given once.
 _WARNED: set[tuple[str, bytes]] = set()
+#: The table files (path or None for a dict, contents) that :func:`load_params` is reading.
+_TABLE_FILES: ContextVar[Sequence[tuple[Path | None, Mapping[str, Any]]]] = ContextVar(
+    "_TABLE_FILES", default=())
 
 
 class NonphysicalInertiaWarning(UserWarning):
@@ -272,21 +276,16 @@ def load_params(table: str | Path = "paper",
         files.append((opath, extra))
         raw = merge_tables(raw, extra)
         source = f"{source} + {extra_src}"
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        params = _from_table(raw, source)
-    for w in caught:  # point each table warning at the file and line that set the field
-        where = _field_location(files, getattr(w.message, "field", None))
-        filename, lineno = (str(where[0]), where[1]) if where else (w.filename, w.lineno)
-        warnings.warn_explicit(w.message, w.category, filename, lineno)
-    return params
+    token = _TABLE_FILES.set(files)  # table warnings point at the file and line of the field
+    try:
+        return _from_table(raw, source)
+    finally:
+        _TABLE_FILES.reset(token)
 
 
-def _field_location(files: Sequence[tuple[Path | None, Mapping[str, Any]]], field: str | None
+def _field_location(files: Sequence[tuple[Path | None, Mapping[str, Any]]], field: str
                     ) -> tuple[Path, int] | None:
     """The last table file that sets ``field`` (``"azimuth.inertia"``), and the line."""
-    if field is None:
-        return None
     section, _, key = field.rpartition(".")
     for path, table in reversed(files):
         sub = table.get(section, {}) if section else table
@@ -440,14 +439,17 @@ def _accept_or_raise(text: str, allowed: bool, field: str, values: ArrayLike) ->
 
 
 def _warn_once(warning: Warning, field: str, values: bytes) -> None:
-    """Warn once per field and values, at the first caller outside this module (not at the
-    generated dataclass ``__init__``); ``warning.field`` lets :func:`load_params` point at the
-    table line instead."""
+    """Warn once per field and values: at the table line that set the field while
+    :func:`load_params` reads tables, else at the first caller outside this module (not at
+    the generated dataclass ``__init__``)."""
     key = (field, values)
     if key in _WARNED:
         return
     _WARNED.add(key)
-    warning.field = field  # type: ignore[attr-defined]
+    where = _field_location(_TABLE_FILES.get(), field)
+    if where is not None:
+        warnings.warn_explicit(warning, type(warning), str(where[0]), where[1], module=__name__)
+        return
     level, frame = 1, cast(FrameType | None, sys._getframe(0))
     internal = (__file__, dataclasses.__file__)
     while frame is not None and (frame.f_code.co_filename in internal
