@@ -40,6 +40,7 @@ from .scenario import Scenario, check_timing, check_whole_steps
 from .signals import reference_from_config
 
 __all__ = ["ScenarioSetup", "ControllerRun", "setup_scenario", "make_controller",
+           "controller_source",
            "simulate", "run_scenario", "controller_table", "SEGMENT_STEPS", "NOISE_BLOCK"]
 
 log = logging.getLogger(__name__)
@@ -206,6 +207,18 @@ def controller_table(name: str, scenario: Scenario) -> dict[str, Any]:
     return table
 
 
+def controller_source(name: str, scenario: Scenario) -> str:
+    """Where a controller's configuration comes from, for error messages: the shipped table,
+    its discrete-mode entries and the scenario's overrides, as far as they take part."""
+    parts = [f"controllers.toml [{name}]"]
+    if (scenario.timing["mode"] == "discrete"
+            and f"{name}_discrete" in read_table(HARDWARE_TABLES / "controllers.toml")):
+        parts.append(f"[{name}_discrete]")
+    if name in scenario.controller_overrides:
+        parts.append(f"{scenario.path.name} [controller_overrides.{name}]")
+    return " + ".join(parts)
+
+
 def make_controller(name: str, setup: ScenarioSetup, weights: str | Path | None = None,
                     untrained: bool = False) -> Controller:
     """Build the named controller for a scenario (see ``adaptive.controllers.CONTROLLERS``).
@@ -217,12 +230,17 @@ def make_controller(name: str, setup: ScenarioSetup, weights: str | Path | None 
     if name not in CONTROLLERS:
         raise ParameterError(f"unknown controller {name!r}; available: {sorted(CONTROLLERS)}")
     config_cls, controller_cls = CONTROLLERS[name]
-    config = config_cls.from_dict(controller_table(name, setup.scenario),
-                                  f"controllers.toml [{name}]")
-    if not hasattr(controller_cls, "build"):
-        return controller_cls(config, setup.plant.model, setup.plant.torque_limits,
-                              setup.loop_config)
-    controller = controller_cls.build(config, setup.plant, setup.loop_config)
+    source = controller_source(name, setup.scenario)
+    config = config_cls.from_dict(controller_table(name, setup.scenario), source)
+    try:  # checks against the timing (e.g. the discrete TD's h0 >= dt) name the tables too
+        if not hasattr(controller_cls, "build"):
+            return controller_cls(config, setup.plant.model, setup.plant.torque_limits,
+                                  setup.loop_config)
+        controller = controller_cls.build(config, setup.plant, setup.loop_config)
+    except ParameterError:
+        raise
+    except ValueError as exc:
+        raise ParameterError(f"{source}: {exc}") from None
     if isinstance(controller, NnAdrcController) and not untrained:
         from .training import default_weights
 

@@ -44,7 +44,8 @@ def gains_from_table(d: Mapping[str, Any], source: str) -> AdrcGains:
     """
     if "omega_o" in d:
         check.require_keys(d, _BANDWIDTH_KEYS, f"{source} (bandwidth form)")
-        values = {k: check.number(d[k], f"{source}.{k}") for k in _BANDWIDTH_KEYS}
+        values = {k: check.number(d[k], f"{source}.{k}", 0.0, lo_open=True)
+                  for k in _BANDWIDTH_KEYS}
         try:
             return AdrcGains.from_bandwidth(**values)
         except check.ParameterError as exc:

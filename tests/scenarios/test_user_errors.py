@@ -156,6 +156,24 @@ def test_scenario_references_name_the_file_and_field(tmp_path, old, new, message
     assert message in str(err.value)
 
 
+@pytest.mark.parametrize(("override", "message"), [
+    ("[controller_overrides.adrc.azimuth]\nh0 = 0.0001\n",
+     "controllers.toml [adrc] + [adrc_discrete] + user.toml [controller_overrides.adrc]: ADRC "
+     "azimuth: h0 = 0.0001 s is below the sampling step dt = 0.001 s"),
+    ("[controller_overrides.adrc.elevation]\nomega_o = -1.0\n",
+     "controllers.toml [adrc] + [adrc_discrete] + user.toml [controller_overrides.adrc]"
+     ".elevation.omega_o = -1.0 out of range (0, inf)"),
+])
+def test_controller_errors_name_the_tables_they_come_from(tmp_path, override, message):
+    from scenarios.runner import make_controller, setup_scenario
+
+    path = scenario_file(tmp_path, "[sensors]", override + "\n[sensors]")
+    sc = load_scenario(path).with_changes(timing={"mode": "discrete"})
+    with pytest.raises(ParameterError) as err:
+        make_controller("adrc", setup_scenario(sc.with_duration(0.01, "test")))
+    assert str(err.value).startswith(message), str(err.value)
+
+
 def test_regenerate_on_an_overrides_table_says_what_it_is(capsys):
     err = error_of(capsys, ["regenerate", "--table", "example2_distorted"])
     assert err.startswith("gimbal regenerate: error: example2_distorted.toml is an overrides "
