@@ -1,0 +1,489 @@
+"""Online recursive training of the NN compensator, between the compiled chunks of a run.
+
+The paper switches to a net trained offline on new data once the disturbance has changed; its
+conclusion asks for training on the latest data instead. :class:`OnlineTrainer` does that
+while the loop runs. It is a chunk sink (:data:`adaptive.loop.ChunkSink`) that sees each
+compiled chunk's signals as it is computed, and a source of new weights that the runner turns
+into a new controller parameter vector ``p_ctrl`` at a chunk boundary (the weights are the tail
+of NN-ADRC's ``p_ctrl``, so nothing recompiles).
+
+Data
+    A sliding window of the latest ``window_s`` seconds, every ``decimation``-th control step:
+    inputs ``(r, r_dot, r_ddot)`` of both axes as the net sees them (the estimator's causal
+    estimates) and the target ``Delta r_ddot = u_applied + du_nn - r_ddot`` (the acceleration
+    the CTM turned into torque minus the achieved one, Fig. 6; with the net running its own
+    output is part of the command). ``r_ddot`` of the target is ``smoother(y)`` over the
+    window's encoder samples when a smoother is given (the estimator's RTS smoother: data up
+    to the decision time only, so still causal for the update) or the causal estimate.
+When
+    On a schedule (every ``period_s``) and when the change detector
+    (:class:`~adaptive.nn.detector.ResidualDetector`, on the residual of the running net) alarms;
+    after an alarm the window starts at the detector's change-point estimate, so data from
+    before the change is dropped. One update is in flight at a time.
+How
+    Warm-started Levenberg–Marquardt iterations (:func:`~adaptive.nn.training.fit_compensator`
+    with ``init`` = the running net, its normalisation kept, at most ``max_iter`` iterations)
+    on the older part of the window, with the prior ``prior_weight ||w - w_running||^2``.
+Safety
+    The newest ``holdout_fraction`` of the window is held out: the update is accepted only if
+    its error there is below ``(1 - accept_margin)`` times the running net's, and if its output
+    over the window stays within ``output_bound`` (the controller also clips the net's output
+    to the bound). Otherwise the last good weights stay. An exception, non-finite weights or
+    losses, or a compute time over ``timeout_s`` fail the update: recorded, the last good
+    weights stay, and the control loop never stops.
+Latency
+    Weights computed from data up to step ``k`` take effect at step ``k + latency_steps``
+    whatever the compute took, so reruns are bit-identical; the measured compute time is
+    recorded beside each update and an update that took longer than the latency is counted and
+    warned about as late (the timing claim stays checked). A timeout is the one decision that
+    depends on the wall clock; it is a guard against a runaway fit and is recorded as such.
+
+Every update, accepted or not, is an :class:`UpdateRecord` (``updates.csv`` / JSON).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from codegen import validation as check
+
+from .detector import DetectorConfig, ResidualDetector
+from .lm import LmConfig, LmResult, levenberg_marquardt
+from .mlp import MlpCompensator, MlpLayout, mlp_jacobian, mlp_normalised
+from .training import TrainingConfig, fit_compensator, split_samples
+
+__all__ = ["OnlineConfig", "OnlineTrainer", "UpdateRecord", "TRAINER_SIGNALS", "TRAINABLE",
+           "fit_output_layer"]
+
+log = logging.getLogger(__name__)
+#: Chunk signals the trainer reads (each (m, 2)): NN-ADRC's estimates, commands and encoders.
+TRAINER_SIGNALS = ("r_hat", "rd_hat", "rdd_hat", "u_applied", "du_nn", "y")
+#: Encoder history kept before the window so the smoother's start-up transient is cut off [s].
+SMOOTHER_MARGIN_S = 0.5
+#: Choices of :attr:`OnlineConfig.trainable`.
+TRAINABLE = ("all", "output_layer")
+
+_FIELDS: dict[str, tuple[float, float | None, str]] = {
+    # name: (lo, hi, unit or "int")
+    "window_s": (0.1, 600.0, "s"), "min_window_s": (0.05, 600.0, "s"),
+    "holdout_fraction": (0.05, 0.5, ""), "val_fraction": (0.0, 0.5, ""),
+    "decimation": (1, 1000, "int"), "period_s": (0.0, 3600.0, "s"),
+    "latency_steps": (0, 100_000, "int"), "max_iter": (1, 1000, "int"),
+    "mu": (1e-12, 1e6, ""), "prior_weight": (0.0, 1e9, ""), "accept_margin": (0.0, 0.99, ""),
+    "output_bound": (1e-6, 1e9, "rad/s^2"), "timeout_s": (1e-3, 3600.0, "s"),
+    "settle_s": (0.0, 3600.0, "s"), "seed": (0, 2**31 - 1, "int"),
+}
+
+
+@dataclass(frozen=True)
+class OnlineConfig:
+    """Settings of :class:`OnlineTrainer` (scenario table ``[online]``, module docstring)."""
+
+    window_s: float
+    """Span of the sliding data window [s]."""
+    min_window_s: float
+    """Least span of data (after a detected change) for an update [s]."""
+    holdout_fraction: float
+    """Newest share of the window held out for the acceptance test."""
+    val_fraction: float
+    """Share of the training part used for LM's early stopping (0: none)."""
+    decimation: int
+    """Keep every ``decimation``-th control step of the window."""
+    period_s: float
+    """Scheduled update period [s] (0: only on detector alarms)."""
+    latency_steps: int
+    """Control steps from the end of an update's data to its weights taking effect (L)."""
+    max_iter: int
+    """LM iterations per update."""
+    mu: float
+    """Initial LM damping."""
+    prior_weight: float
+    """Damping toward the running weights, ``lambda`` of ``lambda ||w - w_running||^2``."""
+    accept_margin: float
+    """Relative held-out error decrease an update must reach to be accepted."""
+    output_bound: float
+    """Largest |output| of an accepted net over its window, per axis [rad/s^2]."""
+    timeout_s: float
+    """Compute time after which an update is abandoned [s]."""
+    settle_s: float
+    """Start of the run not used for training or detection [s] (estimator transients)."""
+    seed: int
+    """Seeds each update's validation split (``seed + update index``)."""
+    trainable: str = "all"
+    """Weights an update changes: ``"all"`` or ``"output_layer"`` (the last layer only, on the
+    running net's hidden features: a small, well-conditioned least-squares problem)."""
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    """The change detector's settings."""
+
+    def __post_init__(self) -> None:
+        check.choice(self.trainable, "OnlineConfig.trainable", TRAINABLE)
+        for name, (lo, hi, unit) in _FIELDS.items():
+            where = f"OnlineConfig.{name}"
+            if unit == "int":
+                check.integer(getattr(self, name), where, int(lo), None if hi is None else int(hi))
+            else:
+                check.number(getattr(self, name), where, lo, hi, unit=unit)
+        if self.min_window_s > self.window_s:
+            raise check.ParameterError(f"OnlineConfig.min_window_s = {self.min_window_s} must "
+                                       f"not exceed window_s = {self.window_s}")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str) -> OnlineConfig:
+        """Read a table with every field of this class and ``detector = {drift, threshold,
+        calib_samples}``; errors name ``source`` and the field with its allowed range."""
+        check.require_keys(d, {*_FIELDS, "trainable", "detector"}, source)
+        check.require_keys(d["detector"], {"drift", "threshold", "calib_samples"}, source,
+                           section="detector")
+        values: dict[str, Any] = {}
+        for name, (lo, hi, unit) in _FIELDS.items():
+            where = f"{source}: {name}"
+            if unit == "int":
+                values[name] = check.integer(d[name], where, int(lo),
+                                             None if hi is None else int(hi))
+            else:
+                values[name] = check.number(d[name], where, lo, hi, unit=unit)
+        values["trainable"] = check.choice(d["trainable"], f"{source}: trainable", TRAINABLE)
+        det = d["detector"]
+        values["detector"] = DetectorConfig(
+            drift=check.number(det["drift"], f"{source}: detector.drift", 0.0, lo_open=True),
+            threshold=check.number(det["threshold"], f"{source}: detector.threshold", 0.0,
+                                   lo_open=True),
+            calib_samples=check.integer(det["calib_samples"],
+                                        f"{source}: detector.calib_samples", 10))
+        if values["min_window_s"] > values["window_s"]:
+            raise check.ParameterError(f"{source}: min_window_s = {values['min_window_s']} must "
+                                       f"not exceed window_s = {values['window_s']}")
+        return cls(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form (:meth:`from_dict` of it gives an equal object)."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class UpdateRecord:
+    """One update attempt (times in s, losses in the running net's normalised output units)."""
+
+    index: int
+    trigger: str
+    """``"schedule"``, ``"detector"`` or both."""
+    t_data_end_s: float
+    """End of the data it learnt from (the decision time)."""
+    t_active_s: float | None
+    """When its weights took effect (None unless accepted)."""
+    window_start_s: float
+    n_train: int
+    n_holdout: int
+    iterations: int
+    train_loss_start: float
+    train_loss_end: float
+    holdout_loss_old: float
+    """Held-out MSE of the running (last good) net."""
+    holdout_loss_new: float
+    max_abs_output: float
+    """Largest |output| of the new net over the window [rad/s^2]."""
+    status: str
+    """``"accepted"``, ``"rejected"`` or ``"failed"``."""
+    reason: str
+    compute_s: float
+    """Measured wall time of the update [s] (a record, never used for decisions)."""
+    late: bool
+    """``compute_s`` exceeded the latency budget."""
+
+
+class _Timeout(Exception):
+    pass
+
+
+def fit_output_layer(X: NDArray[np.float64], Y: NDArray[np.float64], config: TrainingConfig,
+                     seed: int, callback: Callable[[int, float, float, float], None] | None,
+                     init: MlpCompensator | None) -> tuple[MlpCompensator, LmResult]:
+    """Warm-started LM on the last layer of ``init`` only (same call as ``fit_compensator``).
+
+    The hidden layers and the normalisation stay; the prior ``config.lm.prior_weight`` pulls
+    the last layer toward ``init``'s. The returned result has ``train_loss`` and
+    ``best_iteration`` like a :class:`~adaptive.nn.training.TrainingReport`.
+    """
+    if init is None:
+        raise ValueError("trainable = 'output_layer' needs a running net to start from")
+    layout = init.layout
+    last = layout.n_layers
+    lo = layout.weight_block(f"W{last}").start
+    hi = layout.weight_block(f"b{last}").stop
+    w_all = init.weights_.detach().clone()
+    with torch.no_grad():
+        Xn = init.normalise_inputs(torch.as_tensor(X))
+        Yn = init.normalise_outputs(torch.as_tensor(Y))
+    train_idx, val_idx = split_samples(len(Xn), config.val_fraction, int(seed))
+    if len(train_idx) < config.min_train_samples:
+        raise ValueError(f"{len(train_idx)} training samples, at least "
+                         f"{config.min_train_samples} needed")
+
+    def full(ws: torch.Tensor) -> torch.Tensor:
+        return torch.cat([w_all[:lo], ws, w_all[hi:]])
+
+    def predict(ws: torch.Tensor, xn: torch.Tensor) -> torch.Tensor:
+        return mlp_normalised(full(ws), xn, layout)
+
+    def jacobian(ws: torch.Tensor, xn: torch.Tensor) -> torch.Tensor:
+        return mlp_jacobian(full(ws), xn, layout)[:, lo:hi]
+
+    w0 = w_all[lo:hi].clone()
+    has_val = len(val_idx) > 0
+    result = levenberg_marquardt(predict, w0, Xn[train_idx], Yn[train_idx], config.lm,
+                                 Xn[val_idx] if has_val else None,
+                                 Yn[val_idx] if has_val else None,
+                                 w_prior=w0 if config.lm.prior_weight > 0 else None,
+                                 callback=callback, jacobian=jacobian)
+    model = MlpCompensator.from_flat(layout, init.flat_parameters(),
+                                     input_names=init.input_names,
+                                     output_names=init.output_names)
+    with torch.no_grad():
+        model.weights_.copy_(full(result.weights))
+    return model, result
+
+
+class OnlineTrainer:
+    """The online trainer: a chunk sink that proposes new weights (module docstring).
+
+    Parameters
+    ----------
+    config : OnlineConfig
+    dt : float
+        Control step [s].
+    initial : MlpCompensator or None
+        The running net at step 0 (None: the zero compensator; the first update then fits a
+        fresh net without prior).
+    smoother : callable (y (N, 2)) -> r_ddot (N, 2), optional
+        Acceleration estimate from the window's encoder samples for the targets (default: the
+        causal ``rdd_hat`` signal).
+    layout : MlpLayout, optional
+        Network shape when ``initial`` is None (default the paper's).
+    fit : callable, optional
+        The fitting function (default :func:`~adaptive.nn.training.fit_compensator`; the tests
+        pass one that raises).
+
+    Attributes
+    ----------
+    model_ : MlpCompensator or None
+        The last good (running or about to run) net.
+    theta_ : ndarray
+        Flat parameters of the net in effect now.
+    records : list of UpdateRecord
+    """
+
+    def __init__(self, config: OnlineConfig, dt: float, initial: MlpCompensator | None,
+                 smoother: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
+                 layout: MlpLayout | None = None,
+                 fit: Callable[..., tuple[MlpCompensator, Any]] | None = None) -> None:
+        self.config = config
+        self.dt = float(dt)
+        self.layout = initial.layout if initial is not None else (layout or MlpLayout())
+        self.model_ = initial
+        self.theta_ = self._theta(initial)
+        self.smoother = smoother
+        self.fit = fit or (fit_compensator if config.trainable == "all" else fit_output_layer)
+        self.records: list[UpdateRecord] = []
+        self.detector = ResidualDetector(config.detector)
+        self.pending: tuple[int, MlpCompensator] | None = None
+        self.activations: list[tuple[int, int]] = []
+        """(step, update index) of every activation."""
+        self._buf: dict[str, NDArray[np.float64]] = {}
+        self._buf_k = np.zeros(0, dtype=np.int64)
+        self._floor_k = int(round(config.settle_s / self.dt))
+        self._last_decision = 0
+        self._alarm = False
+        self._alarm_open = False
+        self._dec_stride = config.decimation
+
+    # -- parameters ----------------------------------------------------------------------
+    def _theta(self, model: MlpCompensator | None) -> NDArray[np.float64]:
+        if model is not None:
+            return np.asarray(model.flat_parameters(), dtype=float)
+        theta = np.zeros(self.layout.size)
+        theta[self.layout.block("x_std")] = 1.0      # y_std = 0: exactly zero output
+        return theta
+
+    def next_activation(self, k: int) -> int | None:
+        """Step of the pending activation if it is after step ``k``, else None."""
+        if self.pending is not None and self.pending[0] > k:
+            return self.pending[0]
+        return None
+
+    def activate(self, k: int) -> NDArray[np.float64] | None:
+        """At step ``k``: the new weights if an accepted update takes effect now, else None."""
+        if self.pending is None or self.pending[0] != k:
+            return None
+        _, model = self.pending
+        self.pending = None
+        self.model_ = model
+        self.theta_ = self._theta(model)
+        self.activations.append((k, self.records[-1].index))
+        self.detector.restart(k)
+        self._alarm_open = False
+        return self.theta_
+
+    # -- the sink ------------------------------------------------------------------------
+    def __call__(self, start: int, signals: Mapping[str, NDArray[np.float64]]) -> None:
+        """Take one chunk (steps ``start ..``), run the detector, maybe start an update."""
+        m = signals["y"].shape[0]
+        k = np.arange(start, start + m, dtype=np.int64)
+        self._append(k, signals)
+        dec = (k % self._dec_stride == 0) & (k >= int(round(self.config.settle_s / self.dt)))
+        if dec.any():
+            resid = (signals["u_applied"] - signals["rdd_hat"])[dec]
+            change = self.detector.update(k[dec], resid)
+            if change is not None and not self._alarm_open:
+                # The first alarm of a change moves the window's start; later alarms of the
+                # same change (the residual stays bad until new weights act) only trigger.
+                self._alarm_open = True
+                self._floor_k = max(self._floor_k, change)
+                log.info("online trainer: change detected at t = %.3f s (from t = %.3f s)",
+                         k[dec][-1] * self.dt, change * self.dt)
+            if change is not None:
+                self._alarm = True
+        self._maybe_update(start + m)
+
+    def _append(self, k: NDArray[np.int64], signals: Mapping[str, NDArray[np.float64]]) -> None:
+        keep_from = k[-1] + 1 - int(round((self.config.window_s + SMOOTHER_MARGIN_S) / self.dt))
+        names = TRAINER_SIGNALS
+        if not self._buf:
+            self._buf = {n: np.asarray(signals[n], dtype=float) for n in names}
+            self._buf_k = k
+        else:
+            self._buf = {n: np.vstack([self._buf[n], signals[n]]) for n in names}
+            self._buf_k = np.concatenate([self._buf_k, k])
+        sel = self._buf_k >= keep_from
+        self._buf = {n: v[sel] for n, v in self._buf.items()}
+        self._buf_k = self._buf_k[sel]
+
+    def _maybe_update(self, kd: int) -> None:
+        cfg = self.config
+        if self.pending is not None:
+            return
+        period = int(round(cfg.period_s / self.dt))
+        scheduled = period > 0 and kd - self._last_decision >= period
+        if not (scheduled or self._alarm):
+            return
+        k0 = max(kd - int(round(cfg.window_s / self.dt)), self._floor_k)
+        if kd - k0 < int(round(cfg.min_window_s / self.dt)):
+            return                                 # not enough data since the change yet
+        trigger = "+".join(n for n, on in (("schedule", scheduled), ("detector", self._alarm))
+                           if on)
+        self._last_decision = kd
+        self._alarm = False
+        self._update(kd, k0, trigger)
+
+    # -- one update ----------------------------------------------------------------------
+    def _data(self, k0: int, kd: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        b, kb = self._buf, self._buf_k
+        rdd = self.smoother(b["y"]) if self.smoother is not None else b["rdd_hat"]
+        sel = (kb >= k0) & (kb < kd) & (kb % self._dec_stride == 0)
+        X = np.hstack([b["r_hat"], b["rd_hat"], b["rdd_hat"]])[sel]
+        Y = (b["u_applied"] + b["du_nn"] - rdd)[sel]
+        return X, Y
+
+    def _loss(self, model: MlpCompensator | None, X: NDArray[np.float64],
+              Y: NDArray[np.float64], scale: NDArray[np.float64]) -> float:
+        pred = model.predict(X) if model is not None else np.zeros_like(Y)
+        return float(np.mean(((Y - pred) / scale) ** 2))
+
+    def _update(self, kd: int, k0: int, trigger: str) -> None:
+        cfg = self.config
+        index = len(self.records)
+        t_start = time.perf_counter()
+        info: dict[str, Any] = {"n_train": 0, "n_holdout": 0, "iterations": 0,
+                                "train_loss_start": np.nan, "train_loss_end": np.nan,
+                                "holdout_loss_old": np.nan, "holdout_loss_new": np.nan,
+                                "max_abs_output": np.nan}
+        new: MlpCompensator | None = None
+        try:
+            X, Y = self._data(k0, kd)
+            n_hold = max(1, int(round(cfg.holdout_fraction * len(X))))
+            Xt, Yt, Xh, Yh = X[:-n_hold], Y[:-n_hold], X[-n_hold:], Y[-n_hold:]
+            info.update(n_train=len(Xt), n_holdout=len(Xh))
+            old = self.model_
+            scale = (old.y_std_.numpy() if old is not None else np.maximum(Yt.std(axis=0), 1e-9))
+
+            def watchdog(it: int, train: float, val: float, mu: float) -> None:
+                if time.perf_counter() - t_start > cfg.timeout_s:
+                    raise _Timeout(f"timeout: {time.perf_counter() - t_start:.3f} s > "
+                                   f"{cfg.timeout_s:g} s after {it} iterations")
+
+            prior = cfg.prior_weight if old is not None else 0.0
+            tc = TrainingConfig(stride=1, val_fraction=cfg.val_fraction,
+                                hidden=self.layout.hidden,
+                                lm=LmConfig(max_iter=cfg.max_iter, mu=cfg.mu, prior_weight=prior))
+            new, report = self.fit(Xt, Yt, tc, cfg.seed + index, watchdog, old)
+            theta = new.flat_parameters()
+            info.update(iterations=int(len(report.train_loss) - 1),
+                        train_loss_start=float(report.train_loss[0]),
+                        train_loss_end=float(report.train_loss[report.best_iteration]),
+                        holdout_loss_old=self._loss(old, Xh, Yh, scale),
+                        holdout_loss_new=self._loss(new, Xh, Yh, scale),
+                        max_abs_output=float(np.max(np.abs(new.predict(X)))))
+            if not (np.all(np.isfinite(theta)) and np.isfinite(info["holdout_loss_new"])):
+                status, reason = "failed", "non-finite weights or held-out loss"
+            elif info["max_abs_output"] > cfg.output_bound:
+                status, reason = "rejected", (f"output {info['max_abs_output']:.4g} rad/s^2 "
+                                              f"exceeds the bound {cfg.output_bound:g}")
+            elif info["holdout_loss_new"] >= (1 - cfg.accept_margin) * info["holdout_loss_old"]:
+                status, reason = "rejected", "held-out error not lowered"
+            else:
+                status, reason = "accepted", "held-out error lowered"
+        except _Timeout as exc:
+            status, reason = "failed", str(exc)
+        except Exception as exc:                  # a trainer failure never stops the loop
+            status, reason = "failed", f"{type(exc).__name__}: {exc}"
+        compute = time.perf_counter() - t_start
+        late = compute > cfg.latency_steps * self.dt
+        k_active = kd + cfg.latency_steps
+        rec = UpdateRecord(index=index, trigger=trigger, t_data_end_s=kd * self.dt,
+                           t_active_s=k_active * self.dt if status == "accepted" else None,
+                           window_start_s=k0 * self.dt, status=status, reason=reason,
+                           compute_s=compute, late=late, **info)
+        self.records.append(rec)
+        if status == "failed":
+            log.warning("online update %d at t = %.3f s failed (%s); the last good weights "
+                        "stay", index, kd * self.dt, reason)
+        if late:
+            log.warning("online update %d at t = %.3f s took %.1f ms, more than the latency "
+                        "budget of %.1f ms (late)", index, kd * self.dt, 1e3 * compute,
+                        1e3 * cfg.latency_steps * self.dt)
+        if status == "accepted" and new is not None:
+            self.pending = (k_active, new)
+            if cfg.latency_steps == 0:
+                self.activate(k_active)
+
+    # -- summary ---------------------------------------------------------------------------
+    def summary(self) -> dict[str, Any]:
+        """Counts, compute times and their ratio to the span of data learnt from."""
+        recs = self.records
+        done = [r for r in recs if r.n_train > 0]
+        spans = np.array([r.t_data_end_s - r.window_start_s for r in done])
+        comp = np.array([r.compute_s for r in done])
+        ratio = spans / np.maximum(comp, 1e-12) if done else np.zeros(0)
+        return {"updates": len(recs),
+                "accepted": sum(r.status == "accepted" for r in recs),
+                "rejected": sum(r.status == "rejected" for r in recs),
+                "failed": sum(r.status == "failed" for r in recs),
+                "late": sum(r.late for r in recs),
+                "detector_alarms": len(self.detector.alarms_),
+                "latency_s": self.config.latency_steps * self.dt,
+                "compute_s_mean": float(comp.mean()) if done else None,
+                "compute_s_max": float(comp.max()) if done else None,
+                "window_span_s_mean": float(spans.mean()) if done else None,
+                "span_over_compute_min": float(ratio.min()) if done else None,
+                "span_over_compute_median": float(np.median(ratio)) if done else None}
+
+    def records_table(self) -> list[dict[str, Any]]:
+        """The update records as plain rows (for ``updates.csv`` / JSON)."""
+        return [asdict(r) for r in self.records]
