@@ -278,8 +278,15 @@ def _controllers(option: list[str] | None, default: list[str]) -> list[str]:
 
 
 def _train(args: argparse.Namespace) -> int:
+    from codegen import validation as check
+
     from .train_job import run_train_job
 
+    check.integer(args.seed, "--seed", 0)
+    check.integer(args.max_iter, "--max-iter", 1, 100_000)
+    check.integer(args.stride, "--stride", 1, 1_000_000)
+    args.outputs.folder(Path(args.out), "--out")
+    _check_cache(args.outputs)
     run_train_job(args.scenario, Path(args.out), args.seed, args.max_iter, args.stride,
                   duration=args.duration, mode=args.mode, reuse=not args.retrain)
     return 0

@@ -80,13 +80,11 @@ def run_train_job(scenario_name: str, out: Path, seed: int, max_iter: int, strid
     """The ``gimbal train`` job; returns what it writes to ``training.json``.
 
     Progress goes to ``stream`` (default ``sys.stderr``)."""
-    import dataclasses
-
     scenario = load_scenario(scenario_name)
     if mode:
         scenario = scenario.with_changes(timing={"mode": mode})
-    if duration:
-        scenario = dataclasses.replace(scenario, duration=float(duration))
+    if duration is not None:
+        scenario = scenario.with_duration(duration, "--duration")
     out.mkdir(parents=True, exist_ok=True)
     print(f"gimbal train {scenario.name} ({scenario.timing['mode']}, {scenario.duration:g} s) "
           f"-> {out}")

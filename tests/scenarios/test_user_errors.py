@@ -57,6 +57,20 @@ def test_run_options_are_checked_and_named(tmp_path, capsys, args, message):
     assert not out.exists()
 
 
+@pytest.mark.parametrize(("args", "message"), [
+    (["--duration", "0"], "--duration = 0.0 out of range (0, inf) s"),
+    (["--duration", "0.0005"], "--duration = 0.0005 is not a whole number of steps"),
+    (["--stride", "0"], "--stride = 0 out of range [1, 1e+06]"),
+    (["--max-iter", "-5"], "--max-iter = -5 out of range [1, 100000]"),
+    (["--seed", "-1"], "--seed = -1 out of range [0, inf)"),
+])
+def test_train_options_are_checked_and_named(tmp_path, capsys, args, message):
+    out = tmp_path / "train"
+    err = error_of(capsys, ["train", "--out", str(out), *args])
+    assert err.startswith("gimbal train: error: ") and message in err, err
+    assert not out.exists()
+
+
 def test_fit_options_are_checked_and_named(tmp_path, capsys):
     log = tmp_path / "log.csv"
     log.write_text("t_s\n")
