@@ -248,8 +248,10 @@ def _run(args: argparse.Namespace) -> int:
     csv_note = ("no CSV" if step is None else "CSV at full rate" if step == 1
                 else f"CSV every {step}th sample (full rate in the .h5)")
     print(f"  wrote {out}/metrics.json, resources.json, <controller>.h5 (all signals, full "
-          f"rate), {csv_note}, _residual_log.csv, _mte_windows.csv, figures; peak memory "
-          f"{resources['peak_rss_bytes'] / 2**20:.0f} MB, {resources['wall_total_s']:.1f} s")
+          f"rate), {csv_note}, _residual_log.csv, _mte_windows.csv, figures")
+    print(f"  peak memory {resources['peak_rss_bytes'] / 2**20:.0f} MB; wall time "
+          f"{resources['wall_total_s']:.1f} s, of which the compiled rollout (run and floor) "
+          f"{resources['rollout_total_s']:.1f} s")
     return 3 if any(run.diverged for run in runs.values()) else 0
 
 

@@ -252,7 +252,8 @@ class StreamedRun:
     files: dict[str, Path]
     """Written files by role."""
     wall_s: dict[str, float]
-    """Wall time of the run and of its floor run [s]."""
+    """Wall time of the run and of its floor run [s], and their parts (``run_rollout_s``,
+    ``run_inputs_s``, ``run_sinks_s``, ``floor_...``: see :func:`scenarios.runner.simulate`)."""
     result: SimResult
     """Status, message, events and metadata (no samples)."""
 
@@ -264,7 +265,7 @@ class StreamedRun:
 
 def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
                 options: OutputOptions, floor: bool, compiled: bool,
-                progress: Callable[[int, int], None] | None
+                progress: Callable[[int, int], None] | None, timings: dict[str, float]
                 ) -> tuple[SimResult, MetricsAccumulator, Envelope, dict[str, Path]]:
     dt = setup.loop_config.dt
     acc = MetricsAccumulator(dt, window_s=options.mte_window_s)
@@ -290,7 +291,7 @@ def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
                          lambda s: [s["q"], s["qd"], s["tau_res"]])]
     try:
         result = simulate(loop, setup, floor=floor, compiled=compiled, progress=progress,
-                          sink=fan_out(*sinks, *csvs), keep=False)
+                          sink=fan_out(*sinks, *csvs), keep=False, timings=timings)
     except BaseException as exc:
         if writer is not None:
             writer.close("interrupted", f"{type(exc).__name__}: {exc}", complete=False)
@@ -323,16 +324,21 @@ def run_to_files(setup: ScenarioSetup, loops: dict[str, ClosedLoop], out: Path,
             if progress is not None:
                 progress(label, done, total)
 
+        t_run: dict[str, float] = {}
+        t_floor: dict[str, float] = {}
+        tc = time.perf_counter()
+        if compiled:                     # build or load the loop before the clocks start
+            loop.rollout(min(loop.config.chunk, setup.n))
         t0 = time.perf_counter()
         result, acc, env, files = _stream_one(loop, setup, out, name, options, False,
-                                              compiled, report)
+                                              compiled, report, t_run)
         t1 = time.perf_counter()
 
         def report_floor(done: int, total: int, label: str = f"{name} floor") -> None:
             report(done, total, label)
 
         floor, floor_acc, _, floor_files = _stream_one(loop, setup, out, name, options, True,
-                                                       compiled, report_floor)
+                                                       compiled, report_floor, t_floor)
         t2 = time.perf_counter()
         metrics: dict[str, Any] = acc.result()
         metrics["floor_mte_deg"] = floor_acc.result()["mte_deg"]
@@ -346,8 +352,10 @@ def run_to_files(setup: ScenarioSetup, loops: dict[str, ClosedLoop], out: Path,
         if "signals" in floor_files:
             files["floor_signals"] = floor_files["signals"]
         view = env.view(result.meta, result.status, result.message)
-        runs[name] = StreamedRun(name, metrics, windows, view, files,
-                                 {"run": t1 - t0, "floor": t2 - t1}, result)
+        wall = {"compile_s": t0 - tc, "run": t1 - t0, "floor": t2 - t1,
+                **{f"run_{k}": v for k, v in t_run.items()},
+                **{f"floor_{k}": v for k, v in t_floor.items()}}
+        runs[name] = StreamedRun(name, metrics, windows, view, files, wall, result)
     return runs
 
 
@@ -363,7 +371,10 @@ def resources_summary(estimate: RunEstimate, runs: dict[str, StreamedRun],
     """The resources a run used next to the estimate (``resources.json``)."""
     sizes = {str(p.name): p.stat().st_size for run in runs.values() for p in run.files.values()
              if p.exists()}
+    rollout = sum(run.wall_s.get("run_rollout_s", 0.0) + run.wall_s.get("floor_rollout_s", 0.0)
+                  for run in runs.values())
     return {"estimate": asdict(estimate), "peak_rss_bytes": peak_rss_bytes(),
-            "wall_total_s": wall_total_s,
+            "wall_total_s": wall_total_s, "rollout_total_s": rollout,
+            "wall_over_rollout": wall_total_s / rollout if rollout > 0 else None,
             "wall_s": {name: run.wall_s for name, run in runs.items()},
             "file_bytes": sizes}

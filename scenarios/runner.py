@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -268,7 +269,8 @@ class _Collector:
 
 def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
              compiled: bool = True, progress: Callable[[int, int], None] | None = None,
-             sink: ChunkSink | None = None, keep: bool = True) -> SimResult:
+             sink: ChunkSink | None = None, keep: bool = True,
+             timings: dict[str, float] | None = None) -> SimResult:
     """One run of ``loop`` on the scenario's inputs (``floor``: no disturbance, base at rest).
 
     The run goes segment by segment (:data:`SEGMENT_STEPS` steps of inputs at a time) and
@@ -291,6 +293,10 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
     keep : bool
         Keep the samples in the returned result (default); ``False`` returns a result with
         no samples, for runs whose samples went to ``sink`` (memory bounded by a constant).
+    timings : dict, optional
+        Filled with the wall times [s] spent computing the inputs (``inputs_s``), in the
+        compiled rollout itself (``rollout_s``: ``ClosedLoop.run`` less its sink calls) and
+        in the sinks, ``tau_res`` and events included (``sinks_s``).
 
     Returns
     -------
@@ -307,13 +313,17 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
     consumers = [c for c in (collector, sink) if c is not None]
     x = loop.initial_state(setup.reference(np.zeros(1))[0])
     out = None
+    clock = {"inputs_s": 0.0, "rollout_s": 0.0, "sinks_s": 0.0}
     for k0 in range(0, n, SEGMENT_STEPS):
         k1 = min(k0 + SEGMENT_STEPS, n)
+        t0 = time.perf_counter()
         ref, base, noise = setup.inputs(k0, k1, floor)
+        clock["inputs_s"] += time.perf_counter() - t0
 
         def chunk(start: int, signals: dict[str, NDArray[np.float64]], k0: int = k0,
                   base: NDArray[np.float64] = base) -> None:
             nonlocal contact_prev
+            t_sink = time.perf_counter()
             m = signals["q"].shape[0]
             tau_ctm, _ = plant.model.inverse(signals["q"], signals["qd"], signals["qdd"],
                                              base[start - k0:start - k0 + m], setup.nominal)
@@ -326,17 +336,23 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
             contact_prev = contact[-1]
             for consumer in consumers:
                 consumer(start, signals)
+            clock["sinks_s"] += time.perf_counter() - t_sink
 
         def seg_progress(done: int, total: int, k0: int = k0) -> None:
             if progress is not None:
                 progress(k0 + done, n)
 
+        t0 = time.perf_counter()
         out = loop.run(x, ref, base, noise, p_true, p_nom, k_dist, p_ctrl, compiled=compiled,
                        progress=seg_progress, sink=chunk, start_step=k0)
+        clock["rollout_s"] += time.perf_counter() - t0
         x = out.final_state
         if out.status != "ok":
             break
     assert out is not None                                  # n >= 1 (check_whole_steps)
+    clock["rollout_s"] -= clock["sinks_s"]
+    if timings is not None:
+        timings.update(clock)
     meta = {"scenario": setup.scenario.name, "controller": loop.controller.name,
             "controller_config": loop.controller.config_dict(),
             "timing": {"mode": loop.config.mode, "dt_s": loop.config.dt,
