@@ -252,9 +252,10 @@ def window_drift(windows: list[dict[str, Any]]) -> dict[str, dict[str, float] | 
     """Drift of the per-window MTE over a run, per axis.
 
     The first window holds the start-up transient and is left out; the rest give the
-    least-squares slope of the MTE against the windows' mid times, in deg per hour, with the
-    spread (min, max) and the first and last of them. ``None`` for an axis with fewer than
-    three windows after the first.
+    least-squares slope of the MTE against the windows' mid times, in deg per hour, with its
+    standard error (from the scatter of the windows about the line: a slope within about two
+    standard errors of zero is no drift), the spread (min, max) and the first and last
+    window. ``None`` for an axis with fewer than three windows after the first.
 
     Parameters
     ----------
@@ -264,7 +265,8 @@ def window_drift(windows: list[dict[str, Any]]) -> dict[str, dict[str, float] | 
     Returns
     -------
     dict
-        ``{axis: {"slope_deg_per_h", "first_deg", "last_deg", "min_deg", "max_deg"} or None}``.
+        ``{axis: {"slope_deg_per_h", "slope_stderr_deg_per_h", "first_deg", "last_deg",
+        "min_deg", "max_deg"} or None}``.
     """
     rest = windows[1:]
     out: dict[str, dict[str, float] | None] = {}
@@ -274,8 +276,12 @@ def window_drift(windows: list[dict[str, Any]]) -> dict[str, dict[str, float] | 
             continue
         mid = np.array([0.5 * (w["t0_s"] + w["t1_s"]) for w in rest]) / 3600.0
         mte = np.array([w["mte_deg"][axis] for w in rest])
-        slope = float(np.polyfit(mid, mte, 1)[0])
-        out[axis] = {"slope_deg_per_h": slope, "first_deg": float(mte[0]),
+        slope, icpt = np.polyfit(mid, mte, 1)
+        resid = mte - (slope * mid + icpt)
+        spread = float(np.sum((mid - mid.mean()) ** 2))
+        stderr = math.sqrt(float(resid @ resid) / (mid.size - 2) / spread)
+        out[axis] = {"slope_deg_per_h": float(slope), "slope_stderr_deg_per_h": stderr,
+                     "first_deg": float(mte[0]),
                      "last_deg": float(mte[-1]), "min_deg": float(mte.min()),
                      "max_deg": float(mte.max())}
     return out

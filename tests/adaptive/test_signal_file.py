@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import h5py
 import numpy as np
 import pytest
@@ -52,3 +54,28 @@ def test_exception_marks_the_file_incomplete(tmp_path) -> None:
     h5py.File(other, "w").close()
     with pytest.raises(ValueError, match="not a 'gimbal-adrc signals' file"):
         read_signals(other)
+
+
+def test_killed_writer_leaves_a_readable_incomplete_file(tmp_path) -> None:
+    # A process killed outright (SIGKILL: no exception handler, no close) after writing three
+    # chunks of 10 000 samples and starting a fourth: the file opens, says it is incomplete
+    # and holds the three flushed chunks.
+    import subprocess
+    import sys
+
+    path = tmp_path / "killed.h5"
+    code = f"""
+import os, signal
+import numpy as np
+from adaptive.signal_file import SignalWriter
+w = SignalWriter({str(path)!r}, ["q", "tau_motor"], 1e-3, {{"run": "killed"}})
+for k in range(35):
+    w(1000 * k, {{"q": np.full((1000, 2), float(k)), "tau_motor": np.ones((1000, 2))}})
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+    proc = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[2])
+    assert proc.returncode == -9
+    got = read_signals(path)
+    assert not got.meta["complete"] and got.status == "running"
+    assert got.meta["run"] == "killed" and got.t.size == 30_000
+    np.testing.assert_array_equal(got.signals["q"][:, 1], np.repeat(np.arange(30.0), 1000))

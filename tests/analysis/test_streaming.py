@@ -100,6 +100,18 @@ def test_window_mte_and_drift() -> None:
     assert drift["azimuth"]["slope_deg_per_h"] == pytest.approx(72.0, rel=1e-9)
     assert drift["elevation"]["slope_deg_per_h"] == pytest.approx(0.0, abs=1e-9)
     assert drift["azimuth"]["first_deg"] == pytest.approx(0.11)      # window 0 left out
+    assert drift["azimuth"]["slope_stderr_deg_per_h"] == pytest.approx(0.0, abs=1e-9)
+    # Scatter about the line: +-e alternating on 7 windows (mid times 0.75 .. 3.75 s) gives
+    # the textbook standard error sqrt(sum r^2 / (n - 2) / sum (t - t_mean)^2).
+    e = 0.001
+    noisy = [dict(w, mte_deg={"azimuth": 0.1 + e * (-1) ** i, "elevation": 0.2})
+             for i, w in enumerate(lin)]
+    r = np.array([e * (-1) ** i for i in range(1, 8)])
+    mid = (np.arange(1, 8) * 0.5 + 0.25) / 3600
+    fit = np.polyfit(mid, 0.1 + r, 1)
+    res = 0.1 + r - np.polyval(fit, mid)
+    want = np.sqrt(res @ res / 5 / np.sum((mid - mid.mean()) ** 2))
+    assert window_drift(noisy)["azimuth"]["slope_stderr_deg_per_h"] == pytest.approx(want)
     assert window_drift(lin[:3]) == {"azimuth": None, "elevation": None}
 
 
