@@ -9,9 +9,11 @@ on the same scenario:
    signal file, CSV (decimated beyond 60 s), residual log, incremental metrics, MTE windows,
    envelopes and figures, metrics.json;
 
-and prints both times, their ratio, the parts of the end-to-end time (inputs, sinks,
-figures), the peak resident memory and the output sizes per simulated minute. The loop is
-compiled (or loaded from the cache) before anything is timed.
+and prints both, as wall time and as CPU time of the process (the CPU time is what to
+compare on a machine shared with other jobs), their ratios, the peak resident memory and the
+output sizes per simulated minute. The two are run ``--repeat`` times, interleaved, and the
+best of each is kept. The loop is compiled (or loaded from the cache) before anything is
+timed.
 """
 
 from __future__ import annotations
@@ -30,56 +32,62 @@ from scenarios.runner import SEGMENT_STEPS, ScenarioSetup, make_controller, setu
 from scenarios.scenario import load_scenario
 
 
-def rollout_only(loop: ClosedLoop, setup: ScenarioSetup, floor: bool) -> tuple[float, float]:
-    """Seconds in ``loop.run`` (no-op sink) and seconds computing the inputs."""
+def rollout_only(loop: ClosedLoop, setup: ScenarioSetup, floor: bool
+                 ) -> tuple[float, float, float]:
+    """Wall and CPU seconds in ``loop.run`` (no-op sink), wall seconds computing the inputs."""
     plant = setup.plant
     k_dist = plant.k_dist() * (0.0 if floor else 1.0)
     consts = (plant.p(), setup.nominal.to_vector(), k_dist, loop.controller.params())
     x = loop.initial_state(setup.ref[0])
-    t_run = t_in = 0.0
+    t_run = t_cpu = t_in = 0.0
     for k0 in range(0, setup.n, SEGMENT_STEPS):
         k1 = min(k0 + SEGMENT_STEPS, setup.n)
         t0 = time.perf_counter()
         ref, base, noise = setup.inputs(k0, k1, floor)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         out = loop.run(x, ref, base, noise, *consts, sink=lambda s, sig: None, start_step=k0)
         t_run += time.perf_counter() - t1
+        t_cpu += time.process_time() - c1
         t_in += t1 - t0
         x = out.final_state
-    return t_run, t_in
+    return t_run, t_cpu, t_in
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="soak", help="scenario (default soak)")
     parser.add_argument("--seconds", type=float, default=300.0, help="simulated time [s]")
+    parser.add_argument("--repeat", type=int, default=2, help="interleaved repetitions")
     args = parser.parse_args()
     scenario = dataclasses.replace(load_scenario(args.scenario), duration=args.seconds)
     setup = setup_scenario(scenario)
     loop = ClosedLoop(setup.plant, make_controller("adrc", setup), setup.loop_config)
     loop.rollout(loop.config.chunk)                                # compile or load first
-    t_sim, t_in = rollout_only(loop, setup, floor=False)
-    t_floor, t_in_floor = rollout_only(loop, setup, floor=True)
-    t_roll = t_sim + t_floor
+    roll, e2e = [], []
     with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "run"
-        t0 = time.perf_counter()
-        code = gimbal(["run", args.scenario, "--duration", f"{args.seconds:g}", "--controllers",
-                       "adrc", "--out", str(out), "--quiet"])
-        t_e2e = time.perf_counter() - t0
-        res = json.loads((out / "resources.json").read_text())
-        sizes = res["file_bytes"]
+        for rep in range(args.repeat):
+            run, floor = rollout_only(loop, setup, False), rollout_only(loop, setup, True)
+            roll.append((run[0] + floor[0], run[1] + floor[1], run[2] + floor[2]))
+            out = Path(tmp) / f"run{rep}"
+            t0, c0 = time.perf_counter(), time.process_time()
+            code = gimbal(["run", args.scenario, "--duration", f"{args.seconds:g}",
+                           "--controllers", "adrc", "--out", str(out), "--quiet"])
+            e2e.append((time.perf_counter() - t0, time.process_time() - c0))
+            res = json.loads((out / "resources.json").read_text())
+    sizes = res["file_bytes"]
+    wall_roll, cpu_roll = min(r[0] for r in roll), min(r[1] for r in roll)
+    wall_e2e, cpu_e2e = min(e[0] for e in e2e), min(e[1] for e in e2e)
     minutes = args.seconds / 60.0
-    walls = res["wall_s"]["adrc"]
-    rest = t_e2e - walls["run"] - walls["floor"]
-    print(f"{args.scenario}, {args.seconds:g} s simulated (exit code {code})")
-    print(f"  compiled rollout alone : {t_roll:8.2f} s  (run {t_sim:.2f} s + floor "
-          f"{t_floor:.2f} s; {args.seconds / t_roll:6.1f} x real time)")
-    print(f"  gimbal run end to end  : {t_e2e:8.2f} s  (run {walls['run']:.2f} s + floor "
-          f"{walls['floor']:.2f} s + setup, figures, metrics {rest:.2f} s)")
-    print(f"  ratio end to end / rollout : {t_e2e / t_roll:.2f}")
-    print(f"  of which computing inputs  : {t_in + t_in_floor:.2f} s (base motion, reference)")
-    print(f"  peak resident memory       : {peak_rss_bytes() / 2**20:.0f} MB")
+    print(f"{args.scenario}, {args.seconds:g} s simulated, best of {args.repeat} "
+          f"(exit code {code})")
+    print(f"  compiled rollout alone (run + floor): wall {wall_roll:8.2f} s, CPU "
+          f"{cpu_roll:8.2f} s ({args.seconds / cpu_roll:6.1f} x real time on CPU time)")
+    print(f"  gimbal run end to end               : wall {wall_e2e:8.2f} s, CPU "
+          f"{cpu_e2e:8.2f} s ({args.seconds / cpu_e2e:6.1f} x real time on CPU time)")
+    print(f"  ratio end to end / rollout          : wall {wall_e2e / wall_roll:.2f}, CPU "
+          f"{cpu_e2e / cpu_roll:.2f}")
+    print(f"  inside gimbal run (last, wall)      : {json.dumps(res['wall_s']['adrc'])}")
+    print(f"  peak resident memory                : {peak_rss_bytes() / 2**20:.0f} MB")
     for name, size in sorted(sizes.items()):
         print(f"  {name:28s} {size / 2**20 / minutes:8.2f} MB per simulated minute")
 
