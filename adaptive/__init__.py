@@ -4,26 +4,39 @@
 ``adaptive.controllers`` and ``ClosedLoop``, which composes them into one compiled step.
 """
 
-from .base_motion import BaseMotion, at_rest, load_flight_csv, synthetic_flight
+from .base_motion import (
+    BaseMotion,
+    BaseMotionStream,
+    at_rest,
+    load_flight_csv,
+    repeat_motion,
+    synthetic_flight,
+)
 from .controllers import CONTROLLERS, AdrcConfig, AdrcController, Controller
 from .hardware import PlantHardware, load_hardware
 from .loop import ClosedLoop, LoopConfig
 from .plant import GimbalPlant
 from .results import SimResult
+from .signal_file import SignalWriter, read_signals, write_signals
 
 __all__ = [
-    "CONTROLLERS",
     "AdrcConfig",
     "AdrcController",
     "BaseMotion",
+    "BaseMotionStream",
+    "CONTROLLERS",
     "ClosedLoop",
     "Controller",
     "GimbalPlant",
     "LoopConfig",
     "PlantHardware",
+    "SignalWriter",
     "SimResult",
     "at_rest",
     "load_flight_csv",
     "load_hardware",
+    "read_signals",
+    "repeat_motion",
     "synthetic_flight",
+    "write_signals",
 ]

@@ -35,7 +35,7 @@ from .linear_loop import (
     stable_gain_interval,
 )
 from .metrics import improvement_percent, metrics_table, mte, tracking_metrics
-from .plots import plot_error, plot_torques, plot_tracking
+from .plots import plot_error, plot_torques, plot_tracking, plot_window_mte
 from .stability_markdown import report_markdown
 from .stability_plots import (
     plot_eso_bandwidth,
@@ -53,13 +53,16 @@ from .stability_report import (
     report_json,
     write_stability_report,
 )
+from .streaming import Envelope, MetricsAccumulator, window_drift
 
 __all__ = [
+    "Envelope",
     "Eq7Fit",
     "EsoLinearisation",
     "LinearLoopResult",
     "LoopLinearisation",
     "LoopMargins",
+    "MetricsAccumulator",
     "RealLoopPoint",
     "StabilityReport",
     "adrc_closed_loop",
@@ -98,11 +101,13 @@ __all__ = [
     "plot_margins_vs_gain",
     "plot_torques",
     "plot_tracking",
+    "plot_window_mte",
     "report_json",
     "report_markdown",
     "rk4_factor",
     "stable_gain_interval",
     "tracking_metrics",
+    "window_drift",
     "write_fit_table",
     "write_stability_report",
 ]

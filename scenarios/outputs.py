@@ -149,8 +149,11 @@ def peak_rss_bytes() -> int:
 
 
 def _current_rss_bytes() -> int:
-    with open("/proc/self/statm") as fh:
-        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except OSError:                     # not Linux: the peak so far bounds the current size
+        return peak_rss_bytes()
 
 
 def build_loops(setup: ScenarioSetup, controllers: list[str],
