@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .eso_analysis import linear_eso
+
 if TYPE_CHECKING:
     from .stability_report import StabilityReport
 
@@ -46,7 +48,15 @@ def _eso_section(report: StabilityReport, figures: dict[str, str]) -> list[str]:
             lines.append(f"| {ax} | {mode} | {', '.join(f'{v:.4g}' for v in e.gains)} | "
                          f"{poles} | {', '.join(f'{v:.3f}' for v in e.damping)} | "
                          f"{e.bandwidth_rad_s:.2f} | {tf_bw} |")
-    lines += ["", "Outside the linear zone fal's describing-function gain falls like "
+    same = []
+    for ax, e in next(iter(report.eso.values())).items():
+        ref = linear_eso(e.bandwidth_rad_s, e.b0)
+        same.append(f"{ax} {'is' if np.allclose(e.gains, ref.gains, rtol=1e-9) else 'is not'}")
+    lines += ["", "Reference design: Gao's linear ESO at the same bandwidth, gains (3 wo, 3 wo^2, "
+              "wo^3), a triple pole at -wo (circles in the pole map; `reference_design` in "
+              "the JSON). In its linear zone the tuned ESO " + ", ".join(same)
+              + " exactly that design.", "",
+              "Outside the linear zone fal's describing-function gain falls like "
               "A^(alpha-1) and the ESO slows down for large estimation errors:", ""]
     for ax, c in report.eso_amplitude.items():
         amp, band = c["amplitude_rad"], c["bandwidth_rad_s"]

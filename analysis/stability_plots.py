@@ -82,12 +82,19 @@ def plot_loop_nyquist(results: Mapping[str, LinearLoopResult]) -> Figure:
 
 
 def plot_eso_poles(continuous: Mapping[str, EsoLinearisation],
-                   discrete: Mapping[str, EsoLinearisation]) -> Figure:
-    """ESO poles in the linear zone: s-plane (continuous) and z-plane (discrete)."""
+                   discrete: Mapping[str, EsoLinearisation],
+                   reference: Mapping[str, EsoLinearisation] | None = None) -> Figure:
+    """ESO poles in the linear zone: s-plane (continuous) and z-plane (discrete).
+
+    ``reference`` (label -> ESO, e.g. Gao's design at the same bandwidth) is drawn as circles
+    in the s-plane.
+    """
     fig, (ax_s, ax_z) = plt.subplots(1, 2, figsize=(10, 4.5))
     for label, eso in continuous.items():
         ax_s.plot(eso.poles.real, eso.poles.imag, "x", ms=9,
                   label=f"{label}: w_o {eso.bandwidth_rad_s:.0f} rad/s")
+    for label, eso in (reference or {}).items():
+        ax_s.plot(eso.poles.real, eso.poles.imag, "o", mfc="none", ms=12, label=label)
     ax_s.axvline(0, color="k", lw=0.6)
     ax_s.set_xlabel("Re s [rad/s]")
     ax_s.set_ylabel("Im s [rad/s]")
@@ -140,6 +147,7 @@ def plot_margins_vs_gain(sweeps: Mapping[str, Mapping[str, NDArray[np.float64]]]
         ax_m.semilogx(sw["ratio"], ms, color=line.get_color())
     for ax in (ax_p, ax_m):
         ax.axvline(1.0, color="k", lw=0.6)
+    ax_m.set_yscale("log")
     ax_p.set_ylabel("phase margin [deg]")
     ax_m.set_ylabel("Ms [-]")
     ax_m.set_xlabel("b / b0")

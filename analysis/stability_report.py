@@ -44,7 +44,12 @@ from .closed_loop_linear import (
     match_eigenvalues,
     plant_gain_ratio,
 )
-from .eso_analysis import EsoLinearisation, eso_bandwidth_vs_amplitude, linearise_eso
+from .eso_analysis import (
+    EsoLinearisation,
+    eso_bandwidth_vs_amplitude,
+    linear_eso,
+    linearise_eso,
+)
 from .linear_loop import (
     LinearLoopResult,
     adrc_loop_from_gains,
@@ -278,6 +283,7 @@ def report_json(report: StabilityReport) -> dict[str, Any]:
     for j, ax in enumerate(AXES):
         eso = report.eso[MODES[0]][ax].to_dict()
         eso["discrete"] = report.eso["discrete"][ax].to_dict()
+        eso["reference_design"] = _reference_eso(report, ax).to_dict()
         eso["bandwidth_vs_amplitude"] = {k: v.tolist()
                                          for k, v in report.eso_amplitude[ax].items()}
         axes[ax] = {"gains": {m: report.gains[m][j].to_dict() for m in MODES}, "eso": eso,
@@ -312,6 +318,12 @@ def report_json(report: StabilityReport) -> dict[str, Any]:
             "timing": report.timing, "axes": axes, "sweeps": sweeps, "closed_loop": closed}
 
 
+def _reference_eso(report: StabilityReport, axis: str) -> EsoLinearisation:
+    """Gao's bandwidth-parameterised linear ESO at the configured ESO's bandwidth."""
+    eso = report.eso[MODES[0]][axis]
+    return linear_eso(eso.bandwidth_rad_s, eso.b0)
+
+
 def _arrays(d: dict[str, NDArray[np.float64]]) -> dict[str, Any]:
     """A sweep's arrays as lists, ``null`` where a value is not finite (unstable)."""
     return {k: np.vectorize(json_number, otypes=[object])(v).tolist() for k, v in d.items()}
@@ -337,7 +349,9 @@ def write_stability_report(report: StabilityReport, out_dir: str | Path) -> list
     ref = report.closed_loop[0]
     figs = {
         "eso_poles": plot_eso_poles({ax: report.eso[MODES[0]][ax] for ax in AXES},
-                                    {ax: report.eso["discrete"][ax] for ax in AXES}),
+                                    {ax: report.eso["discrete"][ax] for ax in AXES},
+                                    {f"{ax}: Gao's linear ESO": _reference_eso(report, ax)
+                                     for ax in AXES}),
         "eso_bandwidth": plot_eso_bandwidth(report.eso_amplitude,
                                             {ax: report.gains[MODES[0]][j].delta
                                              for j, ax in enumerate(AXES)}),

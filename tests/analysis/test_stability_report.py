@@ -53,6 +53,8 @@ def test_eso_numbers_are_the_tables_bandwidths(analysis_dir):
         np.testing.assert_allclose(poles, -wo, rtol=3e-5)
         assert eso["bandwidth_rad_s"] == pytest.approx(wo, rel=1e-12)
         np.testing.assert_allclose(eso["char_poly"], [1, 3 * wo, 3 * wo**2, wo**3], rtol=1e-12)
+        # the bandwidth-form table is Gao's reference design in the fal linear zone
+        np.testing.assert_allclose(eso["reference_design"]["gains"], eso["gains"], rtol=1e-12)
         # forward Euler at 1 ms: poles 1 - omega_o dt
         disc = np.array([complex(*p) for p in eso["discrete"]["poles"]])
         np.testing.assert_allclose(disc, 1 - wo * 1e-3, atol=1e-5)
