@@ -174,10 +174,12 @@ def setup_scenario(scenario: Scenario) -> ScenarioSetup:
     loop_config = LoopConfig(dt=dt, mode=tm["mode"], delay_steps=tm["delay_steps"],
                              substeps=tm["substeps"])
     n = check_whole_steps(scenario.duration, dt, src)
-    reference_from_config(scenario.reference, np.zeros(1), src, params.for_limits)  # checks
+    reference_from_config(scenario.reference, np.zeros(1), src, params.for_limits,
+                          scenario.duration)  # checks
 
     def reference(t: NDArray[np.float64]) -> NDArray[np.float64]:
-        return reference_from_config(scenario.reference, t, src, params.for_limits)
+        return reference_from_config(scenario.reference, t, src, params.for_limits,
+                                     scenario.duration)
 
     base = base_stream_from_config(scenario.base_motion, dt, scenario.duration, params.g,
                                    f"{src}: base_motion", base_dir=scenario.path.parent)

@@ -38,12 +38,13 @@ def _ramps(cfg: Mapping[str, Any], key: str, source: str, **bounds: Any
 
 
 def chirp(t: NDArray[np.float64], amplitude: tuple[float, float],
-          frequency: tuple[float, float], max_accel: float, fade_in: float = 0.0
-          ) -> NDArray[np.float64]:
+          frequency: tuple[float, float], max_accel: float, duration: float,
+          fade_in: float = 0.0) -> NDArray[np.float64]:
     """One axis of an amplitude- and frequency-swept sine [rad].
 
     ``r(t) = A(t) sin(phi(t))`` with the frequency ``f(t)`` and the amplitude ramped linearly
-    from the first to the second value over ``t``, ``phi = 2 pi int f dt``, and the amplitude
+    from the first to the second value over ``[0, duration]``, ``phi = 2 pi int f dt``, and the
+    amplitude
     capped so that the acceleration amplitude ``A (2 pi f)^2`` never exceeds ``max_accel``;
     over the first ``fade_in`` seconds the amplitude rises from 0 by a smoothstep
     ``3 s^2 - 2 s^3``, so the reference starts at rest instead of with a rate step.
@@ -51,38 +52,43 @@ def chirp(t: NDArray[np.float64], amplitude: tuple[float, float],
     Parameters
     ----------
     t : ndarray, shape (N,)
-        Time grid [s].
+        Times [s] since the start of the sweep (any window of it: a run streamed in segments
+        evaluates one window at a time).
     amplitude : (float, float)
         Amplitude at the start and at the end [rad].
     frequency : (float, float)
         Frequency at the start and at the end [Hz].
     max_accel : float
         Largest acceleration amplitude ``A Omega^2`` [rad/s^2].
+    duration : float
+        Length of the sweep [s] (the scenario's duration).
     fade_in : float
         Length of the fade-in [s] (0: none).
     """
-    span = max(float(t[-1] - t[0]), 1e-12)
-    tau = t - t[0]
-    s = tau / span
+    if not duration > 0:
+        raise ValueError(f"chirp: duration = {duration!r} must be > 0")
+    s = t / duration
     f = frequency[0] + s * (frequency[1] - frequency[0])
-    phase = 2 * np.pi * (frequency[0] * tau + 0.5 * (frequency[1] - frequency[0]) * tau**2 / span)
+    phase = 2 * np.pi * (frequency[0] * t + 0.5 * (frequency[1] - frequency[0]) * t**2 / duration)
     amp = amplitude[0] + s * (amplitude[1] - amplitude[0])
     omega2 = np.maximum((2 * np.pi * f) ** 2, 1e-12)
-    fade = np.clip(tau / fade_in, 0.0, 1.0) if fade_in > 0 else np.ones_like(t)
+    fade = np.clip(t / fade_in, 0.0, 1.0) if fade_in > 0 else np.ones_like(t)
     window = fade * fade * (3.0 - 2.0 * fade)
     return window * np.minimum(amp, max_accel / omega2) * np.sin(phase)
 
 
 def reference_from_config(cfg: Mapping[str, Any], t: NDArray[np.float64], source: str,
-                          for_limits: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Evaluate a reference table on the time grid ``t`` [s]; returns (len(t), 2) [rad].
+                          for_limits: NDArray[np.float64], duration: float | None = None
+                          ) -> NDArray[np.float64]:
+    """Evaluate a reference table at the times ``t`` [s]; returns (len(t), 2) [rad].
 
     ``{kind = "sine", amplitude_deg = [A_a, A_e], frequency_hz = [f_a, f_e],
     offset_deg = [o_a, o_e], phase_deg = [p_a, p_e]}`` gives
     ``offset + A sin(2 pi f t + phase)`` per axis (the paper's Example 1: 5 deg at 1 Hz).
     ``{kind = "chirp", amplitude_deg = [[a0, a1], [e0, e1]], frequency_hz = [[...], [...]],
     max_accel_deg_s2 = [a, e], fade_in_s, offset_deg = [o_a, o_e]}`` gives :func:`chirp`
-    per axis plus the offset (the NN training runs, Sec. IV).
+    per axis plus the offset (the NN training runs, Sec. IV), swept over ``duration`` [s]
+    (the scenario's; required for a chirp, since ``t`` may be one window of the run).
 
     Raises
     ------
@@ -107,8 +113,11 @@ def reference_from_config(cfg: Mapping[str, Any], t: NDArray[np.float64], source
                                unit="deg/s^2"))
         fade = check.number(cfg["fade_in_s"], f"{source}: reference.fade_in_s", 0.0, 60.0,
                             unit="s")
+        if duration is None:
+            raise ValueError(f"{source}: a chirp reference needs the scenario's duration")
         ref = off + np.column_stack([chirp(t, (amps[j][0], amps[j][1]),
-                                           (freqs[j][0], freqs[j][1]), float(acc[j]), fade)
+                                           (freqs[j][0], freqs[j][1]), float(acc[j]),
+                                           duration, fade)
                                      for j in range(2)])
         reach = np.abs(off) + np.array([a.max() for a in amps])
     for j, axis in enumerate(("azimuth", "elevation")):

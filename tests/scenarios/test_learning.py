@@ -212,3 +212,17 @@ def test_run_scenario_passes_weights(trained, example1):
     runs = run_scenario(example1.scenario, ["nn_adrc"], with_floor=False, setup=example1,
                         weights=trained[2].weights)
     assert runs["nn_adrc"].result.meta["controller"] == "nn_adrc"
+
+
+def test_chirp_windows_agree_with_the_whole_run():
+    """A streamed run evaluates the reference window by window: the chirp is a function of
+    absolute time (it once restarted in every window), and it respects its envelope."""
+    setup = setup_scenario(load_scenario("training"))
+    whole = setup.ref
+    dt = setup.loop_config.dt
+    k = np.arange(20_000, 20_501)
+    np.testing.assert_array_equal(setup.reference(k * dt), whole[k])
+    acc = np.gradient(np.gradient(whole, dt, axis=0), dt, axis=0)
+    assert np.all(np.abs(acc).max(axis=0) < np.deg2rad(900.0) * 1.05)
+    np.testing.assert_allclose(np.rad2deg(np.abs(whole).max(axis=0)), [12.0, 10.0], rtol=0.05)
+    assert np.abs(whole[:5]).max() < 1e-6                       # starts at rest (fade-in)
