@@ -37,7 +37,7 @@ from analysis.streaming import MetricsAccumulator
 from codegen import GimbalParams, build_model, load_params
 from codegen.validation import ParameterError, merge_tables, read_table
 
-from .scenario import Scenario, check_timing, check_whole_steps
+from .scenario import Scenario, check_duration, check_timing
 from .signals import reference_from_config
 
 __all__ = ["ScenarioSetup", "ControllerRun", "setup_scenario", "make_controller",
@@ -173,7 +173,8 @@ def setup_scenario(scenario: Scenario) -> ScenarioSetup:
     dt = check_timing(tm, src)  # again: with_changes may have replaced entries
     loop_config = LoopConfig(dt=dt, mode=tm["mode"], delay_steps=tm["delay_steps"],
                              substeps=tm["substeps"])
-    n = check_whole_steps(scenario.duration, dt, src)
+    duration = check_duration(scenario.duration, f"{src}: duration_s", dt, max_duration=None)
+    n = round(duration / dt)  # a whole number of steps: check_duration made sure
     reference_from_config(scenario.reference, np.zeros(1), src, params.for_limits,
                           scenario.duration)  # checks
 
@@ -351,7 +352,7 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
         x = out.final_state
         if out.status != "ok":
             break
-    assert out is not None                                  # n >= 1 (check_whole_steps)
+    assert out is not None                                  # n >= 1 (check_duration)
     clock["rollout_s"] -= clock["sinks_s"]
     if timings is not None:
         timings.update(clock)

@@ -54,8 +54,8 @@ from codegen import validation as check
 from codegen.params import TABLE_DIR as PARAM_TABLES
 from codegen.validation import ParameterError, merge_tables, read_table
 
-__all__ = ["Scenario", "load_scenario", "discover", "check_timing", "check_whole_steps",
-           "check_duration", "SCENARIO_DIR", "MAX_DURATION_S"]
+__all__ = ["Scenario", "load_scenario", "discover", "check_timing", "check_duration",
+           "SCENARIO_DIR", "MAX_DURATION_S"]
 
 SCENARIO_DIR = Path(__file__).resolve().parent
 #: Longest run accepted unless raised explicitly (``load_scenario(max_duration=...)``,
@@ -122,14 +122,6 @@ def check_timing(timing: Mapping[str, Any], src: str) -> float:
     return dt
 
 
-def check_whole_steps(duration: float, dt: float, where: str) -> int:
-    """Number of steps ``dt`` [s] in ``duration`` [s]; an error unless it is a whole number.
-
-    ``where`` is the file; the message names its ``duration_s``.
-    """
-    return _whole_steps(duration, dt, f"{where}: duration_s")
-
-
 def _whole_steps(duration: float, dt: float, field: str) -> int:
     steps = duration / dt
     if abs(steps - round(steps)) > 1e-9 * steps:
@@ -138,15 +130,17 @@ def _whole_steps(duration: float, dt: float, field: str) -> int:
     return int(round(steps))
 
 
-def check_duration(value: Any, where: str, dt: float, max_duration: float = MAX_DURATION_S
-                   ) -> float:
+def check_duration(value: Any, where: str, dt: float,
+                   max_duration: float | None = MAX_DURATION_S) -> float:
     """A run length [s]: a number in ``(0, max_duration]`` and a whole number of steps ``dt``.
 
-    ``where`` is ``"<file>: duration_s"`` or the option that set it (``"--duration"``).
+    ``where`` is ``"<file>: duration_s"`` or the option that set it (``"--duration"``);
+    ``max_duration = None`` sets no upper bound (a duration already accepted upstream).
     """
-    limit = check.number(max_duration, "max_duration", 0.0, lo_open=True, unit="s")
+    limit = (None if max_duration is None else
+             check.number(max_duration, "max_duration", 0.0, lo_open=True, unit="s"))
     duration = check.number(value, where, 0.0, lo_open=True, unit="s")
-    if duration > limit:
+    if limit is not None and duration > limit:
         raise ParameterError(f"{where} = {value!r} out of range (0, {limit:g}] s: a longer run "
                              "needs the limit raised explicitly (gimbal run --max-duration, "
                              "load_scenario(max_duration=...))")

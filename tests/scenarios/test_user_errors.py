@@ -214,3 +214,14 @@ def test_csv_columns_carry_units():
                       "tau_cmd_azimuth_Nm", "tau_cmd_elevation_Nm", "current_azimuth_A",
                       "current_elevation_A", "contact_azimuth", "contact_elevation",
                       "nn_out_azimuth", "nn_out_elevation"]
+
+
+def test_setup_checks_a_duration_set_around_the_loader():
+    """dataclasses.replace bypasses the loader; the setup still refuses what no run can be."""
+    import dataclasses
+
+    from scenarios.runner import setup_scenario
+
+    sc = dataclasses.replace(load_scenario("example1"), duration=-2.0)
+    with pytest.raises(ParameterError, match=r"example1\.toml: duration_s = -2\.0 out of range"):
+        setup_scenario(sc)
