@@ -1,4 +1,4 @@
-"""The closed loop: plant and controller composed into one step function, rolled out in chunks.
+"""The closed loop: plant and controller composed into one step function, rolled out in C.
 
 One control step of length ``dt`` is a CasADi function
 
@@ -8,29 +8,41 @@ with ``X`` the plant state, the controller state and (discrete mode) the computa
 buffer; ``ref0/ref1`` and ``base0/base1`` the reference and base motion at the start and end
 of the step (linearly interpolated inside it); ``noise`` the encoder noise of the step (with an
 IMU, ``base_noise = True``, also the IMU's error of the 12 base signals the controller sees);
-and the
-true-plant parameters, the controller's nominal parameters, the Eq. 7 coefficients and the
+and the true-plant parameters, the controller's nominal parameters, the Eq. 7 coefficients and the
 controller parameter vector (gains, network weights) as inputs, so that none of them needs a
 recompile. Two timing modes:
 
 ``continuous``
-    The controller's differential equations (Eq. 2, Eq. 4) are integrated with the plant in the
-    same fixed-step RK4 (ODE4) and act without sample delay, as in the paper's Simulink model.
-    The controller output is an algebraic function of the states at every RK4 stage, so there
-    is no algebraic loop to break.
+    The controller's differential equations (Eq. 2, Eq. 4) are integrated with the plant and
+    act without sample delay, as in the paper's Simulink model. The controller output is an
+    algebraic function of the states at every stage, so there is no algebraic loop to break.
 ``discrete``
     A sampled controller: at each ``t_k`` it reads the encoders, computes a torque command and
     updates its discrete TD and ESO; the command reaches the drives ``delay_steps`` samples
     later and is held (zero-order hold) over the step, as on an embedded target.
 
-In both modes the plant is integrated by RK4 with ``substeps`` sub-steps per control step
-(enough for the current loops' poles, :func:`adaptive.motor.stable_substeps`).
+Two integration schemes (:mod:`adaptive.integrators`):
 
-A run is the step rolled out ``chunk`` steps at a time by ``mapaccum``, generated as C,
-compiled and cached like the model; code outside the compiled chunk (divergence checks,
-progress, later the online NN trainer) acts between chunks. :meth:`ClosedLoop.run` with
-``compiled=False`` instead calls the step function once per step from Python: the readable
-reference, equal to the compiled rollout to rounding.
+``etdrk4`` (default)
+    One exponential RK4 step per control step: the current loops' stiff linear part
+    (:meth:`GimbalPlant.stiff_blocks`, unsaturated or voltage-limited by the mode at the step's
+    start) is integrated exactly, the rest with four evaluations. In continuous mode the
+    controller states driven by the reference alone (found from the structure of the
+    controller's equations, e.g. the ADRC's tracking differentiator, whose fhan makes it the
+    stiffest part of the loop) are integrated first, on their own, by RK4 in
+    ``ref_substeps`` sub-steps, and enter the evaluations as known signals.
+``rk4``
+    Everything by classical RK4 (ODE4) in ``substeps`` sub-steps per control step, enough for
+    the current loops' poles (:func:`adaptive.motor.stable_substeps`): the earlier scheme, kept
+    for checking (four times finer, it is the accuracy reference of the tests and benchmark).
+
+A run is the step compiled to C together with a loop over steps (:mod:`adaptive.rollout`),
+cached like the model and called ``chunk`` steps at a time; code outside the compiled chunk
+(progress, later the online NN trainer) acts between chunks, and the C loop stops at the first
+sample that leaves the divergence bounds. :meth:`ClosedLoop.run_batch` runs independent variants
+on threads (the C loop runs without the GIL). :meth:`ClosedLoop.run` with ``compiled=False``
+instead calls the step function once per step from Python: the readable reference, equal to
+the compiled rollout to rounding.
 """
 
 from __future__ import annotations
@@ -38,7 +50,9 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-from collections.abc import Callable
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -51,17 +65,27 @@ from codegen import cache
 from codegen import validation as check
 
 from .controllers.base import Controller
+from .integrators import StiffBlock, etdrk4, rk4
 from .plant import GimbalPlant
+from .rollout import BAD_SIGNAL, BAD_STATE, OK, CompiledRollout, driver_source, split_constant_parts
 
 __all__ = ["LoopConfig", "ClosedLoop", "RolloutOutput", "ChunkSink", "DIVERGENCE_BOUNDS",
-           "TIMING_MODES", "TIMING_LIMITS"]
+           "TIMING_MODES", "TIMING_LIMITS", "LOOP_CFLAGS", "SCHEMES"]
 
 log = logging.getLogger(__name__)
 _HERE = Path(__file__).resolve().parent
 #: Sources whose content defines the generated loop (part of its cache key).
 LOOP_SOURCES = tuple(sorted([*_HERE.glob("*.py"), *(_HERE / "controllers").glob("*.py")]))
-#: gcc flags for the loop: -O2 and -O3 ran no faster than -O1 here and compile far longer.
-LOOP_CFLAGS = ("-O1", "-fPIC", "-shared")
+#: gcc flags for the loop. -fno-semantic-interposition lets gcc inline CasADi's generated
+#: fmin/fmax/sign helpers and -fno-math-errno the square roots; -freciprocal-math turns the
+#: repeated divisions by one gain (the TD's fhan) into one division and products;
+#: -ffp-contract=off keeps products and sums rounded as the CasADi virtual machine rounds
+#: them (no fused multiply-add), so the compiled loop equals the Python step loop. With
+#: -march=native the CPU enters the cache key (codegen.cache.compiler_identity).
+LOOP_CFLAGS = ("-O2", "-march=native", "-fno-semantic-interposition", "-fno-math-errno",
+               "-freciprocal-math", "-ffp-contract=off", "-fPIC", "-shared")
+#: Integration schemes (see the module docstring).
+SCHEMES = ("etdrk4", "rk4")
 #: A run stops when a signal leaves these bounds (or is not finite): name -> max |value|.
 DIVERGENCE_BOUNDS = {"q": 2 * np.pi, "qd": 100.0, "z3": 1e6, "current": 1e3}
 #: The timing modes of :class:`LoopConfig`.
@@ -69,12 +93,20 @@ TIMING_MODES = ("continuous", "discrete")
 #: Allowed ranges of the :class:`LoopConfig` fields (``dt`` in (lo, hi] s, the counts in
 #: [lo, hi]); scenario files are checked against the same numbers.
 TIMING_LIMITS: dict[str, tuple[float, float]] = {
-    "dt": (0.0, 0.1), "delay_steps": (0, 100), "substeps": (0, 1000), "chunk": (1, 100_000)}
+    "dt": (0.0, 0.1), "delay_steps": (0, 100), "substeps": (0, 1000), "chunk": (1, 100_000),
+    "ref_substeps": (0, 1000)}
+#: Run constants of the step, after the per-sample inputs.
+CONSTANTS = ("p_true", "p_nom", "k_dist", "p_ctrl")
+#: Run constants whose zero pattern may be compiled in (LoopConfig.structural_zeros); not
+#: p_ctrl, which an online trainer changes during a run.
+STRUCTURAL = ("p_true", "p_nom", "k_dist")
+#: Which entries of the STRUCTURAL constants may be nonzero.
+Pattern = tuple[tuple[bool, ...], ...]
 
 
 @dataclass(frozen=True)
 class LoopConfig:
-    """Timing of the closed loop."""
+    """Timing and integration of the closed loop."""
 
     dt: float
     """Control step [s] (the paper: 1e-3)."""
@@ -83,17 +115,32 @@ class LoopConfig:
     delay_steps: int
     """Computation delay of the discrete mode [samples] (ignored in continuous mode)."""
     substeps: int
-    """RK4 sub-steps per control step; 0 picks the plant's stable count."""
+    """Integration steps per control step; 0 picks 1 (``etdrk4``) or the plant's stable RK4
+    count (``rk4``)."""
     chunk: int = 500
-    """Steps per compiled rollout call."""
+    """Steps per compiled rollout call (between progress reports)."""
+    scheme: str = "etdrk4"
+    """``"etdrk4"`` (exponential RK4, fast) or ``"rk4"`` (classical RK4 on everything)."""
+    ref_substeps: int = 0
+    """``etdrk4``, continuous mode: RK4 sub-steps per control step of the reference-driven
+    controller states (e.g. the TD); 0 picks 6 (8 and 16 change Example 1's MTE by < 4e-6
+    deg, 4 by 4e-5 deg). Rounded up to a multiple of 2 ``substeps``."""
+    structural_zeros: bool = True
+    """Compile which entries of ``p_true``, ``p_nom`` and ``k_dist`` are zero into the code
+    (their values stay inputs; constants with other nonzeros get their own compiled loop,
+    built on first use). False: one general loop for every value."""
 
     def __post_init__(self) -> None:
         lo, hi = TIMING_LIMITS["dt"]
         check.number(self.dt, "LoopConfig.dt", lo, hi, lo_open=True, unit="s")
         check.choice(self.mode, "LoopConfig.mode", TIMING_MODES)
-        for name in ("delay_steps", "substeps", "chunk"):
+        check.choice(self.scheme, "LoopConfig.scheme", SCHEMES)
+        for name in ("delay_steps", "substeps", "chunk", "ref_substeps"):
             lo, hi = TIMING_LIMITS[name]
             check.integer(getattr(self, name), f"LoopConfig.{name}", int(lo), int(hi))
+        if not isinstance(self.structural_zeros, bool):
+            raise ValueError(f"LoopConfig.structural_zeros = {self.structural_zeros!r} must be "
+                             "true or false")
 
 
 #: ``sink(start, signals)``: called once per chunk with the index of the chunk's first sample
@@ -133,18 +180,30 @@ class ClosedLoop:
 
     def __init__(self, plant: GimbalPlant, controller: Controller, config: LoopConfig,
                  base_noise: bool = False) -> None:
+        self.base_noise = base_noise
+        self.n_noise = 14 if base_noise else 2
         self.plant = plant
         self.controller = controller
         self.config = config
-        self.base_noise = base_noise
-        self.n_noise = 14 if base_noise else 2
-        self.n_sub = config.substeps or plant.substeps(config.dt)
+        etd = config.scheme == "etdrk4"
+        self.n_sub = config.substeps or (1 if etd else plant.substeps(config.dt))
         self.delay = config.delay_steps if config.mode == "discrete" else 0
         self.n_x = plant.n_states + len(controller.state_names) + 2 * self.delay
-        self.signal_names = ("ref", "q", "qd", "qdd", "y", "tau_cmd", "tau_motor", "tau_dist",
-                             "tau_stop", "current", "contact", *controller.signal_names)
+        s = self._symbols()
+        _, sig_p = plant.rhs(s["X"][:plant.n_states], ca.SX.sym("tau", 2), s["base0"],
+                             s["p_true"], s["k_dist"])
+        self.signal_names = ("ref", "q", "qd", "qdd", "y", "tau_cmd",
+                             *(k for k in sig_p if k != "qdd"), *controller.signal_names)
+        #: controller states integrated on their own (etdrk4, continuous; see the module doc)
+        self.reference_states: tuple[int, ...] = ()
+        self.n_ref_sub = 0
+        if etd and config.mode == "continuous":
+            self.reference_states = self._reference_driven_states()
+            per_half = -(-(config.ref_substeps or 6) // (2 * self.n_sub))
+            self.n_ref_sub = 2 * self.n_sub * per_half if self.reference_states else 0
         self.step = self._build_step()
-        self._rollouts: dict[int, ca.Function] = {}
+        #: compiled rollouts by zero pattern of the run constants (None: general code)
+        self._compiled: dict[Pattern | None, CompiledRollout | None] = {}
 
     # -- construction --------------------------------------------------------------------
     def _symbols(self) -> dict[str, ca.SX]:
@@ -156,53 +215,64 @@ class ClosedLoop:
                 "k_dist": ca.SX.sym("k_dist", self.plant.k_dist().size),
                 "p_ctrl": ca.SX.sym("p_ctrl", len(self.controller.param_names))}
 
+    def _reference_driven_states(self) -> tuple[int, ...]:
+        """Controller states whose equations see neither the measurement nor other states.
+
+        The largest set ``S`` with ``d xc[S]/dt`` a function of ``xc[S]``, the reference, the
+        base motion and the run constants only (structural dependence, fixed point).
+        """
+        s = self._symbols()
+        n_c = len(self.controller.state_names)
+        xc, y = ca.SX.sym("xc", n_c), ca.SX.sym("y", 2)
+        xp = ca.SX.sym("xp", self.plant.n_states)
+        xc_dot, _, _ = self.controller.rhs(xc, y, s["ref0"], s["base0"], s["p_nom"], s["p_ctrl"],
+                                           **self._truth(xp, s["base0"], s))
+        keep = set(range(n_c))
+        changed = True
+        while changed:
+            changed = False
+            for i in sorted(keep):
+                outside = [xc[j] for j in range(n_c) if j not in keep]
+                if ca.depends_on(xc_dot[i], ca.vertcat(y, xp, *outside)):
+                    keep.discard(i)
+                    changed = True
+        return tuple(sorted(keep))
+
     def _build_step(self) -> ca.Function:
         """The control step as one SX function (outputs sampled at the start of the step)."""
         s = self._symbols()
         plant, ctrl = self.plant, self.controller
-        n_p = plant.n_states
-        dt, n_sub = self.config.dt, self.n_sub
-        h = dt / n_sub
-
-        theta = ca.SX.sym("theta")                       # position within the step, 0..1
-        ref_t = s["ref0"] + theta * (s["ref1"] - s["ref0"])
-        base_t = s["base0"] + theta * (s["base1"] - s["base0"])
-        xp = s["X"][:n_p]
-        xc = s["X"][n_p:n_p + len(ctrl.state_names)]
+        n_p, n_c = plant.n_states, len(ctrl.state_names)
+        xp, xc = s["X"][:n_p], s["X"][n_p:n_p + n_c]
         y = plant.measure(xp, s["noise"][0:2])
-        if self.base_noise:    # the controller sees the base through its IMU
-            base_c, base_c0 = base_t + s["noise"][2:14], s["base0"] + s["noise"][2:14]
-        else:
-            base_c, base_c0 = base_t, s["base0"]
-        truth = (self._truth(xp, base_t if self.config.mode == "continuous" else s["base0"], s)
-                 if getattr(ctrl, "reads_truth", False) else {})
+        truth = self._truth(xp, s["base0"], s)
         if self.config.mode == "continuous":
-            xc_dot, tau, sig_c = ctrl.rhs(xc, y, ref_t, base_c, s["p_nom"], s["p_ctrl"],
-                                          **truth)
-            xp_dot, sig_p = plant.rhs(xp, tau, base_t, s["p_true"], s["k_dist"])
-            deriv = ca.Function("deriv", [s["X"], theta, *self._const_in(s)],
-                                [ca.vertcat(xp_dot, xc_dot)])
-            x_next = self._rk4(deriv, s["X"], self._const_in(s), n_sub, h)
+            _, tau, sig_c = ctrl.rhs(xc, y, s["ref0"], self._seen(s, "base0"), s["p_nom"],
+                                     s["p_ctrl"], **truth)
+            x_next = self._continuous_step(s)
         else:
-            xc_next, tau_now, sig_c = ctrl.update(xc, y, s["ref0"], base_c0, s["p_nom"],
-                                                s["p_ctrl"], **truth)
-            buf = s["X"][n_p + len(ctrl.state_names):]
+            xc_next, tau_now, sig_c = ctrl.update(xc, y, s["ref0"], self._seen(s, "base0"),
+                                                  s["p_nom"], s["p_ctrl"], **truth)
+            buf = s["X"][n_p + n_c:]
             tau = buf[0:2] if self.delay else tau_now
             new_buf = ca.vertcat(buf[2:], tau_now) if self.delay else ca.SX(0, 1)
-            xp_dot, sig_p = plant.rhs(xp, tau, base_t, s["p_true"], s["k_dist"])
-            held = ca.SX.sym("held", 2)
-            xs = ca.SX.sym("xs", n_p)
-            xs_dot, _ = plant.rhs(xs, held, base_t, s["p_true"], s["k_dist"])
-            deriv = ca.Function("deriv", [xs, theta, held, *self._const_in(s)], [xs_dot])
-            xp_next = self._rk4(deriv, xp, [tau, *self._const_in(s)], n_sub, h)
-            x_next = ca.vertcat(xp_next, xc_next, new_buf)
+            x_next = ca.vertcat(self._plant_step(s, xp, tau), xc_next, new_buf)
+        _, sig_p = plant.rhs(xp, tau, s["base0"], s["p_true"], s["k_dist"])
         signals = {"ref": s["ref0"], "q": xp[0:2], "qd": xp[2:4], "y": y, "tau_cmd": tau,
                    **sig_p, **sig_c}
         out = ca.vertcat(*(signals[n] for n in self.signal_names))
-        out = ca.substitute(out, theta, ca.SX(0))
-        names = list(s)
-        return ca.Function("loop_step", list(s.values()), [x_next, out], names,
+        return ca.Function("loop_step", list(s.values()), [x_next, out], list(s),
                            ["X_next", "out"], {"cse": True})
+
+    @staticmethod
+    def _at(s: dict[str, ca.SX], name: str, theta: float) -> ca.SX:
+        """Reference or base motion linearly interpolated at ``theta`` within the step."""
+        return s[f"{name}0"] + theta * (s[f"{name}1"] - s[f"{name}0"])
+
+    def _seen(self, s: dict[str, ca.SX], base: ca.SX | str) -> ca.SX:
+        """The base motion as the controller sees it (through the IMU with ``base_noise``)."""
+        b = s[base] if isinstance(base, str) else base
+        return b + s["noise"][2:14] if self.base_noise else b
 
     def _truth(self, xp: ca.SX, base: ca.SX, s: dict[str, ca.SX]) -> dict[str, Any]:
         """The plant's true ``q, qd, qdd`` for an oracle controller (``reads_truth``).
@@ -210,29 +280,79 @@ class ClosedLoop:
         The acceleration depends on the plant state only (the motor currents are states),
         not on the torque command being computed, so reading it closes no algebraic loop.
         """
+        if not getattr(self.controller, "reads_truth", False):
+            return {}
         _, sig = self.plant.rhs(xp, ca.SX.zeros(2), base, s["p_true"], s["k_dist"])
         return {"truth": {"q": xp[0:2], "qd": xp[2:4], "qdd": sig["qdd"]}}
 
-    def _const_in(self, s: dict[str, ca.SX]) -> list[ca.SX]:
-        return [s[k] for k in ("ref0", "ref1", "base0", "base1", "noise", "p_true", "p_nom",
-                               "k_dist", "p_ctrl")]
+    def _stiff_blocks(self, xp: ca.SX, tau: ca.SX) -> list[StiffBlock]:
+        """The plant's stiff linear parts (none for a plant without ``stiff_blocks``)."""
+        blocks = getattr(self.plant, "stiff_blocks", None)
+        return list(blocks(xp, tau)) if blocks is not None else []
 
-    @staticmethod
-    def _rk4(deriv: ca.Function, x: ca.SX, extra: list[ca.SX], n_sub: int, h: float) -> ca.SX:
-        """Classical RK4 (ODE4) over one control step in ``n_sub`` sub-steps of length ``h``.
+    def _plant_step(self, s: dict[str, ca.SX], xp: ca.SX, tau: ca.SX) -> ca.SX:
+        """Discrete mode: the plant over one step under the held torque command ``tau``."""
+        plant, dt = self.plant, self.config.dt
 
-        ``deriv(x, theta, *extra)`` is the right-hand side, ``theta`` in [0, 1] the position
-        within the control step (it interpolates the reference and the base motion).
-        """
-        dth = 1.0 / n_sub
-        for k in range(n_sub):
-            th = k * dth
-            k1 = deriv(x, th, *extra)
-            k2 = deriv(x + h / 2 * k1, th + dth / 2, *extra)
-            k3 = deriv(x + h / 2 * k2, th + dth / 2, *extra)
-            k4 = deriv(x + h * k3, th + dth, *extra)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return x
+        def f(x: ca.SX, th: float) -> ca.SX:
+            return plant.rhs(x, tau, self._at(s, "base", th), s["p_true"], s["k_dist"])[0]
+
+        if self.config.scheme == "rk4":
+            return rk4(f, xp, self.n_sub, h=dt)
+        return etdrk4(f, xp, lambda x, th: self._stiff_blocks(x, tau), self.n_sub, dt)
+
+    def _continuous_step(self, s: dict[str, ca.SX]) -> ca.SX:
+        """Continuous mode: plant and controller equations over one step."""
+        plant, ctrl, dt = self.plant, self.controller, self.config.dt
+        n_p, n_c = plant.n_states, len(ctrl.state_names)
+
+        def full(xp: ca.SX, xc: ca.SX, th: float) -> tuple[ca.SX, ca.SX, ca.SX]:
+            y = plant.measure(xp, s["noise"][0:2])
+            base = self._at(s, "base", th)
+            xc_dot, tau, _ = ctrl.rhs(xc, y, self._at(s, "ref", th), self._seen(s, base),
+                                      s["p_nom"], s["p_ctrl"], **self._truth(xp, base, s))
+            xp_dot, _ = plant.rhs(xp, tau, base, s["p_true"], s["k_dist"])
+            return xp_dot, xc_dot, tau
+
+        x = s["X"]
+        if self.config.scheme == "rk4":
+            return rk4(lambda z, th: ca.vertcat(*full(z[:n_p], z[n_p:], th)[:2]), x,
+                       self.n_sub, h=dt)
+        ref_idx = list(self.reference_states)
+        rest = [k for k in range(n_c) if k not in self.reference_states]
+        # the reference-driven states first, on a grid of half steps (ETDRK4's stage times)
+        n_half = 2 * self.n_sub
+        values = [ca.vertcat(*(x[n_p + k] for k in ref_idx))]
+
+        def scatter(xr: ca.SX, xo: ca.SX) -> ca.SX:
+            entries: list[Any] = [0] * n_c
+            for r, k in enumerate(ref_idx):
+                entries[k] = xr[r]
+            for r, k in enumerate(rest):
+                entries[k] = xo[r]
+            return ca.vertcat(*entries)
+
+        zeros_p, zeros_o = ca.SX.zeros(n_p), ca.SX.zeros(len(rest))
+        if ref_idx:
+            def f_ref(v: ca.SX, th: float) -> ca.SX:
+                return full(zeros_p, scatter(v, zeros_o), th)[1][ref_idx]
+
+            for k in range(n_half):
+                values.append(rk4(f_ref, values[-1], self.n_ref_sub // n_half, k / n_half,
+                                  1 / n_half, dt / n_half))
+
+        def split(z: ca.SX, th: float) -> tuple[ca.SX, ca.SX, ca.SX]:
+            xc = scatter(values[round(th * n_half)], z[n_p:])
+            return full(z[:n_p], xc, th)
+
+        def f(z: ca.SX, th: float) -> ca.SX:
+            xp_dot, xc_dot, _ = split(z, th)
+            return ca.vertcat(xp_dot, xc_dot[rest])
+
+        z0 = ca.vertcat(x[:n_p], *(x[n_p + k] for k in rest))
+        z1 = etdrk4(f, z0, lambda z, th: self._stiff_blocks(z[:n_p], split(z, th)[2]),
+                    self.n_sub, dt)
+        return ca.vertcat(z1[:n_p], scatter(values[-1], z1[n_p:]))
 
     def initial_state(self, ref0: NDArray[np.float64],
                       q0: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
@@ -242,64 +362,78 @@ class ClosedLoop:
         return np.concatenate([xp, xc, np.zeros(2 * self.delay)])
 
     # -- compiled rollout --------------------------------------------------------------------
-    def digest(self, chunk: int) -> str:
-        """Cache key of the compiled rollout: sources, plant constants, controller structure
-        and timing (not the inputs: parameters, Eq. 7 coefficients, gains, weights)."""
+    def digest(self, pattern: Pattern | None = None) -> str:
+        """Cache key of the compiled loop: sources, plant constants, controller structure,
+        timing, scheme, the constants' zero pattern, compiler, flags and (for -march=native)
+        the CPU; not the inputs (parameters, Eq. 7 coefficients, gains, weights)."""
         h = hashlib.sha256()
         for path in LOOP_SOURCES:
             h.update(path.read_bytes())
         hw = self.plant.hardware
+        timing = {k: v for k, v in asdict(self.config).items() if k != "chunk"}
         desc = {"model": self.plant.model.info.get("digest", self.plant.model.backend),
                 "motors": [asdict(m) for m in hw.motors],
                 "encoder_counts": hw.encoder.counts_per_rev, "quantize": self.plant.quantize,
                 "end_stop": asdict(hw.end_stop), "for": self.plant.params.for_limits.tolist(),
                 "controller": self.controller.name, "ctrl": self.controller.structure(),
-                "loop": asdict(self.config), "n_sub": self.n_sub, "chunk": chunk,
-                "base_noise": self.base_noise,
-                "torque_limit": self.plant.torque_limits.tolist()}
+                "loop": timing, "n_sub": self.n_sub, "n_ref_sub": self.n_ref_sub,
+                "torque_limit": self.plant.torque_limits.tolist(), "base_noise": self.base_noise,
+                "zeros": None if pattern is None else [
+                    np.packbits(np.array(m, dtype=bool)).tobytes().hex() for m in pattern],
+                "compiler": cache.compiler_identity(LOOP_CFLAGS)}
         h.update(json.dumps(desc, sort_keys=True, default=str).encode())
         return h.hexdigest()[:16]
 
-    def _rollout_function(self, chunk: int) -> ca.Function:
-        """``chunk`` steps of :attr:`step` by ``mapaccum``.
+    def _bounds(self) -> NDArray[np.float64]:
+        return np.repeat([DIVERGENCE_BOUNDS.get(n, np.inf) for n in self.signal_names], 2)
 
-        Inputs ``(X0, ref (2, chunk+1), base (12, chunk+1), noise (2 or 14, chunk), p_true, p_nom,
-        k_dist, p_ctrl)``: each sample and each constant crosses the Python-C boundary once; the
-        start/end views of the step sequences and the repeated constants are formed inside.
-        """
-        acc = self.step.mapaccum("steps", chunk, [0], [0])
-        x0 = ca.MX.sym("X0", self.n_x)
-        ref = ca.MX.sym("ref", 2, chunk + 1)
-        base = ca.MX.sym("base", 12, chunk + 1)
-        noise = ca.MX.sym("noise", self.n_noise, chunk)
-        consts = [ca.MX.sym(n, self.step.size1_in(n))
-                  for n in ("p_true", "p_nom", "k_dist", "p_ctrl")]
-        xs, ys = acc(x0, ref[:, :chunk], ref[:, 1:], base[:, :chunk], base[:, 1:], noise,
-                     *(ca.repmat(c, 1, chunk) for c in consts))
-        return ca.Function("loop_rollout", [x0, ref, base, noise, *consts], [xs, ys],
-                           ["X0", "ref", "base", "noise", "p_true", "p_nom", "k_dist", "p_ctrl"],
-                           ["X", "out"])
+    def pattern(self, consts: Sequence[NDArray[np.float64]]) -> Pattern | None:
+        """Zero pattern of the run constants ``(p_true, p_nom, k_dist)`` that the compiled loop
+        is specialised to (None with ``structural_zeros = False``)."""
+        if not self.config.structural_zeros:
+            return None
+        return tuple(tuple(bool(v) for v in np.asarray(c) != 0)
+                     for c in consts[:len(STRUCTURAL)])
 
-    def rollout(self, chunk: int) -> ca.Function:
-        """The compiled ``chunk``-step rollout (built, compiled and cached on first use)."""
-        if chunk in self._rollouts:
-            return self._rollouts[chunk]
-        roll = self._rollout_function(chunk)
+    def specialized_step(self, pattern: Pattern | None) -> ca.Function:
+        """:attr:`step` with the constants' entries outside ``pattern`` replaced by zero."""
+        if pattern is None:
+            return self.step
+        sx = self.step.sx_in()
+        args = list(sx)
+        for name, mask in zip(STRUCTURAL, pattern, strict=True):
+            k = self.step.index_in(name)
+            args[k] = ca.vertcat(*(sx[k][j] if nz else 0 for j, nz in enumerate(mask)))
+        return ca.Function("loop_step", sx, self.step.call(args), self.step.name_in(),
+                           self.step.name_out(), {"cse": True})
+
+    def compiled_rollout(self, pattern: Pattern | None = None) -> CompiledRollout | None:
+        """The compiled step and C rollout loop for constants with nonzeros only in
+        ``pattern`` (built, compiled and cached on first use; an already compiled loop whose
+        pattern covers it is reused); None without a working C compiler."""
+        for have, roll in self._compiled.items():
+            if have is None or (pattern is not None and all(
+                    all(h or not p for h, p in zip(hm, pm, strict=True))
+                    for hm, pm in zip(have, pattern, strict=True))):
+                return roll
+        consts_fn, step = split_constant_parts(self.specialized_step(pattern))
 
         def build(folder: Path) -> dict[str, Any]:
-            roll.save(str(folder / "loop_rollout.casadi"))
-            return cache.compile_c([roll], folder, "loop_rollout", LOOP_CFLAGS)
+            step.save(str(folder / "loop_step.casadi"))
+            consts_fn.save(str(folder / "loop_consts.casadi"))
+            return cache.compile_c([consts_fn, step], folder, "loop", LOOP_CFLAGS,
+                                   driver_source(step, consts_fn))
 
-        entry, built = cache.load_or_build(self.digest(chunk), build, kind="loops")
+        entry, built = cache.load_or_build(self.digest(pattern), build, kind="loops")
+        roll = None
         if entry.manifest.get("compiled"):
-            fn = ca.external("loop_rollout", str(entry.path("loop_rollout.so")))
+            roll = CompiledRollout(entry.path("loop.so"), consts_fn, step, self._bounds())
         else:
-            log.warning("no compiled loop in %s; using the serialized rollout", entry.folder)
-            fn = ca.Function.load(str(entry.path("loop_rollout.casadi")))
-        log.info("loop rollout (%d steps) %s from %s", chunk, "built" if built else "cached",
-                 entry.folder)
-        self._rollouts[chunk] = fn
-        return fn
+            log.warning("no compiled loop in %s (%s); using the Python step loop", entry.folder,
+                        entry.manifest.get("compiler_error", ""))
+        log.info("loop %s from %s", "built" if built else "cached", entry.folder)
+        self._compiled[pattern] = roll
+        return roll
 
     # -- running -------------------------------------------------------------------------
     def run(self, x0: NDArray[np.float64], ref: NDArray[np.float64],
@@ -328,7 +462,7 @@ class ClosedLoop:
         p_ctrl : ndarray, shape (len(controller.param_names),)
             Controller parameter vector (``controller.params()`` for its configuration).
         compiled : bool
-            Compiled chunked rollout (default) or the Python step-by-step reference loop.
+            Compiled rollout (default) or the Python step-by-step reference loop.
         progress : callable, optional
             Called as ``progress(done, total)`` between chunks.
         sink : callable, optional
@@ -351,53 +485,143 @@ class ClosedLoop:
         if ref.shape != (n + 1, 2) or base.shape != (n + 1, 12):
             raise ValueError(f"run: ref must be ({n + 1}, 2) and base ({n + 1}, 12), got "
                              f"{ref.shape} and {base.shape}")
-        p_ctrl = np.asarray(p_ctrl, dtype=float)
+        consts = self._constants(p_true, p_nom, k_dist, p_ctrl, "run")
+        roll = self.compiled_rollout(self.pattern(consts)) if compiled else None
+        chunk = self.config.chunk if roll is not None else 1
+        return self._rollout(roll, x0, ref, base, noise, consts, chunk, progress, sink,
+                             start_step)
+
+    def _constants(self, p_true: NDArray[np.float64], p_nom: NDArray[np.float64],
+                   k_dist: NDArray[np.float64], p_ctrl: NDArray[np.float64], where: str
+                   ) -> list[NDArray[np.float64]]:
+        p_ctrl = np.asarray(p_ctrl, dtype=np.float64)
         n_ctrl = len(self.controller.param_names)
         if p_ctrl.shape != (n_ctrl,):
-            raise ValueError(f"run: p_ctrl of {self.controller.name} must have shape ({n_ctrl},) "
-                             f"({', '.join(self.controller.param_names)}), got {p_ctrl.shape}")
-        chunk = min(self.config.chunk, n) if compiled else 1
-        kept: list[NDArray[np.float64]] = []
-        x = np.asarray(x0, dtype=float)
-        done = 0
-        status, message = "ok", ""
+            raise ValueError(f"{where}: p_ctrl of {self.controller.name} must have shape "
+                             f"({n_ctrl},) ({', '.join(self.controller.param_names)}), got "
+                             f"{p_ctrl.shape}")
+        return [np.ascontiguousarray(c, dtype=np.float64) for c in (p_true, p_nom, k_dist)] + [
+            np.ascontiguousarray(p_ctrl)]
+
+    def _rollout(self, roll: CompiledRollout | None, x0: NDArray[np.float64],
+                 ref: NDArray[np.float64], base: NDArray[np.float64],
+                 noise: NDArray[np.float64], consts: list[NDArray[np.float64]], chunk: int,
+                 progress: Callable[[int, int], None] | None, sink: ChunkSink | None,
+                 start_step: int) -> RolloutOutput:
+        """Chunks of the compiled C loop (``roll``) or of Python steps (``roll`` None)."""
+        n = noise.shape[0]
+        ref, base, noise = (np.ascontiguousarray(a, dtype=np.float64) for a in (ref, base, noise))
+        out = np.empty((n, 2 * len(self.signal_names)))
+        x = np.array(x0, dtype=np.float64)
+        done, bad = 0, None
         while done < n:
             m = min(chunk, n - done)
-            window = slice(done, done + m + 1)
-            if compiled:
-                xs, ys = self.rollout(m)(x, ref[window].T, base[window].T,
-                                         noise[done:done + m].T, p_true, p_nom, k_dist,
-                                         p_ctrl)
+            if roll is not None:
+                st = roll(m, x, ref[done:], base[done:], noise[done:], consts, out[done:])
+                kept, code = st.kept, st.code
             else:
-                xs, ys = self.step(x, ref[done], ref[done + 1], base[done], base[done + 1],
-                                   noise[done], p_true, p_nom, k_dist, p_ctrl)
-            xs, ys = np.asarray(xs), np.asarray(ys)
-            block = ys.T
-            bad = self._first_divergence(block, xs.T, done)
-            if bad is not None:
-                k, what = bad
-                block = block[: k - done]
-                status = "diverged"
-                message = (f"simulation diverged at t = {(start_step + k) * self.config.dt:.4f}"
-                           f" s: {what}; kept the {k} samples before it")
-                x = xs[:, k - done - 1] if k > done else x     # the state at sample k
-            if sink is None:
-                kept.append(block)
-            elif block.shape[0]:
-                sink(start_step + done, {name: block[:, 2 * j:2 * j + 2]
+                kept, code, x = self._python_steps(m, x, ref[done:], base[done:], noise[done:],
+                                                   consts, out[done:])
+            if code == BAD_SIGNAL:
+                bad = self._first_divergence(out[done + kept:done + kept + 1],
+                                             np.zeros((0, 0)), done + kept)
+            elif code == BAD_STATE:
+                bad = (done + kept, "loop state not finite")
+            elif code != OK:
+                raise RuntimeError(f"compiled loop step failed at sample {done + kept}")
+            if sink is not None and kept:
+                block = out[done:done + kept]
+                sink(start_step + done, {name: block[:, 2 * j:2 * j + 2].copy()
                                          for j, name in enumerate(self.signal_names)})
+            done += kept
             if bad is not None:
-                log.error(message)
-                done = bad[0]
                 break
-            x = xs[:, -1]
-            done += m
             if progress is not None:
                 progress(done, n)
-        data = np.vstack(kept) if kept else np.zeros((0, 2 * len(self.signal_names)))
+        status, message = "ok", ""
+        if bad is not None:
+            status = "diverged"
+            message = (f"simulation diverged at t = {(start_step + bad[0]) * self.config.dt:.4f}"
+                       f" s: {bad[1]}; kept the {bad[0]} samples before it")
+            log.error(message)
+        data = out[:done] if sink is None else out[:0]
         signals = {name: data[:, 2 * j:2 * j + 2] for j, name in enumerate(self.signal_names)}
         t = (start_step + np.arange(data.shape[0], dtype=np.float64)) * self.config.dt
         return RolloutOutput(t, signals, x, status, message, done)
+
+    def _python_steps(self, m: int, x: NDArray[np.float64], ref: NDArray[np.float64],
+                      base: NDArray[np.float64], noise: NDArray[np.float64],
+                      consts: list[NDArray[np.float64]], out: NDArray[np.float64]
+                      ) -> tuple[int, int, NDArray[np.float64]]:
+        """``m`` steps of :attr:`step` from Python, with the C loop's checks and codes."""
+        for k in range(m):
+            xn, ys = self.step(x, ref[k], ref[k + 1], base[k], base[k + 1], noise[k], *consts)
+            out[k] = np.asarray(ys).ravel()
+            if self._first_divergence(out[k:k + 1], np.zeros((0, 0)), 0) is not None:
+                return k, BAD_SIGNAL, x
+            x = np.asarray(xn).ravel()
+            if not np.isfinite(x).all():
+                return k + 1, BAD_STATE, x
+        return m, OK, x
+
+    def run_batch(self, x0: NDArray[np.float64], ref: NDArray[np.float64],
+                  base: NDArray[np.float64], noise: NDArray[np.float64],
+                  p_true: NDArray[np.float64], p_nom: NDArray[np.float64],
+                  k_dist: NDArray[np.float64], p_ctrl: NDArray[np.float64],
+                  workers: int | None = None) -> list[RolloutOutput]:
+        """Run ``N`` independent variants of :meth:`run` in one call, on ``workers`` threads.
+
+        Each argument has the shape :meth:`run` takes (shared by all variants) or that shape
+        with a leading axis of length ``N`` (one per variant): e.g. ``p_true`` of shape
+        ``(N, 27)`` for a parameter sweep, ``p_ctrl`` of shape ``(N, n_ctrl)`` for a gain
+        sweep, ``noise`` of shape ``(N, n, 2)`` for seeds. The compiled C loop runs without
+        the GIL, so the variants use all ``workers`` cores (default: every CPU this process
+        may run on). One compiled loop serves all variants (the union of their zero
+        patterns), and the results equal single :meth:`run` calls with it.
+        """
+        args = {"x0": x0, "ref": ref, "base": base, "noise": noise, "p_true": p_true,
+                "p_nom": p_nom, "k_dist": k_dist, "p_ctrl": p_ctrl}
+        arrays = {k: np.asarray(v, dtype=np.float64) for k, v in args.items()}
+        ndim = {k: (2 if k in ("ref", "base", "noise") else 1) for k in args}
+        for k, a in arrays.items():
+            if a.ndim not in (ndim[k], ndim[k] + 1):
+                raise ValueError(f"run_batch: {k} must have {ndim[k]} or {ndim[k] + 1} "
+                                 f"dimensions, got shape {a.shape}")
+        stacked = [k for k, a in arrays.items() if a.ndim == ndim[k] + 1]
+        counts = {k: arrays[k].shape[0] for k in stacked}
+        if len(set(counts.values())) > 1:
+            raise ValueError(f"run_batch: the stacked inputs have different variant counts "
+                             f"{counts}")
+        n_var = next(iter(counts.values()), 1)
+
+        def variant(i: int) -> list[NDArray[np.float64]]:
+            return [arrays[k][i] if k in counts else arrays[k] for k in args]
+
+        consts = []
+        for i in range(n_var):
+            p_true_i, p_nom_i, k_dist_i, p_ctrl_i = variant(i)[4:]
+            consts.append(self._constants(p_true_i, p_nom_i, k_dist_i, p_ctrl_i,
+                                          f"run_batch: variant {i}"))
+        union: Pattern | None = None
+        if self.config.structural_zeros:
+            nonzero = [np.any([c[j] != 0 for c in consts], axis=0) for j in range(len(STRUCTURAL))]
+            union = tuple(tuple(bool(v) for v in m) for m in nonzero)
+        roll = self.compiled_rollout(union)
+
+        def one(i: int) -> RolloutOutput:
+            x, r, b, noise_i = variant(i)[:4]
+            m = noise_i.shape[0]
+            if r.shape != (m + 1, 2) or b.shape != (m + 1, 12):
+                raise ValueError(f"run_batch: variant {i}: ref must be ({m + 1}, 2) and base "
+                                 f"({m + 1}, 12), got {r.shape} and {b.shape}")
+            chunk = max(m, 1) if roll is not None else 1
+            return self._rollout(roll, x, r, b, noise_i, consts[i], chunk, None, None, 0)
+
+        if roll is None:
+            return [one(i) for i in range(n_var)]
+        workers = workers or len(os.sched_getaffinity(0))
+        with ThreadPoolExecutor(max_workers=max(1, min(workers, n_var))) as pool:
+            return list(pool.map(one, range(n_var)))
 
     def _first_divergence(self, ys: NDArray[np.float64], xs: NDArray[np.float64],
                           offset: int) -> tuple[int, str] | None:
@@ -414,7 +638,8 @@ class ClosedLoop:
                 value = block[r, 0 if bad[r, 0] else 1]
                 bound = "not finite" if not np.isfinite(value) else f"|{value:.4g}| > {limit:g}"
                 worst = (offset + r, f"{name} ({axis}) {bound}")
-        rows = np.flatnonzero(~np.isfinite(xs).all(axis=1))
-        if rows.size and (worst is None or offset + rows[0] + 1 < worst[0]):
-            worst = (offset + rows[0] + 1, "loop state not finite")
+        if xs.size:
+            rows = np.flatnonzero(~np.isfinite(xs).all(axis=1))
+            if rows.size and (worst is None or offset + rows[0] + 1 < worst[0]):
+                worst = (offset + rows[0] + 1, "loop state not finite")
         return worst

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
 
 from codegen import validation as check
 
@@ -33,6 +35,7 @@ __all__ = [
     "MotorParams",
     "RK4_STABILITY_LIMIT",
     "current_command",
+    "current_loop_matrices",
     "motor_rhs",
     "motor_torque",
     "motor_voltage",
@@ -41,6 +44,7 @@ __all__ = [
     "unit_problems",
     "KT_KE_RATIO",
     "TIME_CONSTANT_S",
+    "voltage_saturated",
 ]
 
 #: Where the classical RK4 stability region crosses the negative real axis: |R(z)| = 1 at
@@ -293,6 +297,32 @@ def motor_rhs(i: Signal, xi: Signal, i_cmd: Signal, omega: Signal, motor: MotorP
                              ca.logic_and(v_unsat < -motor.v_max, error < 0))
     dxi_dt = _select(winding_up, 0.0 * error, error)
     return di_dt, dxi_dt
+
+
+def voltage_saturated(i: Signal, xi: Signal, i_cmd: Signal, motor: MotorParams) -> Signal:
+    """1 where the PI output is beyond the supply limit (``|V_u| > v_max``), else 0."""
+    _, v_unsat = motor_voltage(i, xi, i_cmd, motor)
+    return _select(ca.fabs(v_unsat) > motor.v_max, 1.0, 0.0)
+
+
+def current_loop_matrices(motor: MotorParams
+                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Linear part ``A`` of ``d[i, xi]/dt`` (see :func:`motor_rhs`), unsaturated and saturated.
+
+    Unsaturated, ``L di/dt = kp (i_cmd - i) + ki xi - R i - k_e omega`` gives
+    ``A = [[-(kp + R)/L, ki/L], [-1, 0]]`` with eigenvalues ``-w_c`` and ``-R/L``; with the
+    voltage at its limit the PI drops out, ``A = [[-R/L, 0], [-1, 0]]``. The rest (command,
+    back-emf, limit, anti-windup) is slow next to these and is left to the caller.
+
+    Returns
+    -------
+    unsaturated, saturated : ndarray, shape (2, 2)
+        Matrices acting on ``[i, xi]`` [1/s].
+    """
+    R, L = motor.resistance, motor.inductance
+    unsat = np.array([[-(motor.kp + R) / L, motor.ki / L], [-1.0, 0.0]])
+    sat = np.array([[-R / L, 0.0], [-1.0, 0.0]])
+    return unsat, sat
 
 
 def motor_torque(i: Signal, motor: MotorParams) -> Signal:

@@ -20,14 +20,23 @@ from codegen import GimbalModel, GimbalParams
 
 from .disturbance import joint_disturbance
 from .hardware import PlantHardware
-from .motor import current_command, motor_rhs, motor_torque, stable_substeps
+from .integrators import StiffBlock
+from .motor import (
+    current_command,
+    current_loop_matrices,
+    motor_rhs,
+    motor_torque,
+    motor_voltage,
+    stable_substeps,
+    voltage_saturated,
+)
 
 __all__ = ["GimbalPlant", "PLANT_STATE_NAMES", "PLANT_SIGNALS"]
 
 PLANT_STATE_NAMES = ("psi_a", "theta_m", "psi_a_dot", "theta_m_dot", "i_a", "i_e", "xi_a",
                      "xi_e")
 #: Signals :meth:`GimbalPlant.rhs` reports besides the derivative (each shape (2,)).
-PLANT_SIGNALS = ("qdd", "tau_motor", "tau_dist", "tau_stop", "current", "contact")
+PLANT_SIGNALS = ("qdd", "tau_motor", "tau_dist", "tau_stop", "current", "voltage", "contact")
 
 
 @dataclass(frozen=True)
@@ -117,7 +126,7 @@ class GimbalPlant:
         x_dot : ca.SX, shape (8,)
         signals : dict of str to ca.SX
             :data:`PLANT_SIGNALS`: accelerations, motor, disturbance and stop torques,
-            currents and contact flags.
+            currents, applied voltages and contact flags.
         """
         q, qd, cur, xi = x[0:2], x[2:4], x[4:6], x[6:8]
         motors = self.hardware.motors
@@ -126,16 +135,31 @@ class GimbalPlant:
         tau_d = ca.vertcat(t_da, t_dm)
         tau_s, contact = self.end_stop_torque(q, qd)
         qdd = self.model.symbolic["forward_qdd"](q, qd, tau_m + tau_d + tau_s, base, p)
-        di, dxi = [], []
+        di, dxi, volt = [], [], []
         for j in range(2):
             i_c, _ = current_command(tau_cmd[j], motors[j])
             d_i, d_xi = motor_rhs(cur[j], xi[j], i_c, qd[j], motors[j])
             di.append(d_i)
             dxi.append(d_xi)
+            volt.append(motor_voltage(cur[j], xi[j], i_c, motors[j])[0])
         x_dot = ca.vertcat(qd, qdd, *di, *dxi)
         signals = {"qdd": qdd, "tau_motor": tau_m, "tau_dist": tau_d, "tau_stop": tau_s,
-                   "current": cur, "contact": contact}
+                   "current": cur, "voltage": ca.vertcat(*volt), "contact": contact}
         return x_dot, signals
+
+    def stiff_blocks(self, x: ca.SX, tau_cmd: ca.SX) -> list[StiffBlock]:
+        """The current loops' linear parts, for an exponential integrator.
+
+        Per axis the block acts on ``[i, xi]`` with the unsaturated (mode 0) or the
+        voltage-saturated (mode 1) matrix of :func:`adaptive.motor.current_loop_matrices`;
+        the mode is that of state ``x`` under torque command ``tau_cmd``.
+        """
+        blocks = []
+        for j, motor in enumerate(self.hardware.motors):
+            i_c, _ = current_command(tau_cmd[j], motor)
+            mode = voltage_saturated(x[4 + j], x[6 + j], i_c, motor)
+            blocks.append(StiffBlock((4 + j, 6 + j), current_loop_matrices(motor), mode))
+        return blocks
 
     def measure(self, x: ca.SX, noise: ca.SX) -> ca.SX:
         """Encoder outputs: angles quantised to the encoder resolution, plus ``noise`` [rad].

@@ -200,7 +200,8 @@ def linear_prediction(loop: ClosedLoop, gains: Sequence[AdrcGains],
     :func:`analysis.linear_loop.axis_plant` (plant gain ``b``, and optionally the axis's own
     linearised ``damping`` and ``stiffness``, :func:`axis_mechanics`), the TD's two modes and
     the current PI's cancelled armature mode ``-R/L``; continuous poles are mapped through the
-    loop's RK4 (:func:`rk4_factor`). Left out, by construction: the axes' coupling (inertial
+    loop's RK4 (:func:`rk4_factor`; with the ``etdrk4`` scheme the current-loop modes map
+    exactly, ``exp(p dt)``, and the TD through its own RK4 sub-steps). Left out, by construction: the axes' coupling (inertial
     and through Eq. 7), the back-emf, and (discrete mode) the difference between the exact
     zero-order hold and the plant's RK4.
 
@@ -222,13 +223,24 @@ def linear_prediction(loop: ClosedLoop, gains: Sequence[AdrcGains],
     cfg = loop.config
     h = cfg.dt / loop.n_sub
     b, damping, stiffness = (np.asarray(v, dtype=float) for v in (b, damping, stiffness))
+    etd = cfg.scheme == "etdrk4"
     out = []
     for j, (g, motor) in enumerate(zip(gains, loop.plant.hardware.motors, strict=True)):
         plant = axis_plant(motor, float(b[j]), float(damping[j]), float(stiffness[j]))
-        armature = rk4_factor([-motor.resistance / motor.inductance], h, loop.n_sub)
+        # etdrk4 integrates the current loop's linear part exactly (the armature mode and the
+        # current-loop pole map to exp(p dt)), the rest by RK4 over each of the n_sub steps
+        armature = (np.exp([-motor.resistance / motor.inductance * cfg.dt]) if etd else
+                    rk4_factor([-motor.resistance / motor.inductance], h, loop.n_sub))
         if cfg.mode == "continuous":
-            poles = rk4_factor(ct.poles(adrc_closed_loop(g, plant)), h, loop.n_sub)
-            td = rk4_factor([-1.0 / g.h0] * 2, h, loop.n_sub)
+            p = np.asarray(ct.poles(adrc_closed_loop(g, plant)), dtype=complex)
+            poles = rk4_factor(p, h, loop.n_sub)
+            if etd:
+                stiff = np.abs(p) > 0.5 * motor.current_bandwidth
+                poles = np.where(stiff, np.exp(p * cfg.dt), poles)
+                # the TD sees only the reference: integrated on its own in n_ref_sub steps
+                td = rk4_factor([-1.0 / g.h0] * 2, cfg.dt / loop.n_ref_sub, loop.n_ref_sub)
+            else:
+                td = rk4_factor([-1.0 / g.h0] * 2, h, loop.n_sub)
         else:
             poles = np.asarray(ct.poles(adrc_closed_loop(g, plant, cfg.dt, loop.delay)))
             dt = cfg.dt     # Han's discrete TD in its linear zone (fhan = -x1/h0^2 - 2 x2/h0)

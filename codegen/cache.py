@@ -13,10 +13,12 @@ The cache root is ``$GIMBAL_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/gimbal-ad
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -28,7 +30,8 @@ from typing import Any
 
 import casadi as ca
 
-__all__ = ["cache_root", "source_digest", "CacheEntry", "load_or_build", "compile_c"]
+__all__ = ["cache_root", "source_digest", "CacheEntry", "load_or_build", "compile_c",
+           "cpu_id", "compiler_identity"]
 
 log = logging.getLogger(__name__)
 MANIFEST = "manifest.json"
@@ -54,6 +57,41 @@ def source_digest(files: Iterable[Path], options: Mapping[str, Any]) -> str:
     versions = f"casadi {metadata.version('casadi')} sympy {metadata.version('sympy')}"
     h.update(versions.encode())
     return h.hexdigest()[:16]
+
+
+def cpu_id() -> str:
+    """This machine's CPU: architecture, model name and instruction-set flags (hashed).
+
+    Code compiled with ``-march=native`` is only valid on a CPU with the same instruction
+    sets, so such code is keyed by this.
+    """
+    fields: dict[str, str] = {"machine": platform.machine()}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            key = key.strip()
+            if key in ("model name", "flags", "Features", "CPU part") and key not in fields:
+                fields[key] = value.strip()
+    except OSError:
+        fields["processor"] = platform.processor()
+    return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=4)
+def _compiler_version(gcc: str) -> str:
+    proc = subprocess.run([gcc, "--version"], capture_output=True, text=True, check=False)
+    return proc.stdout.splitlines()[0] if proc.stdout else ""
+
+
+def compiler_identity(flags: Iterable[str]) -> dict[str, str | list[str]]:
+    """What besides the source shapes a compiled library: compiler, its version, the flags,
+    and the CPU (:func:`cpu_id`) when a flag tunes the code to it (``-march=native`` etc.)."""
+    flags = list(flags)
+    gcc = shutil.which("gcc") or shutil.which("cc") or ""
+    native = any(f.startswith(("-march=native", "-mcpu=native", "-mtune=native"))
+                 for f in flags)
+    return {"compiler": gcc, "version": _compiler_version(gcc) if gcc else "",
+            "flags": flags, "cpu": cpu_id() if native else ""}
 
 
 def _sha256(path: Path) -> str:

@@ -191,11 +191,9 @@ def _run(args: argparse.Namespace) -> int:
     wall0 = time.perf_counter()
     _check_run_options(args)
     scenario = load_scenario(args.scenario, max_duration=args.max_duration)
-    changes = {}
-    if args.mode:
-        changes["timing"] = {"mode": args.mode}
-    if changes:
-        scenario = scenario.with_changes(**changes)
+    timing = {k: v for k, v in (("mode", args.mode), ("scheme", args.scheme)) if v}
+    if timing:
+        scenario = scenario.with_changes(timing=timing)
     if args.duration is not None:
         scenario = scenario.with_duration(args.duration, "--duration", args.max_duration)
     controllers = _controllers(args.controllers, list(scenario.controllers))
@@ -386,6 +384,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="controllers to run, comma separated (default: the scenario's)")
     run.add_argument("--out", help="output folder (default runs/<scenario>)")
     run.add_argument("--mode", choices=["continuous", "discrete"], help="override the timing")
+    run.add_argument("--scheme", choices=["etdrk4", "rk4"],
+                     help="integration scheme (default etdrk4; rk4: the classical sub-stepped "
+                          "RK4, for checking)")
     run.add_argument("--duration", type=float, help="override the duration [s]")
     run.add_argument("--max-duration", type=float, default=MAX_DURATION_S,
                      help=f"refuse longer runs (default {MAX_DURATION_S:g} s; raise it on purpose)")

@@ -13,6 +13,7 @@ through the same path (``keep=True``).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import logging
 import time
@@ -147,6 +148,14 @@ class ScenarioSetup:
         :meth:`noise_window`)."""
         return self.noise_window(0, self.n)
 
+    def with_hardware(self, overrides: dict[str, Any]) -> ScenarioSetup:
+        """The same set-up on the scenario's hardware table with ``overrides`` applied on top,
+        e.g. ``{"motor": {"azimuth": {"v_max": 0.93}}}`` (checked like the table itself)."""
+        hardware = load_hardware(self.scenario.plant["hardware"],
+                                 overrides=merge_tables(_scale_override(self.scenario), overrides))
+        plant = GimbalPlant(self.plant.model, self.plant.params, hardware)
+        return dataclasses.replace(self, plant=plant)
+
 
 @dataclass
 class ControllerRun:
@@ -157,14 +166,19 @@ class ControllerRun:
     metrics: dict[str, Any]
 
 
+def _scale_override(scenario: Scenario) -> dict[str, Any]:
+    """The scenario's Eq. 7 scale as a hardware-table override."""
+    scale = scenario.plant["disturbance_scale"]
+    return {"disturbance": {"scale": {"azimuth": float(scale[0]),
+                                      "elevation": float(scale[1])}}}
+
+
 def setup_scenario(scenario: Scenario) -> ScenarioSetup:
     """Load the plant, the nominal model and the inputs a scenario names."""
     src = scenario.path.name
     model = build_model()
     params = load_params(scenario.plant["params"], overrides=scenario.plant["params_overrides"])
-    scale = scenario.plant["disturbance_scale"]
-    hardware = load_hardware(scenario.plant["hardware"], overrides={
-        "disturbance": {"scale": {"azimuth": float(scale[0]), "elevation": float(scale[1])}}})
+    hardware = load_hardware(scenario.plant["hardware"], overrides=_scale_override(scenario))
     plant = GimbalPlant(model, params, hardware)
     nominal = load_params(scenario.nominal["params"])
     if scenario.nominal["ideal"]:
@@ -172,7 +186,8 @@ def setup_scenario(scenario: Scenario) -> ScenarioSetup:
     tm = scenario.timing
     dt = check_timing(tm, src)  # again: with_changes may have replaced entries
     loop_config = LoopConfig(dt=dt, mode=tm["mode"], delay_steps=tm["delay_steps"],
-                             substeps=tm["substeps"])
+                             substeps=tm["substeps"],
+                             scheme=tm.get("scheme", "etdrk4"))
     duration = check_duration(scenario.duration, f"{src}: duration_s", dt, max_duration=None)
     n = round(duration / dt)  # a whole number of steps: check_duration made sure
     reference_from_config(scenario.reference, np.zeros(1), src, params.for_limits,
@@ -359,7 +374,8 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
     meta = {"scenario": setup.scenario.name, "controller": loop.controller.name,
             "controller_config": loop.controller.config_dict(),
             "timing": {"mode": loop.config.mode, "dt_s": loop.config.dt,
-                       "delay_steps": loop.delay, "substeps": loop.n_sub},
+                       "delay_steps": loop.delay, "substeps": loop.n_sub,
+                       "scheme": loop.config.scheme, "ref_substeps": loop.n_ref_sub},
             "plant": plant.params.source, "hardware": plant.hardware.source,
             "nominal": setup.nominal.source,
             "base_motion": "rest" if floor else setup.base_stream.source, "floor": floor}

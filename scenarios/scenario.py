@@ -20,7 +20,8 @@ Layout (every key required; unknown keys are errors naming the file and the fiel
     mode = "continuous"                    # or "discrete"
     dt_s = 0.001
     delay_steps = 1                        # discrete mode computation delay [samples]
-    substeps = 0                           # RK4 sub-steps per step, 0 = automatic
+    substeps = 0                           # integration steps per control step, 0 = automatic
+    scheme = "etdrk4"                      # optional: "etdrk4" (default) or "rk4" (checking)
 
     [reference]                            # scenarios.signals
     kind = "sine"
@@ -49,7 +50,7 @@ from typing import Any
 from adaptive.controllers import CONTROLLERS
 from adaptive.hardware import TABLE_DIR as HARDWARE_TABLES
 from adaptive.imu import ImuModel
-from adaptive.loop import TIMING_LIMITS, TIMING_MODES
+from adaptive.loop import SCHEMES, TIMING_LIMITS, TIMING_MODES
 from codegen import validation as check
 from codegen.params import TABLE_DIR as PARAM_TABLES
 from codegen.validation import ParameterError, merge_tables, read_table
@@ -63,6 +64,8 @@ SCENARIO_DIR = Path(__file__).resolve().parent
 MAX_DURATION_S = 3600.0
 _TOP = {"description", "duration_s", "controllers", "plant", "nominal", "timing", "reference",
         "base_motion", "sensors", "controller_overrides"}
+#: Keys a section may leave out, with their defaults.
+_OPTIONAL = {"timing": {"scheme": "etdrk4"}}
 _SECTIONS = {
     "plant": {"params", "params_overrides", "hardware", "disturbance_scale"},
     "nominal": {"params", "ideal"},
@@ -119,6 +122,8 @@ def check_timing(timing: Mapping[str, Any], src: str) -> float:
     for key in ("delay_steps", "substeps"):
         lo, hi = TIMING_LIMITS[key]
         check.integer(timing[key], f"{src}: timing.{key}", int(lo), int(hi))
+    if "scheme" in timing:
+        check.choice(timing["scheme"], f"{src}: timing.scheme", SCHEMES)
     return dt
 
 
@@ -184,7 +189,10 @@ def load_scenario(name: str | Path, max_duration: float = MAX_DURATION_S) -> Sce
     check.require_keys(raw, _TOP - {"controller_overrides"}, src,
                        optional={"controller_overrides"})
     for section, keys in _SECTIONS.items():
-        check.require_keys(raw[section], keys, src, section=section)
+        optional = _OPTIONAL.get(section, {})
+        if isinstance(raw[section], Mapping):
+            raw[section] = {**optional, **raw[section]}
+        check.require_keys(raw[section], keys, src, section=section, optional=set(optional))
     description = check.string(raw["description"], f"{src}: description")
     ctrls = raw["controllers"]
     if not isinstance(ctrls, list) or not ctrls:

@@ -97,7 +97,7 @@ def test_gains_are_inputs_of_the_compiled_loop(model, paper, rng):
     other = AdrcController(AdrcConfig.from_dict(other_table, "test"), model,
                            loop.plant.torque_limits, loop.config)
     other_loop = ClosedLoop(loop.plant, other, loop.config)
-    assert other_loop.digest(128) == loop.digest(128)
+    assert other_loop.digest() == loop.digest()
     assert not np.array_equal(other.params(), loop.controller.params())
     t = np.arange(n + 1) * DT
     ref = np.deg2rad(np.column_stack([5 * np.sin(2 * np.pi * t), 3 * np.sin(3 * np.pi * t)]))
@@ -242,9 +242,12 @@ def test_unstable_tuning_diverges_and_truncates(unstable_setup):
         assert np.abs(r.signals["z3"]).max() <= 1e6
     assert len(compiled.t) == len(python.t) == 14
     assert compiled.message == python.message
+    # u_applied = u + M^-1 (tau_sat - tau) cancels two terms of the size of u (~1e5 here):
+    # equal to the rounding of those terms (gcc's one reciprocal for repeated divisions)
+    scale = {"u_applied": np.abs(compiled.signals["u"]).max()}
     for name in compiled.signals:
         np.testing.assert_allclose(compiled.signals[name], python.signals[name], rtol=1e-12,
-                                   atol=1e-12, err_msg=name)
+                                   atol=1e-12 * max(1.0, scale.get(name, 1.0)), err_msg=name)
 
 
 def test_diverged_final_state_is_the_state_at_the_divergence(unstable_setup):
@@ -262,8 +265,11 @@ def test_diverged_final_state_is_the_state_at_the_divergence(unstable_setup):
                        compiled=compiled)
         assert out.status == "diverged"
         finals.append(out.final_state)
+    # atol: rounding of the ~1e6-sized diverged states (u_applied in the delay buffer is a
+    # cancellation of such terms); a state one sample off differs by ~1e5
     for other in finals[1:]:
-        np.testing.assert_allclose(other, finals[0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(other, finals[0], rtol=1e-12,
+                                   atol=1e-12 * np.abs(finals[0]).max())
 
 
 # -- seeding ---------------------------------------------------------------------------------------

@@ -3,9 +3,11 @@
 The loop's promises are checked here without any tuning in between: RK4 in the continuous mode
 integrates a polynomial of time exactly (so interpolated reference and base motion integrate to
 the trapezoid value, their squares and cubes to Simpson's), the controller state is advanced
-by the documented scheme (``n_sub`` RK4 sub-steps, one-step factor ``R(z)^n_sub``), outputs
-are sampled at the start of the step, and the discrete mode delivers each command exactly
-``delay_steps`` samples after it was computed, into the plant.
+by the documented scheme (``n_sub`` RK4 sub-steps, one-step factor ``R(z)^n_sub``; in the
+``etdrk4`` scheme the stub's states see no measurement, so they are the reference-driven states
+integrated by RK4 in ``n_ref_sub`` sub-steps), outputs are sampled at the start of the step,
+and the discrete mode delivers each command exactly ``delay_steps`` samples after it was
+computed, into the plant, in both schemes.
 
 The stubs satisfy the :class:`adaptive.controllers.Controller` protocol; their cache key
 holds a hash of this file, so an edited stub never reuses a stale compiled loop.
@@ -114,27 +116,34 @@ def _run(loop: ClosedLoop, ref: np.ndarray, base: np.ndarray, compiled: bool):
 
 
 # -- continuous mode: RK4 integrates polynomials of time exactly ---------------------------------
+SCHEMES = ("rk4", "etdrk4")
+
+
 @pytest.fixture(scope="module")
 def integrated(model, paper):
-    """30 steps of random piecewise-linear reference and base motion, both rollouts."""
+    """30 steps of random piecewise-linear reference and base motion, both rollouts, both
+    schemes."""
     rng = np.random.default_rng(7)
     n = 30
     ref = rng.uniform(-1.0, 1.0, (n + 1, 2))
     base = rng.uniform(-1.0, 1.0, (n + 1, 12))
     out = {}
-    for substeps in (0, 1):
-        loop = _loop(model, paper, IntegratorStub(), substeps=substeps, chunk=12)
-        out[substeps] = (loop, _run(loop, ref, base, compiled=True),
-                         _run(loop, ref, base, compiled=False))
+    for scheme in SCHEMES:
+        for substeps in (0, 1):
+            loop = _loop(model, paper, IntegratorStub(), substeps=substeps, chunk=12,
+                         scheme=scheme)
+            out[scheme, substeps] = (loop, _run(loop, ref, base, compiled=True),
+                                     _run(loop, ref, base, compiled=False))
     return ref, base, out
 
 
+@pytest.mark.parametrize("scheme", SCHEMES)
 @pytest.mark.parametrize("substeps", [0, 1])
 @pytest.mark.parametrize("compiled", [True, False])
-def test_rk4_integrates_interpolated_inputs_to_the_trapezoid_value(integrated, substeps,
+def test_rk4_integrates_interpolated_inputs_to_the_trapezoid_value(integrated, scheme, substeps,
                                                                     compiled):
     ref, base, out = integrated
-    loop, a, b = out[substeps]
+    loop, a, b = out[scheme, substeps]
     run = a if compiled else b
     assert run.status == "ok"
     n_ctrl = len(IntegratorStub.state_names)
@@ -154,13 +163,21 @@ def test_rk4_integrates_interpolated_inputs_to_the_trapezoid_value(integrated, s
     assert np.abs(DT * (((r0 + r1) / 2) ** 2).sum(axis=0) - square).min() > 1e-4
 
 
+@pytest.mark.parametrize("scheme", SCHEMES)
 @pytest.mark.parametrize("substeps", [0, 1])
-def test_controller_state_follows_the_rk4_one_step_factor(integrated, substeps):
+def test_controller_state_follows_the_rk4_one_step_factor(integrated, scheme, substeps):
     """x' = LAM x over one control step in n sub-steps of RK4 is R(z)^n, z = LAM dt / n."""
     ref, _, out = integrated
-    loop, a, b = out[substeps]
-    n_sub = loop.n_sub
-    assert n_sub == (4 if substeps == 0 else 1)  # the paper hardware's 500 Hz current loop
+    loop, a, b = out[scheme, substeps]
+    if scheme == "rk4":
+        n_sub = loop.n_sub
+        assert n_sub == (4 if substeps == 0 else 1)  # the paper hardware's 500 Hz current loop
+    else:
+        # no stub state sees the measurement: all are integrated on their own (6 sub-steps)
+        assert loop.reference_states == tuple(range(len(IntegratorStub.state_names)))
+        assert loop.n_sub == 1
+        n_sub = loop.n_ref_sub
+        assert n_sub == 6
     z = LAM * DT / n_sub
     factor = (1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24) ** n_sub
     n = ref.shape[0] - 1
@@ -169,7 +186,11 @@ def test_controller_state_follows_the_rk4_one_step_factor(integrated, substeps):
         np.testing.assert_allclose(run.final_state[-2:], expected, rtol=1e-12, atol=0)
     # the exact solution differs by far more than the tolerance: an exact or a lower-order
     # step, or the wrong number of sub-steps, fails
-    assert abs(np.exp(LAM * DT * n) / factor**n - 1) > 1e-6
+    assert abs(np.exp(LAM * DT * n) / factor**n - 1) > 1e-7
+    for other in {max(n_sub // 2, 1), 2 * n_sub} - {n_sub}:
+        zo = LAM * DT / other
+        assert abs(((1 + zo + zo**2 / 2 + zo**3 / 6 + zo**4 / 24) ** other / factor) ** n
+                   - 1) > 1e-8
 
 
 def test_outputs_are_sampled_at_the_start_of_the_step(integrated):
@@ -183,13 +204,15 @@ def test_outputs_are_sampled_at_the_start_of_the_step(integrated):
 
 
 # -- discrete mode: each command arrives exactly delay_steps samples later -----------------------
+@pytest.mark.parametrize("scheme", SCHEMES)
 @pytest.mark.parametrize("delay", [0, 1, 3])
-def test_discrete_command_arrives_delay_steps_samples_later(model, paper, delay):
+def test_discrete_command_arrives_delay_steps_samples_later(model, paper, delay, scheme):
     n, k0 = 12, 4
     ref = np.zeros((n + 1, 2))
     ref[k0] = [0.02, -0.03]          # one command pulse, computed at sample k0
     ref[k0 + 2] = [-0.01, 0.005]     # and a second one, two samples later
-    loop = _loop(model, paper, DelayStub(), mode="discrete", delay_steps=delay, chunk=5)
+    loop = _loop(model, paper, DelayStub(), mode="discrete", delay_steps=delay, chunk=5,
+                 scheme=scheme)
     assert loop.n_x == loop.plant.n_states + 2 + 2 * delay
     runs = [_run(loop, ref, np.zeros((n + 1, 12)), compiled=c) for c in (False, True)]
     for run in runs:

@@ -77,7 +77,8 @@ class _Model:
 
 
 def make_loop(mode: str, delay: int = 1, gains: tuple[AdrcGains, ...] = GAINS) -> ClosedLoop:
-    cfg = LoopConfig(dt=DT, mode=mode, delay_steps=delay, substeps=N_SUB)
+    # the classical RK4 scheme, whose step matrix is rk4_matrix of the analytic one
+    cfg = LoopConfig(dt=DT, mode=mode, delay_steps=delay, substeps=N_SUB, scheme="rk4")
     plant = DoubleIntegratorPlant()
     ctrl = AdrcController(AdrcConfig(*gains, feed_base_motion=False), _Model(),
                           plant.torque_limits, cfg)

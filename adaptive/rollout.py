@@ -1,0 +1,171 @@
+"""The compiled rollout: a C loop over the generated control step, called by ctypes.
+
+``loop_run`` first evaluates ``loop_consts``: the parts of the step that depend on the run
+constants alone (products of gains, ``delta^(1 - alpha)`` of fal, ..., found by
+``casadi.extract_parametric``), once per call instead of once per step. It then steps the
+generated ``loop_step`` (the step with those parts as an extra input) ``n`` times, reading
+the reference, base
+motion and noise rows in place (the start and end samples of step ``k`` are rows ``k`` and
+``k + 1`` of the same arrays, so nothing is copied or repeated), writing one output row per
+step and checking each row against the divergence bounds as it goes: a run stops at the
+first bad sample, in C. ctypes releases the GIL for the call, so runs of independent
+variants proceed in parallel on threads (:meth:`CompiledRollout.__call__` is thread-safe:
+every call gets its own work arrays).
+"""
+
+from __future__ import annotations
+
+import ctypes
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["split_constant_parts", "driver_source", "CompiledRollout", "RunStatus",
+           "STEP_INPUTS"]
+
+#: The step's inputs before its run constants, with their per-sample widths.
+STEP_INPUTS = ("X", "ref0", "ref1", "base0", "base1", "noise")
+_DOUBLE_P = ctypes.POINTER(ctypes.c_double)
+_INT_P = ctypes.POINTER(ctypes.c_longlong)
+
+#: ``status`` codes of ``loop_run``
+OK, BAD_SIGNAL, BAD_STATE, STEP_FAILED = 0, 1, 2, 3
+
+
+def split_constant_parts(step: ca.Function) -> tuple[ca.Function, ca.Function]:
+    """``step`` as ``(loop_consts, loop_step)``: the parts that depend only on the run
+    constants (the inputs after :data:`STEP_INPUTS`), and the step taking them as its last
+    input ``hoisted``. ``loop_step(..., consts, loop_consts(consts))`` equals ``step``."""
+    sx = step.sx_in()
+    consts = sx[len(STEP_INPUTS):]
+    outs = step.call(sx)
+    sizes = [o.numel() for o in outs]
+    flat, symbols, parts = ca.extract_parametric(ca.vertcat(*(ca.vec(o) for o in outs)),
+                                                 ca.vertcat(*consts))
+    hoisted = ca.vertcat(*symbols) if symbols else ca.SX(0, 1)
+    const_fn = ca.Function("loop_consts", consts, [ca.vertcat(*parts) if parts else ca.SX(0, 1)],
+                           step.name_in()[len(STEP_INPUTS):], ["hoisted"], {"cse": True})
+    split = ca.vertsplit(flat, list(np.cumsum([0, *sizes])))
+    step_fn = ca.Function("loop_step", [*sx, hoisted], split,
+                          [*step.name_in(), "hoisted"], step.name_out(), {"cse": True})
+    return const_fn, step_fn
+
+
+def driver_source(step: ca.Function, consts: ca.Function) -> str:
+    """C source of ``loop_run`` for the generated ``loop_step`` and ``loop_consts``
+    (:func:`split_constant_parts`)."""
+    n_x, n_out = step.nnz_in(0), step.nnz_out(1)
+    n_ref, n_base, n_noise = step.nnz_in(1), step.nnz_in(3), step.nnz_in(5)
+    n_const = consts.n_in()
+    n_hoist = max(consts.nnz_out(0), 1)
+    return f"""/* Rollout loop over the generated closed-loop step (see adaptive/rollout.py). */
+#include <math.h>
+#include <string.h>
+typedef long long int casadi_int;
+int loop_step(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+int loop_consts(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+
+/* Steps x (updated in place) n times; returns the number of good output rows. */
+casadi_int loop_run(casadi_int n, double* x, const double* ref, const double* base,
+                    const double* noise, const double** consts, double* out,
+                    const double* bound, double* x_next, casadi_int* iw, double* w,
+                    casadi_int* status) {{
+  const double* arg[{max(step.sz_arg(), consts.sz_arg(), 1)}] = {{0}};
+  double* res[{max(step.sz_res(), consts.sz_res(), 1)}] = {{0}};
+  double hoisted[{n_hoist}];
+  *status = {OK};
+  for (int j = 0; j < {n_const}; ++j) arg[j] = consts[j];
+  res[0] = hoisted;
+  if (loop_consts(arg, res, iw, w, 0)) {{ *status = {STEP_FAILED}; return 0; }}
+  for (int j = 0; j < {n_const}; ++j) arg[{len(STEP_INPUTS)} + j] = consts[j];
+  arg[{len(STEP_INPUTS) + n_const}] = hoisted;
+  for (casadi_int k = 0; k < n; ++k) {{
+    double* y = out + k * {n_out};
+    arg[0] = x;
+    arg[1] = ref + k * {n_ref};
+    arg[2] = ref + (k + 1) * {n_ref};
+    arg[3] = base + k * {n_base};
+    arg[4] = base + (k + 1) * {n_base};
+    arg[5] = noise + k * {n_noise};
+    res[0] = x_next;
+    res[1] = y;
+    if (loop_step(arg, res, iw, w, 0)) {{ *status = {STEP_FAILED}; return k; }}
+    for (int j = 0; j < {n_out}; ++j)
+      if (!(isfinite(y[j]) && fabs(y[j]) <= bound[j])) {{ *status = {BAD_SIGNAL}; return k; }}
+    int finite = 1;
+    for (int j = 0; j < {n_x}; ++j) finite &= isfinite(x_next[j]) != 0;
+    memcpy(x, x_next, {n_x} * sizeof(double));
+    if (!finite) {{ *status = {BAD_STATE}; return k + 1; }}
+  }}
+  return n;
+}}
+"""
+
+
+@dataclass(frozen=True)
+class RunStatus:
+    """What one ``loop_run`` call did."""
+
+    kept: int
+    """Output rows computed and within bounds."""
+    code: int
+    """0 ok, 1 a signal out of bounds at row ``kept``, 2 the state at sample ``kept`` not
+    finite, 3 the step function failed at row ``kept``."""
+
+
+class CompiledRollout:
+    """``loop_run`` of a compiled loop library, on numpy arrays.
+
+    Parameters
+    ----------
+    library : Path
+        The shared library holding ``loop_consts``, ``loop_step`` and ``loop_run``.
+    consts, step : casadi.Function
+        The functions it was generated from (:func:`split_constant_parts`; sizes and
+        work-vector lengths).
+    bound : ndarray, shape (n_out,)
+        Largest allowed ``|out[j]|`` per output entry (``inf``: only finiteness is checked).
+    """
+
+    def __init__(self, library: Path, consts: ca.Function, step: ca.Function,
+                 bound: NDArray[np.float64]) -> None:
+        self._lib = ctypes.CDLL(str(library))
+        self._fn = self._lib.loop_run
+        self._fn.restype = ctypes.c_longlong
+        self.n_x, self.n_out = step.nnz_in(0), step.nnz_out(1)
+        self.n_const = consts.n_in()
+        self._sz_w = max(step.sz_w(), consts.sz_w(), 1)
+        self._sz_iw = max(step.sz_iw(), consts.sz_iw(), 1)
+        self._bound = np.ascontiguousarray(bound, dtype=np.float64)
+
+    def __call__(self, n: int, x: NDArray[np.float64], ref: NDArray[np.float64],
+                 base: NDArray[np.float64], noise: NDArray[np.float64],
+                 consts: list[NDArray[np.float64]], out: NDArray[np.float64]) -> RunStatus:
+        """Run ``n`` steps from ``x`` (overwritten with the state after the last good step).
+
+        ``ref`` and ``base`` hold at least ``n + 1`` rows, ``noise`` and ``out`` at least
+        ``n``; all C-contiguous float64 (row ``k`` = sample ``k``).
+        """
+        for name, a in (("x", x), ("ref", ref), ("base", base), ("noise", noise), ("out", out)):
+            if a.dtype != np.float64 or not a.flags.c_contiguous:
+                raise ValueError(f"CompiledRollout: {name} must be C-contiguous float64")
+        if len(consts) != self.n_const:
+            raise ValueError(f"CompiledRollout: {self.n_const} constant inputs expected, "
+                             f"got {len(consts)}")
+        const_arrays = [np.ascontiguousarray(c, dtype=np.float64) for c in consts]
+        const_p = (_DOUBLE_P * max(self.n_const, 1))(
+            *(c.ctypes.data_as(_DOUBLE_P) for c in const_arrays))
+        x_next = np.empty(self.n_x)
+        w = np.empty(self._sz_w)
+        iw = np.empty(self._sz_iw, dtype=np.int64)
+        status = ctypes.c_longlong(0)
+        kept = self._fn(ctypes.c_longlong(n), x.ctypes.data_as(_DOUBLE_P),
+                        ref.ctypes.data_as(_DOUBLE_P), base.ctypes.data_as(_DOUBLE_P),
+                        noise.ctypes.data_as(_DOUBLE_P), const_p,
+                        out.ctypes.data_as(_DOUBLE_P), self._bound.ctypes.data_as(_DOUBLE_P),
+                        x_next.ctypes.data_as(_DOUBLE_P), iw.ctypes.data_as(_INT_P),
+                        w.ctypes.data_as(_DOUBLE_P), ctypes.byref(status))
+        return RunStatus(int(kept), int(status.value))

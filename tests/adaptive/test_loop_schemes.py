@@ -1,0 +1,153 @@
+"""The fast loop (etdrk4 scheme, C rollout, batches, cache key) against the references.
+
+The accuracy bounds are issue 10's: the MTE of the default scheme within 1e-4 deg of a run at
+4x finer time steps (the classical RK4 in 16 sub-steps per 1 ms, here through the Python step
+loop, so no compile), and within 5e-4 deg when a drive's voltage limit saturates.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from adaptive import loop as loop_module
+from adaptive.loop import ClosedLoop, LoopConfig
+from codegen import cache
+from scenarios.runner import make_controller, setup_scenario, simulate
+from scenarios.scenario import load_scenario
+
+#: Drive voltage limits [V] at which azimuth is at its limit about half of the first second.
+STRESS = {"motor": {"azimuth": {"v_max": 0.93}, "elevation": {"v_max": 1.63}}}
+
+
+def short_setup(mode: str, seconds: float = 1.0):
+    sc = load_scenario("example1").with_changes(timing={"mode": mode})
+    return setup_scenario(dataclasses.replace(sc, duration=seconds))
+
+
+def loop_for(setup, **config) -> ClosedLoop:
+    cfg = dataclasses.replace(setup.loop_config, **config)
+    return ClosedLoop(setup.plant, make_controller("adrc", setup), cfg)
+
+
+def mte_deg(result) -> np.ndarray:
+    assert result.status == "ok", result.message
+    return np.rad2deg(np.abs(result.signals["ref"] - result.signals["q"]).mean(axis=0))
+
+
+@pytest.mark.parametrize(("mode", "stress", "bound"), [
+    ("continuous", False, 1e-4), ("discrete", False, 1e-4),
+    ("continuous", True, 5e-4), ("discrete", True, 5e-4)])
+def test_default_scheme_matches_a_4x_finer_reference(mode, stress, bound):
+    setup = short_setup(mode)
+    if stress:
+        setup = setup.with_hardware(STRESS)
+    fast = simulate(loop_for(setup), setup)
+    fine = simulate(loop_for(setup, scheme="rk4", substeps=16), setup, compiled=False)
+    assert loop_for(setup).config.scheme == "etdrk4"
+    np.testing.assert_array_less(np.abs(mte_deg(fast) - mte_deg(fine)), bound)
+    # and pointwise: the angles agree to a small part of the tracking error itself
+    err = np.abs(fine.signals["ref"] - fine.signals["q"]).max()
+    np.testing.assert_allclose(fast.signals["q"], fine.signals["q"], rtol=0, atol=0.05 * err)
+    if stress:
+        v_max = np.array([STRESS["motor"][a]["v_max"] for a in ("azimuth", "elevation")])
+        at_limit = np.abs(fine.signals["voltage"]) >= v_max * (1 - 1e-9)
+        assert 0.3 < at_limit[:, 0].mean() < 0.7          # the stress really saturates
+        assert np.all(np.abs(fine.signals["voltage"]) <= v_max)      # the limit holds
+
+
+def test_reference_driven_states_are_the_tracking_differentiator():
+    loop = loop_for(short_setup("continuous", 0.01))
+    names = [loop.controller.state_names[k] for k in loop.reference_states]
+    assert names == ["v1_a", "v1_e", "v2_a", "v2_e"]
+    assert loop.n_ref_sub == 6
+    assert loop_for(short_setup("discrete", 0.01)).reference_states == ()
+
+
+def test_batch_equals_single_runs():
+    setup = short_setup("discrete", 0.3)
+    loop = loop_for(setup)
+    n = setup.n
+    base = setup.base.values[: n + 1]
+    k = np.tile(setup.plant.k_dist(), (3, 1))
+    k[:, -2:] *= np.array([[0.5], [1.0], [3.0]])
+    rng = np.random.default_rng(5)
+    noise = rng.normal(0.0, 1e-5, (3, n, 2))
+    x0 = loop.initial_state(setup.ref[0])
+    p, p_nom = setup.plant.p(), setup.nominal.to_vector()
+    # gains are variants too: a faster azimuth observer in the third (no recompile)
+    gains = np.tile(loop.controller.params(), (3, 1))
+    names = loop.controller.param_names
+    gains[2, names.index("beta01_a")] *= 1.5
+    batch = loop.run_batch(x0, setup.ref, base, noise, p, p_nom, k, gains, workers=2)
+    assert len(batch) == 3
+    for i, got in enumerate(batch):
+        want = loop.run(x0, setup.ref, base, noise[i], p, p_nom, k[i], gains[i])
+        assert got.status == want.status == "ok"
+        for name in want.signals:
+            np.testing.assert_array_equal(got.signals[name], want.signals[name], err_msg=name)
+        np.testing.assert_array_equal(got.final_state, want.final_state)
+    # the variants differ: a larger Eq. 7 scale is a larger disturbance torque
+    td = [np.abs(r.signals["tau_dist"]).max() for r in batch]
+    assert td[0] < td[1] < td[2]
+    with pytest.raises(ValueError, match="different variant counts"):
+        loop.run_batch(x0, setup.ref, base, noise[:2], p, p_nom, k, gains)
+
+
+def test_cache_key_covers_flags_cpu_and_zero_pattern(monkeypatch):
+    loop = loop_for(short_setup("discrete", 0.01))
+    consts = [loop.plant.p(), np.ones(27), loop.plant.k_dist(), loop.controller.params()]
+    pattern = loop.pattern(consts)
+    key = loop.digest(pattern)
+    assert loop.digest(pattern) == key
+    assert loop.digest(None) != key
+    k_more = consts[2].copy()
+    k_more[np.flatnonzero(k_more == 0)[0]] = 1e-3
+    assert loop.digest(loop.pattern([consts[0], consts[1], k_more, consts[3]])) != key
+    # the gains are inputs: another tuning, same key
+    assert loop.pattern([*consts[:3], 2 * consts[3]]) == pattern
+    # -march=native: the CPU is part of the key
+    assert "-march=native" in loop_module.LOOP_CFLAGS
+    monkeypatch.setattr(cache, "cpu_id", lambda: "another-cpu")
+    assert loop.digest(pattern) != key
+    # without CPU-specific flags the CPU is not, but the flags are
+    generic = tuple(f for f in loop_module.LOOP_CFLAGS if f != "-march=native")
+    monkeypatch.setattr(loop_module, "LOOP_CFLAGS", generic)
+    k_generic = loop.digest(pattern)
+    assert k_generic != key
+    monkeypatch.setattr(cache, "cpu_id", lambda: "a-third-cpu")
+    assert loop.digest(pattern) == k_generic
+
+
+def test_cpu_id_is_stable_and_in_the_compiler_identity():
+    assert cache.cpu_id() == cache.cpu_id()
+    native = cache.compiler_identity(["-O2", "-march=native"])
+    plain = cache.compiler_identity(["-O2"])
+    assert native["cpu"] == cache.cpu_id() and plain["cpu"] == ""
+    assert native["flags"] == ["-O2", "-march=native"]
+
+
+def test_structural_zeros_give_the_general_loops_results():
+    setup = short_setup("discrete", 0.2)
+    special = simulate(loop_for(setup), setup)
+    general = simulate(loop_for(setup, structural_zeros=False), setup)
+    for name in special.signals:
+        np.testing.assert_allclose(special.signals[name], general.signals[name], rtol=1e-12,
+                                   atol=1e-12, err_msg=name)
+
+
+@pytest.mark.parametrize(("change", "field"), [
+    ({"scheme": "euler"}, "LoopConfig.scheme"), ({"ref_substeps": -1}, "LoopConfig.ref_substeps")])
+def test_scheme_config_validation(change, field):
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        LoopConfig(dt=1e-3, mode="continuous", delay_steps=1, substeps=0, **change)
+
+
+def test_scenario_timing_scheme_is_optional_and_reaches_the_loop():
+    sc = load_scenario("example1")
+    assert sc.timing["scheme"] == "etdrk4"
+    setup = setup_scenario(dataclasses.replace(sc.with_changes(timing={"scheme": "rk4"}),
+                                               duration=0.01))
+    assert setup.loop_config.scheme == "rk4"
