@@ -201,9 +201,9 @@ def linear_prediction(loop: ClosedLoop, gains: Sequence[AdrcGains],
     linearised ``damping`` and ``stiffness``, :func:`axis_mechanics`), the TD's two modes and
     the current PI's cancelled armature mode ``-R/L``; continuous poles are mapped through the
     loop's RK4 (:func:`rk4_factor`; with the ``etdrk4`` scheme the current-loop modes map
-    exactly, ``exp(p dt)``, and the TD through its own RK4 sub-steps). Left out, by construction: the axes' coupling (inertial
-    and through Eq. 7), the back-emf, and (discrete mode) the difference between the exact
-    zero-order hold and the plant's RK4.
+    exactly, ``exp(p dt)``, and the TD through its own RK4 sub-steps). Left out, by
+    construction: the axes' coupling (inertial and through Eq. 7), the back-emf, and
+    (discrete mode) the difference between the exact zero-order hold and the plant's RK4.
 
     Parameters
     ----------
