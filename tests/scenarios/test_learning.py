@@ -127,7 +127,7 @@ def test_nn_adrc_beats_adrc_on_both_axes_without_recompiling(trained, example1):
     net = trained[2]
     null, _, loop0 = _run(example1, "nn_adrc", untrained=True)
     result, ctrl, loop = _run(example1, "nn_adrc", net.weights)
-    assert loop.digest(500) == loop0.digest(500)          # new weights, same compiled loop
+    assert loop.digest() == loop0.digest()                # new weights, same compiled loop
     mte_adrc, mte_nn = _mte(null), _mte(result)
     assert np.all(mte_nn < 0.8 * mte_adrc), (mte_nn, mte_adrc)
     # the network inside the compiled loop is torch's, to rounding
