@@ -331,7 +331,8 @@ def run_to_files(setup: ScenarioSetup, loops: dict[str, ClosedLoop], out: Path,
         t_floor: dict[str, float] = {}
         tc = time.perf_counter()
         if compiled:                     # build or load the loop before the clocks start
-            loop.rollout(min(loop.config.chunk, setup.n))
+            loop.compiled_rollout(loop.pattern([setup.plant.p(), setup.nominal.to_vector(),
+                                                setup.plant.k_dist()]))
         t0 = time.perf_counter()
         result, acc, env, files = _stream_one(loop, setup, out, name, options, False,
                                               compiled, report, t_run)
