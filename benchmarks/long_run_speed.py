@@ -62,7 +62,8 @@ def main() -> None:
     scenario = dataclasses.replace(load_scenario(args.scenario), duration=args.seconds)
     setup = setup_scenario(scenario)
     loop = ClosedLoop(setup.plant, make_controller("adrc", setup), setup.loop_config)
-    loop.rollout(loop.config.chunk)                                # compile or load first
+    loop.compiled_rollout(loop.pattern([setup.plant.p(), setup.nominal.to_vector(),
+                                        setup.plant.k_dist()]))   # compile or load first
     roll, e2e = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for rep in range(args.repeat):
