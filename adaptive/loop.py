@@ -481,15 +481,22 @@ class ClosedLoop:
             ``status = "diverged"``, a message naming the time and the signal, and the loop
             state at the first diverged sample as ``final_state``.
         """
-        n = noise.shape[0]
-        if ref.shape != (n + 1, 2) or base.shape != (n + 1, 12):
-            raise ValueError(f"run: ref must be ({n + 1}, 2) and base ({n + 1}, 12), got "
-                             f"{ref.shape} and {base.shape}")
+        self._check_shapes(ref, base, noise, "run")
         consts = self._constants(p_true, p_nom, k_dist, p_ctrl, "run")
         roll = self.compiled_rollout(self.pattern(consts)) if compiled else None
         chunk = self.config.chunk if roll is not None else 1
         return self._rollout(roll, x0, ref, base, noise, consts, chunk, progress, sink,
                              start_step)
+
+    def _check_shapes(self, ref: NDArray[np.float64], base: NDArray[np.float64],
+                      noise: NDArray[np.float64], where: str) -> None:
+        """The per-sample inputs' shapes (the C loop reads their rows in place)."""
+        n = noise.shape[0]
+        if (ref.shape != (n + 1, 2) or base.shape != (n + 1, 12)
+                or noise.shape != (n, self.n_noise)):
+            raise ValueError(f"{where}: ref must be ({n + 1}, 2), base ({n + 1}, 12) and noise "
+                             f"({n}, {self.n_noise}), got {ref.shape}, {base.shape} and "
+                             f"{noise.shape}")
 
     def _constants(self, p_true: NDArray[np.float64], p_nom: NDArray[np.float64],
                    k_dist: NDArray[np.float64], p_ctrl: NDArray[np.float64], where: str
@@ -611,9 +618,7 @@ class ClosedLoop:
         def one(i: int) -> RolloutOutput:
             x, r, b, noise_i = variant(i)[:4]
             m = noise_i.shape[0]
-            if r.shape != (m + 1, 2) or b.shape != (m + 1, 12):
-                raise ValueError(f"run_batch: variant {i}: ref must be ({m + 1}, 2) and base "
-                                 f"({m + 1}, 12), got {r.shape} and {b.shape}")
+            self._check_shapes(r, b, noise_i, f"run_batch: variant {i}")
             chunk = max(m, 1) if roll is not None else 1
             return self._rollout(roll, x, r, b, noise_i, consts[i], chunk, None, None, 0)
 

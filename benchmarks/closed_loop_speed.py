@@ -41,7 +41,7 @@ REFERENCE = {"scheme": "rk4", "substeps": 16}
 def loop_for(setup: ScenarioSetup, **config: Any) -> ClosedLoop:
     """The ADRC loop of a set-up with its timing changed by ``config``."""
     cfg = dataclasses.replace(setup.loop_config, **config)
-    return ClosedLoop(setup.plant, make_controller("adrc", setup), cfg)
+    return dataclasses.replace(setup, loop_config=cfg).loop(make_controller("adrc", setup))
 
 
 def inputs(setup: ScenarioSetup, loop: ClosedLoop) -> tuple[np.ndarray, ...]:

@@ -151,3 +151,18 @@ def test_scenario_timing_scheme_is_optional_and_reaches_the_loop():
     setup = setup_scenario(dataclasses.replace(sc.with_changes(timing={"scheme": "rk4"}),
                                                duration=0.01))
     assert setup.loop_config.scheme == "rk4"
+
+
+def test_run_refuses_noise_of_another_width():
+    # the C loop reads the noise rows in place: a 14-column (IMU) array on a 2-column loop
+    # would be misread, so it is refused
+    setup = short_setup("discrete", 0.01)
+    loop = loop_for(setup)
+    n = setup.n
+    args = (setup.plant.p(), setup.nominal.to_vector(), setup.plant.k_dist(),
+            loop.controller.params())
+    x0 = loop.initial_state(setup.ref[0])
+    with pytest.raises(ValueError, match=r"noise \(10, 2\)"):
+        loop.run(x0, setup.ref, setup.base.values[: n + 1], np.zeros((n, 14)), *args)
+    with pytest.raises(ValueError, match="variant 0"):
+        loop.run_batch(x0, setup.ref, setup.base.values[: n + 1], np.zeros((2, n, 14)), *args)
