@@ -174,6 +174,7 @@ def _run(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from analysis.adaptation_report import mark_events
     from analysis.metrics import metrics_table
     from analysis.plots import plot_error, plot_torques, plot_tracking, plot_window_mte
 
@@ -196,7 +197,8 @@ def _run(args: argparse.Namespace) -> int:
         scenario = scenario.with_changes(timing=timing)
     if args.duration is not None:
         scenario = scenario.with_duration(args.duration, "--duration", args.max_duration)
-    controllers = _controllers(args.controllers, list(scenario.controllers))
+    controllers = _controllers(args.controllers, list(scenario.controllers),
+                               list(scenario.roles))
     options = OutputOptions(csv=args.csv, csv_every=args.csv_every,
                             mte_window_s=args.mte_window, floor_signals=args.floor_signals)
     out = args.outputs.folder(Path(args.out or f"runs/{scenario.name}"), "--out")
@@ -229,14 +231,19 @@ def _run(args: argparse.Namespace) -> int:
         if run.result.message:
             print(f"    {run.result.message}")
     views = {name: run.envelope for name, run in runs.items()}
-    figures = [(plot_tracking(views), "tracking"),
-               (plot_error(views, metrics={n: r.metrics for n, r in runs.items()}), "error")]
+    switch_s = scenario.switch.get("t_s") if scenario.switch else None
+    updates = {n: r.result.meta["online"]["activations_t_s"] for n, r in runs.items()
+               if "online" in r.result.meta}
+    figures = [(mark_events(plot_tracking(views), switch_s, updates), "tracking"),
+               (mark_events(plot_error(views, metrics={n: r.metrics for n, r in runs.items()}),
+                            switch_s, updates), "error")]
     if any(len(run.windows) > 1 for run in runs.values()):
         figures.append((plot_window_mte({n: r.windows for n, r in runs.items()}), "mte_windows"))
     for fig, stem in figures:
         fig.savefig(out / f"{stem}.png", dpi=110)
         plt.close(fig)
     summary.update(_learning_block(per_controller))
+    _adaptation_outputs(scenario, runs, out)
     (out / "metrics.json").write_text(json.dumps(summary, indent=2))
     if "adrc" in runs and len(runs) > 1:
         (out / "metrics.md").write_text(metrics_table(per_controller) + "\n")
@@ -253,6 +260,37 @@ def _run(args: argparse.Namespace) -> int:
     return 3 if any(run.diverged for run in runs.values()) else 0
 
 
+def _adaptation_outputs(scenario: Any, runs: dict[str, Any], out: Path) -> None:
+    """Print the adaptation metrics and draw each online trainer's residual and detector."""
+    import matplotlib.pyplot as plt
+
+    from analysis.adaptation_report import plot_online
+
+    switch_s = scenario.switch.get("t_s") if scenario.switch else None
+    for name, run in runs.items():
+        m = run.metrics
+        if "mte_deg_adapted" in m:
+            a, w = m["mte_deg_adapted"], m["adapted_window_s"]
+            line = (f"  {name:16s} adapted MTE ({w[0]:g}-{w[1]:g} s) az {a['azimuth']:.4f}, "
+                    f"el {a['elevation']:.4f} deg")
+            if "recovery_s" in m:
+                rec = m["recovery_s"]
+                line += " | recovery " + ", ".join(
+                    f"{ax[:2]} {'never' if v is None else f'{v:.1f} s'}" for ax, v in rec.items())
+            print(line)
+        meta = run.result.meta
+        if "online" in meta:
+            o = meta["online"]
+            print(f"  {name:16s} online: {o['updates']} updates, {o['accepted']} accepted, "
+                  f"{o['rejected']} rejected, {o['failed']} failed, {o['late']} late; "
+                  f"{o['detector_alarms']} alarms; compute {1e3 * (o['compute_s_mean'] or 0):.0f}"
+                  f" ms mean, span/compute >= {o['span_over_compute_min'] or 0:.0f}x")
+            fig = plot_online(meta["online_trace"], switch_s,
+                              f"{scenario.name} {name}: NN residual and change detector")
+            fig.savefig(out / f"{name}_online.png", dpi=110)
+            plt.close(fig)
+
+
 def _check_run_options(args: argparse.Namespace) -> None:
     """Each numeric option of ``gimbal run`` checked like a table field, named as the option."""
     from codegen import validation as check
@@ -264,8 +302,10 @@ def _check_run_options(args: argparse.Namespace) -> None:
     check.number(args.max_disk_gb, "--max-disk-gb", 0.0, lo_open=True, unit="GB")
 
 
-def _controllers(option: list[str] | None, default: list[str]) -> list[str]:
-    """The ``--controllers`` names (comma separated, repeatable), each a known controller."""
+def _controllers(option: list[str] | None, default: list[str],
+                 roles: list[str] | None = None) -> list[str]:
+    """The ``--controllers`` names (comma separated, repeatable), each a known controller or
+    one of the scenario's NN-ADRC ``roles``."""
     from adaptive.controllers import CONTROLLERS
     from codegen import validation as check
 
@@ -274,7 +314,7 @@ def _controllers(option: list[str] | None, default: list[str]) -> list[str]:
     names = [c.strip() for group in option for c in group.split(",") if c.strip()]
     if not names:
         raise check.ParameterError(f"--controllers {','.join(option)!r}: no controller named")
-    return [check.choice(c, "--controllers", CONTROLLERS) for c in names]
+    return [check.choice(c, "--controllers", [*CONTROLLERS, *(roles or [])]) for c in names]
 
 
 def _train(args: argparse.Namespace) -> int:

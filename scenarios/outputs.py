@@ -21,12 +21,14 @@ memory and disk a run needs, and :func:`check_limits` refuses one that does not 
 
 from __future__ import annotations
 
+import csv
+import json
 import math
 import os
 import resource
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,9 +41,11 @@ from adaptive.results import AXES, CSV_FORMAT, SimResult, csv_header
 from adaptive.signal_file import SignalWriter, bytes_per_sample
 from analysis.streaming import Envelope, MetricsAccumulator, fan_out, window_drift
 
+from .adaptation import AdaptationMetrics, adaptation_block, make_schedule
 from .runner import SEGMENT_STEPS, ScenarioSetup, make_controller, simulate
 
-__all__ = ["CSV_MODES", "FULL_CSV_MAX_S", "OutputOptions", "RunEstimate", "ResourceLimitError",
+__all__ = ["write_updates", "CSV_MODES", "FULL_CSV_MAX_S", "OutputOptions", "RunEstimate",
+           "ResourceLimitError",
            "StreamedRun", "build_loops", "estimate_run", "check_limits", "run_to_files",
            "peak_rss_bytes", "resources_summary"]
 
@@ -157,10 +161,13 @@ def _current_rss_bytes() -> int:
 
 
 def build_loops(setup: ScenarioSetup, controllers: list[str],
-                weights: str | Path | None = None) -> dict[str, ClosedLoop]:
+                weights: str | Path | None = None,
+                nets: Mapping[str, str | Path] | None = None) -> dict[str, ClosedLoop]:
     """The closed loop of each controller (nothing is compiled until it runs); ``weights``
-    is the network file of ``nn_adrc`` (see :func:`scenarios.runner.make_controller`)."""
-    return {name: setup.loop(make_controller(name, setup, weights)) for name in controllers}
+    is the network file of ``nn_adrc``, ``nets`` those of the roles' training scenarios
+    (see :func:`scenarios.runner.make_controller`)."""
+    return {name: setup.loop(make_controller(name, setup, weights, nets=nets))
+            for name in controllers}
 
 
 def estimate_run(setup: ScenarioSetup, loops: dict[str, ClosedLoop],
@@ -268,14 +275,17 @@ class StreamedRun:
 
 def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
                 options: OutputOptions, floor: bool, compiled: bool,
-                progress: Callable[[int, int], None] | None, timings: dict[str, float]
-                ) -> tuple[SimResult, MetricsAccumulator, Envelope, dict[str, Path]]:
+                progress: Callable[[int, int], None] | None, timings: dict[str, float],
+                nets: Mapping[str, str | Path] | None = None
+                ) -> tuple[SimResult, MetricsAccumulator, Envelope, dict[str, Path],
+                           AdaptationMetrics]:
     dt = setup.loop_config.dt
     acc = MetricsAccumulator(dt, window_s=options.mte_window_s)
+    adapt = AdaptationMetrics(dt, setup.n)
     env = Envelope(setup.n, dt, PLOT_CHANNELS)
     names = (*loop.signal_names, "tau_res")
     files: dict[str, Path] = {}
-    sinks: list[Any] = [acc, env]
+    sinks: list[Any] = [acc, adapt, env]
     csvs: list[_CsvSink] = []
     writer = None
     if not floor or options.floor_signals:
@@ -294,7 +304,8 @@ def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
                          lambda s: [s["q"], s["qd"], s["tau_res"]])]
     try:
         result = simulate(loop, setup, floor=floor, compiled=compiled, progress=progress,
-                          sink=fan_out(*sinks, *csvs), keep=False, timings=timings)
+                          sink=fan_out(*sinks, *csvs), keep=False, timings=timings,
+                          schedule=make_schedule(name, loop, setup, floor, nets))
     except BaseException as exc:
         if writer is not None:
             writer.close("interrupted", f"{type(exc).__name__}: {exc}", complete=False)
@@ -305,14 +316,24 @@ def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
     if writer is not None:
         metrics = acc.result() if acc.n else {}
         writer.close(result.status, result.message, result.events, metrics)
-    return result, acc, env, files
+    if "online_updates" in result.meta:
+        files["updates"] = write_updates(out / f"{name}_updates.csv", result.meta["online_updates"])
+        files["updates_json"] = out / f"{name}_updates.json"
+        files["updates_json"].write_text(json.dumps(
+            {"summary": result.meta["online"], "updates": result.meta["online_updates"]},
+            indent=2))
+    return result, acc, env, files, adapt
 
 
 def run_to_files(setup: ScenarioSetup, loops: dict[str, ClosedLoop], out: Path,
                  options: OutputOptions, compiled: bool = True,
-                 progress: Callable[[str, int, int], None] | None = None
-                 ) -> dict[str, StreamedRun]:
+                 progress: Callable[[str, int, int], None] | None = None,
+                 nets: Mapping[str, str | Path] | None = None) -> dict[str, StreamedRun]:
     """Run each loop and its floor run on the scenario, streaming the outputs into ``out``.
+
+    Scenarios with a plant switch or NN-ADRC roles run with their input schedules
+    (:mod:`scenarios.adaptation`); an online trainer's records go to
+    ``<name>_updates.csv`` and ``<name>_updates.json``.
 
     Returns
     -------
@@ -334,18 +355,20 @@ def run_to_files(setup: ScenarioSetup, loops: dict[str, ClosedLoop], out: Path,
             loop.compiled_rollout(loop.pattern([setup.plant.p(), setup.nominal.to_vector(),
                                                 setup.plant.k_dist()]))
         t0 = time.perf_counter()
-        result, acc, env, files = _stream_one(loop, setup, out, name, options, False,
-                                              compiled, report, t_run)
+        result, acc, env, files, adapt = _stream_one(loop, setup, out, name, options, False,
+                                                     compiled, report, t_run, nets)
         t1 = time.perf_counter()
 
         def report_floor(done: int, total: int, label: str = f"{name} floor") -> None:
             report(done, total, label)
 
-        floor, floor_acc, _, floor_files = _stream_one(loop, setup, out, name, options, True,
-                                                       compiled, report_floor, t_floor)
+        floor, floor_acc, _, floor_files, _ = _stream_one(loop, setup, out, name, options,
+                                                          True, compiled, report_floor, t_floor,
+                                                          nets)
         t2 = time.perf_counter()
         metrics: dict[str, Any] = acc.result()
         metrics["floor_mte_deg"] = floor_acc.result()["mte_deg"]
+        metrics.update(adaptation_block(setup.scenario, adapt, result.meta))
         metrics["status"] = result.status
         if result.message:
             metrics["message"] = result.message
@@ -382,3 +405,13 @@ def resources_summary(estimate: RunEstimate, runs: dict[str, StreamedRun],
             "wall_over_rollout": wall_total_s / rollout if rollout > 0 else None,
             "wall_s": {name: run.wall_s for name, run in runs.items()},
             "file_bytes": sizes}
+
+
+def write_updates(path: Path, rows: list[dict[str, Any]]) -> Path:
+    """The online trainer's update records as CSV (one row per update attempt, SI units)."""
+    fields = list(rows[0]) if rows else ["index"]
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    return path

@@ -17,7 +17,7 @@ import dataclasses
 import functools
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,11 +34,12 @@ from adaptive.loop import ChunkSink, ClosedLoop, LoopConfig
 from adaptive.nn import load_compensator
 from adaptive.plant import GimbalPlant
 from adaptive.results import AXES, SimResult
-from analysis.streaming import MetricsAccumulator
+from analysis.streaming import MetricsAccumulator, fan_out
 from codegen import GimbalParams, build_model, load_params
 from codegen.validation import ParameterError, merge_tables, read_table
 
 from .scenario import Scenario, check_duration, check_timing
+from .schedule import InputSchedule
 from .signals import reference_from_config
 
 __all__ = ["ScenarioSetup", "ControllerRun", "setup_scenario", "make_controller",
@@ -239,13 +240,23 @@ def controller_source(name: str, scenario: Scenario) -> str:
 
 
 def make_controller(name: str, setup: ScenarioSetup, weights: str | Path | None = None,
-                    untrained: bool = False) -> Controller:
+                    untrained: bool = False, nets: Mapping[str, str | Path] | None = None
+                    ) -> Controller:
     """Build the named controller for a scenario (see ``adaptive.controllers.CONTROLLERS``).
 
     A controller with a network (``nn_adrc``) loads ``weights`` (default: the weights
     ``gimbal train`` wrote last, :func:`scenarios.training.default_weights`); ``untrained``
-    gives it the zero network instead (the legacy ADRC plus the estimator).
+    gives it the zero network instead (the legacy ADRC plus the estimator). A role of the
+    scenario's ``[learning]`` table is its ``controller`` with the role's start weights
+    (:func:`scenarios.adaptation.resolve_weights`; ``nets`` replaces training scenarios'
+    nets by files).
     """
+    role = setup.scenario.roles.get(name)
+    if role is not None:
+        from .adaptation import resolve_weights
+
+        name = role["controller"]
+        weights = resolve_weights(role["weights"], nets)
     if name not in CONTROLLERS:
         raise ParameterError(f"unknown controller {name!r}; available: {sorted(CONTROLLERS)}")
     config_cls, controller_cls = CONTROLLERS[name]
@@ -288,7 +299,8 @@ class _Collector:
 def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
              compiled: bool = True, progress: Callable[[int, int], None] | None = None,
              sink: ChunkSink | None = None, keep: bool = True,
-             timings: dict[str, float] | None = None) -> SimResult:
+             timings: dict[str, float] | None = None,
+             schedule: InputSchedule | None = None) -> SimResult:
     """One run of ``loop`` on the scenario's inputs (``floor``: no disturbance, base at rest).
 
     The run goes segment by segment (:data:`SEGMENT_STEPS` steps of inputs at a time) and
@@ -315,6 +327,11 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
         Filled with the wall times [s] spent computing the inputs (``inputs_s``), in the
         compiled rollout itself (``rollout_s``: ``ClosedLoop.run`` less its sink calls) and
         in the sinks, ``tau_res`` and events included (``sinks_s``).
+    schedule : InputSchedule, optional
+        Changes of ``p_true``, ``k_dist`` and the weights in ``p_ctrl`` during the run
+        (:mod:`scenarios.schedule`): the run is split at their steps, and with an online
+        trainer at every chunk boundary (the trainer sees each chunk after the other sinks).
+        What was applied and the trainer's records go into the result's metadata.
 
     Returns
     -------
@@ -328,7 +345,8 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
     collector = _Collector() if keep else None
     events: list[dict[str, Any]] = []
     contact_prev = np.zeros(len(AXES), dtype=bool)
-    consumers = [c for c in (collector, sink) if c is not None]
+    trainer_sink = schedule.sink() if schedule is not None else None
+    consumers = [c for c in (collector, sink, trainer_sink) if c is not None]
     x = loop.initial_state(setup.reference(np.zeros(1))[0])
     out = None
     clock = {"inputs_s": 0.0, "rollout_s": 0.0, "sinks_s": 0.0}
@@ -360,12 +378,27 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
             if progress is not None:
                 progress(k0 + done, n)
 
-        t0 = time.perf_counter()
-        out = loop.run(x, ref, base, noise, p_true, p_nom, k_dist, p_ctrl, compiled=compiled,
-                       progress=seg_progress, sink=chunk, start_step=k0)
-        clock["rollout_s"] += time.perf_counter() - t0
-        x = out.final_state
-        if out.status != "ok":
+        a = k0
+        while a < k1:
+            b = k1
+            if schedule is not None:
+                p_true, k_dist, p_ctrl = schedule.apply(a, p_true, k_dist, p_ctrl)
+                b = schedule.horizon(a, loop.config.chunk, k1)
+
+            def piece_progress(done: int, total: int, a: int = a, k0: int = k0,
+                               k1: int = k1) -> None:
+                seg_progress(a - k0 + done, k1 - k0)
+
+            t0 = time.perf_counter()
+            out = loop.run(x, ref[a - k0:b - k0 + 1], base[a - k0:b - k0 + 1],
+                           noise[a - k0:b - k0], p_true, p_nom, k_dist, p_ctrl,
+                           compiled=compiled, progress=piece_progress, sink=chunk, start_step=a)
+            clock["rollout_s"] += time.perf_counter() - t0
+            x = out.final_state
+            if out.status != "ok":
+                break
+            a = b
+        if out is not None and out.status != "ok":
             break
     assert out is not None                                  # n >= 1 (check_duration)
     clock["rollout_s"] -= clock["sinks_s"]
@@ -379,6 +412,13 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
             "plant": plant.params.source, "hardware": plant.hardware.source,
             "nominal": setup.nominal.source,
             "base_motion": "rest" if floor else setup.base_stream.source, "floor": floor}
+    if schedule is not None:
+        meta["input_changes"] = [{"t_s": k * setup.loop_config.dt, "what": what}
+                                 for k, what in schedule.applied]
+        if schedule.trainer is not None:
+            meta["online"] = schedule.trainer.summary()
+            meta["online_updates"] = schedule.trainer.records_table()
+            meta["online_trace"] = schedule.trainer.trace()
     names = (*loop.signal_names, "tau_res")
     signals = collector.signals(names) if collector else {k: np.zeros((0, 2)) for k in names}
     n_kept = signals["q"].shape[0]
@@ -393,18 +433,24 @@ def run_scenario(scenario: Scenario, controllers: list[str] | None = None,
                  compiled: bool = True, with_floor: bool = True,
                  progress: Callable[[str, int, int], None] | None = None,
                  setup: ScenarioSetup | None = None,
-                 weights: str | Path | None = None) -> dict[str, ControllerRun]:
+                 weights: str | Path | None = None,
+                 nets: Mapping[str, str | Path] | None = None) -> dict[str, ControllerRun]:
     """Run each controller on the scenario (and its floor); return runs and metrics.
 
     The samples are kept in memory (for long runs, :func:`scenarios.outputs.run_to_files`
     streams them to files instead). ``setup`` reuses an already loaded
     :func:`setup_scenario` of the same scenario.
-    ``weights`` is the network file of ``nn_adrc`` (see :func:`make_controller`).
+    ``weights`` is the network file of ``nn_adrc`` (see :func:`make_controller`); ``nets``
+    gives the roles' training scenarios' nets as files (:mod:`scenarios.adaptation`).
+    Scenarios with a plant switch or roles add the adaptation metrics
+    (:meth:`scenarios.adaptation.AdaptationMetrics.summary`, the online trainer's summary).
     """
+    from .adaptation import AdaptationMetrics, adaptation_block, make_schedule
+
     setup = setup or setup_scenario(scenario)
     runs = {}
     for name in controllers or list(scenario.controllers):
-        controller = make_controller(name, setup, weights)
+        controller = make_controller(name, setup, weights, nets=nets)
         loop = setup.loop(controller)
 
         def report(done: int, total: int, name: str = name) -> None:
@@ -412,11 +458,17 @@ def run_scenario(scenario: Scenario, controllers: list[str] | None = None,
                 progress(name, done, total)
 
         acc = MetricsAccumulator(setup.loop_config.dt)
-        result = simulate(loop, setup, compiled=compiled, progress=report, sink=acc)
+        adapt = AdaptationMetrics(setup.loop_config.dt, setup.n)
+
+        result = simulate(loop, setup, compiled=compiled, progress=report,
+                          sink=fan_out(acc, adapt),
+                          schedule=make_schedule(name, loop, setup, False, nets))
         metrics: dict[str, Any] = acc.result()
+        metrics.update(adaptation_block(scenario, adapt, result.meta))
         if with_floor:
             floor_acc = MetricsAccumulator(setup.loop_config.dt)
-            floor = simulate(loop, setup, floor=True, compiled=compiled, sink=floor_acc)
+            floor = simulate(loop, setup, floor=True, compiled=compiled, sink=floor_acc,
+                             schedule=make_schedule(name, loop, setup, True, nets))
             metrics["floor_mte_deg"] = floor_acc.result()["mte_deg"]
         else:
             floor = result

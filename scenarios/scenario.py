@@ -37,6 +37,23 @@ Layout (every key required; unknown keys are errors naming the file and the fiel
                                            # IMU (adaptive.imu.ImuModel fields)
 
     [controller_overrides]                 # optional entries replacing controllers.toml ones
+
+Optional sections for adaptation (:mod:`scenarios.adaptation`)::
+
+    [switch]                               # the plant changes at t_s (a rollout-input change)
+    t_s = 3.0
+    params_overrides = ["example2_distorted"]
+    disturbance_scale = [2.0, 3.0]
+
+    [learning]                             # NN-ADRC roles run under their own names
+    adapted_from_s = 5.0                   # mte_deg_adapted: MTE from here to the end
+    [learning.nn_adrc_online]
+    controller = "nn_adrc"
+    weights = "training"                   # training scenario (or .safetensors file)
+    online = true                          # trained online ([online], OnlineConfig)
+    switch = { t_s = 3.0, weights = "training_example2" }   # optional: offline net switch
+
+    [online]                               # adaptive.nn.OnlineConfig fields, detector table
 """
 
 from __future__ import annotations
@@ -66,6 +83,9 @@ _TOP = {"description", "duration_s", "controllers", "plant", "nominal", "timing"
         "base_motion", "sensors", "controller_overrides"}
 #: Keys a section may leave out, with their defaults.
 _OPTIONAL = {"timing": {"scheme": "etdrk4"}}
+#: Top-level sections a scenario may leave out.
+_OPTIONAL_SECTIONS = {"controller_overrides", "switch", "learning", "online"}
+_ROLE_KEYS = {"controller", "weights", "online"}
 _SECTIONS = {
     "plant": {"params", "params_overrides", "hardware", "disturbance_scale"},
     "nominal": {"params", "ideal"},
@@ -95,6 +115,17 @@ class Scenario:
     base_motion: dict[str, Any]
     sensors: dict[str, Any]
     controller_overrides: dict[str, Any] = field(default_factory=dict)
+    switch: dict[str, Any] = field(default_factory=dict)
+    """Plant switch (``t_s``, ``params_overrides``, ``disturbance_scale``), or empty."""
+    learning: dict[str, Any] = field(default_factory=dict)
+    """``adapted_from_s`` and the NN-ADRC roles by name, or empty."""
+    online: dict[str, Any] = field(default_factory=dict)
+    """The online trainer's table (:class:`adaptive.nn.OnlineConfig`), or empty."""
+
+    @property
+    def roles(self) -> dict[str, dict[str, Any]]:
+        """The NN-ADRC roles of ``[learning]`` (name -> table)."""
+        return {k: v for k, v in self.learning.items() if k != "adapted_from_s"}
 
     def with_duration(self, duration: Any, where: str,
                       max_duration: float = MAX_DURATION_S) -> Scenario:
@@ -186,8 +217,7 @@ def load_scenario(name: str | Path, max_duration: float = MAX_DURATION_S) -> Sce
             raise ParameterError(f"no scenario {str(name)!r}; shipped: {discover()}")
     raw = read_table(path)
     src = path.name
-    check.require_keys(raw, _TOP - {"controller_overrides"}, src,
-                       optional={"controller_overrides"})
+    check.require_keys(raw, _TOP - _OPTIONAL_SECTIONS, src, optional=_OPTIONAL_SECTIONS)
     for section, keys in _SECTIONS.items():
         optional = _OPTIONAL.get(section, {})
         if isinstance(raw[section], Mapping):
@@ -197,8 +227,11 @@ def load_scenario(name: str | Path, max_duration: float = MAX_DURATION_S) -> Sce
     ctrls = raw["controllers"]
     if not isinstance(ctrls, list) or not ctrls:
         raise ParameterError(f"{src}: controllers = {ctrls!r} must be a non-empty list of names")
+    dt = check_timing(raw["timing"], src)
+    duration = check_duration(raw["duration_s"], f"{src}: duration_s", dt, max_duration)
+    roles = _check_adaptation(raw, src, dt, duration)
     for i, ctrl in enumerate(ctrls):
-        check.choice(ctrl, f"{src}: controllers[{i}]", CONTROLLERS)
+        check.choice(ctrl, f"{src}: controllers[{i}]", [*CONTROLLERS, *roles])
     check.numbers(raw["plant"]["disturbance_scale"], f"{src}: plant.disturbance_scale", 2,
                   ("azimuth", "elevation"), lo=0.0)
     overrides_list = raw["plant"]["params_overrides"]
@@ -207,8 +240,6 @@ def load_scenario(name: str | Path, max_duration: float = MAX_DURATION_S) -> Sce
                              "of table names")
     _table_refs(raw, src)
     check.boolean(raw["nominal"]["ideal"], f"{src}: nominal.ideal")
-    dt = check_timing(raw["timing"], src)
-    duration = check_duration(raw["duration_s"], f"{src}: duration_s", dt, max_duration)
     check.require_keys(raw["sensors"], _SENSORS, src, section="sensors", optional={"imu"})
     check.integer(raw["sensors"]["noise_seed"], f"{src}: sensors.noise_seed", 0)
     if "imu" in raw["sensors"]:
@@ -226,4 +257,75 @@ def load_scenario(name: str | Path, max_duration: float = MAX_DURATION_S) -> Sce
                     plant=dict(raw["plant"]), nominal=dict(raw["nominal"]),
                     timing=dict(raw["timing"]), reference=dict(raw["reference"]),
                     base_motion=dict(raw["base_motion"]), sensors=dict(raw["sensors"]),
-                    controller_overrides=dict(overrides))
+                    controller_overrides=dict(overrides), switch=dict(raw.get("switch", {})),
+                    learning=dict(raw.get("learning", {})), online=dict(raw.get("online", {})))
+
+
+def _weights_ref(value: Any, where: str) -> str:
+    """A role's weights: a shipped training scenario's name or a ``.safetensors`` file."""
+    ref = check.string(value, where)
+    if ref.endswith(".safetensors"):
+        if not Path(ref).is_file():
+            raise ParameterError(f"{where} = {ref!r}: no such weights file")
+    elif ref not in discover():
+        raise ParameterError(f"{where} = {ref!r}: not a shipped training scenario "
+                             f"{discover()} nor a .safetensors file")
+    return ref
+
+
+def _check_adaptation(raw: Mapping[str, Any], src: str, dt: float, duration: float
+                      ) -> list[str]:
+    """Check ``[switch]``, ``[learning]`` and ``[online]``; return the role names."""
+    from adaptive.nn import OnlineConfig
+
+    def switch_time(value: Any, where: str) -> float:
+        t = check.number(value, where, 0.0, duration, lo_open=True, hi_open=True, unit="s")
+        _whole_steps(t, dt, where)
+        return t
+
+    if "switch" in raw:
+        sw = raw["switch"]
+        check.require_keys(sw, {"t_s", "params_overrides", "disturbance_scale"}, src,
+                           section="switch")
+        switch_time(sw["t_s"], f"{src}: switch.t_s")
+        names = sw["params_overrides"]
+        if not isinstance(names, list) or not all(isinstance(t, str) for t in names):
+            raise ParameterError(f"{src}: switch.params_overrides = {names!r} must be a list of "
+                                 "table names")
+        for i, table in enumerate(names):
+            check.table_path(table, PARAM_TABLES, where=f"{src}: switch.params_overrides[{i}]")
+        check.numbers(sw["disturbance_scale"], f"{src}: switch.disturbance_scale", 2,
+                      ("azimuth", "elevation"), lo=0.0)
+    learning = raw.get("learning", {})
+    if not isinstance(learning, Mapping):
+        raise ParameterError(f"{src}: learning = {learning!r} must be a table")
+    roles = [k for k in learning if k != "adapted_from_s"]
+    if roles:
+        if "adapted_from_s" not in learning:
+            raise ParameterError(f"{src}: missing field(s) ['learning.adapted_from_s']")
+        check.number(learning["adapted_from_s"], f"{src}: learning.adapted_from_s", 0.0,
+                     duration, hi_open=True, unit="s")
+    online = False
+    for role in roles:
+        where = f"{src}: learning.{role}"
+        table = learning[role]
+        check.require_keys(table, _ROLE_KEYS, src, section=f"learning.{role}",
+                           optional={"switch"})
+        if role in CONTROLLERS:
+            raise ParameterError(f"{where}: a role may not reuse the controller name {role!r}")
+        check.choice(table["controller"], f"{where}.controller", ["nn_adrc"])
+        _weights_ref(table["weights"], f"{where}.weights")
+        online |= check.boolean(table["online"], f"{where}.online")
+        if "switch" in table:
+            check.require_keys(table["switch"], {"t_s", "weights"}, src,
+                               section=f"learning.{role}.switch")
+            switch_time(table["switch"]["t_s"], f"{where}.switch.t_s")
+            _weights_ref(table["switch"]["weights"], f"{where}.switch.weights")
+    if online and "online" not in raw:
+        raise ParameterError(f"{src}: a role has online = true but there is no [online] table")
+    if "online" in raw:
+        try:
+            OnlineConfig.from_dict(raw["online"], f"{src}: online")
+        except ValueError as exc:
+            raise ParameterError(str(exc)) from None
+    return roles

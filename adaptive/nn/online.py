@@ -303,6 +303,8 @@ class OnlineTrainer:
         self._alarm = False
         self._alarm_open = False
         self._dec_stride = config.decimation
+        self._trace_k: list[NDArray[np.int64]] = []
+        self._trace_e: list[NDArray[np.float64]] = []
 
     # -- parameters ----------------------------------------------------------------------
     def _theta(self, model: MlpCompensator | None) -> NDArray[np.float64]:
@@ -340,6 +342,8 @@ class OnlineTrainer:
         dec = (k % self._dec_stride == 0) & (k >= int(round(self.config.settle_s / self.dt)))
         if dec.any():
             resid = (signals["u_applied"] - signals["rdd_hat"])[dec]
+            self._trace_k.append(k[dec])
+            self._trace_e.append(resid)
             change = self.detector.update(k[dec], resid)
             if change is not None and not self._alarm_open:
                 # The first alarm of a change moves the window's start; later alarms of the
@@ -482,7 +486,19 @@ class OnlineTrainer:
                 "compute_s_max": float(comp.max()) if done else None,
                 "window_span_s_mean": float(spans.mean()) if done else None,
                 "span_over_compute_min": float(ratio.min()) if done else None,
-                "span_over_compute_median": float(np.median(ratio)) if done else None}
+                "span_over_compute_median": float(np.median(ratio)) if done else None,
+                "activations_t_s": [k * self.dt for k, _ in self.activations]}
+
+    def trace(self) -> dict[str, Any]:
+        """For the plots: the residual the detector saw [rad/s^2], its statistic, the alarm
+        level, the alarms and the activations (times in s)."""
+        k = np.concatenate(self._trace_k) if self._trace_k else np.zeros(0, dtype=np.int64)
+        e = np.vstack(self._trace_e) if self._trace_e else np.zeros((0, 2))
+        det = self.detector
+        return {"t_s": k * self.dt, "residual": e, "stat_t_s": np.asarray(det.trace_k) * self.dt,
+                "stat": np.asarray(det.trace_s), "threshold": det.config.threshold,
+                "alarms_t_s": [a * self.dt for a in det.alarms_],
+                "activations_t_s": [a * self.dt for a, _ in self.activations]}
 
     def records_table(self) -> list[dict[str, Any]]:
         """The update records as plain rows (for ``updates.csv`` / JSON)."""

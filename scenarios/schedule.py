@@ -1,0 +1,119 @@
+"""Rollout inputs that change during a run: plant switches, weight switches, the online trainer.
+
+The compiled loop takes the true-plant parameters ``p_true``, the Eq. 7 coefficients
+``k_dist`` and the controller parameter vector ``p_ctrl`` as inputs of each chunk
+(:meth:`adaptive.loop.ClosedLoop.run`), so a change of any of them at step ``k`` is a new value
+from the chunk that starts at ``k`` on: :func:`scenarios.runner.simulate` splits its chunks at
+the change times. An :class:`InputSchedule` holds
+
+- fixed changes known before the run (:class:`InputChange`): Example 2's plant switch at
+  ``t = 3 s`` (``example2_switch``), the paper's switch to an offline-retrained net
+  (``nn_adrc_offline``);
+- optionally an :class:`~adaptive.nn.OnlineTrainer`, whose accepted updates take effect at
+  steps it decides while the run goes (the decision step plus its latency). With a trainer the
+  run stops at every chunk boundary, where the trainer decides, so that no activation is
+  passed over.
+
+The network weights are the tail of NN-ADRC's ``p_ctrl``
+(:class:`adaptive.controllers.NnAdrcController`); the schedule writes them at ``theta_slice``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from adaptive.nn import OnlineTrainer
+
+__all__ = ["InputChange", "InputSchedule"]
+
+
+@dataclass(frozen=True)
+class InputChange:
+    """New rollout inputs from step ``step`` on (None: unchanged)."""
+
+    step: int
+    label: str
+    """What changes, for the record and the plots (e.g. ``"plant switch"``)."""
+    p_true: NDArray[np.float64] | None = None
+    k_dist: NDArray[np.float64] | None = None
+    theta: NDArray[np.float64] | None = None
+    """New network parameters (written into ``p_ctrl`` at the schedule's ``theta_slice``)."""
+
+
+class InputSchedule:
+    """Changes of ``p_true``, ``k_dist`` and the network part of ``p_ctrl`` over a run.
+
+    Parameters
+    ----------
+    changes : list of InputChange
+        Fixed changes (any order).
+    trainer : OnlineTrainer, optional
+        The online trainer; it also receives every chunk (:meth:`sink`).
+    theta_slice : slice, optional
+        Where the network parameters sit in ``p_ctrl`` (needed for weight changes).
+    floor : bool
+        A floor run: ``k_dist`` changes are ignored (it stays zero) and no trainer runs.
+
+    Attributes
+    ----------
+    applied : list of (int, str)
+        Step and label of every change applied, in order (for the record and the plots).
+    """
+
+    def __init__(self, changes: list[InputChange], trainer: OnlineTrainer | None = None,
+                 theta_slice: slice | None = None, floor: bool = False) -> None:
+        if any(c.theta is not None for c in changes) or trainer is not None:
+            if theta_slice is None:
+                raise ValueError("weight changes need theta_slice (the network's place in p_ctrl)")
+        self.changes = sorted(changes, key=lambda c: c.step)
+        self.trainer = None if floor else trainer
+        self.theta_slice = theta_slice
+        self.floor = floor
+        self.applied: list[tuple[int, str]] = []
+
+    def horizon(self, k: int, chunk: int, end: int) -> int:
+        """The end of the next piece of run from step ``k``: the next change, or the next chunk
+        boundary if a trainer decides there, at most ``end``."""
+        nxt = [end] + [c.step for c in self.changes if c.step > k]
+        if self.trainer is not None:
+            nxt.append((k // chunk + 1) * chunk)
+            act = self.trainer.next_activation(k)
+            if act is not None:
+                nxt.append(act)
+        return min(nxt)
+
+    def apply(self, k: int, p_true: NDArray[np.float64], k_dist: NDArray[np.float64],
+              p_ctrl: NDArray[np.float64]
+              ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """The inputs in effect from step ``k`` on, given those before it."""
+        for c in self.changes:
+            if c.step != k:
+                continue
+            if c.p_true is not None:
+                p_true = np.asarray(c.p_true, dtype=float)
+            if c.k_dist is not None and not self.floor:
+                k_dist = np.asarray(c.k_dist, dtype=float)
+            if c.theta is not None:
+                p_ctrl = self._with_theta(p_ctrl, c.theta)
+            self.applied.append((k, c.label))
+        if self.trainer is not None:
+            theta = self.trainer.activate(k)
+            if theta is not None:
+                p_ctrl = self._with_theta(p_ctrl, theta)
+                self.applied.append((k, f"online update {self.trainer.records[-1].index}"))
+        return p_true, k_dist, p_ctrl
+
+    def _with_theta(self, p_ctrl: NDArray[np.float64], theta: NDArray[np.float64]
+                    ) -> NDArray[np.float64]:
+        assert self.theta_slice is not None              # checked in __init__
+        out = np.array(p_ctrl, dtype=float)
+        out[self.theta_slice] = theta
+        return out
+
+    def sink(self) -> Callable[[int, dict[str, NDArray[np.float64]]], None] | None:
+        """The trainer as a chunk sink (None without one)."""
+        return self.trainer
