@@ -56,11 +56,15 @@ TRAIN_SEED = 0
 @functools.lru_cache(maxsize=8)
 def _trained(name: str, file_sha: str) -> Path:
     from .scenario import load_scenario
-    from .training import collect_training_set, train
+    from .training import collect_training_set, nn_cache_dir, train
 
     log.info("training set from %s (%s)", name, file_sha[:12])
     data, _ = collect_training_set(load_scenario(name))
+    pointer = nn_cache_dir() / "latest.json"
+    before = pointer.read_bytes() if pointer.is_file() else None
     net = train(data, TRAIN_CONFIG, TRAIN_SEED)
+    if before is not None:          # a role's net is not "the last gimbal train" of the user
+        pointer.write_bytes(before)
     log.info("%s net %s: %s", name, "reused" if net.reused else "trained", net.weights)
     return net.weights
 

@@ -332,6 +332,15 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reproduce(args: argparse.Namespace) -> int:
+    from .reproduce import reproduce
+
+    out = args.outputs.folder(Path(args.out), "--out")
+    _check_cache(args.outputs)
+    reproduce(out, main, quiet=args.quiet)
+    return 0
+
+
 def _fit(args: argparse.Namespace) -> int:
     from analysis.disturbance_fit import fit_eq7_csv, write_fit_table
     from codegen import validation as check
@@ -457,6 +466,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--duration", type=float, help="override the duration [s]")
     tr.add_argument("--retrain", action="store_true", help="train even if a cached net fits")
     tr.set_defaults(func=_train)
+    rep = sub.add_parser("reproduce", help="the paper end to end: nets, Examples 1 and 2, the "
+                         "switch scenario, Tables III and IV beside the paper's numbers")
+    rep.add_argument("--out", default="runs/reproduce", help="output folder")
+    rep.add_argument("--quiet", action="store_true", help="no progress bars")
+    rep.set_defaults(func=_reproduce)
     fit = sub.add_parser("fit-disturbance",
                          help="least-squares fit of the Eq. 7 coefficients from a logged run")
     fit.add_argument("log", help="CSV log (columns: see analysis.disturbance_fit)")

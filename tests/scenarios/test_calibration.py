@@ -32,7 +32,7 @@ def example2():
     assert sc.duration == 10.0 and sc.timing["mode"] == "continuous"
     with warnings.catch_warnings():  # Example 2's distorted Jxy = 0.02 is non-physical
         warnings.simplefilter("ignore", NonphysicalInertiaWarning)
-        return run_scenario(sc)["adrc"]
+        return run_scenario(sc, ["adrc"])["adrc"]
 
 
 def test_example1_matches_the_paper_baseline(example1):

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from adaptive.nn import MlpCompensator, save_compensator
 from codegen.validation import ParameterError
 from scenarios.runner import controller_table, run_scenario, setup_scenario
 from scenarios.scenario import SCENARIO_DIR, discover, load_scenario
@@ -23,11 +24,18 @@ def test_discover_lists_the_shipped_scenarios():
 
 @pytest.mark.filterwarnings("ignore::codegen.params.NonphysicalInertiaWarning")  # example2
 @pytest.mark.parametrize("name", discover())
-def test_every_scenario_runs_briefly(name):
+def test_every_scenario_runs_briefly(name, tmp_path):
     sc = load_scenario(name)
     assert sc.name == name and sc.path == SCENARIO_DIR / f"{name}.toml"
     short = dataclasses.replace(sc, duration=0.2)
-    runs = run_scenario(short)
+    nets = {}
+    if sc.roles:                 # NN-ADRC roles: a seeded stand-in for their trained nets
+        net = MlpCompensator(seed=0)
+        save_compensator(tmp_path / "net.safetensors", net, {})
+        nets = {r["weights"]: tmp_path / "net.safetensors" for r in sc.roles.values()}
+        nets.update({r["switch"]["weights"]: tmp_path / "net.safetensors"
+                     for r in sc.roles.values() if "switch" in r})
+    runs = run_scenario(short, nets=nets)
     assert set(runs) == set(sc.controllers)
     for run in runs.values():
         assert run.result.status == "ok", run.result.message
