@@ -30,7 +30,11 @@ Safety
     over the window stays within ``output_bound`` (the controller also clips the net's output
     to the bound). Otherwise the last good weights stay. An exception, non-finite weights or
     losses, or a compute time over ``timeout_s`` fail the update: recorded, the last good
-    weights stay, and the control loop never stops.
+    weights stay, and the control loop never stops. The held-out test is open loop; in
+    closed loop new weights also change the motion they are judged on, so each accepted
+    update is on probation for ``probation_s`` after it acts: if the mean tracking error
+    ``|ref - q|`` over that span exceeds the span before by more than ``rollback_margin``, the
+    previous weights come back (after the same latency) and the rollback is recorded.
 Latency
     Weights computed from data up to step ``k`` take effect at step ``k + latency_steps``
     whatever the compute took, so reruns are bit-identical; the measured compute time is
@@ -64,8 +68,9 @@ __all__ = ["OnlineConfig", "OnlineTrainer", "UpdateRecord", "TRAINER_SIGNALS", "
            "fit_output_layer"]
 
 log = logging.getLogger(__name__)
-#: Chunk signals the trainer reads (each (m, 2)): NN-ADRC's estimates, commands and encoders.
-TRAINER_SIGNALS = ("r_hat", "rd_hat", "rdd_hat", "u_applied", "du_nn", "y")
+#: Chunk signals the trainer reads (each (m, 2)): NN-ADRC's estimates, commands, encoders,
+#: reference and angles.
+TRAINER_SIGNALS = ("r_hat", "rd_hat", "rdd_hat", "u_applied", "du_nn", "y", "ref", "q")
 #: Encoder history kept before the window so the smoother's start-up transient is cut off [s].
 SMOOTHER_MARGIN_S = 0.5
 #: Choices of :attr:`OnlineConfig.trainable`.
@@ -80,6 +85,7 @@ _FIELDS: dict[str, tuple[float, float | None, str]] = {
     "mu": (1e-12, 1e6, ""), "prior_weight": (0.0, 1e9, ""), "accept_margin": (0.0, 0.99, ""),
     "output_bound": (1e-6, 1e9, "rad/s^2"), "timeout_s": (1e-3, 3600.0, "s"),
     "settle_s": (0.0, 3600.0, "s"), "seed": (0, 2**31 - 1, "int"),
+    "probation_s": (0.0, 600.0, "s"), "rollback_margin": (0.0, 10.0, ""),
 }
 
 
@@ -117,6 +123,11 @@ class OnlineConfig:
     """Start of the run not used for training or detection [s] (estimator transients)."""
     seed: int
     """Seeds each update's validation split (``seed + update index``)."""
+    probation_s: float = 0.0
+    """After new weights act, the tracking error over this span is compared with the span
+    before; worse by more than ``rollback_margin`` rolls back (0: no probation) [s]."""
+    rollback_margin: float = 0.1
+    """Relative increase of the mean tracking error that rolls an update back."""
     trainable: str = "all"
     """Weights an update changes: ``"all"`` or ``"output_layer"`` (the last layer only, on the
     running net's hidden features: a small, well-conditioned least-squares problem)."""
@@ -131,9 +142,10 @@ class OnlineConfig:
                 check.integer(getattr(self, name), where, int(lo), None if hi is None else int(hi))
             else:
                 check.number(getattr(self, name), where, lo, hi, unit=unit)
-        if self.min_window_s > self.window_s:
-            raise check.ParameterError(f"OnlineConfig.min_window_s = {self.min_window_s} must "
-                                       f"not exceed window_s = {self.window_s}")
+        for short, long in (("min_window_s", "window_s"), ("probation_s", "window_s")):
+            if getattr(self, short) > getattr(self, long):
+                raise check.ParameterError(f"OnlineConfig.{short} = {getattr(self, short)} "
+                                           f"must not exceed {long} = {getattr(self, long)}")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str) -> OnlineConfig:
@@ -158,9 +170,10 @@ class OnlineConfig:
                                    lo_open=True),
             calib_samples=check.integer(det["calib_samples"],
                                         f"{source}: detector.calib_samples", 10))
-        if values["min_window_s"] > values["window_s"]:
-            raise check.ParameterError(f"{source}: min_window_s = {values['min_window_s']} must "
-                                       f"not exceed window_s = {values['window_s']}")
+        for short in ("min_window_s", "probation_s"):
+            if values[short] > values["window_s"]:
+                raise check.ParameterError(f"{source}: {short} = {values[short]} must not "
+                                           f"exceed window_s = {values['window_s']}")
         return cls(**values)
 
     def to_dict(self) -> dict[str, Any]:
@@ -191,7 +204,8 @@ class UpdateRecord:
     max_abs_output: float
     """Largest |output| of the new net over the window [rad/s^2]."""
     status: str
-    """``"accepted"``, ``"rejected"`` or ``"failed"``."""
+    """``"accepted"``, ``"rejected"``, ``"failed"`` or ``"rolled back"`` (a probation
+    record: the previous weights return at ``t_active_s``)."""
     reason: str
     compute_s: float
     """Measured wall time of the update [s] (a record, never used for decisions)."""
@@ -293,7 +307,9 @@ class OnlineTrainer:
         self.fit = fit or (fit_compensator if config.trainable == "all" else fit_output_layer)
         self.records: list[UpdateRecord] = []
         self.detector = ResidualDetector(config.detector)
-        self.pending: tuple[int, MlpCompensator] | None = None
+        self.pending: tuple[int, MlpCompensator | None] | None = None
+        self._probation: tuple[int, MlpCompensator | None, NDArray[np.float64], int] | None = None
+        self._prev: MlpCompensator | None = None
         self.activations: list[tuple[int, int]] = []
         """(step, update index) of every activation."""
         self._buf: dict[str, NDArray[np.float64]] = {}
@@ -326,6 +342,12 @@ class OnlineTrainer:
             return None
         _, model = self.pending
         self.pending = None
+        self._prev, rec = self.model_, self.records[-1]
+        if self.config.probation_s > 0 and rec.status == "accepted":
+            n = int(round(self.config.probation_s / self.dt))
+            before = self._buf["err"][(self._buf_k >= k - n) & (self._buf_k < k)]
+            if len(before) == n:
+                self._probation = (k + n, self._prev, before.mean(axis=0), rec.index)
         self.model_ = model
         self.theta_ = self._theta(model)
         self.activations.append((k, self.records[-1].index))
@@ -339,6 +361,7 @@ class OnlineTrainer:
         m = signals["y"].shape[0]
         k = np.arange(start, start + m, dtype=np.int64)
         self._append(k, signals)
+        self._check_probation(start + m)
         dec = (k % self._dec_stride == 0) & (k >= int(round(self.config.settle_s / self.dt)))
         if dec.any():
             resid = (signals["u_applied"] - signals["rdd_hat"])[dec]
@@ -356,14 +379,41 @@ class OnlineTrainer:
                 self._alarm = True
         self._maybe_update(start + m)
 
+    def _check_probation(self, kd: int) -> None:
+        """Roll the running update back if the tracking error rose over its probation."""
+        if self._probation is None or kd < self._probation[0]:
+            return
+        k_end, prev, before, index = self._probation
+        self._probation = None
+        n = int(round(self.config.probation_s / self.dt))
+        after = self._buf["err"][(self._buf_k >= k_end - n) & (self._buf_k < k_end)].mean(axis=0)
+        worse = float(np.max(after / np.maximum(before, 1e-12))) - 1.0
+        if worse <= self.config.rollback_margin or self.pending is not None:
+            return
+        k_active = kd + self.config.latency_steps
+        self.records.append(UpdateRecord(
+            index=len(self.records), trigger=f"probation of update {index}",
+            t_data_end_s=kd * self.dt, t_active_s=k_active * self.dt,
+            window_start_s=(k_end - n) * self.dt, n_train=0, n_holdout=0, iterations=0,
+            train_loss_start=np.nan, train_loss_end=np.nan, holdout_loss_old=np.nan,
+            holdout_loss_new=np.nan, max_abs_output=np.nan, status="rolled back",
+            reason=f"tracking error {100 * worse:.0f} % above the {self.config.probation_s:g} s "
+                   "before it acted", compute_s=0.0, late=False))
+        log.warning("online update %d rolled back at t = %.3f s: tracking error %.0f %% "
+                    "higher", index, kd * self.dt, 100 * worse)
+        self.pending = (k_active, prev)
+        self._last_decision = kd
+
     def _append(self, k: NDArray[np.int64], signals: Mapping[str, NDArray[np.float64]]) -> None:
         keep_from = k[-1] + 1 - int(round((self.config.window_s + SMOOTHER_MARGIN_S) / self.dt))
         names = TRAINER_SIGNALS
+        new = {n: np.asarray(signals[n], dtype=float) for n in names}
+        new["err"] = np.abs(signals["ref"] - signals["q"])
         if not self._buf:
-            self._buf = {n: np.asarray(signals[n], dtype=float) for n in names}
+            self._buf = new
             self._buf_k = k
         else:
-            self._buf = {n: np.vstack([self._buf[n], signals[n]]) for n in names}
+            self._buf = {n: np.vstack([self._buf[n], new[n]]) for n in new}
             self._buf_k = np.concatenate([self._buf_k, k])
         sel = self._buf_k >= keep_from
         self._buf = {n: v[sel] for n, v in self._buf.items()}
@@ -371,7 +421,7 @@ class OnlineTrainer:
 
     def _maybe_update(self, kd: int) -> None:
         cfg = self.config
-        if self.pending is not None:
+        if self.pending is not None or self._probation is not None:
             return
         period = int(round(cfg.period_s / self.dt))
         scheduled = period > 0 and kd - self._last_decision >= period
@@ -478,6 +528,7 @@ class OnlineTrainer:
         return {"updates": len(recs),
                 "accepted": sum(r.status == "accepted" for r in recs),
                 "rejected": sum(r.status == "rejected" for r in recs),
+                "rolled_back": sum(r.status == "rolled back" for r in recs),
                 "failed": sum(r.status == "failed" for r in recs),
                 "late": sum(r.late for r in recs),
                 "detector_alarms": len(self.detector.alarms_),

@@ -48,7 +48,8 @@ def truth(X: np.ndarray, gain: float) -> np.ndarray:
                                    -2.0 * np.tanh(20 * X[:, 3]) + 30 * X[:, 0] * X[:, 1] + 1.0])
 
 
-def chunk(trainer: OnlineTrainer, start: int, m: int, gain: float) -> dict[str, np.ndarray]:
+def chunk(trainer: OnlineTrainer, start: int, m: int, gain: float,
+          err: float = 0.0) -> dict[str, np.ndarray]:
     """Signals as NN-ADRC would log them with the trainer's running net in the loop."""
     k = np.arange(start, start + m)
     X = inputs(k)
@@ -56,6 +57,7 @@ def chunk(trainer: OnlineTrainer, start: int, m: int, gain: float) -> dict[str, 
     rdd = X[:, 4:6]
     noise = np.random.default_rng(start).normal(0.0, 0.3, (m, 2))   # estimator noise
     return {"r_hat": X[:, 0:2], "rd_hat": X[:, 2:4], "rdd_hat": rdd, "y": X[:, 0:2],
+            "ref": X[:, 0:2] + err, "q": X[:, 0:2],
             "du_nn": du, "u_applied": truth(X, gain) + rdd - du + noise}
 
 
@@ -68,14 +70,17 @@ def net() -> MlpCompensator:
     return model
 
 
-def drive(trainer: OnlineTrainer, n_chunks: int, gain_of: object) -> list[int]:
-    """Feed chunks as the runner does: split where pending weights take effect."""
+def drive(trainer: OnlineTrainer, n_chunks: int, gain_of: object,
+          err_of: object = lambda tr: 1e-3) -> list[int]:
+    """Feed chunks as the runner does: split where pending weights take effect.
+
+    ``err_of(trainer)`` is the tracking error the running net gives [rad]."""
     k, changes = 0, []
     while k < n_chunks * CHUNK:
         end = (k // CHUNK + 1) * CHUNK
         nxt = trainer.next_activation(k)
         end = min(end, nxt) if nxt is not None else end
-        trainer(k, chunk(trainer, k, end - k, gain_of(k)))  # type: ignore[operator]
+        trainer(k, chunk(trainer, k, end - k, gain_of(k), err_of(trainer)))  # type: ignore
         k = end
         if trainer.activate(k) is not None:
             changes.append(k)
@@ -191,3 +196,19 @@ def test_same_inputs_give_identical_updates(net: MlpCompensator) -> None:
                       for r in trainer.records], trainer.theta_.copy()))
     assert runs[0][0] == runs[1][0]
     np.testing.assert_array_equal(runs[0][1], runs[1][1])
+
+
+def test_update_that_worsens_tracking_in_closed_loop_is_rolled_back(net: MlpCompensator) -> None:
+    # Every new net passes the held-out test but doubles the tracking error once it acts.
+    trainer = OnlineTrainer(config(probation_s=0.5), DT, net)
+    drive(trainer, 12, lambda k: 2.0, lambda tr: 1e-3 if tr.model_ is net else 2e-3)
+    rolled = [r for r in trainer.records if r.status == "rolled back"]
+    assert rolled and all("100 % above" in r.reason for r in rolled)
+    assert trainer.summary()["rolled_back"] == len(rolled)
+    # each rollback acts L steps after its probation ended and restores the start net
+    acted = [r for r in rolled if r.t_active_s < 12 * CHUNK * DT]
+    assert acted
+    for r in acted:
+        assert (round(r.t_active_s / DT), r.index) in trainer.activations
+        assert round(r.t_active_s / DT) == round(r.t_data_end_s / DT) + 100
+    assert trainer.pending is not None and trainer.pending[1] is net
