@@ -89,8 +89,8 @@ def test_new_weights_act_exactly_latency_steps_after_their_data(run_a, net_file)
     assert np.abs(du[k_act] - pred[k_act]).max() > 1e-6
     # Every update is recorded, accepted or not, with its held-out losses and compute time.
     for r in meta["online_updates"]:
-        assert r["status"] in ("accepted", "rejected", "failed")
-        assert r["compute_s"] > 0 and r["n_holdout"] > 0
+        assert r["status"] in ("accepted", "rejected", "failed", "rolled back")
+        assert r["status"] == "rolled back" or (r["compute_s"] > 0 and r["n_holdout"] > 0)
         if r["status"] == "accepted":
             assert r["holdout_loss_new"] < 0.98 * r["holdout_loss_old"]
     assert run_a.metrics["online"]["accepted"] == len(accepted)
@@ -149,11 +149,12 @@ def test_plant_switch_is_a_rollout_input_change_at_its_step():
      'switch = { t_s = 30.0, weights = "training_example2" }', "switch.t_s = 30.0"),
     ('switch = { t_s = 3.0, weights = "training_example2" }',
      'switch = { t_s = 3.0, weights = "nope" }', "switch.weights = 'nope'"),
-    ("window_s = 3.0", "window_s = -1.0", "online: window_s = -1.0"),
-    ("latency_steps = 100", "latency_steps = 0.1", "online: latency_steps = 0.1"),
-    ('trainable = "all"', 'trainable = "some"', "online: trainable"),
+    ("window_s = 5.0", "window_s = -1.0", "online: window_s = -1.0"),
+    ("latency_steps = 200", "latency_steps = 0.1", "online: latency_steps = 0.1"),
+    ('trainable = "output_layer"', 'trainable = "some"', "online: trainable"),
     ("threshold = 16.0", "threshold = 0.0", "online: detector.threshold"),
     ("decimation = 10\n", "", "missing field(s) ['decimation']"),
+    ("probation_s = 1.0", "probation_s = 9.0", "probation_s = 9.0 must not exceed window_s"),
     ("online = true\n", "online = 1\n", "learning.nn_adrc_online.online = 1"),
 ])
 def test_bad_adaptation_fields_are_named(tmp_path, old, new, named):
