@@ -9,10 +9,11 @@ process on the same inputs:
    and thread-CPU time) and batches of ``--batch`` variants (Eq. 7 scales from 0.5 to 2)
    through :meth:`ClosedLoop.run_batch` on 1 thread and on every CPU, in runs per second and
    per second per core.
-2. **Accuracy**: the MTE of every shipped scenario and of a voltage-saturation stress
-   scenario (Example 1 with the drives limited to 0.93 V / 1.63 V, so that azimuth saturates
-   about a third of the time), both modes, against a reference run at 4x finer time steps
-   (``rk4`` with 16 sub-steps per 1 ms step).
+2. **Accuracy**: the MTE of every shipped scenario (its first ``--accuracy-seconds``, 10 s:
+   the soak scenarios run an hour) and of a voltage-saturation stress scenario (Example 1
+   with the drives limited to 0.93 V / 1.63 V, so that azimuth saturates about a third of the
+   time), both modes, against a reference run at 4x finer time steps (``rk4`` with 16
+   sub-steps per 1 ms step).
 
 The machine is shared: read the ratios, which are measured in the same process a few
 milliseconds apart, rather than the absolute numbers.
@@ -120,13 +121,16 @@ def speed(args: argparse.Namespace) -> None:
 
 
 def accuracy(args: argparse.Namespace) -> None:
-    print(f"\nAccuracy: MTE [deg] and its difference to the reference "
-          f"(rk4, {REFERENCE['substeps']} sub-steps = 4x finer), azimuth / elevation")
+    print(f"\nAccuracy: MTE [deg] over the first {args.accuracy_seconds:g} s of each scenario "
+          f"and its difference to the reference (rk4, {REFERENCE['substeps']} sub-steps = 4x "
+          "finer), azimuth / elevation")
     cases: list[tuple[str, str, ScenarioSetup]] = []
     for mode in ("continuous", "discrete"):
         for name in discover():
-            setup = setup_scenario(load_scenario(name).with_changes(timing={"mode": mode}))
-            cases.append((name, mode, setup))
+            scenario = load_scenario(name).with_changes(timing={"mode": mode})
+            scenario = dataclasses.replace(
+                scenario, duration=min(scenario.duration, args.accuracy_seconds))
+            cases.append((name, mode, setup_scenario(scenario)))
         stress = setup_scenario(load_scenario("example1").with_changes(timing={"mode": mode}))
         stress = stress.with_hardware({"motor": {a: {"v_max": v}
                                                  for a, v in STRESS_V_MAX.items()}})
@@ -150,9 +154,13 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=10.0, help="simulated time [s]")
     parser.add_argument("--repeat", type=int, default=5, help="timed repetitions")
     parser.add_argument("--batch", type=int, default=16, help="variants per batch")
+    parser.add_argument("--accuracy-seconds", type=float, default=10.0,
+                        help="longest scenario run of the accuracy table [s] (soak: 3600 s)")
     parser.add_argument("--no-accuracy", action="store_true", help="only the speed table")
+    parser.add_argument("--no-speed", action="store_true", help="only the accuracy table")
     args = parser.parse_args()
-    speed(args)
+    if not args.no_speed:
+        speed(args)
     if not args.no_accuracy:
         accuracy(args)
 
