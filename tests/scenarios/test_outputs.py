@@ -73,7 +73,10 @@ def test_streamed_files_equal_the_in_memory_run(setup, loop, memory_runs, tmp_pa
     batch = tracking_metrics(result)
     for key, per_axis in batch.items():
         for axis, value in per_axis.items():
-            assert metrics[key][axis] == pytest.approx(value, rel=1e-12, abs=0), (key, axis)
+            if value is None:  # e.g. no end-stop contact: no first-contact time
+                assert metrics[key][axis] is None, (key, axis)
+            else:
+                assert metrics[key][axis] == pytest.approx(value, rel=1e-12, abs=0), (key, axis)
     assert metrics["floor_mte_deg"] == pytest.approx(tracking_metrics(floor)["mte_deg"],
                                                      rel=1e-12)
     assert read_signals(tmp_path / "adrc.h5").meta["metrics"]["mte_deg"] == {
