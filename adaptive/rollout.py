@@ -23,12 +23,11 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["split_constant_parts", "driver_source", "CompiledRollout", "RunStatus",
+__all__ = ["split_constant_parts", "driver_source", "CompiledRollout", "BoundRollout", "RunStatus",
            "STEP_INPUTS"]
 
 #: The step's inputs before its run constants, with their per-sample widths.
 STEP_INPUTS = ("X", "ref0", "ref1", "base0", "base1", "noise")
-_DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 _INT_P = ctypes.POINTER(ctypes.c_longlong)
 
 #: ``status`` codes of ``loop_run``
@@ -135,37 +134,61 @@ class CompiledRollout:
         self._lib = ctypes.CDLL(str(library))
         self._fn = self._lib.loop_run
         self._fn.restype = ctypes.c_longlong
+        # raw addresses: converting each array to a ctypes pointer per call costs microseconds
+        self._fn.argtypes = [ctypes.c_longlong, *([ctypes.c_void_p] * 10), _INT_P]
         self.n_x, self.n_out = step.nnz_in(0), step.nnz_out(1)
+        self.n_ref, self.n_base, self.n_noise = step.nnz_in(1), step.nnz_in(3), step.nnz_in(5)
         self.n_const = consts.n_in()
         self._sz_w = max(step.sz_w(), consts.sz_w(), 1)
         self._sz_iw = max(step.sz_iw(), consts.sz_iw(), 1)
         self._bound = np.ascontiguousarray(bound, dtype=np.float64)
 
-    def __call__(self, n: int, x: NDArray[np.float64], ref: NDArray[np.float64],
-                 base: NDArray[np.float64], noise: NDArray[np.float64],
-                 consts: list[NDArray[np.float64]], out: NDArray[np.float64]) -> RunStatus:
-        """Run ``n`` steps from ``x`` (overwritten with the state after the last good step).
-
-        ``ref`` and ``base`` hold at least ``n + 1`` rows, ``noise`` and ``out`` at least
-        ``n``; all C-contiguous float64 (row ``k`` = sample ``k``).
-        """
-        for name, a in (("x", x), ("ref", ref), ("base", base), ("noise", noise), ("out", out)):
-            if a.dtype != np.float64 or not a.flags.c_contiguous:
-                raise ValueError(f"CompiledRollout: {name} must be C-contiguous float64")
+    def bind(self, consts: list[NDArray[np.float64]]) -> BoundRollout:
+        """A caller of ``loop_run`` for one run's constants, with its own work arrays (one per
+        run, so runs on several threads do not share them)."""
         if len(consts) != self.n_const:
             raise ValueError(f"CompiledRollout: {self.n_const} constant inputs expected, "
                              f"got {len(consts)}")
-        const_arrays = [np.ascontiguousarray(c, dtype=np.float64) for c in consts]
-        const_p = (_DOUBLE_P * max(self.n_const, 1))(
-            *(c.ctypes.data_as(_DOUBLE_P) for c in const_arrays))
-        x_next = np.empty(self.n_x)
-        w = np.empty(self._sz_w)
-        iw = np.empty(self._sz_iw, dtype=np.int64)
-        status = ctypes.c_longlong(0)
-        kept = self._fn(ctypes.c_longlong(n), x.ctypes.data_as(_DOUBLE_P),
-                        ref.ctypes.data_as(_DOUBLE_P), base.ctypes.data_as(_DOUBLE_P),
-                        noise.ctypes.data_as(_DOUBLE_P), const_p,
-                        out.ctypes.data_as(_DOUBLE_P), self._bound.ctypes.data_as(_DOUBLE_P),
-                        x_next.ctypes.data_as(_DOUBLE_P), iw.ctypes.data_as(_INT_P),
-                        w.ctypes.data_as(_DOUBLE_P), ctypes.byref(status))
-        return RunStatus(int(kept), int(status.value))
+        return BoundRollout(self, [np.ascontiguousarray(c, dtype=np.float64) for c in consts])
+
+    def __call__(self, n: int, x: NDArray[np.float64], ref: NDArray[np.float64],
+                 base: NDArray[np.float64], noise: NDArray[np.float64],
+                 consts: list[NDArray[np.float64]], out: NDArray[np.float64]) -> RunStatus:
+        """Run ``n`` steps from ``x`` (see :meth:`BoundRollout.__call__`)."""
+        return self.bind(consts)(n, x, ref, base, noise, out)
+
+
+class BoundRollout:
+    """:class:`CompiledRollout` bound to one run's constants and work arrays."""
+
+    def __init__(self, roll: CompiledRollout, consts: list[NDArray[np.float64]]) -> None:
+        self.roll = roll
+        self._consts = consts                                  # kept alive for the pointers
+        self._const_p = (ctypes.c_void_p * max(len(consts), 1))(
+            *(c.ctypes.data for c in consts))
+        self._x_next = np.empty(roll.n_x)
+        self._w = np.empty(roll._sz_w)
+        self._iw = np.empty(roll._sz_iw, dtype=np.int64)
+        self._status = ctypes.c_longlong(0)
+
+    def __call__(self, n: int, x: NDArray[np.float64], ref: NDArray[np.float64],
+                 base: NDArray[np.float64], noise: NDArray[np.float64],
+                 out: NDArray[np.float64]) -> RunStatus:
+        """Run ``n`` steps from ``x`` (overwritten with the state after the last good step).
+
+        ``ref`` and ``base`` hold at least ``n + 1`` rows, ``noise`` and ``out`` at least
+        ``n``; all C-contiguous float64 with the loop's row widths (row ``k`` = sample ``k``).
+        """
+        r = self.roll
+        for name, a, rows, width in (("x", x, 1, r.n_x), ("ref", ref, n + 1, r.n_ref),
+                                     ("base", base, n + 1, r.n_base),
+                                     ("noise", noise, n, r.n_noise), ("out", out, n, r.n_out)):
+            if (a.dtype != np.float64 or not a.flags.c_contiguous
+                    or a.size < rows * width or (a.ndim == 2 and a.shape[1] != width)):
+                raise ValueError(f"CompiledRollout: {name} must be C-contiguous float64 with "
+                                 f"{rows} rows of {width}, got {a.dtype} {a.shape}")
+        kept = r._fn(n, x.ctypes.data, ref.ctypes.data, base.ctypes.data, noise.ctypes.data,
+                     ctypes.addressof(self._const_p), out.ctypes.data, r._bound.ctypes.data,
+                     self._x_next.ctypes.data, self._iw.ctypes.data, self._w.ctypes.data,
+                     ctypes.byref(self._status))
+        return RunStatus(int(kept), int(self._status.value))
