@@ -33,6 +33,7 @@ from adaptive.hardware import load_hardware
 from adaptive.loop import ClosedLoop
 from adaptive.nn import LmConfig, OnlineConfig, OnlineTrainer, TrainingConfig, load_compensator
 from adaptive.nn.mlp import MlpCompensator
+from adaptive.nn.online import rts_smoother
 from adaptive.plant import GimbalPlant
 from adaptive.results import AXES
 from codegen import load_params
@@ -133,10 +134,10 @@ def make_schedule(name: str, loop: ClosedLoop, setup: Any, floor: bool,
                                        theta=net.flat_parameters()))
         if role["online"] and not floor:
             initial = load_role_net(resolve_weights(role["weights"], nets), ctrl)
-            estimator = ctrl.estimator
+            est = ctrl.estimator
             trainer = OnlineTrainer(OnlineConfig.from_dict(scenario.online,
                                                            f"{scenario.path.name}: online"),
-                                    dt, initial, smoother=lambda y: estimator.smooth(y)[:, :, 2])
+                                    dt, initial, smoother=rts_smoother(est.F, est.K, est.C_rts))
     if not changes and trainer is None:
         return None
     return InputSchedule(changes, trainer, theta_slice, floor=floor)

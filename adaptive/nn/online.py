@@ -54,6 +54,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
+import scipy.signal
 import torch
 from numpy.typing import NDArray
 
@@ -65,7 +66,7 @@ from .mlp import MlpCompensator, MlpLayout, mlp_jacobian, mlp_normalised
 from .training import TrainingConfig, fit_compensator, split_samples
 
 __all__ = ["OnlineConfig", "OnlineTrainer", "UpdateRecord", "TRAINER_SIGNALS", "TRAINABLE",
-           "fit_output_layer"]
+           "fit_output_layer", "rts_smoother"]
 
 log = logging.getLogger(__name__)
 #: Chunk signals the trainer reads (each (m, 2)): NN-ADRC's estimates, commands, encoders,
@@ -215,6 +216,62 @@ class UpdateRecord:
 
 class _Timeout(Exception):
     pass
+
+
+def _lti(M: NDArray[np.float64]) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
+    """``v (N, n) -> x``, ``x_k = M x_{k-1} + v_k`` from rest, as ``scipy.signal.lfilter``s."""
+    n = M.shape[0]
+    tfs = []
+    for j in range(n):
+        e = np.eye(n)[:, j:j + 1]
+        tfs.append(scipy.signal.ss2tf(M, e, M, e))      # (I - M z^-1)^-1 e_j
+
+    def run(v: NDArray[np.float64]) -> NDArray[np.float64]:
+        out = np.zeros_like(v)
+        for j, (num, den) in enumerate(tfs):
+            for i in range(n):
+                out[:, i] += scipy.signal.lfilter(num[i], den, v[:, j])
+        return out
+
+    return run
+
+
+def rts_smoother(F: NDArray[np.float64], K: NDArray[np.float64], C: NDArray[np.float64]
+                 ) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
+    """The estimator's steady-state filter and RTS smoother as linear filters (C speed).
+
+    Parameters
+    ----------
+    F, K, C : ndarray
+        Transition (n, n), steady-state gain (n,) and RTS gain (n, n) of one axis
+        (:class:`adaptive.estimator.KinematicEstimator` ``F``, ``K``, ``C_rts``).
+
+    Returns
+    -------
+    callable
+        ``y (N, 2) [rad] -> r_ddot (N, 2) [rad/s^2]``: the smoothed acceleration, equal to
+        ``KinematicEstimator.smooth(y)[:, :, 2]`` (the same recursions, from the same start
+        ``x = [y_0, 0, ...]``, written as transfer functions instead of a Python loop).
+    """
+    F, K, C = (np.asarray(a, dtype=float) for a in (F, K, C))
+    n = F.shape[0]
+    forward = _lti((np.eye(n) - np.outer(K, np.eye(n)[0])) @ F)   # posterior recursion
+    backward = _lti(C)
+    B = np.eye(n) - C @ F
+
+    def smooth(y: NDArray[np.float64]) -> NDArray[np.float64]:
+        out = np.empty((len(y), 2))
+        for axis in range(2):
+            x0 = np.zeros(n)
+            x0[0] = y[0, axis]
+            v = np.vstack([x0, np.outer(y[:, axis], K)])  # the start state, then K y_k
+            xf = forward(v)[1:]
+            u = (xf @ B.T)[::-1]
+            u[0] = xf[-1]                                # x_s[N-1] = x_f[N-1]
+            out[:, axis] = backward(u)[::-1][:, 2]
+        return out
+
+    return smooth
 
 
 def fit_output_layer(X: NDArray[np.float64], Y: NDArray[np.float64], config: TrainingConfig,

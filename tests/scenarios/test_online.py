@@ -186,3 +186,17 @@ def test_switch_scenario_run_writes_updates_and_figures(tmp_path, monkeypatch, n
     assert rows[0].startswith("index,trigger,t_data_end_s") and len(rows) >= 2
     assert (out / "nn_adrc_online_online.png").stat().st_size > 0
     assert (out / "error.png").stat().st_size > 0
+
+
+def test_fast_smoother_equals_the_estimators_rts_smoother():
+    from adaptive.nn.online import rts_smoother
+    from scenarios.runner import make_controller, setup_scenario
+
+    setup = setup_scenario(dataclasses.replace(load_scenario("example1"), duration=0.5))
+    est = make_controller("nn_adrc", setup, untrained=True).estimator
+    t = np.arange(3000) * DT
+    y = (np.column_stack([0.087 * np.sin(2 * np.pi * t), 0.05 * np.cos(2 * np.pi * 1.3 * t)])
+         + np.random.default_rng(0).normal(0.0, 1e-5, (3000, 2)))
+    ref = est.smooth(y)[:, :, 2]
+    got = rts_smoother(est.F, est.K, est.C_rts)(y)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-8 * np.abs(ref).max())
