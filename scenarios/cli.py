@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from .campaign_exec import DEFAULT_BATCH
 from .scenario import MAX_DURATION_S
 
 __all__ = ["main", "build_parser"]
@@ -405,14 +406,77 @@ def _analyze(args: argparse.Namespace) -> int:
     return 0
 
 
+def _campaign(args: argparse.Namespace) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .campaign import load_campaign
+    from .campaign_exec import CampaignProgress, run_campaign
+    from .campaign_report import write_report
+
+    if not args.verbose:    # Dask's scheduler and nannies log every connection at INFO
+        logging.getLogger("distributed").setLevel(logging.WARNING)
+    campaign = load_campaign(args.campaign)
+    out = args.outputs.folder(Path(args.out or f"runs/campaign_{campaign.name}"), "--out")
+    _check_cache(args.outputs)
+    where = (f"scheduler {args.scheduler}" if args.scheduler else
+             "serial, in-process" if args.workers == 0 else
+             f"local cluster of {args.workers} worker processes")
+    n = campaign.runs if args.runs is None else args.runs
+    print(f"gimbal campaign {campaign.name} (hash {campaign.digest}): {n} runs of "
+          f"{', '.join(campaign.controllers)}, batches of {args.batch_size}, {where} -> {out}")
+    tty = sys.stderr.isatty() and not args.quiet
+    last = [0.0]
+
+    def progress(state: CampaignProgress) -> None:
+        now = time.perf_counter()
+        if args.quiet or (not tty and now - last[0] < 5.0 and
+                          state.skipped + state.done + state.lost < state.total):
+            return
+        last[0] = now
+        sys.stderr.write(("\r  " if tty else "  ") + state.line() + ("" if tty else "\n"))
+        sys.stderr.flush()
+
+    try:
+        outcome = run_campaign(campaign, out, runs=args.runs, workers=args.workers,
+                               scheduler=args.scheduler, batch_size=args.batch_size,
+                               progress=progress)
+    finally:
+        if tty:
+            sys.stderr.write("\n")
+    summary = write_report(campaign, out, outcome.ids)
+    print(f"  {outcome.progress.line()}; this call ran {len(outcome.ran)}, resumed "
+          f"{len(outcome.skipped)}")
+    print(f"  completed {summary['completed']}, diverged {summary['diverged']}, errors "
+          f"{summary['errors']}, missing {len(summary['missing'])}")
+    def fmt(v: float | None) -> str:
+        return "n/a" if v is None else f"{v:.4f}"
+
+    for ctrl, c in summary["controllers"].items():
+        for axis, a in c["mte_deg"].items():
+            print(f"  {ctrl:10s} {axis:9s} MTE p50 {fmt(a['p50'])}, p95 {fmt(a['p95'])}, max "
+                  f"{fmt(a['max'])} deg; within {summary['tolerance_deg'][axis]:g} deg: "
+                  f"{100 * a['share_within_tolerance']:.1f} %")
+        print(f"  {ctrl:10s} both axes within tolerance: "
+              f"{100 * c['share_within_tolerance_both']:.1f} %")
+    for f in summary["failed"][:5]:
+        print(f"  run {f['run_id']} {f['status']}: {f['message']}")
+    if len(summary["failed"]) > 5:
+        print(f"  ... {len(summary['failed']) - 5} more failed runs in summary.json")
+    print(f"  wrote {out}/results.h5, summary.json, {len(summary['figures'])} figures")
+    return 3 if summary["missing"] else 0
+
+
 def _list(args: argparse.Namespace) -> int:
     from adaptive.controllers import CONTROLLERS
 
+    from .campaign import discover_campaigns
     from .scenario import discover, load_scenario
 
     for name in discover():
         sc = load_scenario(name)
         print(f"{name:18s} {sc.timing['mode']:10s} {sc.duration:6.1f} s  {sc.description}")
+    print(f"campaigns: {', '.join(discover_campaigns())}")
     print(f"controllers: {', '.join(sorted(CONTROLLERS))}")
     return 0
 
@@ -487,7 +551,22 @@ def build_parser() -> argparse.ArgumentParser:
                      help="points of the omega_o and omega_c margin sweeps")
     ana.add_argument("--out", default="runs/analysis", help="output folder")
     ana.set_defaults(func=_analyze)
-    lst = sub.add_parser("list", help="list the shipped scenarios and controllers")
+    camp = sub.add_parser("campaign", help="Monte Carlo or grid campaign of runs on "
+                          "dask.distributed (local cluster by default): results table, "
+                          "summary.json, figures; resumes into the same --out")
+    camp.add_argument("campaign", help="campaign name (see `gimbal list`) or .toml path")
+    camp.add_argument("--out", help="output folder (default runs/campaign_<name>)")
+    camp.add_argument("--workers", type=int, default=2,
+                      help="worker processes of the local cluster (default 2; 0 = serial "
+                      "in this process, identical results)")
+    camp.add_argument("--scheduler", help="address of a running Dask scheduler "
+                      "(tcp://host:8786) instead of a local cluster")
+    camp.add_argument("--runs", type=int, help="run only the first N run ids")
+    camp.add_argument("--batch-size", type=int, default=DEFAULT_BATCH,
+                      help=f"runs per task (default {DEFAULT_BATCH})")
+    camp.add_argument("--quiet", action="store_true", help="no progress lines")
+    camp.set_defaults(func=_campaign)
+    lst = sub.add_parser("list", help="list the shipped scenarios, campaigns and controllers")
     lst.set_defaults(func=_list)
     for command in sub.choices.values():  # -v after the sub-command too: `gimbal run x -v`
         command.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,

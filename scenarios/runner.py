@@ -300,7 +300,8 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
              compiled: bool = True, progress: Callable[[int, int], None] | None = None,
              sink: ChunkSink | None = None, keep: bool = True,
              timings: dict[str, float] | None = None,
-             schedule: InputSchedule | None = None) -> SimResult:
+             schedule: InputSchedule | None = None,
+             p_ctrl: NDArray[np.float64] | None = None) -> SimResult:
     """One run of ``loop`` on the scenario's inputs (``floor``: no disturbance, base at rest).
 
     The run goes segment by segment (:data:`SEGMENT_STEPS` steps of inputs at a time) and
@@ -332,6 +333,9 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
         (:mod:`scenarios.schedule`): the run is split at their steps, and with an online
         trainer at every chunk boundary (the trainer sees each chunk after the other sinks).
         What was applied and the trainer's records go into the result's metadata.
+    p_ctrl : ndarray, optional
+        Controller parameter vector (default ``loop.controller.params()``): one loop serves
+        every tuning of its controller's structure (campaigns sweep gains this way).
 
     Returns
     -------
@@ -341,7 +345,8 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
     plant = setup.plant
     n = setup.n
     k_dist = np.zeros_like(plant.k_dist()) if floor else plant.k_dist()
-    p_true, p_nom, p_ctrl = plant.p(), setup.nominal.to_vector(), loop.controller.params()
+    p_true, p_nom = plant.p(), setup.nominal.to_vector()
+    p_ctrl = loop.controller.params() if p_ctrl is None else p_ctrl
     collector = _Collector() if keep else None
     events: list[dict[str, Any]] = []
     contact_prev = np.zeros(len(AXES), dtype=bool)

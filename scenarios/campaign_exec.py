@@ -1,0 +1,214 @@
+"""Running a campaign: batches of runs as tasks on dask.distributed, or serially in-process.
+
+:func:`run_campaign` splits the runs still missing from the results table into batches of
+``batch_size`` ids (one task each, :func:`scenarios.campaign_runs.run_batch`) and either
+
+* starts a :class:`distributed.LocalCluster` of ``workers`` single-threaded worker processes
+  on 127.0.0.1 (the default),
+* connects to a running cluster by the scheduler's address (``scheduler``: a cluster
+  started with Dask's own ``dask scheduler`` and ``dask worker`` commands, on any machines
+  that have this package and the compiled-code cache folder or a compiler), or
+* runs the batches one after the other in this process (``workers = 0``), with identical
+  results.
+
+The driver writes each task's rows to the table as the task completes, so progress survives
+an interruption, and a later call with the same campaign and table runs only the ids that the
+table does not hold. A worker that dies mid-task has its task rerun by Dask (the scheduler's
+``allowed-failures``); the table refuses a run id it already holds, so a rerun never writes a
+run twice. A task that still fails (a worker killed too often) is reported with its ids as
+missing, and a resumed call runs them.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from codegen import validation as check
+
+from .campaign import Campaign
+from .campaign_results import RESULTS_FILE, ResultsTable
+from .campaign_runs import RunRecord, run_batch
+
+__all__ = ["run_campaign", "CampaignProgress", "CampaignOutcome", "local_client",
+           "DEFAULT_BATCH", "MAX_WORKERS"]
+
+log = logging.getLogger(__name__)
+#: Runs per task: enough to amortise the task overhead, few enough to balance the workers.
+DEFAULT_BATCH = 4
+MAX_WORKERS = 1024
+
+
+@dataclass
+class CampaignProgress:
+    """What a progress callback is told after each finished task."""
+
+    total: int
+    """Runs requested."""
+    skipped: int
+    """Runs already in the table when the call began (resumed)."""
+    done: int = 0
+    """Runs recorded by this call (completed, diverged or raised)."""
+    failed: int = 0
+    """Of ``done``, runs that diverged or raised."""
+    lost: int = 0
+    """Runs of tasks that failed as a whole (reported missing, resumable)."""
+    started: float = field(default_factory=time.perf_counter)
+    finished: float | None = None
+    """When the last task was recorded (``perf_counter``), ``None`` while running."""
+
+    @property
+    def rate(self) -> float:
+        """Runs recorded per second of this call [1/s]."""
+        end = time.perf_counter() if self.finished is None else self.finished
+        return self.done / max(end - self.started, 1e-9)
+
+    def line(self) -> str:
+        """One line of text: done/total, failed, rate."""
+        done = self.skipped + self.done
+        text = (f"{done}/{self.total} runs ({self.skipped} resumed), {self.failed} failed, "
+                f"{self.rate:.2f} runs/s")
+        return text + (f", {self.lost} lost" if self.lost else "")
+
+
+@dataclass
+class CampaignOutcome:
+    """What :func:`run_campaign` did."""
+
+    ids: list[int]
+    """The run ids requested."""
+    ran: list[int]
+    """Ids recorded by this call, in completion order."""
+    skipped: list[int]
+    """Ids already in the table."""
+    lost: dict[int, str]
+    """Ids of tasks that failed as a whole, with the message."""
+    progress: CampaignProgress
+    table: Path
+
+
+@contextmanager
+def local_client(workers: int) -> Iterator[Any]:
+    """A ``distributed.Client`` on a fresh LocalCluster of ``workers`` single-threaded worker
+    processes on 127.0.0.1 (no dashboard), closed on exit."""
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                      host="127.0.0.1", dashboard_address=None,
+                      silence_logs=logging.WARNING) as cluster:
+        with Client(cluster) as client:
+            yield client
+
+
+@contextmanager
+def _client(workers: int, scheduler: str | None) -> Iterator[Any]:
+    if scheduler is None:
+        with local_client(workers) as client:
+            yield client
+        return
+    from distributed import Client
+
+    try:
+        client = Client(scheduler, timeout="20s")
+    except (OSError, TimeoutError) as exc:
+        raise check.ParameterError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+    with client:
+        yield client
+
+
+def _batches(ids: list[int], size: int) -> list[list[int]]:
+    return [ids[k:k + size] for k in range(0, len(ids), size)]
+
+
+def run_campaign(campaign: Campaign, out: Path, *, runs: int | None = None, workers: int = 2,
+                 scheduler: str | None = None, client: Any = None,
+                 batch_size: int = DEFAULT_BATCH,
+                 progress: Callable[[CampaignProgress], None] | None = None) -> CampaignOutcome:
+    """Run the campaign's first ``runs`` ids (default: the file's count) into ``out``.
+
+    Parameters
+    ----------
+    campaign : Campaign
+    out : Path
+        Folder of the results table (``results.h5``, created with the folder if missing);
+        runs it already holds are skipped.
+    runs : int, optional
+        Run ids ``0 .. runs-1`` (default ``campaign.runs``).
+    workers : int
+        Worker processes of the local cluster; 0 runs serially in this process.
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://host:8786``) instead of a local cluster.
+    client : distributed.Client, optional
+        An existing client to submit to (tests, notebooks); neither closed nor restarted.
+    batch_size : int
+        Runs per task.
+    progress : callable, optional
+        Called with the :class:`CampaignProgress` after every task.
+
+    Raises
+    ------
+    ParameterError
+        On a bad option (named) or a table of another campaign in ``out``.
+    """
+    n = check.integer(runs if runs is not None else campaign.runs, "--runs", 1,
+                      10_000_000)
+    check.integer(workers, "--workers", 0, MAX_WORKERS)
+    check.integer(batch_size, "--batch-size", 1, 100_000)
+    Path(out).mkdir(parents=True, exist_ok=True)
+    table = ResultsTable(Path(out) / RESULTS_FILE, campaign)
+    ids = list(range(n))
+    skipped = [i for i in ids if i in table.done]
+    todo = [i for i in ids if i not in table.done]
+    state = CampaignProgress(total=n, skipped=len(skipped))
+    outcome = CampaignOutcome(ids, [], skipped, {}, state, table.path)
+
+    def record(records: list[RunRecord]) -> None:
+        written = table.append(records)
+        outcome.ran += [r.run_id for r in written]
+        state.done += len(written)
+        state.failed += sum(r.status != "ok" for r in written)
+        if progress is not None:
+            progress(state)
+
+    batches = _batches(todo, batch_size)
+    if not batches:
+        pass
+    elif client is None and scheduler is None and workers == 0:
+        for batch in batches:
+            record(run_batch(campaign, batch))
+    elif client is not None:
+        _distribute(client, campaign, batches, record, outcome)
+    else:
+        with _client(workers, scheduler) as new_client:
+            _distribute(new_client, campaign, batches, record, outcome)
+    state.finished = time.perf_counter()
+    return outcome
+
+
+def _distribute(client: Any, campaign: Campaign, batches: list[list[int]],
+                record: Callable[[list[RunRecord]], None], outcome: CampaignOutcome) -> None:
+    """Submit one task per batch and record each as it completes."""
+    from distributed import as_completed
+
+    futures = {client.submit(run_batch, campaign, batch, pure=False,
+                             key=f"gimbal-campaign-{campaign.digest}-{batch[0]}-{batch[-1]}"
+                             f"-{time.time_ns()}"): batch for batch in batches}
+    try:
+        for future in as_completed(futures):
+            try:
+                records = future.result()
+            except Exception as exc:   # e.g. KilledWorker: its runs stay missing, resumable
+                batch = futures[future]
+                message = f"{type(exc).__name__}: {exc}"
+                log.error("task of runs %d..%d failed: %s", batch[0], batch[-1], message)
+                outcome.lost.update({i: message for i in batch})
+                outcome.progress.lost += len(batch)
+                continue
+            record(records)
+    finally:
+        client.cancel(list(futures))

@@ -1,0 +1,243 @@
+"""One campaign run from its id, and the batch of runs that is one task of a campaign.
+
+:func:`run_batch` is the only function a worker executes: it takes the campaign and a list of
+run ids and returns one :class:`RunRecord` per id. Everything a run depends on comes from the
+campaign and the id (:meth:`scenarios.campaign.Campaign.draw`), so a run gives the same row
+serially, on any worker and when re-run alone.
+
+A run never raises: a draw that the tables refuse, a controller that cannot be built or a
+simulation that fails is recorded with ``status = "error"`` and the message; a diverging
+simulation with ``status = "diverged"`` and the divergence message. Metrics are reported only
+for runs that reached the end (``nan`` otherwise).
+
+The compiled loop is shaped by the controller's structure, the motors, the end stops, the
+FOR limits and the timing, not by the plant parameters, the Eq. 7 coefficients or the gains
+(those are inputs). Each worker process keeps the loops it built (:data:`LOOP_CACHE_SIZE`)
+and runs every draw of the same shape through one of them, with the draw's ``p_true``,
+``k_dist`` and ``p_ctrl``; the compiled code itself is shared on disk by all workers
+(``$GIMBAL_CACHE_DIR``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from adaptive.controllers import Controller
+from adaptive.hardware import load_hardware
+from adaptive.loop import ClosedLoop
+from adaptive.plant import GimbalPlant
+from analysis.streaming import MetricsAccumulator
+
+from .campaign import _TENSOR_INDEX, Campaign
+from .runner import ScenarioSetup, controller_table, make_controller, setup_scenario, simulate
+
+__all__ = ["RunRecord", "run_batch", "run_one", "prepare_run", "METRICS", "LOOP_CACHE_SIZE",
+           "STATUSES"]
+
+#: Per-controller metrics of a run, each per axis (``analysis.metrics.tracking_metrics``).
+METRICS = ("mte_deg", "max_err_deg", "rms_err_deg", "peak_torque_Nm", "end_stop_contacts")
+#: Run outcomes: reached the end, stopped by the divergence check, raised.
+STATUSES = ("ok", "diverged", "error")
+#: Closed loops kept per worker process.
+LOOP_CACHE_SIZE = 8
+_LOOPS: dict[str, ClosedLoop] = {}
+_COMPONENT = {"x": 0, "y": 1, "z": 2}
+
+
+@dataclass
+class RunRecord:
+    """The outcome of one campaign run (one row of the results table)."""
+
+    run_id: int
+    values: dict[str, Any]
+    """Drawn value per varied quantity (file units)."""
+    status: str
+    """``ok``, ``diverged`` (any controller) or ``error``."""
+    message: str = ""
+    controllers: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Per controller: ``status``, ``message`` and each of :data:`METRICS` as
+    ``[azimuth, elevation]`` (``nan`` unless the run reached the end)."""
+    wall_s: float = 0.0
+    """Seconds the run took on its worker (not part of the result's identity)."""
+
+
+def _apply(how: str, nominal: float, value: float) -> float:
+    return nominal * value if how == "factor" else nominal + value if how == "offset" else value
+
+
+def _set_path(table: dict[str, Any], path: list[str], value: Any) -> None:
+    for key in path[:-1]:
+        table = table.setdefault(key, {})
+    table[path[-1]] = value
+
+
+def prepare_run(campaign: Campaign, values: dict[str, Any]
+                ) -> tuple[ScenarioSetup, dict[str, Controller]]:
+    """The scenario set-up and the controllers of one draw (``values`` from
+    :meth:`Campaign.draw`).
+
+    Raises
+    ------
+    ParameterError
+        If a drawn value is refused by the tables it enters (named file and field).
+    """
+    by_target = {t: (v, values[v.name]) for v in campaign.variables for t in v.targets}
+    name = by_target["scenario"][1] if "scenario" in by_target else campaign.base
+    sc = campaign.scenarios[name]
+    sections: dict[str, dict[str, Any]] = {}
+    scale = [float(s) for s in sc.plant["disturbance_scale"]]
+    hardware: dict[str, Any] = {}
+    params: dict[str, Any] = {}
+    for target, (var, value) in by_target.items():
+        kind, *rest = target.split(".")
+        if kind in ("base_motion", "sensors"):
+            nominal = getattr(sc, kind)[rest[0]]
+            new = value if var.how == "value" else _apply(var.how, nominal, value)
+            sections.setdefault(kind, {})[rest[0]] = new
+        elif kind == "scale":
+            j = 0 if rest[0] == "azimuth" else 1
+            scale[j] = _apply(var.how, scale[j], value)
+        elif kind == "controller":
+            nominal = controller_table(rest[0], sc)
+            for key in rest[1:]:
+                nominal = nominal[key]
+            overrides = sections.setdefault("controller_overrides", {})
+            _set_path(overrides, rest, _apply(var.how, float(nominal), value))
+        elif kind in ("motor", "encoder", "params"):
+            (hardware if kind != "params" else params)[target] = (var.how, value)
+    sections.setdefault("plant", {})["disturbance_scale"] = scale
+    setup = setup_scenario(sc.with_changes(**sections))
+    if hardware:
+        setup = _with_hardware(setup, hardware)
+    if params:
+        setup = _with_params(setup, params)
+    controllers = {c: make_controller(c, setup) for c in campaign.controllers}
+    return setup, controllers
+
+
+def _with_hardware(setup: ScenarioSetup, changes: dict[str, tuple[str, float]]
+                   ) -> ScenarioSetup:
+    hw = setup.plant.hardware
+    overrides: dict[str, Any] = {"disturbance": {"scale": dict(zip(
+        ("azimuth", "elevation"), (float(s) for s in setup.plant.hardware.disturbance.scale),
+        strict=True))}}
+    for target, (how, value) in changes.items():
+        kind, *rest = target.split(".")
+        if kind == "motor":
+            motor = hw.motors[0 if rest[0] == "azimuth" else 1]
+            _set_path(overrides, ["motor", *rest], _apply(how, getattr(motor, rest[1]), value))
+        else:
+            nominal = math.degrees(hw.encoder.noise_std)
+            _set_path(overrides, ["encoder", "noise_std_deg"], _apply(how, nominal, value))
+    hardware = load_hardware(setup.scenario.plant["hardware"], overrides=overrides)
+    plant = GimbalPlant(setup.plant.model, setup.plant.params, hardware)
+    return dataclasses.replace(setup, plant=plant, noise_std=float(hardware.encoder.noise_std))
+
+
+def _with_params(setup: ScenarioSetup, changes: dict[str, tuple[str, float]]) -> ScenarioSetup:
+    p = setup.plant.params
+    new: dict[str, Any] = {}
+    for target, (how, value) in changes.items():
+        _, fname, *comp = target.split(".")
+        current = new.get(fname, np.array(getattr(p, fname), dtype=float, copy=True))
+        if not comp:
+            new[fname] = _apply(how, float(current), value)
+            continue
+        if fname.startswith("J_"):
+            i, j = _TENSOR_INDEX[comp[0]]
+            current[i, j] = current[j, i] = _apply(how, current[i, j], value)
+        else:                                   # lengths: the file gives mm
+            k = _COMPONENT[comp[0]]
+            mm = value if how == "factor" else value * 1e-3
+            current[k] = _apply(how, current[k], mm)
+        new[fname] = current
+    plant = GimbalPlant(setup.plant.model, p.replace(**new), setup.plant.hardware)
+    return dataclasses.replace(setup, plant=plant)
+
+
+def _loop(setup: ScenarioSetup, controller: Controller) -> ClosedLoop:
+    """A loop of this shape from the process's cache (built on first use)."""
+    plant = setup.plant
+    hw = plant.hardware
+    key = json.dumps({"motors": [asdict(m) for m in hw.motors], "end_stop": asdict(hw.end_stop),
+                      "encoder": hw.encoder.counts_per_rev, "quantize": plant.quantize,
+                      "for": plant.params.for_limits.tolist(), "controller": controller.name,
+                      "structure": controller.structure(),
+                      "torque_limit": plant.torque_limits.tolist(),
+                      "loop": asdict(setup.loop_config)}, sort_keys=True, default=str)
+    if key not in _LOOPS:
+        while len(_LOOPS) >= LOOP_CACHE_SIZE:
+            _LOOPS.pop(next(iter(_LOOPS)))
+        _LOOPS[key] = ClosedLoop(plant, controller, setup.loop_config)
+    return _LOOPS[key]
+
+
+def _nan_metrics() -> dict[str, list[float]]:
+    return {m: [math.nan, math.nan] for m in METRICS}
+
+
+def _simulate_batch(items: list[tuple[ScenarioSetup, Controller]]) -> list[dict[str, Any]]:
+    """Metrics of each (set-up, controller) pair: one compiled rollout per pair."""
+    out = []
+    for setup, controller in items:
+        acc = MetricsAccumulator(setup.loop_config.dt)
+        try:
+            result = simulate(_loop(setup, controller), setup, sink=acc, keep=False,
+                              p_ctrl=controller.params())
+        except Exception as exc:   # recorded, never stops the campaign
+            out.append({"status": "error", "message": f"{type(exc).__name__}: {exc}",
+                        **_nan_metrics()})
+            continue
+        metrics = _nan_metrics()
+        if result.status == "ok":
+            m = acc.result()
+            metrics = {k: [float(m[k]["azimuth"]), float(m[k]["elevation"])] for k in METRICS}
+        out.append({"status": result.status, "message": result.message, **metrics})
+    return out
+
+
+def run_batch(campaign: Campaign, run_ids: list[int]) -> list[RunRecord]:
+    """Run the campaign's runs ``run_ids`` (one task); one record per id, in order.
+
+    Never raises for a failing run (see the module docstring).
+    """
+    records: list[RunRecord] = []
+    pending: list[tuple[RunRecord, list[tuple[ScenarioSetup, Controller]], float]] = []
+    for run_id in run_ids:
+        t0 = time.perf_counter()
+        values = campaign.draw(int(run_id))
+        record = RunRecord(int(run_id), values, "ok")
+        records.append(record)
+        try:
+            setup, controllers = prepare_run(campaign, values)
+        except Exception as exc:
+            record.status, record.message = "error", f"{type(exc).__name__}: {exc}"
+            record.controllers = {c: {"status": "error", "message": record.message,
+                                      **_nan_metrics()} for c in campaign.controllers}
+            record.wall_s = time.perf_counter() - t0
+            continue
+        pending.append((record, [(setup, controllers[c]) for c in campaign.controllers],
+                        time.perf_counter() - t0))
+    for record, items, prep_s in pending:
+        t0 = time.perf_counter()
+        results = _simulate_batch(items)
+        record.controllers = dict(zip(campaign.controllers, results, strict=True))
+        statuses = {r["status"] for r in results}
+        record.status = "error" if "error" in statuses else (
+            "diverged" if "diverged" in statuses else "ok")
+        record.message = "; ".join(f"{c}: {r['message']}" for c, r in
+                                   record.controllers.items() if r["message"])
+        record.wall_s = prep_s + time.perf_counter() - t0
+    return records
+
+
+def run_one(campaign: Campaign, run_id: int) -> RunRecord:
+    """Re-run one run alone by its id (the same record as inside any batch)."""
+    return run_batch(campaign, [run_id])[0]
