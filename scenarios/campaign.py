@@ -43,9 +43,10 @@ Targets (:data:`TARGET_KINDS`; values in the units of the tables they replace):
     Entries of the scenario's tables: base-motion seed or intensity, a flight log's
     ``start_s`` (a window of the log), the encoder-noise seed.
 ``controller.<name>.<key>`` / ``controller.<name>.<axis>.<key>``
-    Entries of the controller's configuration (``controllers.toml`` after the scenario's
+    Entries of a controller's configuration (``controllers.toml`` after the scenario's
     overrides), e.g. the ADRC's ``omega_o``, ``omega_c`` or ``b0``: inputs of the compiled
-    loop (``p_ctrl``), so a gain sweep compiles once.
+    loop (``p_ctrl``), so a gain sweep compiles once. The assisted controllers (NN-ADRC,
+    CTM-ADRC) run the ``adrc`` table's gains, so ``controller.adrc.*`` changes them too.
 
 Run ``i`` takes grid point ``i mod G`` (``G`` the product of the grid sizes, the first grid
 varying slowest) and draws each distribution from its own generator seeded
@@ -231,8 +232,7 @@ def _scenario(ref: Any, where: str, base_dir: Path, duration: float | None) -> S
     return sc
 
 
-def _check_target(target: Any, where: str, sc: Scenario, controllers: tuple[str, ...],
-                  finite: bool) -> str:
+def _check_target(target: Any, where: str, sc: Scenario, finite: bool) -> str:
     """A target must name something the scenarios have (the message names the field)."""
     text = check.string(target, where)
     parts = text.split(".")
@@ -261,8 +261,8 @@ def _check_target(target: Any, where: str, sc: Scenario, controllers: tuple[str,
     elif kind in ("base_motion", "sensors"):
         section = sc.base_motion if kind == "base_motion" else sc.sensors
         ok = len(parts) == 2 and parts[1] in section and parts[1] not in ("kind", "path")
-    elif kind == "controller" and len(parts) in (3, 4):
-        ok = parts[1] in controllers and parts[1] in CONTROLLERS
+    elif kind == "controller" and len(parts) >= 3:
+        ok = parts[1] in CONTROLLERS      # e.g. the ADRC that an assisted controller runs
         if ok:
             from .runner import controller_table
 
@@ -277,8 +277,7 @@ def _check_target(target: Any, where: str, sc: Scenario, controllers: tuple[str,
     return text
 
 
-def _variable(name: str, raw: Any, src: str, scenarios: dict[str, Scenario],
-              controllers: tuple[str, ...]) -> Variable:
+def _variable(name: str, raw: Any, src: str, scenarios: dict[str, Scenario]) -> Variable:
     where = f"{src}: vary.{name}"
     if not isinstance(raw, Mapping):
         raise ParameterError(f"{where} must be a table")
@@ -297,7 +296,7 @@ def _variable(name: str, raw: Any, src: str, scenarios: dict[str, Scenario],
     targets = []
     for t in targets_raw:
         for sc in scenarios.values():
-            text = _check_target(t, f"{where}.target", sc, controllers, finite)
+            text = _check_target(t, f"{where}.target", sc, finite)
         targets.append(text)
     symbolic = {t.split(".")[0] for t in targets} & {"scenario"}
     integral = {t for t in targets if t in ("sensors.noise_seed", "base_motion.seed")}
@@ -387,7 +386,7 @@ def load_campaign(name: str | Path) -> Campaign:
                 key = "grid" if "grid" in table else "values"
                 scenarios[str(ref)] = _scenario(ref, f"{src}: vary.{name_}.{key}[{i}]",
                                                 path.parent, duration)
-    variables = tuple(_variable(n, t, src, scenarios, controllers) for n, t in vary.items())
+    variables = tuple(_variable(n, t, src, scenarios) for n, t in vary.items())
     seen: dict[str, str] = {}
     for v in variables:
         for t in v.targets:
