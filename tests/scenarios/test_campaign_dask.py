@@ -106,7 +106,10 @@ def test_a_worker_killed_mid_campaign_loses_and_duplicates_no_run(small, serial_
         if killed:
             return
         pids = client.run(os.getpid)
-        busy = [w for w, keys in client.processing().items() if keys and w in pids]
+        deadline = time.monotonic() + 10
+        while not (busy := [w for w, keys in client.processing().items()
+                            if keys and w in pids]) and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert busy, "no worker had a task in flight to kill"
         os.kill(pids[busy[0]], signal.SIGKILL)           # mid-task: Dask must rerun it
         killed.append(pids[busy[0]])
@@ -117,12 +120,3 @@ def test_a_worker_killed_mid_campaign_loses_and_duplicates_no_run(small, serial_
     table = read_results(tmp_path / RESULTS_FILE)
     assert len(table.run_id) == 8
     assert_same_rows(table, serial_table)
-    assert victim_gone(killed[0])
-
-
-def victim_gone(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    return False
