@@ -48,6 +48,11 @@ def _text(values: Any) -> list[str]:
     return [v.decode() if isinstance(v, bytes) else str(v) for v in values]
 
 
+def _sorted_text(dataset: Any, order: NDArray[np.intp]) -> list[str]:
+    text = _text(dataset[:])
+    return [text[i] for i in order]
+
+
 class ResultsTable:
     """The appendable results table of one campaign in ``path`` (created on first use).
 
@@ -110,9 +115,11 @@ class ResultsTable:
         A run id already present (a task Dask ran twice) is not written again.
         """
         new: list[RunRecord] = []
+        seen = set(self.done)
         for r in records:
-            if r.run_id not in self.done and r.run_id not in {n.run_id for n in new}:
+            if r.run_id not in seen:
                 new.append(r)
+                seen.add(r.run_id)
         if not new:
             return []
         columns: dict[str, Any] = {
@@ -170,11 +177,11 @@ def read_results(path: Path) -> CampaignResults:
         metrics: dict[str, dict[str, Any]] = {}
         for ctrl in controllers:
             g = f[ctrl]
-            metrics[ctrl] = {n: [_text(g[n][:])[i] for i in order] for n in ("status", "message")}
+            metrics[ctrl] = {n: _sorted_text(g[n], order) for n in ("status", "message")}
             metrics[ctrl].update({m: g[m][:][order] for m in METRICS})
         return CampaignResults(str(f.attrs["campaign_hash"]), controllers,
-                               f["run_id"][:][order], [_text(f["status"][:])[i] for i in order],
-                               [_text(f["message"][:])[i] for i in order], values, metrics)
+                               f["run_id"][:][order], _sorted_text(f["status"], order),
+                               _sorted_text(f["message"], order), values, metrics)
 
 
 def _number(x: float) -> float | None:
