@@ -211,3 +211,18 @@ def test_missing_and_unknown_top_level_fields(tmp_path):
         load_campaign(write_campaign(tmp_path, "workers = 2\n" + SMALL))
     with pytest.raises(ParameterError, match="no campaign 'nope'"):
         load_campaign("nope")
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--workers", "-1"], "--workers = -1 out of range [0, 1024]"),
+    (["--runs", "0"], "--runs = 0 out of range [1, 1e+07]"),
+    (["--batch-size", "0"], "--batch-size = 0 out of range [1, 100000]"),
+])
+def test_campaign_options_are_checked_and_named(tmp_path, capsys, small, args, message):
+    from scenarios.cli import main
+
+    out = tmp_path / "out"
+    assert main(["campaign", str(small.path), "--out", str(out), *args]) == 2
+    err = capsys.readouterr().err
+    assert f"gimbal campaign: error: {message}" in err, err
+    assert not out.exists()                      # no empty folder left behind
