@@ -415,6 +415,8 @@ def _campaign(args: argparse.Namespace) -> int:
     from .campaign_report import write_report
 
     if not args.verbose:    # Dask's scheduler and nannies log every connection at INFO
+        import distributed  # noqa: F401  (its import sets its loggers' levels)
+
         logging.getLogger("distributed").setLevel(logging.WARNING)
     campaign = load_campaign(args.campaign)
     out = args.outputs.folder(Path(args.out or f"runs/campaign_{campaign.name}"), "--out")
