@@ -13,9 +13,11 @@ for runs that reached the end (``nan`` otherwise).
 The compiled loop is shaped by the controller's structure, the motors, the end stops, the
 FOR limits and the timing, not by the plant parameters, the Eq. 7 coefficients or the gains
 (those are inputs). Each worker process keeps the loops it built (:data:`LOOP_CACHE_SIZE`)
-and runs every draw of the same shape through one of them, with the draw's ``p_true``,
-``k_dist`` and ``p_ctrl``; the compiled code itself is shared on disk by all workers
-(``$GIMBAL_CACHE_DIR``).
+and runs the batch's draws of the same shape and length through one of them in one batched
+rollout (:meth:`adaptive.loop.ClosedLoop.run_batch`, the draws' ``p_true``, ``k_dist``,
+``p_ctrl``, inputs and noise stacked, on the worker's threads); the compiled code itself is
+shared on disk by all workers (``$GIMBAL_CACHE_DIR``). Runs longer than
+:data:`scenarios.runner.SEGMENT_STEPS` steps stream instead (memory bounded by a constant).
 """
 
 from __future__ import annotations
@@ -36,7 +38,14 @@ from adaptive.plant import GimbalPlant
 from analysis.streaming import MetricsAccumulator
 
 from .campaign import _TENSOR_INDEX, Campaign
-from .runner import ScenarioSetup, controller_table, make_controller, setup_scenario, simulate
+from .runner import (
+    SEGMENT_STEPS,
+    ScenarioSetup,
+    controller_table,
+    make_controller,
+    setup_scenario,
+    simulate,
+)
 
 __all__ = ["RunRecord", "run_batch", "run_one", "prepare_run", "METRICS", "LOOP_CACHE_SIZE",
            "STATUSES"]
@@ -183,24 +192,77 @@ def _nan_metrics() -> dict[str, list[float]]:
     return {m: [math.nan, math.nan] for m in METRICS}
 
 
+def _threads() -> int | None:
+    """Threads for the batched rollout: a Dask worker's own thread count (workers are one
+    per core), else every CPU of this process (``None``)."""
+    try:
+        from distributed import get_worker
+
+        return int(get_worker().state.nthreads)
+    except (ImportError, ValueError):
+        return None
+
+
+def _metrics_of(setup: ScenarioSetup, status: str, message: str,
+                acc: MetricsAccumulator) -> dict[str, Any]:
+    metrics = _nan_metrics()
+    if status == "ok":
+        m = acc.result()
+        metrics = {k: [float(m[k]["azimuth"]), float(m[k]["elevation"])] for k in METRICS}
+    return {"status": status, "message": message, **metrics}
+
+
 def _simulate_batch(items: list[tuple[ScenarioSetup, Controller]]) -> list[dict[str, Any]]:
-    """Metrics of each (set-up, controller) pair: one compiled rollout per pair."""
-    out = []
-    for setup, controller in items:
-        acc = MetricsAccumulator(setup.loop_config.dt)
+    """Metrics of each (set-up, controller) pair.
+
+    Pairs that share a compiled loop and a run length go through one batched rollout
+    (:meth:`adaptive.loop.ClosedLoop.run_batch`, the variants on this worker's threads);
+    runs longer than :data:`scenarios.runner.SEGMENT_STEPS` steps stream segment by segment
+    (:func:`scenarios.runner.simulate`) to keep memory bounded.
+    """
+    out: list[dict[str, Any] | None] = [None] * len(items)
+    groups: dict[tuple[int, int], list[int]] = {}
+    for i, (setup, controller) in enumerate(items):
         try:
-            result = simulate(_loop(setup, controller), setup, sink=acc, keep=False,
-                              p_ctrl=controller.params())
+            loop = _loop(setup, controller)
         except Exception as exc:   # recorded, never stops the campaign
-            out.append({"status": "error", "message": f"{type(exc).__name__}: {exc}",
-                        **_nan_metrics()})
+            out[i] = {"status": "error", "message": f"{type(exc).__name__}: {exc}",
+                      **_nan_metrics()}
             continue
-        metrics = _nan_metrics()
-        if result.status == "ok":
-            m = acc.result()
-            metrics = {k: [float(m[k]["azimuth"]), float(m[k]["elevation"])] for k in METRICS}
-        out.append({"status": result.status, "message": result.message, **metrics})
-    return out
+        if setup.n > SEGMENT_STEPS:
+            acc = MetricsAccumulator(setup.loop_config.dt)
+            try:
+                res = simulate(loop, setup, sink=acc, keep=False, p_ctrl=controller.params())
+                out[i] = _metrics_of(setup, res.status, res.message, acc)
+            except Exception as exc:
+                out[i] = {"status": "error", "message": f"{type(exc).__name__}: {exc}",
+                          **_nan_metrics()}
+            continue
+        groups.setdefault((id(loop), setup.n), []).append(i)
+    for members in groups.values():
+        setups = [items[i][0] for i in members]
+        loop = _loop(*items[members[0]])
+        try:
+            inputs = [s.inputs(0, s.n) for s in setups]
+            runs = loop.run_batch(
+                np.stack([loop.initial_state(s.reference(np.zeros(1))[0]) for s in setups]),
+                np.stack([r for r, _, _ in inputs]), np.stack([b for _, b, _ in inputs]),
+                np.stack([n for _, _, n in inputs]),
+                np.stack([s.plant.p() for s in setups]),
+                np.stack([s.nominal.to_vector() for s in setups]),
+                np.stack([s.plant.k_dist() for s in setups]),
+                np.stack([items[i][1].params() for i in members]), workers=_threads())
+        except Exception as exc:
+            for i in members:
+                out[i] = {"status": "error", "message": f"{type(exc).__name__}: {exc}",
+                          **_nan_metrics()}
+            continue
+        for i, s, run in zip(members, setups, runs, strict=True):
+            acc = MetricsAccumulator(s.loop_config.dt)
+            if run.n_samples:
+                acc(0, run.signals)
+            out[i] = _metrics_of(s, run.status, run.message, acc)
+    return [o for o in out if o is not None]
 
 
 def run_batch(campaign: Campaign, run_ids: list[int]) -> list[RunRecord]:

@@ -226,3 +226,19 @@ def test_campaign_options_are_checked_and_named(tmp_path, capsys, small, args, m
     err = capsys.readouterr().err
     assert f"gimbal campaign: error: {message}" in err, err
     assert not out.exists()                      # no empty folder left behind
+
+
+def test_streamed_runs_equal_the_batched_rollout(small, serial, monkeypatch):
+    """Runs longer than SEGMENT_STEPS stream through scenarios.runner.simulate instead of
+    the batched rollout; the two paths give the same metrics (means to rounding: the stream
+    sums chunk by chunk)."""
+    import scenarios.campaign_runs as runs
+
+    res = read_results(serial[0] / RESULTS_FILE)
+    ok = [i for i in range(8) if res.status[i] == "ok"][:2]
+    monkeypatch.setattr(runs, "SEGMENT_STEPS", 100)
+    for record in runs.run_batch(small, ok):
+        i = list(res.run_id).index(record.run_id)
+        for m in ("mte_deg", "max_err_deg", "rms_err_deg", "peak_torque_Nm"):
+            np.testing.assert_allclose(record.controllers["adrc"][m],
+                                       res.metrics["adrc"][m][i], rtol=1e-12, err_msg=m)
