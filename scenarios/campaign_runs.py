@@ -180,11 +180,12 @@ def _loop(setup: ScenarioSetup, controller: Controller) -> ClosedLoop:
                       "for": plant.params.for_limits.tolist(), "controller": controller.name,
                       "structure": controller.structure(),
                       "torque_limit": plant.torque_limits.tolist(),
-                      "loop": asdict(setup.loop_config)}, sort_keys=True, default=str)
+                      "loop": asdict(setup.loop_config), "imu": setup.imu is not None},
+                     sort_keys=True, default=str)
     if key not in _LOOPS:
         while len(_LOOPS) >= LOOP_CACHE_SIZE:
             _LOOPS.pop(next(iter(_LOOPS)))
-        _LOOPS[key] = ClosedLoop(plant, controller, setup.loop_config)
+        _LOOPS[key] = setup.loop(controller)
     return _LOOPS[key]
 
 
