@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -73,8 +72,6 @@ class RunRecord:
     controllers: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Per controller: ``status``, ``message`` and each of :data:`METRICS` as
     ``[azimuth, elevation]`` (``nan`` unless the run reached the end)."""
-    wall_s: float = 0.0
-    """Seconds the run took on its worker (not part of the result's identity)."""
 
 
 def _apply(how: str, nominal: float, value: float) -> float:
@@ -263,18 +260,20 @@ def _simulate_batch(items: list[tuple[ScenarioSetup, Controller]]) -> list[dict[
             if run.n_samples:
                 acc(0, run.signals)
             out[i] = _metrics_of(s, run.status, run.message, acc)
-    return [o for o in out if o is not None]
+    return [o for o in out if o is not None]  # every index was filled
 
 
 def run_batch(campaign: Campaign, run_ids: list[int]) -> list[RunRecord]:
     """Run the campaign's runs ``run_ids`` (one task); one record per id, in order.
 
-    Never raises for a failing run (see the module docstring).
+    Every run's controllers go through one :func:`_simulate_batch` call, so the runs of a
+    task share the batched rollouts. Never raises for a failing run (see the module
+    docstring).
     """
     records: list[RunRecord] = []
-    pending: list[tuple[RunRecord, list[tuple[ScenarioSetup, Controller]], float]] = []
+    pending: list[RunRecord] = []
+    items: list[tuple[ScenarioSetup, Controller]] = []
     for run_id in run_ids:
-        t0 = time.perf_counter()
         values = campaign.draw(int(run_id))
         record = RunRecord(int(run_id), values, "ok")
         records.append(record)
@@ -284,20 +283,19 @@ def run_batch(campaign: Campaign, run_ids: list[int]) -> list[RunRecord]:
             record.status, record.message = "error", f"{type(exc).__name__}: {exc}"
             record.controllers = {c: {"status": "error", "message": record.message,
                                       **_nan_metrics()} for c in campaign.controllers}
-            record.wall_s = time.perf_counter() - t0
             continue
-        pending.append((record, [(setup, controllers[c]) for c in campaign.controllers],
-                        time.perf_counter() - t0))
-    for record, items, prep_s in pending:
-        t0 = time.perf_counter()
-        results = _simulate_batch(items)
-        record.controllers = dict(zip(campaign.controllers, results, strict=True))
-        statuses = {r["status"] for r in results}
+        pending.append(record)
+        items += [(setup, controllers[c]) for c in campaign.controllers]
+    results = _simulate_batch(items)
+    n = len(campaign.controllers)
+    for k, record in enumerate(pending):
+        mine = results[k * n:(k + 1) * n]
+        record.controllers = dict(zip(campaign.controllers, mine, strict=True))
+        statuses = {r["status"] for r in mine}
         record.status = "error" if "error" in statuses else (
             "diverged" if "diverged" in statuses else "ok")
         record.message = "; ".join(f"{c}: {r['message']}" for c, r in
                                    record.controllers.items() if r["message"])
-        record.wall_s = prep_s + time.perf_counter() - t0
     return records
 
 
