@@ -279,6 +279,8 @@ def make_controller(name: str, setup: ScenarioSetup, weights: str | Path | None 
                                        expect_outputs=controller.output_names,
                                        expect_layout=controller.layout)
         controller.set_compensator(model, {**meta, "weights_file": str(path)})
+        if role is not None and role["online"]:   # the trainer's nets act within its bound
+            controller.output_bound = float(setup.scenario.online["output_bound"])
     return controller
 
 

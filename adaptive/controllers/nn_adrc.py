@@ -82,6 +82,10 @@ class NnAdrcController(AssistedAdrc):
             f"theta{k}" for k in range(self.layout.size))
         self.theta_: NDArray[np.float64] = self.null_theta(self.layout)
         self.weights_meta_: dict[str, Any] = {"weights": "none (zero compensator)"}
+        self.output_bound: float | None = None
+        """Clip of each compensating acceleration [rad/s^2] (None: unbounded); set before the
+        loop is built (it shapes the generated code). The online trainer sets it, so that no
+        net it proposes can command more than its bound anywhere."""
 
     @staticmethod
     def null_theta(layout: MlpLayout) -> NDArray[np.float64]:
@@ -120,15 +124,19 @@ class NnAdrcController(AssistedAdrc):
 
     def structure(self) -> dict[str, Any]:
         """The assisted structure plus the network shape (not its weights)."""
-        return {**super().structure(), "layout": self.layout.to_dict()}
+        return {**super().structure(), "layout": self.layout.to_dict(),
+                **({"output_bound": self.output_bound} if self.output_bound is not None else {})}
 
     def assist(self, u: ca.SX, xc: ca.SX, y: ca.SX | None, base: ca.SX, p_nom: ca.SX,
                p_ctrl: ca.SX, truth: Mapping[str, ca.SX] | None = None
                ) -> tuple[ca.SX | None, ca.SX | None, dict[str, ca.SX]]:
-        """``du = MLP(r, r_dot, r_ddot; theta)`` with ``theta`` read from ``p_ctrl``."""
+        """``du = MLP(r, r_dot, r_ddot; theta)`` with ``theta`` read from ``p_ctrl`` (clipped
+        to ``+-output_bound`` if set)."""
         signals = self.estimate_signals(xc, y)
         x = ca.vertcat(signals["r_hat"], signals["rd_hat"], signals["rdd_hat"])
         theta = p_ctrl[self.n_adrc_params + 1:self.n_adrc_params + 1 + self.layout.size]
         du = casadi_mlp(x, theta, self.layout)
+        if self.output_bound is not None:
+            du = ca.fmin(ca.fmax(du, -self.output_bound), self.output_bound)
         signals["du_nn"] = du
         return du, None, signals

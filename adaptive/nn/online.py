@@ -376,6 +376,7 @@ class OnlineTrainer:
         self._alarm = False
         self._alarm_open = False
         self._dec_stride = config.decimation
+        self._at_bound = 0
         self._trace_k: list[NDArray[np.int64]] = []
         self._trace_e: list[NDArray[np.float64]] = []
 
@@ -418,6 +419,8 @@ class OnlineTrainer:
         m = signals["y"].shape[0]
         k = np.arange(start, start + m, dtype=np.int64)
         self._append(k, signals)
+        self._at_bound += int(np.sum(np.abs(signals["du_nn"])
+                                     >= self.config.output_bound * (1 - 1e-12)))
         self._check_probation(start + m)
         dec = (k % self._dec_stride == 0) & (k >= int(round(self.config.settle_s / self.dt)))
         if dec.any():
@@ -589,6 +592,7 @@ class OnlineTrainer:
                 "failed": sum(r.status == "failed" for r in recs),
                 "late": sum(r.late for r in recs),
                 "detector_alarms": len(self.detector.alarms_),
+                "samples_at_output_bound": self._at_bound,
                 "latency_s": self.config.latency_steps * self.dt,
                 "compute_s_mean": float(comp.mean()) if done else None,
                 "compute_s_max": float(comp.max()) if done else None,

@@ -200,3 +200,10 @@ def test_fast_smoother_equals_the_estimators_rts_smoother():
     ref = est.smooth(y)[:, :, 2]
     got = rts_smoother(est.F, est.K, est.C_rts)(y)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-8 * np.abs(ref).max())
+
+
+def test_online_nets_act_within_their_output_bound(nets):
+    run = online_run(nets, duration=1.0, output_bound=0.1)    # the net alone reaches 0.26
+    du = run.result.signals["du_nn"]
+    assert np.abs(du).max() <= 0.1 and np.isclose(np.abs(du).max(), 0.1)
+    assert run.metrics["online"]["samples_at_output_bound"] == int(np.sum(np.abs(du) >= 0.1))
