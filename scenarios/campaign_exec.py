@@ -60,7 +60,7 @@ class CampaignProgress:
     """Runs of tasks that failed as a whole (reported missing, resumable)."""
     started: float = field(default_factory=time.perf_counter)
     finished: float | None = None
-    """When the last task was recorded (``perf_counter``), ``None`` while running."""
+    """When the last task was recorded (``perf_counter``), ``None`` before the first."""
 
     @property
     def rate(self) -> float:
@@ -96,11 +96,16 @@ class CampaignOutcome:
 def local_client(workers: int) -> Iterator[Any]:
     """A ``distributed.Client`` on a fresh LocalCluster of ``workers`` single-threaded worker
     processes on 127.0.0.1 (no dashboard), closed on exit."""
+    import dask
     from distributed import Client, LocalCluster
 
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                      host="127.0.0.1", dashboard_address=None,
-                      silence_logs=logging.WARNING) as cluster:
+    # The nannies set MALLOC_TRIM_THRESHOLD_ in the workers, which pins glibc's mmap
+    # threshold: every large numpy temporary (the synthetic base motion's) is then mapped and
+    # faulted in afresh, and a run took 1.5x as long on a worker as in-process.
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}), \
+            LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                         host="127.0.0.1", dashboard_address=None,
+                         silence_logs=logging.WARNING) as cluster:
         with Client(cluster) as client:
             yield client
 
@@ -172,6 +177,7 @@ def run_campaign(campaign: Campaign, out: Path, *, runs: int | None = None, work
         outcome.ran += [r.run_id for r in written]
         state.done += len(written)
         state.failed += sum(r.status != "ok" for r in written)
+        state.finished = time.perf_counter()
         if progress is not None:
             progress(state)
 
@@ -186,7 +192,6 @@ def run_campaign(campaign: Campaign, out: Path, *, runs: int | None = None, work
     else:
         with _client(workers, scheduler) as new_client:
             _distribute(new_client, campaign, batches, record, outcome)
-    state.finished = time.perf_counter()
     return outcome
 
 
