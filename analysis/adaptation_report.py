@@ -65,8 +65,11 @@ def plot_online(trace: Mapping[str, Any], switch_s: float | None = None,
         ax.set_ylabel(f"{name} residual\n[rad/s^2]")
         ax.grid(True, alpha=0.3)
     ax = axes[2]
-    ax.semilogy(trace["stat_t_s"], np.maximum(trace["stat"], 1e-3), linewidth=0.8,
-                label="CUSUM statistic")
+    ts, stat = np.asarray(trace["stat_t_s"], dtype=float), np.asarray(trace["stat"], dtype=float)
+    if ts.size > 2:                    # no line across the calibrations after new weights
+        gap = np.flatnonzero(np.diff(ts) > 1.5 * np.median(np.diff(ts))) + 1
+        ts, stat = np.insert(ts, gap, np.nan), np.insert(stat, gap, np.nan)
+    ax.semilogy(ts, np.maximum(stat, 1e-3), linewidth=0.8, label="CUSUM statistic")
     ax.axhline(trace["threshold"], color="r", linestyle=":", label="alarm level")
     for k, ta in enumerate(trace["alarms_t_s"]):
         ax.axvline(ta, color="r", alpha=0.4, linewidth=0.8, label="alarm" if k == 0 else None)
