@@ -31,7 +31,6 @@ from adaptive.hardware import TABLE_DIR as HARDWARE_TABLES
 from adaptive.hardware import load_hardware
 from adaptive.imu import ImuModel
 from adaptive.loop import ChunkSink, ClosedLoop, LoopConfig
-from adaptive.nn import load_compensator
 from adaptive.plant import GimbalPlant
 from adaptive.results import AXES, SimResult
 from analysis.streaming import MetricsAccumulator, fan_out
@@ -272,6 +271,8 @@ def make_controller(name: str, setup: ScenarioSetup, weights: str | Path | None 
     except ValueError as exc:
         raise ParameterError(f"{source}: {exc}") from None
     if isinstance(controller, NnAdrcController) and not untrained:
+        from adaptive.nn import load_compensator  # torch: only where a network is loaded
+
         from .training import default_weights
 
         path = Path(weights) if weights is not None else default_weights()

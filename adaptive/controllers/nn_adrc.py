@@ -21,7 +21,7 @@ the controller is the legacy ADRC with an estimator riding along: the training r
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
@@ -30,9 +30,12 @@ from numpy.typing import NDArray
 from codegen import GimbalModel
 
 from ..hardware import EncoderParams
-from ..nn import PAPER_INPUTS, PAPER_OUTPUTS, MlpCompensator, MlpLayout, casadi_mlp
+from ..nn.layout import PAPER_INPUTS, PAPER_OUTPUTS, MlpLayout, casadi_mlp
 from .assisted import AssistedAdrc, AssistedConfig
 from .base import Timing
+
+if TYPE_CHECKING:                       # torch is imported only where a network is used
+    from ..nn.mlp import MlpCompensator
 
 __all__ = ["NnAdrcConfig", "NnAdrcController"]
 

@@ -7,23 +7,50 @@ Jacobians); ``fit_compensator`` (subsample, split, normalise, LM with early stop
 ``save_compensator`` / ``load_compensator`` (safetensors with layout, signal names, metadata);
 ``OnlineTrainer`` (windowed warm-started LM between compiled chunks, with a CUSUM change
 detector ``ResidualDetector``, held-out acceptance and a latency model).
+
+The layout, the CasADi forward pass and the detector import without torch; the torch parts
+(network, training, weight files) are imported when one of their names is first used.
 """
 
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from .detector import DetectorConfig, ResidualDetector, cusum
-from .io import FORMAT_VERSION, WeightsFileError, load_compensator, save_compensator
-from .lm import LmConfig, LmResult, levenberg_marquardt, lm_step
-from .mlp import (
-    PAPER_INPUTS,
-    PAPER_OUTPUTS,
-    MlpCompensator,
-    MlpLayout,
-    casadi_mlp,
-    mlp_function,
-    mlp_jacobian,
-    mlp_normalised,
-)
-from .online import TRAINER_SIGNALS, OnlineConfig, OnlineTrainer, UpdateRecord
-from .training import TrainingConfig, TrainingReport, fit_compensator, split_samples
+from .layout import PAPER_INPUTS, PAPER_OUTPUTS, MlpLayout, casadi_mlp, mlp_function
+
+if TYPE_CHECKING:
+    from .io import FORMAT_VERSION, WeightsFileError, load_compensator, save_compensator
+    from .lm import LmConfig, LmResult, levenberg_marquardt, lm_step
+    from .mlp import MlpCompensator, mlp_jacobian, mlp_normalised
+    from .online import TRAINER_SIGNALS, OnlineConfig, OnlineTrainer, UpdateRecord
+    from .training import TrainingConfig, TrainingReport, fit_compensator, split_samples
+
+# The torch side, imported on first use: building and running loops needs only the layout and
+# the CasADi forward pass, and importing torch costs seconds and hundreds of MB.
+_LAZY = {
+    "io": ("FORMAT_VERSION", "WeightsFileError", "load_compensator", "save_compensator"),
+    "lm": ("LmConfig", "LmResult", "levenberg_marquardt", "lm_step"),
+    "mlp": ("MlpCompensator", "mlp_jacobian", "mlp_normalised"),
+    "online": ("TRAINER_SIGNALS", "OnlineConfig", "OnlineTrainer", "UpdateRecord"),
+    "training": ("TrainingConfig", "TrainingReport", "fit_compensator", "split_samples"),
+}
+_LAZY_NAMES = {name: module for module, names in _LAZY.items() for name in names}
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY_NAMES.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY_NAMES))
+
 
 __all__ = [
     "FORMAT_VERSION",
@@ -48,8 +75,8 @@ __all__ = [
     "levenberg_marquardt",
     "lm_step",
     "load_compensator",
-    "mlp_function",
     "mlp_jacobian",
+    "mlp_function",
     "mlp_normalised",
     "save_compensator",
     "split_samples",

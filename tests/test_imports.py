@@ -1,0 +1,30 @@
+"""Start-up cost: the ``gimbal`` command and the loop side import no torch."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _modules_after(code: str) -> set[str]:
+    out = subprocess.run([sys.executable, "-c", code + "\nimport sys\nprint(*sys.modules)"],
+                         cwd=ROOT, capture_output=True, text=True, check=True)
+    return set(out.stdout.split())
+
+
+def test_cli_and_controllers_do_not_import_torch() -> None:
+    mods = _modules_after("import scenarios.cli, adaptive.controllers, adaptive.nn.layout\n"
+                          "from adaptive.nn import MlpLayout, casadi_mlp, PAPER_INPUTS")
+    assert "scenarios.cli" in mods and "adaptive.controllers.nn_adrc" in mods
+    assert "torch" not in mods
+    assert "safetensors" not in mods
+
+
+def test_lazy_nn_names_still_resolve() -> None:
+    mods = _modules_after("from adaptive.nn import MlpCompensator, load_compensator\n"
+                          "import adaptive.nn as nn\n"
+                          "assert nn.MlpCompensator is MlpCompensator\n"
+                          "assert 'fit_compensator' in dir(nn)\n"
+                          "assert all(hasattr(nn, k) for k in nn.__all__)")
+    assert "torch" in mods
