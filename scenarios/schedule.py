@@ -22,11 +22,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from adaptive.nn import OnlineTrainer
+if TYPE_CHECKING:                       # torch: imported only by runs with a trainer
+    from adaptive.nn import OnlineTrainer
 
 __all__ = ["InputChange", "InputSchedule"]
 
