@@ -12,7 +12,8 @@ an interrupted Parquet file does not open at all, and appending means new files.
 Layout of one file (one run)::
 
     /                attrs: format, format_version, complete (bool), status, message,
-                     samples, dt_s, axes, meta (JSON), events (JSON), metrics (JSON)
+                     samples, dt_s, axes, meta (JSON), events (JSON), metrics (JSON),
+                     compression
     /t               (N,) float64, attrs unit = "s"
     /signals/<name>  (N, 2) float64 [azimuth, elevation], attrs unit, description
 
@@ -33,14 +34,24 @@ from numpy.typing import NDArray
 
 from .results import AXES, SIGNAL_UNITS, SimResult
 
-__all__ = ["SIGNAL_UNITS", "FORMAT", "SignalWriter", "read_signals", "write_signals",
-           "bytes_per_sample"]
+__all__ = ["SIGNAL_UNITS", "FORMAT", "COMPRESSIONS", "SignalWriter", "read_signals",
+           "write_signals", "bytes_per_sample"]
 
 #: Value of the root attribute ``format``.
 FORMAT = "gimbal-adrc signals"
 _VERSION = 1
 #: HDF5 chunk length [samples] of every dataset, and the writer's default flush size.
 CHUNK_ROWS = 10_000
+#: HDF5 filters of :class:`SignalWriter`: ``"gzip"`` (level 1 with byte shuffling: read by
+#: every HDF5 tool, 0.63 of the raw size, 0.26 s of CPU per simulated minute of a run),
+#: ``"lzf"`` (h5py's own filter: 0.65 of the raw size at half gzip's CPU, but MATLAB and
+#: HDFView need a plugin to read it) and ``"none"`` (raw size, 10x cheaper than gzip; any
+#: tool). Measured on the soak scenario (19 channels).
+COMPRESSIONS: dict[str, dict[str, Any]] = {
+    "gzip": {"compression": "gzip", "compression_opts": 1, "shuffle": True},
+    "lzf": {"compression": "lzf", "shuffle": True},
+    "none": {},
+}
 
 
 def bytes_per_sample(names: tuple[str, ...] | list[str]) -> int:
@@ -51,8 +62,8 @@ def bytes_per_sample(names: tuple[str, ...] | list[str]) -> int:
 class SignalWriter:
     """Chunk sink appending a run's signals to an HDF5 file (:data:`adaptive.loop.ChunkSink`).
 
-    Samples are buffered and written every ``rows`` samples (one HDF5 chunk, gzip level 1
-    with byte shuffling) and flushed; :meth:`close` writes the rest, the status, events and
+    Samples are buffered and written every ``rows`` samples (one HDF5 chunk, compressed as
+    ``compression`` says) and flushed; :meth:`close` writes the rest, the status, events and
     metrics, and marks the file complete. Used as a context manager, an exception leaves the
     file marked incomplete with everything received so far written.
 
@@ -68,10 +79,16 @@ class SignalWriter:
         Run metadata (JSON-serialisable), stored as the ``meta`` attribute.
     rows : int, optional
         Samples per write and flush.
+    compression : str, optional
+        A key of :data:`COMPRESSIONS` (default ``"gzip"``); stored as the root attribute
+        ``compression``. The values are the same float64 samples in every case.
     """
 
     def __init__(self, path: str | Path, names: tuple[str, ...] | list[str], dt: float,
-                 meta: dict[str, Any], rows: int = CHUNK_ROWS) -> None:
+                 meta: dict[str, Any], rows: int = CHUNK_ROWS,
+                 compression: str = "gzip") -> None:
+        if compression not in COMPRESSIONS:
+            raise ValueError(f"compression = {compression!r}; allowed: {list(COMPRESSIONS)}")
         self.path, self.names, self.dt, self.rows = Path(path), tuple(names), float(dt), rows
         self.samples = 0                    # written to the file
         self.received = 0                   # given to the sink
@@ -82,8 +99,8 @@ class SignalWriter:
         f.attrs.update({"format": FORMAT, "format_version": _VERSION, "complete": False,
                         "status": "running", "message": "", "samples": 0, "dt_s": self.dt,
                         "axes": list(AXES), "meta": json.dumps(meta, default=str),
-                        "events": "[]", "metrics": "{}"})
-        opts: dict[str, Any] = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
+                        "events": "[]", "metrics": "{}", "compression": compression})
+        opts = COMPRESSIONS[compression]
         t = f.create_dataset("t", shape=(0,), maxshape=(None,), chunks=(rows,), dtype="f8",
                              **opts)
         t.attrs["unit"] = "s"

@@ -11,13 +11,17 @@ number of bins, so a one-hour run costs the same memory as a ten-second one:
   array), plus the MTE per time window (``window_s``) for soak runs;
 * :class:`Envelope` keeps the min/max of chosen channels in a fixed number of time bins and
   returns them as a :class:`~adaptive.results.SimResult` the plot functions draw directly: a
-  line through each bin's min and max covers exactly the pixels of the full-rate line.
+  line through each bin's min and max covers exactly the pixels of the full-rate line;
+* :class:`BackgroundSink` runs any sink in a worker thread, so that the outputs are written
+  while the compiled rollout (which releases the GIL) computes the next chunks.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import queue
+import threading
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -25,7 +29,7 @@ from numpy.typing import NDArray
 
 from adaptive.results import AXES, SimResult
 
-__all__ = ["MetricsAccumulator", "Envelope", "fan_out", "window_drift"]
+__all__ = ["MetricsAccumulator", "Envelope", "BackgroundSink", "fan_out", "window_drift"]
 
 Signals = dict[str, NDArray[np.float64]]
 
@@ -39,6 +43,59 @@ def fan_out(*sinks: Any) -> Any:
             s(start, signals)
 
     return sink
+
+
+class BackgroundSink:
+    """Chunk sink handing the chunks, in order, to ``sink`` in a worker thread.
+
+    The caller returns at once (unless ``depth`` chunks are already waiting: memory stays
+    bounded), so the sink's work overlaps the compiled rollout's next chunks, which run
+    without the GIL. The chunks must not be changed after they are handed over (the rollout
+    gives fresh arrays). An exception in ``sink`` stops the worker and is raised again in the
+    caller at its next call or at :meth:`close`.
+
+    Parameters
+    ----------
+    sink : callable
+        ``sink(start, signals)`` (:data:`adaptive.loop.ChunkSink`).
+    depth : int, optional
+        Chunks that may wait (default 8: 4000 samples of the rollout's 500-step chunks).
+    """
+
+    def __init__(self, sink: Callable[[int, Signals], None], depth: int = 8) -> None:
+        self.sink = sink
+        self._queue: queue.Queue[tuple[int, Signals] | None] = queue.Queue(maxsize=depth)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._work, name="gimbal-sink", daemon=True)
+        self._thread.start()
+
+    def _work(self) -> None:
+        while (item := self._queue.get()) is not None:
+            if self._error is None:             # after a failure: drain, do nothing
+                try:
+                    self.sink(*item)
+                except BaseException as exc:    # re-raised in the caller's thread
+                    self._error = exc
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
+
+    def __call__(self, start: int, signals: Signals) -> None:
+        """Queue the chunk of samples ``start ..`` (raises a failure of an earlier chunk)."""
+        self._raise()
+        if not self._thread.is_alive():
+            raise RuntimeError("BackgroundSink is closed")
+        self._queue.put((start, signals))
+
+    def close(self, raise_error: bool = True) -> None:
+        """Wait until every queued chunk has gone to ``sink``; raise its failure, if any."""
+        if self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join()
+        if raise_error:
+            self._raise()
 
 
 def _finite(name: str, block: NDArray[np.float64], start: int, dt: float) -> None:

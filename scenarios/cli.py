@@ -201,7 +201,8 @@ def _run(args: argparse.Namespace) -> int:
     controllers = _controllers(args.controllers, list(scenario.controllers),
                                list(scenario.roles))
     options = OutputOptions(csv=args.csv, csv_every=args.csv_every,
-                            mte_window_s=args.mte_window, floor_signals=args.floor_signals)
+                            mte_window_s=args.mte_window, floor_signals=args.floor_signals,
+                            h5_compression=args.h5_compression)
     out = args.outputs.folder(Path(args.out or f"runs/{scenario.name}"), "--out")
     _check_cache(args.outputs)
     print(f"gimbal run {scenario.name} ({scenario.timing['mode']}, {scenario.duration:g} s): "
@@ -512,6 +513,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="CSV outputs: auto = full rate up to 60 s, decimated beyond (default)")
     run.add_argument("--csv-every", type=int, default=10,
                      help="decimated CSV: every n-th sample (default 10)")
+    run.add_argument("--h5-compression", choices=["auto", "gzip", "lzf", "none"],
+                     default="auto",
+                     help="HDF5 filter of <controller>.h5: auto = gzip up to 60 s, none beyond "
+                          "(default; uncompressed files are 1.6x larger, gzip costs more CPU "
+                          "than the rollout)")
     run.add_argument("--mte-window", type=float, default=10.0,
                      help="length of the per-window MTE [s] (default 10)")
     run.add_argument("--floor-signals", action="store_true",

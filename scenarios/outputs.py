@@ -38,8 +38,14 @@ from numpy.typing import NDArray
 
 from adaptive.loop import ClosedLoop
 from adaptive.results import AXES, CSV_FORMAT, SimResult, csv_header
-from adaptive.signal_file import SignalWriter, bytes_per_sample
-from analysis.streaming import Envelope, MetricsAccumulator, fan_out, window_drift
+from adaptive.signal_file import COMPRESSIONS, SignalWriter, bytes_per_sample
+from analysis.streaming import (
+    BackgroundSink,
+    Envelope,
+    MetricsAccumulator,
+    fan_out,
+    window_drift,
+)
 
 from .runner import SEGMENT_STEPS, ScenarioSetup, make_controller, simulate
 
@@ -59,9 +65,11 @@ RESIDUAL_HEADER = ["t_s", "psi_a_rad", "theta_m_rad", "psi_a_dot_rad_s", "theta_
                    "tau_res_a_Nm", "tau_res_m_Nm"]
 #: Channels kept as envelopes for the figures (``err`` = ref - q).
 PLOT_CHANNELS = ("ref", "q", "err", "tau_motor", "tau_dist", "tau_stop", "contact")
-#: Measured sizes used by :func:`estimate_run`: compressed HDF5 / raw float64 (0.63 measured
-#: on Example 1, rounded up), and bytes per CSV value (``%.10g`` and a comma: 12-17).
-H5_RATIO, CSV_VALUE_BYTES = 0.75, 17
+#: Measured sizes used by :func:`estimate_run`: HDF5 file / raw float64 per compression
+#: (gzip 0.63, lzf 0.65 measured on the soak scenario, rounded up; none 1.0 plus the index),
+#: and bytes per CSV value (``%.10g`` and a comma: 12-17).
+H5_RATIO = {"gzip": 0.75, "lzf": 0.75, "none": 1.02}
+CSV_VALUE_BYTES = 17
 #: Memory of a run beyond the process at the estimate and the stream buffers: matplotlib
 #: figures, the compiled loop, HDF5 caches (measured 60-110 MB, rounded up) [bytes].
 FIXED_OVERHEAD = 200 * 2**20
@@ -84,6 +92,10 @@ class OutputOptions:
     """Length of the MTE windows [s]."""
     floor_signals: bool = False
     """Also write the floor run's signals (``<name>_floor.h5``)."""
+    h5_compression: str = "auto"
+    """HDF5 filter of the signal files: ``"auto"`` (``"gzip"`` up to :data:`FULL_CSV_MAX_S`,
+    ``"none"`` beyond: gzip alone would cost more than the rollout), or a key of
+    :data:`adaptive.signal_file.COMPRESSIONS`."""
 
     def __post_init__(self) -> None:
         if self.csv not in CSV_MODES:
@@ -91,8 +103,17 @@ class OutputOptions:
         if isinstance(self.csv_every, bool) or not isinstance(self.csv_every, int) or not (
                 1 <= self.csv_every <= 1_000_000):
             raise ValueError(f"csv_every = {self.csv_every!r} must be an integer in [1, 1e6]")
+        if self.h5_compression != "auto" and self.h5_compression not in COMPRESSIONS:
+            raise ValueError(f"h5_compression = {self.h5_compression!r}; allowed: "
+                             f"{['auto', *COMPRESSIONS]}")
         if not (math.isfinite(self.mte_window_s) and self.mte_window_s > 0):
             raise ValueError(f"mte_window_s = {self.mte_window_s!r} must be > 0 [s]")
+
+    def compression(self, duration: float) -> str:
+        """The HDF5 filter of a run of ``duration`` [s] (resolves ``"auto"``)."""
+        if self.h5_compression != "auto":
+            return self.h5_compression
+        return "gzip" if duration <= FULL_CSV_MAX_S else "none"
 
     def csv_step(self, duration: float) -> int | None:
         """Every how many samples a CSV row is written (None: no CSV)."""
@@ -188,9 +209,10 @@ def estimate_run(setup: ScenarioSetup, loops: dict[str, ClosedLoop],
     for name, loop in loops.items():
         names = (*loop.signal_names, "tau_res")
         raw = bytes_per_sample(names) * n
-        files[f"{name}.h5"] = int(H5_RATIO * raw)
+        ratio = H5_RATIO[options.compression(setup.scenario.duration)]
+        files[f"{name}.h5"] = int(ratio * raw)
         if options.floor_signals:
-            files[f"{name}_floor.h5"] = int(H5_RATIO * raw)
+            files[f"{name}_floor.h5"] = int(ratio * raw)
         if step is not None:
             rows = -(-n // step)
             files[f"{name}.csv"] = rows * CSV_VALUE_BYTES * len(csv_header(names))
@@ -289,7 +311,7 @@ def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
     env = Envelope(setup.n, dt, PLOT_CHANNELS)
     names = (*loop.signal_names, "tau_res")
     files: dict[str, Path] = {}
-    sinks: list[Any] = [acc, adapt, env]
+    sinks: list[Any] = [acc] if floor else [acc, adapt, env]   # the floor gives its metrics
     csvs: list[_CsvSink] = []
     writer = None
     if not floor or options.floor_signals:
@@ -297,7 +319,8 @@ def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
         files["signals"] = out / f"{stem}.h5"
         meta = {"scenario": setup.scenario.name, "controller": name, "floor": floor,
                 "duration_s": setup.scenario.duration}
-        writer = SignalWriter(files["signals"], names, dt, meta)
+        writer = SignalWriter(files["signals"], names, dt, meta,
+                              compression=options.compression(setup.scenario.duration))
         sinks.insert(0, writer)
     step = None if floor else options.csv_step(setup.scenario.duration)
     if step is not None:
@@ -306,11 +329,17 @@ def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
                          lambda s: [s[k] for k in names]),
                 _CsvSink(files["residual_log"], RESIDUAL_HEADER, step, dt,
                          lambda s: [s["q"], s["qd"], s["tau_res"]])]
+    # The sinks run beside the compiled rollout (which releases the GIL), in chunk order.
+    background = BackgroundSink(fan_out(*sinks, *csvs))
     try:
         result = simulate(loop, setup, floor=floor, compiled=compiled, progress=progress,
-                          sink=fan_out(*sinks, *csvs), keep=False, timings=timings,
+                          sink=background, keep=False, timings=timings,
                           schedule=make_schedule(name, loop, setup, floor, nets))
+        t_wait = time.perf_counter()
+        background.close()
+        timings["sinks_wait_s"] = time.perf_counter() - t_wait
     except BaseException as exc:
+        background.close(raise_error=False)         # every chunk received goes to the file
         if writer is not None:
             writer.close("interrupted", f"{type(exc).__name__}: {exc}", complete=False)
         raise

@@ -79,3 +79,21 @@ os.kill(os.getpid(), signal.SIGKILL)
     assert not got.meta["complete"] and got.status == "running"
     assert got.meta["run"] == "killed" and got.t.size == 30_000
     np.testing.assert_array_equal(got.signals["q"][:, 1], np.repeat(np.arange(30.0), 1000))
+
+
+@pytest.mark.parametrize("compression", ["gzip", "lzf", "none"])
+def test_every_filter_stores_the_same_float64_samples(tmp_path, rng, compression) -> None:
+    n = 12_345
+    q = rng.standard_normal((n, 2))
+    path = tmp_path / f"{compression}.h5"
+    with SignalWriter(path, ["q"], 1e-3, {}, compression=compression) as w:
+        w(0, {"q": q[:7000]})
+        w(7000, {"q": q[7000:]})
+        w.close()
+    np.testing.assert_array_equal(read_signals(path).signals["q"], q)
+    with h5py.File(path) as f:
+        assert f.attrs["compression"] == compression
+        assert f["signals/q"].dtype == np.float64
+        assert f["signals/q"].compression == (None if compression == "none" else compression)
+    with pytest.raises(ValueError, match=r"compression = 'zstd'; allowed: \['gzip', 'lzf'"):
+        SignalWriter(tmp_path / "z.h5", ["q"], 1e-3, {}, compression="zstd")

@@ -7,7 +7,7 @@ import pytest
 
 from adaptive.results import SimResult
 from analysis.metrics import tracking_metrics
-from analysis.streaming import Envelope, MetricsAccumulator, window_drift
+from analysis.streaming import BackgroundSink, Envelope, MetricsAccumulator, window_drift
 
 DT = 1e-3
 
@@ -135,3 +135,24 @@ def test_envelope_holds_each_bins_extrema() -> None:
     _feed(short, SimResult(result.t[:50], {k: v[:50] for k, v in result.signals.items()}),
           [20, 30])
     np.testing.assert_array_equal(short.view().signals["q"], result.signals["q"][:50])
+
+
+def test_background_sink_keeps_order_and_reraises() -> None:
+    got: list[int] = []
+
+    def sink(start: int, signals: dict) -> None:
+        if start == 30:
+            raise ValueError("bad chunk at 30")
+        got.append(start)
+
+    bg = BackgroundSink(sink, depth=2)
+    for k in range(0, 30, 10):
+        bg(k, {})
+    bg.close()
+    assert got == [0, 10, 20]                   # all of them, in order, before close returns
+    bg = BackgroundSink(sink, depth=2)
+    bg(30, {})
+    bg(40, {})                                  # dropped: the worker stopped at the failure
+    with pytest.raises(ValueError, match="bad chunk at 30"):
+        bg.close()
+    assert got == [0, 10, 20]

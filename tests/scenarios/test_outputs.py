@@ -91,9 +91,13 @@ def test_streamed_files_equal_the_in_memory_run(setup, loop, memory_runs, tmp_pa
 
 
 def test_decimated_csv_keeps_every_nth_sample(setup, loop, memory_runs, tmp_path) -> None:
-    run_to_files(setup, {"adrc": loop}, tmp_path, OutputOptions(csv="decimated", csv_every=7))
+    run_to_files(setup, {"adrc": loop}, tmp_path, OutputOptions(csv="decimated", csv_every=7,
+                                                                h5_compression="none"))
     rows = np.loadtxt(tmp_path / "adrc.csv", delimiter=",", skiprows=1)
     result = memory_runs[0]
+    got = read_signals(tmp_path / "adrc.h5")                 # uncompressed: the same samples
+    for name, sig in result.signals.items():
+        np.testing.assert_array_equal(got.signals[name], sig, err_msg=name)
     assert rows.shape[0] == -(-N // 7)
     np.testing.assert_allclose(rows[:, 0], result.t[::7], rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(rows[:, 3:5], result.signals["q"][::7], rtol=1e-9, atol=1e-15)
@@ -118,7 +122,7 @@ def test_interrupted_run_leaves_an_incomplete_file(setup, loop, memory_runs, tmp
 
 
 def test_estimate_scales_and_refuses(setup, loop, tmp_path, capsys) -> None:
-    opts = OutputOptions(csv="none")
+    opts = OutputOptions(csv="none", h5_compression="gzip")
     short = estimate_run(setup, {"adrc": loop}, opts)
     long_setup = setup_scenario(dataclasses.replace(setup.scenario, duration=3600.0))
     long = estimate_run(long_setup, {"adrc": loop}, opts)
@@ -135,3 +139,11 @@ def test_estimate_scales_and_refuses(setup, loop, tmp_path, capsys) -> None:
     err = capsys.readouterr().err
     assert "refusing the run" in err and "adrc.csv" in err and "--max-disk-gb" in err
     assert not (tmp_path / "x").exists()
+
+
+def test_auto_compression_follows_the_run_length() -> None:
+    opts = OutputOptions()
+    assert opts.compression(60.0) == "gzip" and opts.compression(60.001) == "none"
+    assert OutputOptions(h5_compression="lzf").compression(3600.0) == "lzf"
+    with pytest.raises(ValueError, match=r"h5_compression = 'fast'; allowed: \['auto', 'gzip'"):
+        OutputOptions(h5_compression="fast")
