@@ -50,32 +50,52 @@ class BackgroundSink:
 
     The caller returns at once (unless ``depth`` chunks are already waiting: memory stays
     bounded), so the sink's work overlaps the compiled rollout's next chunks, which run
-    without the GIL. The chunks must not be changed after they are handed over (the rollout
-    gives fresh arrays). An exception in ``sink`` stops the worker and is raised again in the
-    caller at its next call or at :meth:`close`.
+    without the GIL. The worker joins consecutive chunks into blocks of at least ``block``
+    samples before it calls ``sink`` (the same samples in the same order, in fewer and larger
+    calls: the per-call cost of the sinks' NumPy work is paid 20 times less often). The
+    chunks must not be changed after they are handed over (the rollout gives fresh arrays).
+    An exception in ``sink`` stops the worker and is raised again in the caller at its next
+    call or at :meth:`close`.
 
     Parameters
     ----------
     sink : callable
         ``sink(start, signals)`` (:data:`adaptive.loop.ChunkSink`).
+    block : int, optional
+        Samples per call of ``sink`` (default 10 000; the last block may be shorter).
     depth : int, optional
-        Chunks that may wait (default 8: 4000 samples of the rollout's 500-step chunks).
+        Chunks that may wait (default 64: 32 000 samples of the rollout's 500-step chunks).
     """
 
-    def __init__(self, sink: Callable[[int, Signals], None], depth: int = 8) -> None:
-        self.sink = sink
+    def __init__(self, sink: Callable[[int, Signals], None], block: int = 10_000,
+                 depth: int = 64) -> None:
+        self.sink, self.block = sink, block
         self._queue: queue.Queue[tuple[int, Signals] | None] = queue.Queue(maxsize=depth)
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._work, name="gimbal-sink", daemon=True)
         self._thread.start()
 
+    def _flush(self, pending: list[tuple[int, Signals]]) -> None:
+        if not pending or self._error is not None:     # after a failure: drain, do nothing
+            return
+        start, first = pending[0]
+        merged = first if len(pending) == 1 else {
+            k: np.concatenate([c[k] for _, c in pending]) for k in first}
+        try:
+            self.sink(start, merged)
+        except BaseException as exc:                    # re-raised in the caller's thread
+            self._error = exc
+
     def _work(self) -> None:
+        pending: list[tuple[int, Signals]] = []
+        size = 0
         while (item := self._queue.get()) is not None:
-            if self._error is None:             # after a failure: drain, do nothing
-                try:
-                    self.sink(*item)
-                except BaseException as exc:    # re-raised in the caller's thread
-                    self._error = exc
+            pending.append(item)
+            size += next(iter(item[1].values())).shape[0] if item[1] else 0
+            if size >= self.block:
+                self._flush(pending)
+                pending, size = [], 0
+        self._flush(pending)
 
     def _raise(self) -> None:
         if self._error is not None:

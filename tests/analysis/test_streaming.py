@@ -137,22 +137,24 @@ def test_envelope_holds_each_bins_extrema() -> None:
     np.testing.assert_array_equal(short.view().signals["q"], result.signals["q"][:50])
 
 
-def test_background_sink_keeps_order_and_reraises() -> None:
-    got: list[int] = []
+def test_background_sink_keeps_order_joins_blocks_and_reraises() -> None:
+    got: list[tuple[int, list[float]]] = []
 
     def sink(start: int, signals: dict) -> None:
-        if start == 30:
-            raise ValueError("bad chunk at 30")
-        got.append(start)
+        if start >= 30:
+            raise ValueError(f"bad chunk at {start}")
+        got.append((start, signals["q"][:, 0].tolist()))
 
-    bg = BackgroundSink(sink, depth=2)
+    bg = BackgroundSink(sink, block=20, depth=2)
     for k in range(0, 30, 10):
-        bg(k, {})
+        bg(k, {"q": np.column_stack([np.arange(k, k + 10.0)] * 2)})
     bg.close()
-    assert got == [0, 10, 20]                   # all of them, in order, before close returns
-    bg = BackgroundSink(sink, depth=2)
-    bg(30, {})
-    bg(40, {})                                  # dropped: the worker stopped at the failure
+    # Two chunks of 10 joined into one block of 20, the rest at close; every sample in order.
+    assert [s for s, _ in got] == [0, 20]
+    assert [v for _, vals in got for v in vals] == list(np.arange(30.0))
+    bg = BackgroundSink(sink, block=1, depth=2)
+    bg(30, {"q": np.zeros((1, 2))})
+    bg(40, {"q": np.zeros((1, 2))})             # dropped: the worker stopped at the failure
     with pytest.raises(ValueError, match="bad chunk at 30"):
         bg.close()
-    assert got == [0, 10, 20]
+    assert len(got) == 2
