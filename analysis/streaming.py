@@ -12,15 +12,12 @@ number of bins, so a one-hour run costs the same memory as a ten-second one:
 * :class:`Envelope` keeps the min/max of chosen channels in a fixed number of time bins and
   returns them as a :class:`~adaptive.results.SimResult` the plot functions draw directly: a
   line through each bin's min and max covers exactly the pixels of the full-rate line;
-* :class:`BackgroundSink` runs any sink in a worker thread, so that the outputs are written
-  while the compiled rollout (which releases the GIL) computes the next chunks.
+* :class:`BlockSink` joins the rollout's small chunks into large blocks for the other sinks.
 """
 
 from __future__ import annotations
 
 import math
-import queue
-import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -29,7 +26,7 @@ from numpy.typing import NDArray
 
 from adaptive.results import AXES, SimResult
 
-__all__ = ["MetricsAccumulator", "Envelope", "BackgroundSink", "fan_out", "window_drift"]
+__all__ = ["MetricsAccumulator", "Envelope", "BlockSink", "fan_out", "window_drift"]
 
 Signals = dict[str, NDArray[np.float64]]
 
@@ -45,77 +42,43 @@ def fan_out(*sinks: Any) -> Any:
     return sink
 
 
-class BackgroundSink:
-    """Chunk sink handing the chunks, in order, to ``sink`` in a worker thread.
+class BlockSink:
+    """Chunk sink joining consecutive chunks into blocks of at least ``block`` samples.
 
-    The caller returns at once (unless ``depth`` chunks are already waiting: memory stays
-    bounded), so the sink's work overlaps the compiled rollout's next chunks, which run
-    without the GIL. The worker joins consecutive chunks into blocks of at least ``block``
-    samples before it calls ``sink`` (the same samples in the same order, in fewer and larger
-    calls: the per-call cost of the sinks' NumPy work is paid 20 times less often). The
-    chunks must not be changed after they are handed over (the rollout gives fresh arrays).
-    An exception in ``sink`` stops the worker and is raised again in the caller at its next
-    call or at :meth:`close`.
+    The compiled rollout hands over 500-step chunks; the output sinks (metrics, envelopes,
+    HDF5, CSV) cost mostly per call at that size, so they see the same samples in the same
+    order in 20 times fewer calls. A worker thread does not pay here: the sinks hold the GIL
+    and the rollout, which releases it, then waits to get it back after every chunk
+    (measured: 1.5x the wall time of this synchronous join on a loaded two-core machine).
 
     Parameters
     ----------
     sink : callable
         ``sink(start, signals)`` (:data:`adaptive.loop.ChunkSink`).
     block : int, optional
-        Samples per call of ``sink`` (default 10 000; the last block may be shorter).
-    depth : int, optional
-        Chunks that may wait (default 64: 32 000 samples of the rollout's 500-step chunks).
+        Samples per call of ``sink`` (default 10 000; :meth:`close` passes the rest).
     """
 
-    def __init__(self, sink: Callable[[int, Signals], None], block: int = 10_000,
-                 depth: int = 64) -> None:
+    def __init__(self, sink: Callable[[int, Signals], None], block: int = 10_000) -> None:
         self.sink, self.block = sink, block
-        self._queue: queue.Queue[tuple[int, Signals] | None] = queue.Queue(maxsize=depth)
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._work, name="gimbal-sink", daemon=True)
-        self._thread.start()
-
-    def _flush(self, pending: list[tuple[int, Signals]]) -> None:
-        if not pending or self._error is not None:     # after a failure: drain, do nothing
-            return
-        start, first = pending[0]
-        merged = first if len(pending) == 1 else {
-            k: np.concatenate([c[k] for _, c in pending]) for k in first}
-        try:
-            self.sink(start, merged)
-        except BaseException as exc:                    # re-raised in the caller's thread
-            self._error = exc
-
-    def _work(self) -> None:
-        pending: list[tuple[int, Signals]] = []
-        size = 0
-        while (item := self._queue.get()) is not None:
-            pending.append(item)
-            size += next(iter(item[1].values())).shape[0] if item[1] else 0
-            if size >= self.block:
-                self._flush(pending)
-                pending, size = [], 0
-        self._flush(pending)
-
-    def _raise(self) -> None:
-        if self._error is not None:
-            error, self._error = self._error, None
-            raise error
+        self._pending: list[tuple[int, Signals]] = []
+        self._size = 0
 
     def __call__(self, start: int, signals: Signals) -> None:
-        """Queue the chunk of samples ``start ..`` (raises a failure of an earlier chunk)."""
-        self._raise()
-        if not self._thread.is_alive():
-            raise RuntimeError("BackgroundSink is closed")
-        self._queue.put((start, signals))
+        """Add the chunk of samples ``start ..``; pass a block on when it is full."""
+        self._pending.append((start, signals))
+        self._size += next(iter(signals.values())).shape[0] if signals else 0
+        if self._size >= self.block:
+            self.close()
 
-    def close(self, raise_error: bool = True) -> None:
-        """Wait until every queued chunk has gone to ``sink``; raise its failure, if any."""
-        if self._thread.is_alive():
-            self._queue.put(None)
-            self._thread.join()
-        if raise_error:
-            self._raise()
+    def close(self) -> None:
+        """Pass on what is pending (every chunk received reaches ``sink``)."""
+        pending, self._pending, self._size = self._pending, [], 0
+        if not pending:
+            return
+        start, first = pending[0]
+        self.sink(start, first if len(pending) == 1 else {
+            k: np.concatenate([c[k] for _, c in pending]) for k in first})
 
 
 def _finite(name: str, block: NDArray[np.float64], start: int, dt: float) -> None:

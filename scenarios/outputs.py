@@ -21,6 +21,7 @@ memory and disk a run needs, and :func:`check_limits` refuses one that does not 
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -40,7 +41,7 @@ from adaptive.loop import ClosedLoop
 from adaptive.results import AXES, CSV_FORMAT, SimResult, csv_header
 from adaptive.signal_file import COMPRESSIONS, SignalWriter, bytes_per_sample
 from analysis.streaming import (
-    BackgroundSink,
+    BlockSink,
     Envelope,
     MetricsAccumulator,
     fan_out,
@@ -329,17 +330,15 @@ def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
                          lambda s: [s[k] for k in names]),
                 _CsvSink(files["residual_log"], RESIDUAL_HEADER, step, dt,
                          lambda s: [s["q"], s["qd"], s["tau_res"]])]
-    # The sinks run beside the compiled rollout (which releases the GIL), in chunk order.
-    background = BackgroundSink(fan_out(*sinks, *csvs))
+    blocks = BlockSink(fan_out(*sinks, *csvs))
     try:
         result = simulate(loop, setup, floor=floor, compiled=compiled, progress=progress,
-                          sink=background, keep=False, timings=timings,
+                          sink=blocks, keep=False, timings=timings,
                           schedule=make_schedule(name, loop, setup, floor, nets))
-        t_wait = time.perf_counter()
-        background.close()
-        timings["sinks_wait_s"] = time.perf_counter() - t_wait
+        blocks.close()
     except BaseException as exc:
-        background.close(raise_error=False)         # every chunk received goes to the file
+        with contextlib.suppress(Exception):        # every chunk received goes to the file;
+            blocks.close()                          # the first error is the one raised
         if writer is not None:
             writer.close("interrupted", f"{type(exc).__name__}: {exc}", complete=False)
         raise

@@ -7,7 +7,7 @@ import pytest
 
 from adaptive.results import SimResult
 from analysis.metrics import tracking_metrics
-from analysis.streaming import BackgroundSink, Envelope, MetricsAccumulator, window_drift
+from analysis.streaming import BlockSink, Envelope, MetricsAccumulator, window_drift
 
 DT = 1e-3
 
@@ -137,24 +137,17 @@ def test_envelope_holds_each_bins_extrema() -> None:
     np.testing.assert_array_equal(short.view().signals["q"], result.signals["q"][:50])
 
 
-def test_background_sink_keeps_order_joins_blocks_and_reraises() -> None:
+def test_block_sink_joins_chunks_in_order() -> None:
     got: list[tuple[int, list[float]]] = []
 
     def sink(start: int, signals: dict) -> None:
-        if start >= 30:
-            raise ValueError(f"bad chunk at {start}")
         got.append((start, signals["q"][:, 0].tolist()))
 
-    bg = BackgroundSink(sink, block=20, depth=2)
+    blocks = BlockSink(sink, block=20)
     for k in range(0, 30, 10):
-        bg(k, {"q": np.column_stack([np.arange(k, k + 10.0)] * 2)})
-    bg.close()
+        blocks(k, {"q": np.column_stack([np.arange(k, k + 10.0)] * 2)})
+    assert [s for s, _ in got] == [0]           # one block of 20 so far, 10 pending
+    blocks.close()
     # Two chunks of 10 joined into one block of 20, the rest at close; every sample in order.
     assert [s for s, _ in got] == [0, 20]
     assert [v for _, vals in got for v in vals] == list(np.arange(30.0))
-    bg = BackgroundSink(sink, block=1, depth=2)
-    bg(30, {"q": np.zeros((1, 2))})
-    bg(40, {"q": np.zeros((1, 2))})             # dropped: the worker stopped at the failure
-    with pytest.raises(ValueError, match="bad chunk at 30"):
-        bg.close()
-    assert len(got) == 2
