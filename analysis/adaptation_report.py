@@ -34,20 +34,22 @@ PAPER_ROWS = {"nn_adrc_online": "nn_adrc_offline"}
 
 def mark_events(fig: Figure, switch_s: float | None,
                 updates: Mapping[str, Sequence[float]]) -> Figure:
-    """Draw the plant switch (dashed) and each controller's accepted updates (ticks at the
-    top of every subplot) into ``fig``."""
-    colours = {name: f"C{i}" for i, name in enumerate(updates)}
+    """Draw the plant switch (dashed) and when each controller's new weights act (accepted
+    updates and rollbacks: black ticks at the
+    top of every subplot, one line style per controller) into ``fig``."""
+    styles = ["-", "--", ":", "-."]
     for ax in fig.axes:
         if switch_s is not None:
             ax.axvline(switch_s, color="k", linestyle="--", linewidth=1.0,
                        label="plant switch" if ax is fig.axes[0] else None)
-        for name, times in updates.items():
+        for i, (name, times) in enumerate(updates.items()):
             for j, t in enumerate(times):
-                ax.axvline(t, ymin=0.92, ymax=1.0, color=colours[name], linewidth=1.5,
-                           label=(f"{name}: accepted update" if j == 0 and ax is fig.axes[0]
+                ax.axvline(t, ymin=0.92, ymax=1.0, color="k", linestyle=styles[i % 4],
+                           linewidth=1.5,
+                           label=(f"{name}: new weights act" if j == 0 and ax is fig.axes[0]
                                   else None))
     if fig.axes:
-        fig.axes[0].legend(fontsize=7, loc="lower right")
+        fig.axes[0].legend(fontsize=6, loc="upper right", ncol=2, framealpha=0.6)
     return fig
 
 
