@@ -68,7 +68,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for rep in range(args.repeat):
             run, floor = rollout_only(loop, setup, False), rollout_only(loop, setup, True)
-            roll.append((run[0] + floor[0], run[1] + floor[1], run[2] + floor[2]))
+            roll.append((run[0] + floor[0], run[1] + floor[1], run[2] + floor[2], run[1]))
             out = Path(tmp) / f"run{rep}"
             t0, c0 = time.perf_counter(), time.process_time()
             code = gimbal(["run", args.scenario, "--duration", f"{args.seconds:g}",
@@ -82,7 +82,8 @@ def main() -> None:
     print(f"{args.scenario}, {args.seconds:g} s simulated, best of {args.repeat} "
           f"(exit code {code})")
     print(f"  compiled rollout alone (run + floor): wall {wall_roll:8.2f} s, CPU "
-          f"{cpu_roll:8.2f} s ({args.seconds / cpu_roll:6.1f} x real time on CPU time)")
+          f"{cpu_roll:8.2f} s ({args.seconds / cpu_roll:6.1f} x real time on CPU time); "
+          f"the run alone {min(r[3] for r in roll):.2f} s CPU")
     print(f"  gimbal run end to end               : wall {wall_e2e:8.2f} s, CPU "
           f"{cpu_e2e:8.2f} s ({args.seconds / cpu_e2e:6.1f} x real time on CPU time)")
     print(f"  ratio end to end / rollout          : wall {wall_e2e / wall_roll:.2f}, CPU "
