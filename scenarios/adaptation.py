@@ -23,7 +23,7 @@ import hashlib
 import logging
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,27 +31,34 @@ from numpy.typing import NDArray
 from adaptive.controllers import NnAdrcController
 from adaptive.hardware import load_hardware
 from adaptive.loop import ClosedLoop
-from adaptive.nn import LmConfig, OnlineConfig, OnlineTrainer, TrainingConfig, load_compensator
-from adaptive.nn.mlp import MlpCompensator
-from adaptive.nn.online import rts_smoother
 from adaptive.plant import GimbalPlant
 from adaptive.results import AXES
 from codegen import load_params
 
 from .schedule import InputChange, InputSchedule
 
+if TYPE_CHECKING:           # torch: imported by the functions that train, load or adapt a net
+    from adaptive.nn import TrainingConfig
+    from adaptive.nn.mlp import MlpCompensator
+
 __all__ = ["AdaptationMetrics", "adaptation_block", "make_schedule", "resolve_weights",
            "load_role_net", "switched_plant", "RECOVERY_TOLERANCE", "RECOVERY_WINDOW_S",
-           "TRAIN_SEED", "TRAIN_CONFIG"]
+           "TRAIN_SEED", "train_config"]
 
 log = logging.getLogger(__name__)
 #: Recovery: the sliding-window MTE within this factor of its pre-switch value.
 RECOVERY_TOLERANCE = 1.2
 #: Length of the sliding MTE window for the recovery time [s].
 RECOVERY_WINDOW_S = 1.0
-#: ``gimbal train``'s defaults, so that roles and the command share cached nets.
-TRAIN_CONFIG = TrainingConfig(stride=10, lm=LmConfig(max_iter=200))
+#: ``gimbal train``'s seed, so that roles and the command share cached nets.
 TRAIN_SEED = 0
+
+
+def train_config() -> TrainingConfig:
+    """``gimbal train``'s defaults (stride 10, at most 200 LM iterations), shared by roles."""
+    from adaptive.nn import LmConfig, TrainingConfig
+
+    return TrainingConfig(stride=10, lm=LmConfig(max_iter=200))
 
 
 @functools.lru_cache(maxsize=8)
@@ -63,7 +70,7 @@ def _trained(name: str, file_sha: str) -> Path:
     data, _ = collect_training_set(load_scenario(name))
     pointer = nn_cache_dir() / "latest.json"
     before = pointer.read_bytes() if pointer.is_file() else None
-    net = train(data, TRAIN_CONFIG, TRAIN_SEED)
+    net = train(data, train_config(), TRAIN_SEED)
     if before is not None:          # a role's net is not "the last gimbal train" of the user
         pointer.write_bytes(before)
     log.info("%s net %s: %s", name, "reused" if net.reused else "trained", net.weights)
@@ -89,6 +96,8 @@ def resolve_weights(ref: str, nets: Mapping[str, str | Path] | None = None) -> P
 
 def load_role_net(path: Path, controller: NnAdrcController) -> MlpCompensator:
     """Load a net for ``controller`` (its inputs, outputs and layout are checked)."""
+    from adaptive.nn import load_compensator
+
     model, _ = load_compensator(path, expect_inputs=controller.input_names,
                                 expect_outputs=controller.output_names,
                                 expect_layout=controller.layout)
@@ -133,6 +142,9 @@ def make_schedule(name: str, loop: ClosedLoop, setup: Any, floor: bool,
             changes.append(InputChange(int(round(role["switch"]["t_s"] / dt)), "weights switch",
                                        theta=net.flat_parameters()))
         if role["online"] and not floor:
+            from adaptive.nn import OnlineConfig, OnlineTrainer
+            from adaptive.nn.online import rts_smoother
+
             initial = load_role_net(resolve_weights(role["weights"], nets), ctrl)
             est = ctrl.estimator
             trainer = OnlineTrainer(OnlineConfig.from_dict(scenario.online,

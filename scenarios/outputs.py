@@ -32,7 +32,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,10 +48,8 @@ from analysis.streaming import (
     window_drift,
 )
 
+from .adaptation import AdaptationMetrics, adaptation_block, make_schedule
 from .runner import SEGMENT_STEPS, ScenarioSetup, make_controller, simulate
-
-if TYPE_CHECKING:
-    from .adaptation import AdaptationMetrics
 
 __all__ = ["write_updates", "CSV_MODES", "FULL_CSV_MAX_S", "OutputOptions", "RunEstimate",
            "ResourceLimitError",
@@ -304,8 +302,6 @@ def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
                 nets: Mapping[str, str | Path] | None = None
                 ) -> tuple[SimResult, MetricsAccumulator, Envelope, dict[str, Path],
                            AdaptationMetrics]:
-    from .adaptation import AdaptationMetrics, make_schedule  # imports torch (trainers)
-
     dt = setup.loop_config.dt
     acc = MetricsAccumulator(dt, window_s=options.mte_window_s)
     adapt = AdaptationMetrics(dt, setup.n)
@@ -373,8 +369,6 @@ def run_to_files(setup: ScenarioSetup, loops: dict[str, ClosedLoop], out: Path,
         Per controller: metrics (incremental, equal to the batch metrics), MTE windows and
         their drift, the plotting envelope, the files and the wall times.
     """
-    from .adaptation import adaptation_block
-
     out.mkdir(parents=True, exist_ok=True)
     runs = {}
     for name, loop in loops.items():

@@ -276,8 +276,6 @@ def _weights_ref(value: Any, where: str) -> str:
 def _check_adaptation(raw: Mapping[str, Any], src: str, dt: float, duration: float
                       ) -> list[str]:
     """Check ``[switch]``, ``[learning]`` and ``[online]``; return the role names."""
-    from adaptive.nn import OnlineConfig
-
     def switch_time(value: Any, where: str) -> float:
         t = check.number(value, where, 0.0, duration, lo_open=True, hi_open=True, unit="s")
         _whole_steps(t, dt, where)
@@ -324,6 +322,8 @@ def _check_adaptation(raw: Mapping[str, Any], src: str, dt: float, duration: flo
     if online and "online" not in raw:
         raise ParameterError(f"{src}: a role has online = true but there is no [online] table")
     if "online" in raw:
+        from adaptive.nn import OnlineConfig  # torch: only for scenarios with a trainer
+
         try:
             OnlineConfig.from_dict(raw["online"], f"{src}: online")
         except ValueError as exc:

@@ -20,11 +20,9 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from adaptive.nn import LmConfig, TrainingConfig
 from analysis.metrics import improvement_percent
 
 from .scenario import load_scenario
-from .training import collect_training_set, train
 
 __all__ = ["run_train_job", "learning_summary", "plot_loss_curve"]
 
@@ -80,6 +78,10 @@ def run_train_job(scenario_name: str, out: Path, seed: int, max_iter: int, strid
     """The ``gimbal train`` job; returns what it writes to ``training.json``.
 
     Progress goes to ``stream`` (default ``sys.stderr``)."""
+    from adaptive.nn import LmConfig, TrainingConfig  # torch: only when training
+
+    from .training import collect_training_set, train
+
     scenario = load_scenario(scenario_name)
     if mode:
         scenario = scenario.with_changes(timing={"mode": mode})
@@ -93,6 +95,7 @@ def run_train_job(scenario_name: str, out: Path, seed: int, max_iter: int, strid
     t_data = time.perf_counter() - t0
     print(f"  training set: {data.X.shape[0]} samples ({t_data:.1f} s), content "
           f"{data.content_hash[:12]}")
+
     config = TrainingConfig(stride=stride, lm=LmConfig(max_iter=max_iter))
     progress = _LmProgress(stream or sys.stderr, max_iter)
     net = train(data, config, seed, callback=progress, reuse=reuse)

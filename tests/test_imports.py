@@ -21,6 +21,13 @@ def test_cli_and_controllers_do_not_import_torch() -> None:
     assert "safetensors" not in mods
 
 
+def test_a_run_without_a_network_does_not_import_torch(tmp_path) -> None:
+    mods = _modules_after("from scenarios.cli import main\n"
+                          f"assert main(['run', 'example1', '--duration', '0.05', '--quiet', "
+                          f"'--controllers', 'adrc', '--out', {str(tmp_path)!r}]) == 0")
+    assert "scenarios.adaptation" in mods and "torch" not in mods
+
+
 def test_lazy_nn_names_still_resolve() -> None:
     mods = _modules_after("from adaptive.nn import MlpCompensator, load_compensator\n"
                           "import adaptive.nn as nn\n"
