@@ -11,23 +11,12 @@ the 12x12 system with ``numpy.linalg.solve``.
 from __future__ import annotations
 
 import argparse
-import time
-from collections.abc import Callable
 
 import numpy as np
 import sympy as sp
+from timing import best_of
 
 from codegen import build_model, derive_eom, load_params
-
-
-def best_of(fn: Callable[[], object], repeats: int) -> float:
-    """Smallest wall time of ``repeats`` runs of ``fn`` [s]."""
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def naive_lambdify():

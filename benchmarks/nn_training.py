@@ -30,6 +30,7 @@ import time
 import numpy as np
 import scipy.optimize
 import torch
+from timing import best_of
 from torch.func import jacrev, vmap
 
 from adaptive.nn import (
@@ -66,16 +67,6 @@ def synthetic_gimbal_data(seconds: float, seed: int) -> tuple[np.ndarray, np.nda
           + 0.01 * rda**2 + 0.04)
     Y = np.stack([Ta / 0.005, Te / 0.003], axis=1)
     return X, Y + 0.01 * Y.std(axis=0) * rng.normal(size=Y.shape)
-
-
-def best_of(fn, repeats: int = 3) -> float:
-    """Smallest wall time of ``repeats`` calls [s]."""
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def train_adam(model: MlpCompensator, Xt, Yt, Xv, Yv, max_epochs: int, patience: int,
