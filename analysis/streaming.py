@@ -104,6 +104,9 @@ class MetricsAccumulator:
         (:meth:`windows`); whole samples per window.
     """
 
+    CHANNELS = ("ref", "q", "tau_motor", "current", "contact")
+    """The channels the metrics read."""
+
     def __init__(self, dt: float, settle_tol_deg: float = 0.05, start: float = 0.0,
                  window_s: float | None = None) -> None:
         if not settle_tol_deg > 0:
@@ -130,7 +133,7 @@ class MetricsAccumulator:
         if start != self.n_total:
             raise ValueError(f"MetricsAccumulator: chunk starts at sample {start}, expected "
                              f"{self.n_total} (chunks must arrive in order)")
-        for name in ("ref", "q", "tau_motor", "current", "contact"):
+        for name in self.CHANNELS:
             if name not in signals:
                 raise ValueError(f"result has no {name!r} channel; channels present: "
                                  f"{sorted(signals)}")

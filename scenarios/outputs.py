@@ -141,7 +141,7 @@ class _CsvSink:
             return
         t = (start + k).astype(np.float64) * self.dt
         block = np.column_stack([t] + [c[k] for c in self.columns(signals)])
-        self.fh.write("".join(self.row % tuple(r) for r in block.tolist()))
+        self.fh.write((self.row * k.size) % tuple(block.ravel().tolist()))   # one format call
 
     def close(self) -> None:
         self.fh.close()
@@ -303,7 +303,7 @@ def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
                 ) -> tuple[SimResult, MetricsAccumulator, Envelope, dict[str, Path],
                            AdaptationMetrics]:
     dt = setup.loop_config.dt
-    acc = MetricsAccumulator(dt, window_s=options.mte_window_s)
+    acc = MetricsAccumulator(dt, window_s=None if floor else options.mte_window_s)
     adapt = AdaptationMetrics(dt, setup.n)
     env = Envelope(setup.n, dt, PLOT_CHANNELS)
     names = (*loop.signal_names, "tau_res")
@@ -327,10 +327,15 @@ def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
                 _CsvSink(files["residual_log"], RESIDUAL_HEADER, step, dt,
                          lambda s: [s["q"], s["qd"], s["tau_res"]])]
     blocks = BlockSink(fan_out(*sinks, *csvs))
+    feed: Any = blocks
+    if writer is None and floor:        # the metrics' channels only: less to join per block
+        def feed(start: int, signals: dict[str, NDArray[np.float64]]) -> None:
+            blocks(start, {k: signals[k] for k in MetricsAccumulator.CHANNELS})
     try:
         result = simulate(loop, setup, floor=floor, compiled=compiled, progress=progress,
-                          sink=blocks, keep=False, timings=timings,
-                          schedule=make_schedule(name, loop, setup, floor, nets))
+                          sink=feed, keep=False, timings=timings,
+                          schedule=make_schedule(name, loop, setup, floor, nets),
+                          derived=writer is not None or not floor)   # a floor: its MTE only
         blocks.close()
     except BaseException as exc:
         with contextlib.suppress(Exception):        # every chunk received goes to the file;

@@ -304,7 +304,7 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
              sink: ChunkSink | None = None, keep: bool = True,
              timings: dict[str, float] | None = None,
              schedule: InputSchedule | None = None,
-             p_ctrl: NDArray[np.float64] | None = None) -> SimResult:
+             p_ctrl: NDArray[np.float64] | None = None, derived: bool = True) -> SimResult:
     """One run of ``loop`` on the scenario's inputs (``floor``: no disturbance, base at rest).
 
     The run goes segment by segment (:data:`SEGMENT_STEPS` steps of inputs at a time) and
@@ -339,6 +339,10 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
     p_ctrl : ndarray, optional
         Controller parameter vector (default ``loop.controller.params()``): one loop serves
         every tuning of its controller's structure (campaigns sweep gains this way).
+    derived : bool
+        Compute ``tau_res`` and the end-stop events (default). ``False`` for a run whose
+        sinks need only the loop's own signals (a floor run scored for its MTE): the chunks
+        and the result then have no ``tau_res`` and the result no events.
 
     Returns
     -------
@@ -368,16 +372,17 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
                   base: NDArray[np.float64] = base) -> None:
             nonlocal contact_prev
             t_sink = time.perf_counter()
-            m = signals["q"].shape[0]
-            tau_ctm, _ = plant.model.inverse(signals["q"], signals["qd"], signals["qdd"],
-                                             base[start - k0:start - k0 + m], setup.nominal)
-            signals["tau_res"] = np.asarray(tau_ctm) - signals["tau_motor"]
-            contact = signals["contact"] > 0.5
-            prev = np.vstack([contact_prev, contact[:-1]])
-            for k, j in np.argwhere(contact & ~prev):
-                events.append({"kind": "end_stop", "axis": AXES[j],
-                               "t": float((start + k) * setup.loop_config.dt)})
-            contact_prev = contact[-1]
+            if derived:
+                m = signals["q"].shape[0]
+                tau_ctm, _ = plant.model.inverse(signals["q"], signals["qd"], signals["qdd"],
+                                                 base[start - k0:start - k0 + m], setup.nominal)
+                signals["tau_res"] = np.asarray(tau_ctm) - signals["tau_motor"]
+                contact = signals["contact"] > 0.5
+                prev = np.vstack([contact_prev, contact[:-1]])
+                for k, j in np.argwhere(contact & ~prev):
+                    events.append({"kind": "end_stop", "axis": AXES[j],
+                                   "t": float((start + k) * setup.loop_config.dt)})
+                contact_prev = contact[-1]
             for consumer in consumers:
                 consumer(start, signals)
             clock["sinks_s"] += time.perf_counter() - t_sink
@@ -427,7 +432,7 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
             meta["online"] = schedule.trainer.summary()
             meta["online_updates"] = schedule.trainer.records_table()
             meta["online_trace"] = schedule.trainer.trace()
-    names = (*loop.signal_names, "tau_res")
+    names = (*loop.signal_names, "tau_res") if derived else loop.signal_names
     signals = collector.signals(names) if collector else {k: np.zeros((0, 2)) for k in names}
     n_kept = signals["q"].shape[0]
     t = np.arange(n_kept, dtype=np.float64) * setup.loop_config.dt

@@ -90,6 +90,27 @@ def test_streamed_files_equal_the_in_memory_run(setup, loop, memory_runs, tmp_pa
     assert rms < 0.05 * np.sqrt(np.mean(result.signals["tau_dist"] ** 2))
 
 
+def test_floor_scored_for_its_mte_only_gives_the_same_floor(setup, loop, memory_runs,
+                                                              tmp_path) -> None:
+    # Without --floor-signals the floor run computes no tau_res and no events and joins only
+    # the metrics' channels: the same samples in the same blocks, so the same MTE exactly.
+    floor = memory_runs[1]
+    bare = simulate(loop, setup, floor=True, derived=False)
+    assert "tau_res" not in bare.signals and bare.events == []
+    for name, sig in bare.signals.items():
+        np.testing.assert_array_equal(sig, floor.signals[name], err_msg=name)
+    with_file = run_to_files(setup, {"adrc": loop}, tmp_path / "a",
+                             OutputOptions(floor_signals=True))["adrc"].metrics
+    without = run_to_files(setup, {"adrc": loop}, tmp_path / "b", OutputOptions())["adrc"].metrics
+    assert without["floor_mte_deg"] == with_file["floor_mte_deg"]
+    # The CSV rows are each sample's values formatted one by one with %.10g.
+    result = memory_runs[0]
+    rows = np.column_stack([result.t] + [result.signals[k] for k in result.signals])
+    want = "".join(",".join("%.10g" % v for v in r) + "\n" for r in rows.tolist())
+    text = (tmp_path / "b" / "adrc.csv").read_text()
+    assert text.split("\n", 1)[1] == want
+
+
 def test_decimated_csv_keeps_every_nth_sample(setup, loop, memory_runs, tmp_path) -> None:
     run_to_files(setup, {"adrc": loop}, tmp_path, OutputOptions(csv="decimated", csv_every=7,
                                                                 h5_compression="none"))
