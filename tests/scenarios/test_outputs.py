@@ -103,10 +103,10 @@ def test_floor_scored_for_its_mte_only_gives_the_same_floor(setup, loop, memory_
                              OutputOptions(floor_signals=True))["adrc"].metrics
     without = run_to_files(setup, {"adrc": loop}, tmp_path / "b", OutputOptions())["adrc"].metrics
     assert without["floor_mte_deg"] == with_file["floor_mte_deg"]
-    # The CSV rows are each sample's values formatted one by one with %.10g.
+    # The CSV rows are each sample's values formatted one by one with .10g.
     result = memory_runs[0]
     rows = np.column_stack([result.t] + [result.signals[k] for k in result.signals])
-    want = "".join(",".join("%.10g" % v for v in r) + "\n" for r in rows.tolist())
+    want = "".join(",".join(f"{v:.10g}" for v in r) + "\n" for r in rows.tolist())
     text = (tmp_path / "b" / "adrc.csv").read_text()
     assert text.split("\n", 1)[1] == want
 
