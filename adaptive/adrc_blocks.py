@@ -12,7 +12,8 @@ float inputs a result may come back as a float or as a 1x1 ``ca.DM`` (``ca.if_el
 Blocks (paper equation numbers):
 
 - :func:`fal`: Eq. (5); :func:`fhan`: Han's discrete time-optimal synthesis function [1]_.
-- :func:`td_rhs`, :func:`td_step`: tracking differentiator (TG), Eq. (2), continuous / discrete.
+- :func:`td_rhs`, :func:`td_step`: tracking differentiator (TG), Eq. (2), continuous / discrete;
+  :func:`td_flow`: the continuous TD advanced over an interval (exponential Rosenbrock-Euler).
 - :func:`eso_rhs`, :func:`eso_step`: extended state observer, Eq. (4), continuous / discrete.
 - :func:`wsef`: weighted state error feedback, Eq. (6).
 - :func:`eso_linear_matrices`, :func:`eso_poles`: Eq. (4) linearised in the fal linear zone.
@@ -45,6 +46,8 @@ __all__ = [
     "fhan",
     "td_rhs",
     "td_step",
+    "td_flow",
+    "td_saturated",
     "eso_rhs",
     "eso_step",
     "wsef",
@@ -394,6 +397,84 @@ def td_step(v1: S, v2: S, v: S, gains: Gains, h: float) -> tuple[S, S]:
         [rad], [rad/s].
     """
     return v1 + h * v2, v2 + h * fhan(v1 - v, v2, gains.r, gains.h0)
+
+
+def _phi1(z: S) -> S:
+    """``(exp(z) - 1) / z`` (1 at z = 0), accurate near 0 through ``expm1``."""
+    small = ca.fabs(z) < 1e-300
+    return cast(S, ca.if_else(small, 1.0, ca.expm1(z) / ca.if_else(small, 1.0, z)))
+
+
+def td_saturated(v1: S, v2: S, v: S, gains: Gains) -> S:
+    """1 where fhan of the TD at ``(v1 - v, v2)`` is in its saturated zone ``|a| > d`` (its
+    output is ``-+r``), else 0: where :func:`td_flow` stops being exact."""
+    r, h0 = gains.r, gains.h0
+    d = r * h0
+    y = v1 - v + h0 * v2
+    a0 = ca.sqrt(d * d + 8.0 * r * ca.fabs(y))
+    a = ca.if_else(ca.fabs(y) > h0 * d, v2 + 0.5 * (a0 - d) * ca.sign(y), v2 + y / h0)
+    return cast(S, ca.fabs(a) > d)
+
+
+def td_flow(v1: S, v2: S, v_start: S, v_end: S, gains: Gains, h: float | Any) -> tuple[S, S]:
+    """The continuous TD (:func:`td_rhs`, Eq. 2) advanced over an interval of length ``h``.
+
+    The reference moves linearly from ``v_start`` to ``v_end`` (rate ``rho``). In the error
+    ``x1 = v1 - v``, ``x2 = v2`` the TD is ``x1' = x2 - rho``, ``x2' = fhan(x1, x2)``: affine
+    in fhan's linear zone (a double pole at ``-1/h0``) and its saturated zone
+    (``x2' = -+r``), and in the square-root zone ``|y| > d0`` a system with the poles
+    ``-1/h0`` and ``-g'``, ``g' = 2 r / a0`` (``y = x1 + h0 x2`` then obeys
+    ``y' = -rho - G(y)`` on its own). One exponential Rosenbrock-Euler step,
+    ``x+ = x + h phi1(h J) f(x)`` with fhan's Jacobian ``J`` in the zone at the start, is
+    therefore exact in the linear and saturated zones and of order 2 in the square-root zone,
+    and stable for any ``h``: where explicit RK4 needs sub-steps of ``h0`` or less, this
+    needs none for the poles, only for fhan's curvature.
+
+    Parameters
+    ----------
+    v1, v2 : Signal
+        Profile [rad] and its derivative [rad/s] at the start of the interval.
+    v_start, v_end : Signal
+        Reference at the start and the end of the interval [rad].
+    gains : Gains
+        Uses ``r`` [rad/s^2] and ``h0`` [s].
+    h : float
+        Length of the interval [s], > 0.
+
+    Returns
+    -------
+    v1_next, v2_next : Signal
+        [rad], [rad/s] at the end of the interval.
+    """
+    r, h0 = gains.r, gains.h0
+    d = r * h0
+    d0 = h0 * d
+    rho = (v_end - v_start) / h
+    x1, x2 = v1 - v_start, v2
+    y = x1 + h0 * x2
+    linear = ca.fabs(y) <= d0
+    # a0 of the square-root zone, its |y| kept >= d0 so that g' <= 2 / (3 h0) < 1 / h0
+    a0 = ca.sqrt(d * d + 8.0 * r * ca.fmax(ca.fabs(y), d0))
+    a = ca.if_else(linear, x2 + y / h0, x2 + 0.5 * (a0 - d) * ca.sign(y))
+    saturated = ca.fabs(a) > d
+    f1, f2 = x2 - rho, ca.if_else(saturated, -r * ca.sign(a), -r * a / d)
+    # phi1(h J) per zone: J = [[0, 1], [0, 0]] (saturated), the double pole (linear),
+    # the poles -1/h0 and -g' (square root, Sylvester's formula)
+    z = -h / h0
+    pa = _phi1(z)
+    dpa = (z * ca.exp(z) - ca.expm1(z)) / (z * z)       # phi1'(z), z = -h/h0 is not small
+    lin = (pa + h * dpa / h0, h * dpa, -h * dpa / (h0 * h0), pa - h * dpa / h0)
+    g = 2.0 * r / a0
+    pb = _phi1(-h * g)
+    den = g - 1.0 / h0
+    root = ((pa * g - pb / h0) / den, (pa - pb) / den, -g / h0 * (pa - pb) / den,
+            (pb * g - pa / h0) / den)
+    sat = (1.0, h / 2, 0.0, 1.0)
+    p = [ca.if_else(saturated, s, ca.if_else(linear, lz, rz))
+         for s, lz, rz in zip(sat, lin, root, strict=True)]
+    x1_next = x1 + h * (p[0] * f1 + p[1] * f2)
+    x2_next = x2 + h * (p[2] * f1 + p[3] * f2)
+    return cast(S, x1_next + v_end), cast(S, x2_next)
 
 
 def eso_rhs(z1: S, z2: S, z3: S, y: S, u: S, gains: Gains) -> tuple[S, S, S]:

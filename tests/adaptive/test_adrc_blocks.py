@@ -8,6 +8,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import pytest
+import scipy.linalg
 
 import adaptive
 from adaptive.adrc_blocks import (
@@ -18,7 +19,9 @@ from adaptive.adrc_blocks import (
     eso_step,
     fal,
     fhan,
+    td_flow,
     td_rhs,
+    td_saturated,
     td_step,
     wsef,
 )
@@ -151,6 +154,86 @@ def test_td_step_is_euler_of_td_rhs(rng) -> None:
         assert float(n2) == pytest.approx(v2 + H * float(dv2), rel=1e-15, abs=1e-15)
         assert float(dv2) == float(fhan(v1 - v, v2, 250.0, 5e-3))
         assert abs(float(dv2)) <= 250.0
+
+
+# Continuous TD advanced by td_flow: r = 2000 rad/s^2, h0 = 0.2 ms (the shipped gains).
+FLOW = gains(r=2000.0, h0=2e-4)
+D_FLOW = 2000.0 * 2e-4                   # fhan's d = r h0 [rad/s]; d0 = h0 d [rad]
+
+
+def td_fine(v1: float, v2: float, v0: float, v_end: float, h: float, n: int = 4000
+            ) -> tuple[float, float]:
+    """The continuous TD (td_rhs) over h by classical RK4 in n sub-steps, the reference
+    linear from v0 to v_end: an independent reference for td_flow."""
+    f = ca.Function("td", [x := ca.SX.sym("x", 2), v := ca.SX.sym("v")],
+                    [ca.vertcat(*td_rhs(x[0], x[1], v, FLOW))])
+    z, hs = np.array([v1, v2]), h / n
+    for k in range(n):
+        t = k * hs
+        at = [v0 + (v_end - v0) * (t + c * hs) / h for c in (0.0, 0.5, 1.0)]
+        k1 = np.asarray(f(z, at[0])).ravel()
+        k2 = np.asarray(f(z + hs / 2 * k1, at[1])).ravel()
+        k3 = np.asarray(f(z + hs / 2 * k2, at[1])).ravel()
+        k4 = np.asarray(f(z + hs * k3, at[2])).ravel()
+        z = z + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return float(z[0]), float(z[1])
+
+
+def flow(v1: float, v2: float, v0: float, v_end: float, h: float) -> tuple[float, float]:
+    a, b = td_flow(v1, v2, v0, v_end, FLOW, h)
+    return float(a), float(b)
+
+
+def test_td_flow_is_exact_in_fhans_linear_zone() -> None:
+    # linear zone: x1' = x2 - rho, x2' = -(x1 / h0^2 + 2 x2 / h0), solved by the matrix
+    # exponential of the affine system (scipy), for a step far longer than h0
+    h0, h, rho = 2e-4, 1e-3, 0.2
+    v1, v2, v0 = 0.01 + 1e-5, 0.15, 0.01
+    assert float(td_saturated(v1, v2, v0, FLOW)) == 0
+    aug = np.array([[0.0, 1.0, -rho], [-1 / h0**2, -2 / h0, 0.0], [0.0, 0.0, 0.0]])
+    x1, x2, _ = scipy.linalg.expm(h * aug) @ np.array([v1 - v0, v2, 1.0])
+    got = flow(v1, v2, v0, v0 + rho * h, h)
+    assert got[0] == pytest.approx(x1 + v0 + rho * h, abs=1e-15)
+    assert got[1] == pytest.approx(x2, rel=1e-12, abs=1e-14)
+    # and it agrees with the fine RK4 of td_rhs (the zone is kept: no kink is crossed)
+    assert got == pytest.approx(td_fine(v1, v2, v0, v0 + rho * h, h), rel=1e-9, abs=1e-12)
+
+
+def test_td_flow_is_exact_in_fhans_saturated_zone() -> None:
+    # far below the target: fhan = +r over the whole step, x2 grows by r h, x1 quadratically
+    r, h = 2000.0, 1e-4
+    v1, v2, v = -0.5, 0.0, 0.0
+    assert float(td_saturated(v1, v2, v, FLOW)) == 1
+    assert float(fhan(v1 - v, v2, r, 2e-4)) == r
+    got = flow(v1, v2, v, v, h)
+    assert got == pytest.approx((v1 + r * h**2 / 2, v2 + r * h), rel=1e-14)
+    assert float(td_saturated(*got, v, FLOW)) == 1             # still saturated at the end
+
+
+@pytest.mark.parametrize("rate", [0.6, -1.3, 5.0])
+def test_td_flow_is_second_order_and_stable_in_the_square_root_zone(rate: float) -> None:
+    # tracking a ramp faster than d = r h0 keeps |y| > d0: the square-root zone
+    assert abs(rate) > D_FLOW
+    y_eq = abs(rate) * (abs(rate) + D_FLOW) / (2 * 2000.0)   # the zone's equilibrium |y|
+    x1 = -math.copysign(y_eq, rate) - 2e-4 * rate
+    v1, v2 = x1, rate * 1.02                                  # near it, not on it
+    assert float(td_saturated(v1, v2, 0.0, FLOW)) == 0
+    errors = []
+    for h in (5e-4, 1e-4, 5e-5, 2.5e-5):
+        want = td_fine(v1, v2, 0.0, rate * h, h, n=2000)
+        errors.append(abs(flow(v1, v2, 0.0, rate * h, h)[1] - want[1]))
+    assert errors[0] < 1e-5                      # half a control step: ~4e-6 rad/s at most
+    # local error of a second-order method: O(h^3), 8x per halving once h << h0 (allow 5.5x)
+    assert errors[1] / errors[2] > 5.5 and errors[2] / errors[3] > 5.5
+    # a step 25x h0 stays bounded and heads for the ramp (explicit RK4 in one step blows up)
+    big = flow(v1, v2, 0.0, rate * 5e-3, 5e-3)
+    assert abs(big[1] - rate) < abs(v2 - rate)
+
+
+def test_td_saturated_marks_where_fhan_is_at_its_bound(rng) -> None:
+    for x1, x2 in rng.uniform(-2e-4, 2e-4, (400, 2)) * np.array([1.0, 5e3]):
+        at_bound = abs(float(fhan(x1, x2, 2000.0, 2e-4))) >= 2000.0 * (1 - 1e-12)
+        assert bool(float(td_saturated(x1, x2, 0.0, FLOW))) == at_bound
 
 
 # ----------------------------------------------------------------------------- ESO, Eq. (4)
