@@ -29,8 +29,12 @@ Two integration schemes (:mod:`adaptive.integrators`):
     start) is integrated exactly, the rest with four evaluations. In continuous mode the
     controller states driven by the reference alone (found from the structure of the
     controller's equations, e.g. the ADRC's tracking differentiator, whose fhan makes it the
-    stiffest part of the loop) are integrated first, on their own, by RK4 in
-    ``ref_substeps`` sub-steps, and enter the evaluations as known signals.
+    stiffest part of the loop) are advanced first, on their own, and enter the evaluations
+    as known signals: by the controller's own flow map where it has one (``ref_scheme =
+    "flow"``; the TD's :func:`~adaptive.adrc_blocks.td_flow`, exact in fhan's linear zone)
+    and by RK4 in ``ref_substeps`` sub-steps in the steps where the flow reports itself
+    inexact (the C loop branches, so only those steps pay for RK4) or always
+    (``ref_scheme = "rk4"``).
 ``rk4``
     Everything by classical RK4 (ODE4) in ``substeps`` sub-steps per control step, enough for
     the current loops' poles (:func:`adaptive.motor.stable_substeps`): the earlier scheme, kept
@@ -70,7 +74,7 @@ from .plant import GimbalPlant
 from .rollout import BAD_SIGNAL, BAD_STATE, OK, CompiledRollout, driver_source, split_constant_parts
 
 __all__ = ["LoopConfig", "ClosedLoop", "RolloutOutput", "ChunkSink", "DIVERGENCE_BOUNDS",
-           "TIMING_MODES", "TIMING_LIMITS", "LOOP_CFLAGS", "SCHEMES"]
+           "TIMING_MODES", "TIMING_LIMITS", "LOOP_CFLAGS", "SCHEMES", "REF_SCHEMES"]
 
 log = logging.getLogger(__name__)
 _HERE = Path(__file__).resolve().parent
@@ -87,6 +91,8 @@ LOOP_CFLAGS = ("-O3", "-march=native", "-fno-semantic-interposition", "-fno-math
                "-freciprocal-math", "-ffp-contract=off", "-fPIC", "-shared")
 #: Integration schemes (see the module docstring).
 SCHEMES = ("etdrk4", "rk4")
+#: How ``etdrk4`` advances the reference-driven controller states (LoopConfig.ref_scheme).
+REF_SCHEMES = ("flow", "rk4")
 #: A run stops when a signal leaves these bounds (or is not finite): name -> max |value|.
 DIVERGENCE_BOUNDS = {"q": 2 * np.pi, "qd": 100.0, "z3": 1e6, "current": 1e3}
 #: The timing modes of :class:`LoopConfig`.
@@ -126,6 +132,12 @@ class LoopConfig:
     """``etdrk4``, continuous mode: RK4 sub-steps per control step of the reference-driven
     controller states (e.g. the TD); 0 picks 6 (8 and 16 change Example 1's MTE by < 4e-6
     deg, 4 by 4e-5 deg). Rounded up to a multiple of 2 ``substeps``."""
+    ref_scheme: str = "flow"
+    """``etdrk4``, continuous mode: ``"flow"`` advances the reference-driven controller states
+    by the controller's own flow map when it has one (``reference_flow``: the ADRC's TD by
+    :func:`adaptive.adrc_blocks.td_flow`, one step per half step), with the RK4 sub-steps only
+    in the steps where the flow reports itself inexact (fhan saturated, i.e. transients);
+    ``"rk4"``: always the RK4 sub-steps."""
     structural_zeros: bool = True
     """Compile which entries of ``p_true``, ``p_nom`` and ``k_dist`` are zero into the code
     (their values stay inputs; constants with other nonzeros get their own compiled loop,
@@ -136,6 +148,7 @@ class LoopConfig:
         check.number(self.dt, "LoopConfig.dt", lo, hi, lo_open=True, unit="s")
         check.choice(self.mode, "LoopConfig.mode", TIMING_MODES)
         check.choice(self.scheme, "LoopConfig.scheme", SCHEMES)
+        check.choice(self.ref_scheme, "LoopConfig.ref_scheme", REF_SCHEMES)
         for name in ("delay_steps", "substeps", "chunk", "ref_substeps"):
             lo, hi = TIMING_LIMITS[name]
             check.integer(getattr(self, name), f"LoopConfig.{name}", int(lo), int(hi))
@@ -202,6 +215,10 @@ class ClosedLoop:
             self.reference_states = self._reference_driven_states()
             per_half = -(-(config.ref_substeps or 6) // (2 * self.n_sub))
             self.n_ref_sub = 2 * self.n_sub * per_half if self.reference_states else 0
+        #: the reference-driven states advance by the controller's flow (RK4 where invalid)
+        self.uses_flow = bool(
+            self.reference_states and config.ref_scheme == "flow"
+            and tuple(getattr(controller, "reference_flow_states", ())) == self.reference_states)
         self.step = self._build_step()
         #: compiled rollouts by zero pattern of the run constants (None: general code)
         self._compiled: dict[Pattern | None, CompiledRollout | None] = {}
@@ -242,6 +259,20 @@ class ClosedLoop:
     def _build_step(self) -> ca.Function:
         """The control step as one SX function (outputs sampled at the start of the step)."""
         s = self._symbols()
+        grid = None
+        if self.uses_flow:
+            flow, ok = self._reference_grid(s, "flow")
+            fine, _ = self._reference_grid(s, "rk4")
+            grid = [ca.if_else(ok, a, b) for a, b in zip(flow, fine, strict=True)]
+        elif self.reference_states:
+            grid = self._reference_grid(s, "rk4")[0]
+        x_next, out = self._outputs(s, grid)
+        return ca.Function("loop_step", list(s.values()), [x_next, out], list(s),
+                           ["X_next", "out"], {"cse": True})
+
+    def _outputs(self, s: dict[str, ca.SX], grid: list[ca.SX] | None) -> tuple[ca.SX, ca.SX]:
+        """``(X_next, out)`` of the step (continuous mode: on the reference-driven states'
+        ``grid``)."""
         plant, ctrl = self.plant, self.controller
         n_p, n_c = plant.n_states, len(ctrl.state_names)
         xp, xc = s["X"][:n_p], s["X"][n_p:n_p + n_c]
@@ -250,7 +281,7 @@ class ClosedLoop:
         if self.config.mode == "continuous":
             _, tau, sig_c = ctrl.rhs(xc, y, s["ref0"], self._seen(s, "base0"), s["p_nom"],
                                      s["p_ctrl"], **truth)
-            x_next = self._continuous_step(s)
+            x_next = self._continuous_step(s, grid)
         else:
             xc_next, tau_now, sig_c = ctrl.update(xc, y, s["ref0"], self._seen(s, "base0"),
                                                   s["p_nom"], s["p_ctrl"], **truth)
@@ -261,9 +292,7 @@ class ClosedLoop:
         _, sig_p = plant.rhs(xp, tau, s["base0"], s["p_true"], s["k_dist"])
         signals = {"ref": s["ref0"], "q": xp[0:2], "qd": xp[2:4], "y": y, "tau_cmd": tau,
                    **sig_p, **sig_c}
-        out = ca.vertcat(*(signals[n] for n in self.signal_names))
-        return ca.Function("loop_step", list(s.values()), [x_next, out], list(s),
-                           ["X_next", "out"], {"cse": True})
+        return x_next, ca.vertcat(*(signals[n] for n in self.signal_names))
 
     @staticmethod
     def _at(s: dict[str, ca.SX], name: str, theta: float) -> ca.SX:
@@ -302,49 +331,71 @@ class ClosedLoop:
             return rk4(f, xp, self.n_sub, h=dt)
         return etdrk4(f, xp, lambda x, th: self._stiff_blocks(x, tau), self.n_sub, dt)
 
-    def _continuous_step(self, s: dict[str, ca.SX]) -> ca.SX:
-        """Continuous mode: plant and controller equations over one step."""
-        plant, ctrl, dt = self.plant, self.controller, self.config.dt
-        n_p, n_c = plant.n_states, len(ctrl.state_names)
+    def _full_rhs(self, s: dict[str, ca.SX], xp: ca.SX, xc: ca.SX, th: float
+                  ) -> tuple[ca.SX, ca.SX, ca.SX]:
+        """Continuous mode: ``(xp_dot, xc_dot, tau)`` of plant and controller at ``theta``."""
+        plant, ctrl = self.plant, self.controller
+        y = plant.measure(xp, s["noise"][0:2])
+        base = self._at(s, "base", th)
+        xc_dot, tau, _ = ctrl.rhs(xc, y, self._at(s, "ref", th), self._seen(s, base),
+                                  s["p_nom"], s["p_ctrl"], **self._truth(xp, base, s))
+        xp_dot, _ = plant.rhs(xp, tau, base, s["p_true"], s["k_dist"])
+        return xp_dot, xc_dot, tau
 
-        def full(xp: ca.SX, xc: ca.SX, th: float) -> tuple[ca.SX, ca.SX, ca.SX]:
-            y = plant.measure(xp, s["noise"][0:2])
-            base = self._at(s, "base", th)
-            xc_dot, tau, _ = ctrl.rhs(xc, y, self._at(s, "ref", th), self._seen(s, base),
-                                      s["p_nom"], s["p_ctrl"], **self._truth(xp, base, s))
-            xp_dot, _ = plant.rhs(xp, tau, base, s["p_true"], s["k_dist"])
-            return xp_dot, xc_dot, tau
-
-        x = s["X"]
-        if self.config.scheme == "rk4":
-            return rk4(lambda z, th: ca.vertcat(*full(z[:n_p], z[n_p:], th)[:2]), x,
-                       self.n_sub, h=dt)
-        ref_idx = list(self.reference_states)
+    def _scatter(self, xr: ca.SX, xo: ca.SX) -> ca.SX:
+        """The controller state from its reference-driven part ``xr`` and the rest ``xo``."""
+        n_c = len(self.controller.state_names)
+        entries: list[Any] = [0] * n_c
         rest = [k for k in range(n_c) if k not in self.reference_states]
-        # the reference-driven states first, on a grid of half steps (ETDRK4's stage times)
+        for r, k in enumerate(self.reference_states):
+            entries[k] = xr[r]
+        for r, k in enumerate(rest):
+            entries[k] = xo[r]
+        return ca.vertcat(*entries)
+
+    def _reference_grid(self, s: dict[str, ca.SX], method: str) -> tuple[list[ca.SX], ca.SX]:
+        """The reference-driven controller states on the half-step grid (ETDRK4's stage
+        times ``theta = k / (2 n_sub)``), from the step's start, by ``"rk4"`` (sub-steps) or
+        ``"flow"`` (the controller's :meth:`reference_flow`, one per half step); and 1 where
+        the method vouches for the whole step (always for ``"rk4"``)."""
+        n_p, dt = self.plant.n_states, self.config.dt
         n_half = 2 * self.n_sub
-        values = [ca.vertcat(*(x[n_p + k] for k in ref_idx))]
+        values = [ca.vertcat(*(s["X"][n_p + k] for k in self.reference_states))]
+        valid: list[ca.SX] = []
+        zeros_p = ca.SX.zeros(n_p)
+        zeros_o = ca.SX.zeros(len(self.controller.state_names) - len(self.reference_states))
 
-        def scatter(xr: ca.SX, xo: ca.SX) -> ca.SX:
-            entries: list[Any] = [0] * n_c
-            for r, k in enumerate(ref_idx):
-                entries[k] = xr[r]
-            for r, k in enumerate(rest):
-                entries[k] = xo[r]
-            return ca.vertcat(*entries)
+        def f_ref(v: ca.SX, th: float) -> ca.SX:
+            xc_dot = self._full_rhs(s, zeros_p, self._scatter(v, zeros_o), th)[1]
+            return xc_dot[list(self.reference_states)]
 
-        zeros_p, zeros_o = ca.SX.zeros(n_p), ca.SX.zeros(len(rest))
-        if ref_idx:
-            def f_ref(v: ca.SX, th: float) -> ca.SX:
-                return full(zeros_p, scatter(v, zeros_o), th)[1][ref_idx]
-
-            for k in range(n_half):
+        for k in range(n_half):
+            if method == "flow":
+                nxt, ok = self.controller.reference_flow(  # type: ignore[attr-defined]
+                    values[-1], self._at(s, "ref", k / n_half),
+                    self._at(s, "ref", (k + 1) / n_half), s["p_ctrl"], dt / n_half)
+                values.append(nxt)
+                valid.append(ok)
+            else:
                 values.append(rk4(f_ref, values[-1], self.n_ref_sub // n_half, k / n_half,
                                   1 / n_half, dt / n_half))
+        return values, ca.mmin(ca.vertcat(*valid)) if valid else ca.SX(1)
+
+    def _continuous_step(self, s: dict[str, ca.SX], grid: list[ca.SX] | None) -> ca.SX:
+        """Continuous mode: plant and controller equations over one step (``grid``: the
+        reference-driven states on the half-step grid, :meth:`_reference_grid`)."""
+        n_p, n_c, dt = self.plant.n_states, len(self.controller.state_names), self.config.dt
+        x = s["X"]
+        if self.config.scheme == "rk4":
+            return rk4(lambda z, th: ca.vertcat(*self._full_rhs(s, z[:n_p], z[n_p:], th)[:2]),
+                       x, self.n_sub, h=dt)
+        rest = [k for k in range(n_c) if k not in self.reference_states]
+        n_half = 2 * self.n_sub
+        grid = grid or [ca.SX(0, 1)] * (n_half + 1)
 
         def split(z: ca.SX, th: float) -> tuple[ca.SX, ca.SX, ca.SX]:
-            xc = scatter(values[round(th * n_half)], z[n_p:])
-            return full(z[:n_p], xc, th)
+            return self._full_rhs(s, z[:n_p], self._scatter(grid[round(th * n_half)], z[n_p:]),
+                                  th)
 
         def f(z: ca.SX, th: float) -> ca.SX:
             xp_dot, xc_dot, _ = split(z, th)
@@ -353,7 +404,30 @@ class ClosedLoop:
         z0 = ca.vertcat(x[:n_p], *(x[n_p + k] for k in rest))
         z1 = etdrk4(f, z0, lambda z, th: self._stiff_blocks(z[:n_p], split(z, th)[2]),
                     self.n_sub, dt)
-        return ca.vertcat(z1[:n_p], scatter(values[-1], z1[n_p:]))
+        return ca.vertcat(z1[:n_p], self._scatter(grid[-1], z1[n_p:]))
+
+    def _step_parts(self) -> tuple[ca.Function, ca.Function, ca.Function] | None:
+        """With the ``flow`` reference scheme, :attr:`step` in three functions for the C loop,
+        all on :attr:`step`'s inputs: ``loop_ref_flow`` (the reference-driven states by their
+        flow: grid and validity), ``loop_ref_rk4`` (the same grid by RK4) and ``loop_step``
+        (the step given the grid as its last input ``ref_grid``). The loop calls the RK4
+        part only where the flow is not valid; otherwise None."""
+        if not self.uses_flow:
+            return None
+        s = self._symbols()
+        names, sx = list(s), list(s.values())
+        flow, ok = self._reference_grid(s, "flow")
+        fine, _ = self._reference_grid(s, "rk4")
+        grid_sym = ca.SX.sym("ref_grid", sum(v.numel() for v in flow[1:]))
+        grid = [flow[0], *ca.vertsplit(grid_sym, list(np.cumsum([0, *(v.numel() for v in
+                                                                       flow[1:])])))]
+        x_next, out = self._outputs(s, grid)
+        return (ca.Function("loop_ref_flow", sx, [ca.vertcat(*flow[1:]), ok], names,
+                            ["ref_grid", "valid"], {"cse": True}),
+                ca.Function("loop_ref_rk4", sx, [ca.vertcat(*fine[1:])], names, ["ref_grid"],
+                            {"cse": True}),
+                ca.Function("loop_step", [*sx, grid_sym], [x_next, out], [*names, "ref_grid"],
+                            ["X_next", "out"], {"cse": True}))
 
     def initial_state(self, ref0: NDArray[np.float64],
                       q0: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
@@ -396,17 +470,20 @@ class ClosedLoop:
         return tuple(tuple(bool(v) for v in np.asarray(c) != 0)
                      for c in consts[:len(STRUCTURAL)])
 
-    def specialized_step(self, pattern: Pattern | None) -> ca.Function:
-        """:attr:`step` with the constants' entries outside ``pattern`` replaced by zero."""
+    def specialized_step(self, pattern: Pattern | None,
+                         step: ca.Function | None = None) -> ca.Function:
+        """:attr:`step` (or ``step``, a function with its inputs first) with the constants'
+        entries outside ``pattern`` replaced by zero."""
+        step = self.step if step is None else step
         if pattern is None:
-            return self.step
-        sx = self.step.sx_in()
+            return step
+        sx = step.sx_in()
         args = list(sx)
         for name, mask in zip(STRUCTURAL, pattern, strict=True):
-            k = self.step.index_in(name)
+            k = step.index_in(name)
             args[k] = ca.vertcat(*(sx[k][j] if nz else 0 for j, nz in enumerate(mask)))
-        return ca.Function("loop_step", sx, self.step.call(args), self.step.name_in(),
-                           self.step.name_out(), {"cse": True})
+        return ca.Function(step.name(), sx, step.call(args), step.name_in(), step.name_out(),
+                           {"cse": True})
 
     def compiled_rollout(self, pattern: Pattern | None = None) -> CompiledRollout | None:
         """The compiled step and C rollout loop for constants with nonzeros only in
@@ -417,18 +494,22 @@ class ClosedLoop:
                     all(h or not p for h, p in zip(hm, pm, strict=True))
                     for hm, pm in zip(have, pattern, strict=True))):
                 return roll
-        consts_fn, step = split_constant_parts(self.specialized_step(pattern))
+        parts = self._step_parts() or (self.step,)
+        consts_fn, *fns = split_constant_parts(
+            *(self.specialized_step(pattern, f) for f in parts))
+        step, ref_fns = fns[-1], fns[:-1]
 
         def build(folder: Path) -> dict[str, Any]:
-            step.save(str(folder / "loop_step.casadi"))
-            consts_fn.save(str(folder / "loop_consts.casadi"))
-            return cache.compile_c([consts_fn, step], folder, "loop", LOOP_CFLAGS,
-                                   driver_source(step, consts_fn))
+            for fn in (consts_fn, *fns):
+                fn.save(str(folder / f"{fn.name()}.casadi"))
+            return cache.compile_c([consts_fn, *fns], folder, "loop", LOOP_CFLAGS,
+                                   driver_source(step, consts_fn, *ref_fns))
 
         entry, built = cache.load_or_build(self.digest(pattern), build, kind="loops")
         roll = None
         if entry.manifest.get("compiled"):
-            roll = CompiledRollout(entry.path("loop.so"), consts_fn, step, self._bounds())
+            roll = CompiledRollout(entry.path("loop.so"), consts_fn, step, self._bounds(),
+                                   ref_fns)
         else:
             log.warning("no compiled loop in %s (%s); using the Python step loop", entry.folder,
                         entry.manifest.get("compiler_error", ""))

@@ -16,6 +16,7 @@ every call gets its own work arrays).
 from __future__ import annotations
 
 import ctypes
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,53 +35,80 @@ _INT_P = ctypes.POINTER(ctypes.c_longlong)
 OK, BAD_SIGNAL, BAD_STATE, STEP_FAILED = 0, 1, 2, 3
 
 
-def split_constant_parts(step: ca.Function) -> tuple[ca.Function, ca.Function]:
-    """``step`` as ``(loop_consts, loop_step)``: the parts that depend only on the run
-    constants (the inputs after :data:`STEP_INPUTS`), and the step taking them as its last
-    input ``hoisted``. ``loop_step(..., consts, loop_consts(consts))`` equals ``step``."""
-    sx = step.sx_in()
+def split_constant_parts(*functions: ca.Function) -> tuple[ca.Function, ...]:
+    """``functions`` (each with the step's inputs first, :data:`STEP_INPUTS` then the run
+    constants, maybe followed by its own) as ``(loop_consts, *functions')``: the parts of all
+    of them that depend only on the run constants, and each function taking those as the
+    input ``hoisted`` after the run constants (before its own extra inputs).
+    ``f'(..., consts, loop_consts(consts), extra)`` equals ``f(..., consts, extra)``."""
+    first = functions[0]
+    n_base = first.n_in()
+    sx = first.sx_in()
     consts = sx[len(STEP_INPUTS):]
-    outs = step.call(sx)
-    sizes = [o.numel() for o in outs]
-    flat, symbols, parts = ca.extract_parametric(ca.vertcat(*(ca.vec(o) for o in outs)),
-                                                 ca.vertcat(*consts))
+    extras = [f.sx_in()[n_base:] for f in functions]
+    outs = [f.call([*sx, *extra]) for f, extra in zip(functions, extras, strict=True)]
+    sizes = [o.numel() for group in outs for o in group]
+    flat, symbols, parts = ca.extract_parametric(
+        ca.vertcat(*(ca.vec(o) for group in outs for o in group)), ca.vertcat(*consts))
     hoisted = ca.vertcat(*symbols) if symbols else ca.SX(0, 1)
     const_fn = ca.Function("loop_consts", consts, [ca.vertcat(*parts) if parts else ca.SX(0, 1)],
-                           step.name_in()[len(STEP_INPUTS):], ["hoisted"], {"cse": True})
-    split = ca.vertsplit(flat, list(np.cumsum([0, *sizes])))
-    step_fn = ca.Function("loop_step", [*sx, hoisted], split,
-                          [*step.name_in(), "hoisted"], step.name_out(), {"cse": True})
-    return const_fn, step_fn
+                           first.name_in()[len(STEP_INPUTS):], ["hoisted"], {"cse": True})
+    pieces = iter(ca.vertsplit(flat, list(np.cumsum([0, *sizes]))))
+    split = []
+    for f, extra, group in zip(functions, extras, outs, strict=True):
+        res = [ca.reshape(next(pieces), o.shape) for o in group]
+        split.append(ca.Function(f.name(), [*sx, hoisted, *extra], res,
+                                 [*first.name_in(), "hoisted", *f.name_in()[n_base:]],
+                                 f.name_out(), {"cse": True}))
+    return (const_fn, *split)
 
 
-def driver_source(step: ca.Function, consts: ca.Function) -> str:
+def driver_source(step: ca.Function, consts: ca.Function,
+                  ref_flow: ca.Function | None = None, ref_rk4: ca.Function | None = None
+                  ) -> str:
     """C source of ``loop_run`` for the generated ``loop_step`` and ``loop_consts``
-    (:func:`split_constant_parts`)."""
+    (:func:`split_constant_parts`); with ``loop_ref_flow`` and ``loop_ref_rk4`` (the
+    reference-driven states' grid by their flow and its validity, and by RK4), each step
+    first computes the grid by the flow, by RK4 only where the flow is not valid, and
+    passes it to ``loop_step`` as its last input."""
+    fns = [f for f in (step, consts, ref_flow, ref_rk4) if f is not None]
     n_x, n_out = step.nnz_in(0), step.nnz_out(1)
     n_ref, n_base, n_noise = step.nnz_in(1), step.nnz_in(3), step.nnz_in(5)
     n_const = consts.n_in()
     n_hoist = max(consts.nnz_out(0), 1)
+    k_hoist = len(STEP_INPUTS) + n_const
+    declare = "".join(f"int {f.name()}(const double** arg, double** res, casadi_int* iw, "
+                      "double* w, int mem);\n" for f in fns)
+    grid, grid_setup = "", ""
+    if ref_flow is not None and ref_rk4 is not None:
+        grid_setup = (f"  double grid[{ref_flow.nnz_out(0)}], valid = 0;\n"
+                      f"  arg[{k_hoist + 1}] = grid;\n")
+        grid = f"""    res[0] = grid;
+    res[1] = &valid;
+    if (loop_ref_flow(arg, res, iw, w, 0)) {{ *status = {STEP_FAILED}; return k; }}
+    if (valid == 0.0 && loop_ref_rk4(arg, res, iw, w, 0)) {{
+      *status = {STEP_FAILED}; return k;
+    }}
+"""
     return f"""/* Rollout loop over the generated closed-loop step (see adaptive/rollout.py). */
 #include <math.h>
 #include <string.h>
 typedef long long int casadi_int;
-int loop_step(const double** arg, double** res, casadi_int* iw, double* w, int mem);
-int loop_consts(const double** arg, double** res, casadi_int* iw, double* w, int mem);
-
+{declare}
 /* Steps x (updated in place) n times; returns the number of good output rows. */
 casadi_int loop_run(casadi_int n, double* x, const double* ref, const double* base,
                     const double* noise, const double** consts, double* out,
                     const double* bound, double* x_next, casadi_int* iw, double* w,
                     casadi_int* status) {{
-  const double* arg[{max(step.sz_arg(), consts.sz_arg(), 1)}] = {{0}};
-  double* res[{max(step.sz_res(), consts.sz_res(), 1)}] = {{0}};
+  const double* arg[{max(max(f.sz_arg() for f in fns), 1)}] = {{0}};
+  double* res[{max(max(f.sz_res() for f in fns), 2)}] = {{0}};
   double hoisted[{n_hoist}];
-  *status = {OK};
+{grid_setup}  *status = {OK};
   for (int j = 0; j < {n_const}; ++j) arg[j] = consts[j];
   res[0] = hoisted;
   if (loop_consts(arg, res, iw, w, 0)) {{ *status = {STEP_FAILED}; return 0; }}
   for (int j = 0; j < {n_const}; ++j) arg[{len(STEP_INPUTS)} + j] = consts[j];
-  arg[{len(STEP_INPUTS) + n_const}] = hoisted;
+  arg[{k_hoist}] = hoisted;
   for (casadi_int k = 0; k < n; ++k) {{
     double* y = out + k * {n_out};
     arg[0] = x;
@@ -89,7 +117,7 @@ casadi_int loop_run(casadi_int n, double* x, const double* ref, const double* ba
     arg[3] = base + k * {n_base};
     arg[4] = base + (k + 1) * {n_base};
     arg[5] = noise + k * {n_noise};
-    res[0] = x_next;
+{grid}    res[0] = x_next;
     res[1] = y;
     if (loop_step(arg, res, iw, w, 0)) {{ *status = {STEP_FAILED}; return k; }}
     for (int j = 0; j < {n_out}; ++j)
@@ -127,10 +155,12 @@ class CompiledRollout:
         work-vector lengths).
     bound : ndarray, shape (n_out,)
         Largest allowed ``|out[j]|`` per output entry (``inf``: only finiteness is checked).
+    others : sequence of casadi.Function, optional
+        Further generated functions the loop calls (their work-vector lengths).
     """
 
     def __init__(self, library: Path, consts: ca.Function, step: ca.Function,
-                 bound: NDArray[np.float64]) -> None:
+                 bound: NDArray[np.float64], others: Sequence[ca.Function] = ()) -> None:
         self._lib = ctypes.CDLL(str(library))
         self._fn = self._lib.loop_run
         self._fn.restype = ctypes.c_longlong
@@ -139,8 +169,9 @@ class CompiledRollout:
         self.n_x, self.n_out = step.nnz_in(0), step.nnz_out(1)
         self.n_ref, self.n_base, self.n_noise = step.nnz_in(1), step.nnz_in(3), step.nnz_in(5)
         self.n_const = consts.n_in()
-        self._sz_w = max(step.sz_w(), consts.sz_w(), 1)
-        self._sz_iw = max(step.sz_iw(), consts.sz_iw(), 1)
+        fns = (step, consts, *others)
+        self._sz_w = max(*(f.sz_w() for f in fns), 1)
+        self._sz_iw = max(*(f.sz_iw() for f in fns), 1)
         self._bound = np.ascontiguousarray(bound, dtype=np.float64)
 
     def bind(self, consts: list[NDArray[np.float64]]) -> BoundRollout:

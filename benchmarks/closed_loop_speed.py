@@ -4,7 +4,9 @@ Run ``python benchmarks/closed_loop_speed.py``. Everything is measured side by s
 process on the same inputs:
 
 1. **Speed**, 10 s of Example 1 (ADRC + CTM) through :meth:`ClosedLoop.run`, per timing mode
-   and scheme (``rk4``: the earlier classical RK4 in 4 sub-steps; ``etdrk4``: the default),
+   and scheme (``rk4``: the earlier classical RK4 in 4 sub-steps; ``etdrk4 rk4-TD``: the
+   exponential scheme with the TD by RK4 sub-steps in every step; ``etdrk4``: the default,
+   the TD by its flow map, RK4 only where fhan saturates),
    single runs on one core (this thread pinned to the last CPU; best of ``--repeat``, wall
    and thread-CPU time) and batches of ``--batch`` variants (Eq. 7 scales from 0.5 to 2)
    through :meth:`ClosedLoop.run_batch` on 1 thread and on every CPU, in runs per second and
@@ -35,7 +37,9 @@ from scenarios.scenario import discover, load_scenario
 
 #: Drive voltage limits of the stress scenario [V]: azimuth saturates ~1/3 of the time.
 STRESS_V_MAX = {"azimuth": 0.93, "elevation": 1.63}
-SCHEMES = {"old rk4": {"scheme": "rk4", "substeps": 0}, "new etdrk4": {"scheme": "etdrk4"}}
+SCHEMES = {"old rk4": {"scheme": "rk4", "substeps": 0},
+           "etdrk4 rk4-TD": {"scheme": "etdrk4", "ref_scheme": "rk4"},
+           "new etdrk4": {"scheme": "etdrk4"}}
 REFERENCE = {"scheme": "rk4", "substeps": 16}
 
 
@@ -97,7 +101,7 @@ def speed(args: argparse.Namespace) -> None:
           f"(best of {args.repeat}), batches of {args.batch} Eq. 7 scale variants on 1 and "
           f"{len(cpus)} threads. x real time from wall / thread-CPU time; runs/s per core from "
           "CPU time")
-    print(f"{'mode':11s} {'scheme':11s} {'us/step':>8s} {'x real time':>12s} {'(CPU)':>7s} "
+    print(f"{'mode':11s} {'scheme':13s} {'us/step':>8s} {'x real time':>12s} {'(CPU)':>7s} "
           f"{'ratio':>6s} | {'batch 1 thr runs/s':>18s} {'per core':>9s} | "
           f"{f'{len(cpus)} thr runs/s':>13s} {'per core':>9s}")
     for mode in ("continuous", "discrete"):
@@ -115,7 +119,7 @@ def speed(args: argparse.Namespace) -> None:
                 os.sched_setaffinity(0, cpus)
             wn, cn = time_batch(loop, setup, args.batch, len(cpus), args.repeat)
             first = first or cpu
-            print(f"{mode:11s} {label:11s} {cpu / n * 1e6:8.2f} {args.seconds / wall:12.0f} "
+            print(f"{mode:11s} {label:13s} {cpu / n * 1e6:8.2f} {args.seconds / wall:12.0f} "
                   f"{args.seconds / cpu:7.0f} {first / cpu:6.2f} | {args.batch / w1:18.1f} "
                   f"{args.batch / c1:9.1f} | {args.batch / wn:13.1f} {args.batch / cn:9.1f}")
 

@@ -25,7 +25,9 @@ from ..adrc_blocks import (
     SymbolicGains,
     eso_rhs,
     eso_step,
+    td_flow,
     td_rhs,
+    td_saturated,
     td_step,
     wsef,
 )
@@ -107,6 +109,8 @@ class AdrcController:
     name = "adrc"
     #: The loop passes the plant's true ``q, qd, qdd`` (an oracle: the ideal CTM-ADRC only).
     reads_truth = False
+    #: The states :meth:`reference_flow` advances (the TD's ``v1_a, v1_e, v2_a, v2_e``).
+    reference_flow_states = (0, 1, 2, 3)
 
     def __init__(self, config: AdrcConfig, model: GimbalModel,
                  torque_limit: NDArray[np.float64], timing: Timing) -> None:
@@ -228,6 +232,20 @@ class AdrcController:
             dz3.append(e)
         return (ca.vertcat(*dv1, *dv2, *dz1, *dz2, *dz3, self.extra_rhs(xc, y)), tau_sat,
                 signals)
+
+    def reference_flow(self, xr: ca.SX, ref0: ca.SX, ref1: ca.SX, p_ctrl: ca.SX, h: float
+                       ) -> tuple[ca.SX, ca.SX]:
+        """Continuous mode: the TD (Eq. 2) over ``h`` [s], the reference linear from ``ref0``
+        to ``ref1`` (:func:`~adaptive.adrc_blocks.td_flow`), on ``xr`` = the states of
+        :attr:`reference_flow_states`; and 1 where neither axis's fhan is saturated at the
+        start or the end (the flow is then exact or of order 2), else 0.
+        """
+        gains = self.symbolic_gains(p_ctrl)
+        nxt = [td_flow(xr[j], xr[2 + j], ref0[j], ref1[j], gains[j], h) for j in range(2)]
+        v1, v2 = [n[0] for n in nxt], [n[1] for n in nxt]
+        saturated = [td_saturated(xr[j], xr[2 + j], ref0[j], gains[j]) for j in range(2)] + [
+            td_saturated(v1[j], v2[j], ref1[j], gains[j]) for j in range(2)]
+        return ca.vertcat(*v1, *v2), 1 - ca.mmax(ca.vertcat(*saturated))
 
     def update(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX,
                p_ctrl: ca.SX, truth: Mapping[str, ca.SX] | None = None

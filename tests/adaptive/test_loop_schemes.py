@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from adaptive import loop as loop_module
+from adaptive.adrc_blocks import td_saturated
 from adaptive.loop import ClosedLoop, LoopConfig
 from codegen import cache
 from scenarios.runner import make_controller, setup_scenario, simulate
@@ -63,7 +64,54 @@ def test_reference_driven_states_are_the_tracking_differentiator():
     names = [loop.controller.state_names[k] for k in loop.reference_states]
     assert names == ["v1_a", "v1_e", "v2_a", "v2_e"]
     assert loop.n_ref_sub == 6
+    assert loop.uses_flow                          # the ADRC's TD has its own flow map
+    assert not loop_for(short_setup("continuous", 0.01), ref_scheme="rk4").uses_flow
     assert loop_for(short_setup("discrete", 0.01)).reference_states == ()
+
+
+@pytest.fixture(scope="module")
+def step_runs():
+    """0.3 s of Example 1 with a 3 deg azimuth reference step at 0.1 s (fhan saturates: the
+    flow is not valid there and the C loop takes the RK4 grid), by the flow scheme compiled
+    and in Python, and by the 4x finer reference (RK4 in 16 sub-steps, Python)."""
+    setup = short_setup("continuous", 0.3)
+    ref = setup.ref.copy()
+    ref[100:, 0] += np.deg2rad(3.0)
+    n = setup.n
+    args = (ref, setup.base.values[: n + 1], setup.noise, setup.plant.p(),
+            setup.nominal.to_vector(), setup.plant.k_dist())
+    out = {}
+    for label, cfg, compiled in (("flow", {}, True), ("flow python", {}, False),
+                                 ("fine", {"scheme": "rk4", "substeps": 16}, False)):
+        loop = loop_for(setup, **cfg)
+        out[label] = loop.run(loop.initial_state(ref[0]), *args, loop.controller.params(),
+                              compiled=compiled)
+        assert out[label].status == "ok"
+    return ref, out
+
+
+def test_flow_steps_with_their_rk4_fallback_compiled_equal_the_python_step(step_runs):
+    ref, out = step_runs
+    g = make_controller("adrc", short_setup("continuous", 0.01)).gains[0]
+    s = out["flow"].signals
+    saturated = [float(td_saturated(a, b, r, g)) for a, b, r in
+                 zip(s["v1"][:, 0], s["v2"][:, 0], ref[:-1, 0], strict=True)]
+    assert 3 <= sum(saturated) < 100                  # the step saturates fhan for a while
+    for name, want in out["flow python"].signals.items():
+        np.testing.assert_allclose(s[name], want, rtol=1e-12, atol=1e-12, err_msg=name)
+
+
+def test_flow_scheme_meets_the_accuracy_bound_through_a_reference_step(step_runs):
+    _, out = step_runs
+    fast, fine = out["flow"], out["fine"]
+    # azimuth, the stepped axis (the 1 s runs above bound both axes without a step; over
+    # 0.3 s elevation's MTE is mostly the first steps' transient)
+    assert abs(mte_deg(fast)[0] - mte_deg(fine)[0]) < 1e-4
+    err = np.abs(fine.signals["ref"] - fine.signals["q"]).max()
+    np.testing.assert_allclose(fast.signals["q"], fine.signals["q"], rtol=0, atol=0.01 * err)
+    # the TD profile through the step: within 1 % of the step of the reference's
+    np.testing.assert_allclose(fast.signals["v1"], fine.signals["v1"], rtol=0,
+                               atol=0.01 * np.deg2rad(3.0))
 
 
 def test_batch_equals_single_runs():
@@ -139,7 +187,8 @@ def test_structural_zeros_give_the_general_loops_results():
 
 
 @pytest.mark.parametrize(("change", "field"), [
-    ({"scheme": "euler"}, "LoopConfig.scheme"), ({"ref_substeps": -1}, "LoopConfig.ref_substeps")])
+    ({"scheme": "euler"}, "LoopConfig.scheme"), ({"ref_substeps": -1}, "LoopConfig.ref_substeps"),
+    ({"ref_scheme": "exact"}, "LoopConfig.ref_scheme")])
 def test_scheme_config_validation(change, field):
     with pytest.raises(ValueError, match=field.replace(".", r"\.")):
         LoopConfig(dt=1e-3, mode="continuous", delay_steps=1, substeps=0, **change)
