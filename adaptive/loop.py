@@ -130,7 +130,8 @@ class LoopConfig:
     """``"etdrk4"`` (exponential RK4, fast) or ``"rk4"`` (classical RK4 on everything)."""
     ref_substeps: int = 0
     """``etdrk4``, continuous mode: RK4 sub-steps per control step of the reference-driven
-    controller states (e.g. the TD); 0 picks 6 (8 and 16 change Example 1's MTE by < 4e-6
+    controller states (e.g. the TD), in every step (``ref_scheme = "rk4"``) or where their
+    flow is not valid (``"flow"``); 0 picks 6 (8 and 16 change Example 1's MTE by < 4e-6
     deg, 4 by 4e-5 deg). Rounded up to a multiple of 2 ``substeps``."""
     ref_scheme: str = "flow"
     """``etdrk4``, continuous mode: ``"flow"`` advances the reference-driven controller states

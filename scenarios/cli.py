@@ -193,7 +193,8 @@ def _run(args: argparse.Namespace) -> int:
     wall0 = time.perf_counter()
     _check_run_options(args)
     scenario = load_scenario(args.scenario, max_duration=args.max_duration)
-    timing = {k: v for k, v in (("mode", args.mode), ("scheme", args.scheme)) if v}
+    timing = {k: v for k, v in (("mode", args.mode), ("scheme", args.scheme),
+                                ("ref_scheme", args.ref_scheme)) if v}
     if timing:
         scenario = scenario.with_changes(timing=timing)
     if args.duration is not None:
@@ -503,6 +504,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--scheme", choices=["etdrk4", "rk4"],
                      help="integration scheme (default etdrk4; rk4: the classical sub-stepped "
                           "RK4, for checking)")
+    run.add_argument("--ref-scheme", choices=["flow", "rk4"],
+                     help="etdrk4, continuous mode: the TD by its flow map (default) or by RK4 "
+                          "sub-steps in every step (for checking)")
     run.add_argument("--duration", type=float, help="override the duration [s]")
     run.add_argument("--max-duration", type=float, default=MAX_DURATION_S,
                      help=f"refuse longer runs (default {MAX_DURATION_S:g} s; raise it on purpose)")

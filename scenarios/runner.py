@@ -187,7 +187,8 @@ def setup_scenario(scenario: Scenario) -> ScenarioSetup:
     dt = check_timing(tm, src)  # again: with_changes may have replaced entries
     loop_config = LoopConfig(dt=dt, mode=tm["mode"], delay_steps=tm["delay_steps"],
                              substeps=tm["substeps"],
-                             scheme=tm.get("scheme", "etdrk4"))
+                             scheme=tm.get("scheme", "etdrk4"),
+                             ref_scheme=tm.get("ref_scheme", "flow"))
     duration = check_duration(scenario.duration, f"{src}: duration_s", dt, max_duration=None)
     n = round(duration / dt)  # a whole number of steps: check_duration made sure
     reference_from_config(scenario.reference, np.zeros(1), src, params.for_limits,
@@ -421,7 +422,9 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
             "controller_config": loop.controller.config_dict(),
             "timing": {"mode": loop.config.mode, "dt_s": loop.config.dt,
                        "delay_steps": loop.delay, "substeps": loop.n_sub,
-                       "scheme": loop.config.scheme, "ref_substeps": loop.n_ref_sub},
+                       "scheme": loop.config.scheme, "ref_substeps": loop.n_ref_sub,
+                       "reference_states": "flow" if loop.uses_flow else (
+                           "rk4" if loop.reference_states else "none")},
             "plant": plant.params.source, "hardware": plant.hardware.source,
             "nominal": setup.nominal.source,
             "base_motion": "rest" if floor else setup.base_stream.source, "floor": floor}

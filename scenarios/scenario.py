@@ -22,6 +22,7 @@ Layout (every key required; unknown keys are errors naming the file and the fiel
     delay_steps = 1                        # discrete mode computation delay [samples]
     substeps = 0                           # integration steps per control step, 0 = automatic
     scheme = "etdrk4"                      # optional: "etdrk4" (default) or "rk4" (checking)
+    ref_scheme = "flow"                    # optional: the TD by its flow (default) or "rk4"
 
     [reference]                            # scenarios.signals
     kind = "sine"
@@ -67,7 +68,7 @@ from typing import Any
 from adaptive.controllers import CONTROLLERS
 from adaptive.hardware import TABLE_DIR as HARDWARE_TABLES
 from adaptive.imu import ImuModel
-from adaptive.loop import SCHEMES, TIMING_LIMITS, TIMING_MODES
+from adaptive.loop import REF_SCHEMES, SCHEMES, TIMING_LIMITS, TIMING_MODES
 from codegen import validation as check
 from codegen.params import TABLE_DIR as PARAM_TABLES
 from codegen.validation import ParameterError, merge_tables, read_table
@@ -82,7 +83,7 @@ MAX_DURATION_S = 3600.0
 _TOP = {"description", "duration_s", "controllers", "plant", "nominal", "timing", "reference",
         "base_motion", "sensors", "controller_overrides"}
 #: Keys a section may leave out, with their defaults.
-_OPTIONAL = {"timing": {"scheme": "etdrk4"}}
+_OPTIONAL = {"timing": {"scheme": "etdrk4", "ref_scheme": "flow"}}
 #: Top-level sections a scenario may leave out.
 _OPTIONAL_SECTIONS = {"controller_overrides", "switch", "learning", "online"}
 _ROLE_KEYS = {"controller", "weights", "online"}
@@ -155,6 +156,8 @@ def check_timing(timing: Mapping[str, Any], src: str) -> float:
         check.integer(timing[key], f"{src}: timing.{key}", int(lo), int(hi))
     if "scheme" in timing:
         check.choice(timing["scheme"], f"{src}: timing.scheme", SCHEMES)
+    if "ref_scheme" in timing:
+        check.choice(timing["ref_scheme"], f"{src}: timing.ref_scheme", REF_SCHEMES)
     return dt
 
 

@@ -196,10 +196,13 @@ def test_scheme_config_validation(change, field):
 
 def test_scenario_timing_scheme_is_optional_and_reaches_the_loop():
     sc = load_scenario("example1")
-    assert sc.timing["scheme"] == "etdrk4"
-    setup = setup_scenario(dataclasses.replace(sc.with_changes(timing={"scheme": "rk4"}),
-                                               duration=0.01))
-    assert setup.loop_config.scheme == "rk4"
+    assert sc.timing["scheme"] == "etdrk4" and sc.timing["ref_scheme"] == "flow"
+    changed = sc.with_changes(timing={"scheme": "rk4", "ref_scheme": "rk4"})
+    setup = setup_scenario(dataclasses.replace(changed, duration=0.01))
+    assert setup.loop_config.scheme == "rk4" and setup.loop_config.ref_scheme == "rk4"
+    with pytest.raises(ValueError, match="timing.ref_scheme"):
+        setup_scenario(dataclasses.replace(sc.with_changes(timing={"ref_scheme": "exact"}),
+                                           duration=0.01))
 
 
 def test_run_refuses_noise_of_another_width():
