@@ -101,6 +101,26 @@ def test_flow_steps_with_their_rk4_fallback_compiled_equal_the_python_step(step_
         np.testing.assert_allclose(s[name], want, rtol=1e-12, atol=1e-12, err_msg=name)
 
 
+def test_continuous_batch_with_flow_fallbacks_equals_single_runs(step_runs):
+    # the branching C loop on threads: each variant takes the RK4 grid where its own fhan
+    # saturates (a step of 3 deg, and one of 6 deg in the second variant)
+    ref, out = step_runs
+    setup = short_setup("continuous", 0.3)
+    loop = loop_for(setup)
+    refs = np.stack([ref, ref])
+    refs[1, 100:, 0] += np.deg2rad(3.0)
+    n = setup.n
+    args = (setup.base.values[: n + 1], setup.noise, setup.plant.p(),
+            setup.nominal.to_vector(), setup.plant.k_dist(), loop.controller.params())
+    x0 = loop.initial_state(ref[0])
+    batch = loop.run_batch(x0, refs, *args, workers=2)
+    np.testing.assert_array_equal(batch[0].signals["q"], out["flow"].signals["q"])
+    single = loop.run(x0, refs[1], *args)
+    for name in single.signals:
+        np.testing.assert_array_equal(batch[1].signals[name], single.signals[name], err_msg=name)
+    assert not np.allclose(batch[1].signals["q"], batch[0].signals["q"])
+
+
 def test_flow_scheme_meets_the_accuracy_bound_through_a_reference_step(step_runs):
     _, out = step_runs
     fast, fine = out["flow"], out["fine"]
