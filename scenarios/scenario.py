@@ -325,7 +325,7 @@ def _check_adaptation(raw: Mapping[str, Any], src: str, dt: float, duration: flo
     if online and "online" not in raw:
         raise ParameterError(f"{src}: a role has online = true but there is no [online] table")
     if "online" in raw:
-        from adaptive.nn import OnlineConfig  # torch: only for scenarios with a trainer
+        from adaptive.nn import OnlineConfig
 
         try:
             OnlineConfig.from_dict(raw["online"], f"{src}: online")

@@ -28,6 +28,16 @@ def test_a_run_without_a_network_does_not_import_torch(tmp_path) -> None:
     assert "scenarios.adaptation" in mods and "torch" not in mods
 
 
+def test_listing_and_reading_a_scenario_with_a_trainer_do_not_import_torch() -> None:
+    # example2 has an [online] table: its settings are checked, the trainer is not imported
+    mods = _modules_after("from scenarios.cli import main\n"
+                          "from scenarios import load_scenario\n"
+                          "assert load_scenario('example2').name == 'example2'\n"
+                          "assert main(['list']) == 0")
+    assert "adaptive.nn.online_config" in mods
+    assert "adaptive.nn.online" not in mods and "torch" not in mods
+
+
 def test_lazy_nn_names_still_resolve() -> None:
     mods = _modules_after("from adaptive.nn import MlpCompensator, load_compensator\n"
                           "import adaptive.nn as nn\n"

@@ -8,8 +8,9 @@ Jacobians); ``fit_compensator`` (subsample, split, normalise, LM with early stop
 ``OnlineTrainer`` (windowed warm-started LM between compiled chunks, with a CUSUM change
 detector ``ResidualDetector``, held-out acceptance and a latency model).
 
-The layout, the CasADi forward pass and the detector import without torch; the torch parts
-(network, training, weight files) are imported when one of their names is first used.
+The layout, the CasADi forward pass, the detector and the online settings import without
+torch; the torch parts (network, training, weight files, the trainer) are imported when one of
+their names is first used.
 """
 
 from __future__ import annotations
@@ -19,12 +20,13 @@ from typing import TYPE_CHECKING, Any
 
 from .detector import DetectorConfig, ResidualDetector, cusum
 from .layout import PAPER_INPUTS, PAPER_OUTPUTS, MlpLayout, casadi_mlp, mlp_function
+from .online_config import OnlineConfig
 
 if TYPE_CHECKING:
     from .io import FORMAT_VERSION, WeightsFileError, load_compensator, save_compensator
     from .lm import LmConfig, LmResult, levenberg_marquardt, lm_step
     from .mlp import MlpCompensator, mlp_jacobian, mlp_normalised
-    from .online import TRAINER_SIGNALS, OnlineConfig, OnlineTrainer, UpdateRecord
+    from .online import TRAINER_SIGNALS, OnlineTrainer, UpdateRecord
     from .training import TrainingConfig, TrainingReport, fit_compensator, split_samples
 
 # The torch side, imported on first use: building and running loops needs only the layout and
@@ -33,7 +35,7 @@ _LAZY = {
     "io": ("FORMAT_VERSION", "WeightsFileError", "load_compensator", "save_compensator"),
     "lm": ("LmConfig", "LmResult", "levenberg_marquardt", "lm_step"),
     "mlp": ("MlpCompensator", "mlp_jacobian", "mlp_normalised"),
-    "online": ("TRAINER_SIGNALS", "OnlineConfig", "OnlineTrainer", "UpdateRecord"),
+    "online": ("TRAINER_SIGNALS", "OnlineTrainer", "UpdateRecord"),
     "training": ("TrainingConfig", "TrainingReport", "fit_compensator", "split_samples"),
 }
 _LAZY_NAMES = {name: module for module, names in _LAZY.items() for name in names}
