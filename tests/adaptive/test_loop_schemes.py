@@ -176,6 +176,9 @@ def test_cache_key_covers_flags_cpu_and_zero_pattern(monkeypatch):
     assert loop.digest(loop.pattern([consts[0], consts[1], k_more, consts[3]])) != key
     # the gains are inputs: another tuning, same key
     assert loop.pattern([*consts[:3], 2 * consts[3]]) == pattern
+    # how the TD is advanced shapes the code
+    cont = short_setup("continuous", 0.01)
+    assert loop_for(cont).digest(pattern) != loop_for(cont, ref_scheme="rk4").digest(pattern)
     # -march=native: the CPU is part of the key
     assert "-march=native" in loop_module.LOOP_CFLAGS
     monkeypatch.setattr(cache, "cpu_id", lambda: "another-cpu")
