@@ -135,7 +135,8 @@ class SignalWriter:
         self._t[a:b] = np.arange(a, b, dtype=np.float64) * self.dt
         for name, ds in self._ds.items():
             ds.resize((b, len(AXES)))
-            ds[a:b] = np.vstack([c[name] for c in self._buffer])
+            ds[a:b] = (self._buffer[0][name] if len(self._buffer) == 1
+                       else np.vstack([c[name] for c in self._buffer]))
         self._buffer, self._buffered, self.samples = [], 0, b
         self._file.flush()
 

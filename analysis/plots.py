@@ -18,6 +18,13 @@ intervals are shaded.
 
 Figures are titled with the scenario, the timing mode and the controllers, read from the
 results' ``meta`` (as :func:`scenarios.runner.simulate` fills it).
+
+A min/max envelope view of a long run (:meth:`analysis.streaming.Envelope.view`, marked by
+``meta["envelope_bin_s"]``) is drawn as the band between each bin's min and max
+(:func:`~matplotlib.axes.Axes.fill_between`, edged with the line's width, in
+``ax.collections``): the pixels a line through the bins' min and max would cover, at a
+fraction of its rendering time. Its line in ``ax.lines`` (same order, colour, style and
+legend entry) then holds no data.
 """
 
 from __future__ import annotations
@@ -125,6 +132,19 @@ def _mark_contacts(ax: Axes, t: NDArray[np.float64], y: NDArray[np.float64],
     return True
 
 
+def _trace(a: Axes, result: SimResult, y: NDArray[np.float64], **style: Any) -> ColorType:
+    """Draw ``y`` against ``result.t`` (a line, or an envelope view's min/max band); return
+    its colour."""
+    if result.meta.get("envelope_bin_s") is None:
+        (line,) = a.plot(result.t, y, **style)
+        return line.get_color()
+    (line,) = a.plot([], [], **style)           # colour, style and legend entry of the band
+    a.fill_between(result.t[0::2], y[0::2], y[1::2], facecolor=line.get_color(),
+                   edgecolor=line.get_color(), linewidth=line.get_linewidth(),
+                   zorder=line.get_zorder())
+    return line.get_color()
+
+
 def _channel_deg(result: SimResult, name: str, col: int) -> NDArray[np.float64]:
     """One axis of an angle channel, converted to degrees."""
     if name not in result.signals:
@@ -168,14 +188,13 @@ def plot_tracking(results: Mapping[str, SimResult] | SimResult, axis: str | None
             if not any(t.shape == res.t.shape and np.array_equal(t, res.t)
                        and np.array_equal(r, ref) for t, r in drawn):
                 label = "reference" if not drawn else f"reference ({name})"
-                a.plot(res.t, ref, color="k", linestyle="--", linewidth=1.0, label=label)
+                _trace(a, res, ref, color="k", linestyle="--", linewidth=1.0, label=label)
                 drawn.append((res.t, ref))
         labelled = False
         for name, res in runs.items():
             q = _channel_deg(res, "q", col)
-            (line,) = a.plot(res.t, q, label=_label(name, res))
-            labelled = _mark_contacts(a, res.t, q, _onsets(res, col), line.get_color(),
-                                      labelled)
+            color = _trace(a, res, q, label=_label(name, res))
+            labelled = _mark_contacts(a, res.t, q, _onsets(res, col), color, labelled)
         a.set_title(AXES[col])
         a.set_ylabel(f"{AXES[col]} angle [deg]")
         a.grid(True, alpha=0.3)
@@ -226,17 +245,17 @@ def plot_error(results: Mapping[str, SimResult] | SimResult, axis: str | None = 
     fig, axes = _axes_for(len(cols), ax, "plot_error")
     for a, col in zip(axes, cols, strict=True):
         labelled = False
+        colors = {}
         for name, res in runs.items():
             err = (_channel_deg(res, "err", col) if "err" in res.signals     # an envelope
                    else _channel_deg(res, "ref", col) - _channel_deg(res, "q", col))
-            (line,) = a.plot(res.t, err, label=_label(name, res))
-            labelled = _mark_contacts(a, res.t, err, _onsets(res, col), line.get_color(),
-                                      labelled)
-        for name, (line, m) in _with_metrics(a, runs, metrics).items():
+            colors[name] = _trace(a, res, err, label=_label(name, res))
+            labelled = _mark_contacts(a, res.t, err, _onsets(res, col), colors[name], labelled)
+        for name, m in ({} if metrics is None else {n: metrics[n] for n in runs}).items():
             for key, style, what in (("mte_deg", "--", "MTE"), ("floor_mte_deg", ":", "floor")):
                 level = float(m[key][AXES[col]])
                 for sign in (1.0, -1.0):
-                    a.axhline(sign * level, color=line.get_color(), linestyle=style,
+                    a.axhline(sign * level, color=colors[name], linestyle=style,
                               linewidth=1.0,
                               label=f"{name} {what} {level:.4f} deg" if sign > 0 else None)
         a.set_title(AXES[col])
@@ -247,15 +266,6 @@ def plot_error(results: Mapping[str, SimResult] | SimResult, axis: str | None = 
     if ax is None:
         _title(fig, runs, "tracking error")
     return fig
-
-
-def _with_metrics(a: Axes, runs: Mapping[str, SimResult],
-                  metrics: Mapping[str, Mapping[str, Any]] | None
-                  ) -> dict[str, tuple[Any, Mapping[str, Any]]]:
-    """Each controller's error line (for its colour) and metrics, if metrics were given."""
-    if metrics is None:
-        return {}
-    return {name: (a.lines[k], metrics[name]) for k, name in enumerate(runs)}
 
 
 def plot_torques(result: SimResult, ax: Sequence[Axes] | None = None) -> Figure:
@@ -291,7 +301,8 @@ def plot_torques(result: SimResult, ax: Sequence[Axes] | None = None) -> Figure:
     t = np.asarray(result.t, dtype=np.float64)
     for col, a in enumerate(axes):
         for name, label in _TORQUES:
-            a.plot(t, np.asarray(result.signals[name], dtype=np.float64)[:, col], label=label)
+            _trace(a, result, np.asarray(result.signals[name], dtype=np.float64)[:, col],
+                   label=label)
         if "contact" in result.signals:
             c = np.asarray(result.signals["contact"])[:, col] > 0.5
             edges = np.diff(np.concatenate([[0], c.astype(np.int8), [0]]))

@@ -46,29 +46,37 @@ class BlockSink:
     """Chunk sink joining consecutive chunks into blocks of at least ``block`` samples.
 
     The compiled rollout hands over 500-step chunks; the output sinks (metrics, envelopes,
-    HDF5, CSV) cost mostly per call at that size, so they see the same samples in the same
-    order in 20 times fewer calls. A worker thread does not pay here: the sinks hold the GIL
-    and the rollout, which releases it, then waits to get it back after every chunk
-    (measured: 1.5x the wall time of this synchronous join on a loaded two-core machine).
+    HDF5, CSV, the ``tau_res`` evaluation) cost mostly per call at that size, so they see the
+    same samples in the same order in far fewer calls. A worker thread does not pay here:
+    the sinks hold the GIL and the rollout, which releases it, then waits to get it back
+    after every chunk (measured: 1.5x the wall time of this synchronous join on a loaded
+    two-core machine).
 
     Parameters
     ----------
     sink : callable
         ``sink(start, signals)`` (:data:`adaptive.loop.ChunkSink`).
-    block : int, optional
-        Samples per call of ``sink`` (default 10 000; :meth:`close` passes the rest).
+    block : int or None, optional
+        Samples per call of ``sink`` (default 10 000; :meth:`close` passes the rest); None:
+        only :meth:`close` passes the chunks on.
+    channels : sequence of str, optional
+        Keep only these channels of each chunk (default: all).
     """
 
-    def __init__(self, sink: Callable[[int, Signals], None], block: int = 10_000) -> None:
+    def __init__(self, sink: Callable[[int, Signals], None], block: int | None = 10_000,
+                 channels: Sequence[str] | None = None) -> None:
         self.sink, self.block = sink, block
+        self.channels = None if channels is None else tuple(channels)
         self._pending: list[tuple[int, Signals]] = []
         self._size = 0
 
     def __call__(self, start: int, signals: Signals) -> None:
         """Add the chunk of samples ``start ..``; pass a block on when it is full."""
+        if self.channels is not None:
+            signals = {k: signals[k] for k in self.channels}
         self._pending.append((start, signals))
         self._size += next(iter(signals.values())).shape[0] if signals else 0
-        if self._size >= self.block:
+        if self.block is not None and self._size >= self.block:
             self.close()
 
     def close(self) -> None:
@@ -139,48 +147,67 @@ class MetricsAccumulator:
                                  f"{sorted(signals)}")
             _finite(name, signals[name], start, self.dt)
         m = signals["q"].shape[0]
-        k = start + np.arange(m)
-        t = k.astype(np.float64) * self.dt
-        err = np.rad2deg(signals["ref"] - signals["q"])
-        contact = signals["contact"] > 0.5
-        prev = np.vstack([self.contact_prev, contact[:-1]])
-        if m:
-            self.contact_prev = contact[-1]
+        if m == 0:
+            return
+        # Axis-major copies: numpy reduces a (2, m) array along its rows 10-20x faster than
+        # an (m, 2) one along its columns.
+        ref, q, tau, cur, con = (np.ascontiguousarray(signals[c].T) for c in self.CHANNELS)
+        err = ref - q                           # (not in place: a copy may be a view)
+        np.rad2deg(err, out=err)
+        abs_err = np.abs(err)
+        contact = con > 0.5
+        onset = contact.copy()                  # contact onsets: 0 -> 1 from the last sample
+        onset[:, 0] &= ~self.contact_prev
+        onset[:, 1:] &= ~contact[:, :-1]
+        self.contact_prev = contact[:, -1]
         self.n_total += m
-        keep = t >= self.start
         if self.window_steps is not None:
-            self._windows(k, np.abs(err))
-        if not keep.any():
+            self._windows(start, abs_err)
+        skip = self._skipped(start, m)          # t = k dt grows with k: the kept samples
+        if skip == m:                           # are the block's tail
             return
         if self.first_k is None:
-            self.first_k = int(k[keep][0])
-        err, k, t = err[keep], k[keep], t[keep]
-        tau, cur = signals["tau_motor"][keep], signals["current"][keep]
-        abs_err = np.abs(err)
-        self.n += int(keep.sum())
-        self.sum_abs += abs_err.sum(axis=0)
-        self.sum_sq += (err**2).sum(axis=0)
-        self.sum_tau_sq += (tau**2).sum(axis=0)
-        self.max_abs = np.maximum(self.max_abs, abs_err.max(axis=0))
-        self.max_tau = np.maximum(self.max_tau, np.abs(tau).max(axis=0))
-        self.max_cur = np.maximum(self.max_cur, np.abs(cur).max(axis=0))
-        onset = (contact & ~prev)[keep]
-        for j in range(len(AXES)):
-            out = np.flatnonzero(abs_err[:, j] >= self.tol)
-            if out.size:
-                self.last_out[j] = k[out[-1]]
-            rows = np.flatnonzero(onset[:, j])
-            if rows.size and self.first_contact[j] is None:
-                self.first_contact[j] = float(t[rows[0]])
-            self.contacts[j] += rows.size
+            self.first_k = start + skip
+        if skip:
+            err, abs_err, tau, cur = err[:, skip:], abs_err[:, skip:], tau[:, skip:], cur[:, skip:]
+            onset = onset[:, skip:]
+        self.n += m - skip
+        self.sum_abs += abs_err.sum(axis=1)
+        self.sum_sq += (err * err).sum(axis=1)
+        self.sum_tau_sq += (tau * tau).sum(axis=1)
+        self.max_abs = np.maximum(self.max_abs, abs_err.max(axis=1))
+        self.max_tau = np.maximum(self.max_tau, np.maximum(tau.max(axis=1), -tau.min(axis=1)))
+        self.max_cur = np.maximum(self.max_cur, np.maximum(cur.max(axis=1), -cur.min(axis=1)))
+        k0 = start + skip                       # sample index of the first kept row
+        out = abs_err >= self.tol
+        has_out = out.any(axis=1)
+        last = out.shape[1] - 1 - np.argmax(out[:, ::-1], axis=1)
+        self.last_out = np.where(has_out, k0 + last, self.last_out)
+        count = np.count_nonzero(onset, axis=1)
+        for j in np.flatnonzero(count):
+            if self.first_contact[j] is None:
+                self.first_contact[j] = float(k0 + int(np.argmax(onset[j]))) * self.dt
+        self.contacts += count
 
-    def _windows(self, k: NDArray[np.int64], abs_err: NDArray[np.float64]) -> None:
+    def _skipped(self, start: int, m: int) -> int:
+        """How many of the block's first samples lie before ``start`` [s]."""
+        if float(start) * self.dt >= self.start:
+            return 0
+        t = (start + np.arange(m)).astype(np.float64) * self.dt
+        return int(np.count_nonzero(t < self.start))
+
+    def _windows(self, start: int, abs_err: NDArray[np.float64]) -> None:
+        """Add the block's |error| (axis-major, (2, m)) to the sums of its windows."""
         assert self.window_steps is not None
-        idx = k // self.window_steps
-        for w in np.unique(idx):
-            rows = idx == w
-            self.win_sum[int(w)] = self.win_sum.get(int(w), 0.0) + abs_err[rows].sum(axis=0)
-            self.win_n[int(w)] = self.win_n.get(int(w), 0) + int(rows.sum())
+        w, m = self.window_steps, abs_err.shape[1]
+        first, last = start // w, (start + m - 1) // w
+        edges = np.arange(first, last + 1) * w - start      # window starts within the block
+        edges[0] = 0
+        sums = np.add.reduceat(abs_err, edges, axis=1)
+        counts = np.diff(np.append(edges, m))
+        for i, c in enumerate(counts):
+            self.win_sum[first + i] = self.win_sum.get(first + i, 0.0) + sums[:, i]
+            self.win_n[first + i] = self.win_n.get(first + i, 0) + int(c)
 
     def _settling(self, j: int) -> float | None:
         assert self.first_k is not None
@@ -279,7 +306,9 @@ class Envelope:
     def view(self, meta: dict[str, Any] | None = None, status: str = "ok",
              message: str = "") -> SimResult:
         """The envelope as a result to plot: per bin its min at the bin's start and its max
-        half a bin later (bins of one sample give the samples themselves)."""
+        half a bin later, with ``meta["envelope_bin_s"]`` the bin width [s]
+        (:mod:`analysis.plots` draws it as a band); bins of one sample give the samples
+        themselves (and no ``envelope_bin_s``)."""
         bins = np.flatnonzero(self.filled)
         t0 = bins.astype(np.float64) * self.width * self.dt
         if self.width == 1:
@@ -288,7 +317,8 @@ class Envelope:
         t = np.column_stack([t0, t0 + 0.5 * self.width * self.dt]).ravel()
         signals = {c: np.stack([self.lo[c][bins], self.hi[c][bins]], axis=1).reshape(-1, 2)
                    for c in self.channels}
-        return SimResult(t, signals, dict(meta or {}), status, message)
+        return SimResult(t, signals, {**(meta or {}), "envelope_bin_s": self.width * self.dt},
+                         status, message)
 
 
 def window_drift(windows: list[dict[str, Any]]) -> dict[str, dict[str, float] | None]:

@@ -327,15 +327,13 @@ def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
                 _CsvSink(files["residual_log"], RESIDUAL_HEADER, step, dt,
                          lambda s: [s["q"], s["qd"], s["tau_res"]])]
     blocks = BlockSink(fan_out(*sinks, *csvs))
-    feed: Any = blocks
-    if writer is None and floor:        # the metrics' channels only: less to join per block
-        def feed(start: int, signals: dict[str, NDArray[np.float64]]) -> None:
-            blocks(start, {k: signals[k] for k in MetricsAccumulator.CHANNELS})
+    bare = writer is None and floor     # a floor scored for its MTE: only what that needs
     try:
         result = simulate(loop, setup, floor=floor, compiled=compiled, progress=progress,
-                          sink=feed, keep=False, timings=timings,
+                          sink=blocks, keep=False, timings=timings,
                           schedule=make_schedule(name, loop, setup, floor, nets),
-                          derived=writer is not None or not floor)   # a floor: its MTE only
+                          derived=not bare,
+                          channels=MetricsAccumulator.CHANNELS if bare else None)
         blocks.close()
     except BaseException as exc:
         with contextlib.suppress(Exception):        # every chunk received goes to the file;

@@ -13,6 +13,7 @@ through the same path (``keep=True``).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import logging
@@ -33,7 +34,7 @@ from adaptive.imu import ImuModel
 from adaptive.loop import ChunkSink, ClosedLoop, LoopConfig
 from adaptive.plant import GimbalPlant
 from adaptive.results import AXES, SimResult
-from analysis.streaming import MetricsAccumulator, fan_out
+from analysis.streaming import BlockSink, MetricsAccumulator, fan_out
 from codegen import GimbalParams, build_model, load_params
 from codegen.validation import ParameterError, merge_tables, read_table
 
@@ -43,7 +44,8 @@ from .signals import reference_from_config
 
 __all__ = ["ScenarioSetup", "ControllerRun", "setup_scenario", "make_controller",
            "controller_source",
-           "simulate", "run_scenario", "controller_table", "SEGMENT_STEPS", "NOISE_BLOCK"]
+           "simulate", "run_scenario", "controller_table", "SEGMENT_STEPS", "NOISE_BLOCK",
+           "DERIVED_FROM"]
 
 log = logging.getLogger(__name__)
 #: Steps whose inputs are computed at once by :func:`simulate` (a multiple of the loop chunk).
@@ -51,6 +53,8 @@ SEGMENT_STEPS = 20_000
 #: Encoder noise is drawn in blocks of this many steps, block ``b`` from the generator seeded
 #: ``[noise_seed, b]``, so any window of a run's noise is computed without the rest.
 NOISE_BLOCK = 65_536
+#: The loop's signals from which :func:`simulate` derives ``tau_res`` and the end-stop events.
+DERIVED_FROM = ("q", "qd", "qdd", "tau_motor", "contact")
 
 
 @dataclass(frozen=True)
@@ -305,13 +309,17 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
              sink: ChunkSink | None = None, keep: bool = True,
              timings: dict[str, float] | None = None,
              schedule: InputSchedule | None = None,
-             p_ctrl: NDArray[np.float64] | None = None, derived: bool = True) -> SimResult:
+             p_ctrl: NDArray[np.float64] | None = None, derived: bool = True,
+             channels: tuple[str, ...] | None = None) -> SimResult:
     """One run of ``loop`` on the scenario's inputs (``floor``: no disturbance, base at rest).
 
     The run goes segment by segment (:data:`SEGMENT_STEPS` steps of inputs at a time) and
-    chunk by chunk. Each chunk's signals, with the derived channel ``tau_res`` (the Eq. 7
-    residual: the nominal CTM's torque at the true motion minus the motor torque [N m], the
-    joint disturbance that :func:`analysis.disturbance_fit.fit_eq7_csv` fits), go to ``sink``.
+    chunk by chunk. The chunks of each ``ClosedLoop.run`` call (a segment, or the piece of
+    it up to the next scheduled change) are joined into one block; the block's signals, with
+    the derived channel ``tau_res`` (the Eq. 7 residual: the nominal CTM's torque at the true
+    motion minus the motor torque [N m], the joint disturbance that
+    :func:`analysis.disturbance_fit.fit_eq7_csv` fits), go to ``sink``. An exception (e.g. a
+    Ctrl-C) passes the chunks finished so far on before it propagates.
 
     Parameters
     ----------
@@ -324,14 +332,16 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
     progress : callable, optional
         ``progress(done, total)`` between chunks.
     sink : callable, optional
-        ``sink(start, signals)`` per chunk (:data:`adaptive.loop.ChunkSink`).
+        ``sink(start, signals)`` per block (:data:`adaptive.loop.ChunkSink`; at most
+        :data:`SEGMENT_STEPS` samples).
     keep : bool
         Keep the samples in the returned result (default); ``False`` returns a result with
         no samples, for runs whose samples went to ``sink`` (memory bounded by a constant).
     timings : dict, optional
         Filled with the wall times [s] spent computing the inputs (``inputs_s``), in the
-        compiled rollout itself (``rollout_s``: ``ClosedLoop.run`` less its sink calls) and
-        in the sinks, ``tau_res`` and events included (``sinks_s``).
+        compiled rollout itself (``rollout_s``: ``ClosedLoop.run``, which only collects the
+        chunks) and in the sinks, joining the chunks, ``tau_res`` and events included
+        (``sinks_s``).
     schedule : InputSchedule, optional
         Changes of ``p_true``, ``k_dist`` and the weights in ``p_ctrl`` during the run
         (:mod:`scenarios.schedule`): the run is split at their steps, and with an online
@@ -344,12 +354,20 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
         Compute ``tau_res`` and the end-stop events (default). ``False`` for a run whose
         sinks need only the loop's own signals (a floor run scored for its MTE): the chunks
         and the result then have no ``tau_res`` and the result no events.
+    channels : tuple of str, optional
+        Join and pass on only these of the loop's signals (default: all), e.g. a floor run's
+        :attr:`analysis.streaming.MetricsAccumulator.CHANNELS` with ``derived=False``; with
+        ``derived`` they must include those ``tau_res`` needs (:data:`DERIVED_FROM`).
 
     Returns
     -------
     SimResult
         Metadata, status, message and end-stop events (and the samples if ``keep``).
     """
+    if derived and channels is not None and not set(DERIVED_FROM) <= set(channels):
+        raise ValueError(f"simulate: channels {list(channels)} lack "
+                         f"{sorted(set(DERIVED_FROM) - set(channels))}, which tau_res and "
+                         "the events need (or pass derived=False)")
     plant = setup.plant
     n = setup.n
     k_dist = np.zeros_like(plant.k_dist()) if floor else plant.k_dist()
@@ -363,59 +381,72 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
     x = loop.initial_state(setup.reference(np.zeros(1))[0])
     out = None
     clock = {"inputs_s": 0.0, "rollout_s": 0.0, "sinks_s": 0.0}
-    for k0 in range(0, n, SEGMENT_STEPS):
-        k1 = min(k0 + SEGMENT_STEPS, n)
-        t0 = time.perf_counter()
-        ref, base, noise = setup.inputs(k0, k1, floor)
-        clock["inputs_s"] += time.perf_counter() - t0
-
-        def chunk(start: int, signals: dict[str, NDArray[np.float64]], k0: int = k0,
-                  base: NDArray[np.float64] = base) -> None:
-            nonlocal contact_prev
-            t_sink = time.perf_counter()
-            if derived:
-                m = signals["q"].shape[0]
-                tau_ctm, _ = plant.model.inverse(signals["q"], signals["qd"], signals["qdd"],
-                                                 base[start - k0:start - k0 + m], setup.nominal)
-                signals["tau_res"] = np.asarray(tau_ctm) - signals["tau_motor"]
-                contact = signals["contact"] > 0.5
-                prev = np.vstack([contact_prev, contact[:-1]])
-                for k, j in np.argwhere(contact & ~prev):
-                    events.append({"kind": "end_stop", "axis": AXES[j],
-                                   "t": float((start + k) * setup.loop_config.dt)})
-                contact_prev = contact[-1]
-            for consumer in consumers:
-                consumer(start, signals)
-            clock["sinks_s"] += time.perf_counter() - t_sink
-
-        def seg_progress(done: int, total: int, k0: int = k0) -> None:
-            if progress is not None:
-                progress(k0 + done, n)
-
-        a = k0
-        while a < k1:
-            b = k1
-            if schedule is not None:
-                p_true, k_dist, p_ctrl = schedule.apply(a, p_true, k_dist, p_ctrl)
-                b = schedule.horizon(a, loop.config.chunk, k1)
-
-            def piece_progress(done: int, total: int, a: int = a, k0: int = k0,
-                               k1: int = k1) -> None:
-                seg_progress(a - k0 + done, k1 - k0)
-
+    blocks = BlockSink(lambda start, signals: None)
+    try:
+        for k0 in range(0, n, SEGMENT_STEPS):
+            k1 = min(k0 + SEGMENT_STEPS, n)
             t0 = time.perf_counter()
-            out = loop.run(x, ref[a - k0:b - k0 + 1], base[a - k0:b - k0 + 1],
-                           noise[a - k0:b - k0], p_true, p_nom, k_dist, p_ctrl,
-                           compiled=compiled, progress=piece_progress, sink=chunk, start_step=a)
-            clock["rollout_s"] += time.perf_counter() - t0
-            x = out.final_state
-            if out.status != "ok":
+            ref, base, noise = setup.inputs(k0, k1, floor)
+            clock["inputs_s"] += time.perf_counter() - t0
+
+            def block(start: int, signals: dict[str, NDArray[np.float64]], k0: int = k0,
+                      base: NDArray[np.float64] = base) -> None:
+                nonlocal contact_prev
+                if derived:
+                    m = signals["q"].shape[0]
+                    tau_ctm, _ = plant.model.inverse(signals["q"], signals["qd"],
+                                                     signals["qdd"],
+                                                     base[start - k0:start - k0 + m],
+                                                     setup.nominal)
+                    signals["tau_res"] = np.asarray(tau_ctm) - signals["tau_motor"]
+                    contact = signals["contact"] > 0.5
+                    prev = np.vstack([contact_prev, contact[:-1]])
+                    for k, j in np.argwhere(contact & ~prev):
+                        events.append({"kind": "end_stop", "axis": AXES[j],
+                                       "t": float((start + k) * setup.loop_config.dt)})
+                    contact_prev = contact[-1]
+                for consumer in consumers:
+                    consumer(start, signals)
+
+            # The chunks of one loop.run call are joined into one block (tau_res is
+            # evaluated once per block, the sinks are called once): same samples, in order.
+            blocks = BlockSink(block, block=None, channels=channels)
+
+            def seg_progress(done: int, total: int, k0: int = k0) -> None:
+                if progress is not None:
+                    progress(k0 + done, n)
+
+            a = k0
+            while a < k1:
+                b = k1
+                if schedule is not None:
+                    p_true, k_dist, p_ctrl = schedule.apply(a, p_true, k_dist, p_ctrl)
+                    b = schedule.horizon(a, loop.config.chunk, k1)
+
+                def piece_progress(done: int, total: int, a: int = a, k0: int = k0,
+                                   k1: int = k1) -> None:
+                    seg_progress(a - k0 + done, k1 - k0)
+
+                t0 = time.perf_counter()
+                out = loop.run(x, ref[a - k0:b - k0 + 1], base[a - k0:b - k0 + 1],
+                               noise[a - k0:b - k0], p_true, p_nom, k_dist, p_ctrl,
+                               compiled=compiled, progress=piece_progress, sink=blocks,
+                               start_step=a)
+                t1 = time.perf_counter()
+                blocks.close()
+                clock["rollout_s"] += t1 - t0
+                clock["sinks_s"] += time.perf_counter() - t1
+                x = out.final_state
+                if out.status != "ok":
+                    break
+                a = b
+            if out is not None and out.status != "ok":
                 break
-            a = b
-        if out is not None and out.status != "ok":
-            break
+    except BaseException:
+        with contextlib.suppress(Exception):   # every finished chunk reaches the sinks;
+            blocks.close()                     # the first error is the one raised
+        raise
     assert out is not None                                  # n >= 1 (check_duration)
-    clock["rollout_s"] -= clock["sinks_s"]
     if timings is not None:
         timings.update(clock)
     meta = {"scenario": setup.scenario.name, "controller": loop.controller.name,
@@ -435,7 +466,8 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
             meta["online"] = schedule.trainer.summary()
             meta["online_updates"] = schedule.trainer.records_table()
             meta["online_trace"] = schedule.trainer.trace()
-    names = (*loop.signal_names, "tau_res") if derived else loop.signal_names
+    names = loop.signal_names if channels is None else tuple(channels)
+    names = (*names, "tau_res") if derived else names
     signals = collector.signals(names) if collector else {k: np.zeros((0, 2)) for k in names}
     n_kept = signals["q"].shape[0]
     t = np.arange(n_kept, dtype=np.float64) * setup.loop_config.dt
