@@ -37,8 +37,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from adaptive.csv_text import format_rows
 from adaptive.loop import ClosedLoop
-from adaptive.results import AXES, CSV_FORMAT, SimResult, csv_header
+from adaptive.results import AXES, SimResult, csv_header
 from adaptive.signal_file import COMPRESSIONS, SignalWriter, bytes_per_sample
 from analysis.streaming import (
     BlockSink,
@@ -130,18 +131,17 @@ class _CsvSink:
                  columns: Callable[[dict[str, NDArray[np.float64]]], list[NDArray[np.float64]]]
                  ) -> None:
         self.path, self.every, self.dt, self.columns = path, every, dt, columns
-        self.fh = path.open("w", newline="")
-        self.fh.write(",".join(header) + "\n")
-        self.row = ",".join([CSV_FORMAT] * len(header)) + "\n"
+        self.fh = path.open("wb")
+        self.fh.write((",".join(header) + "\n").encode())
 
     def __call__(self, start: int, signals: dict[str, NDArray[np.float64]]) -> None:
         m = signals["q"].shape[0]
-        k = np.arange(-start % self.every, m, self.every)
+        rows = slice(-start % self.every, m, self.every)
+        k = np.arange(m)[rows]
         if not k.size:
             return
         t = (start + k).astype(np.float64) * self.dt
-        block = np.column_stack([t] + [c[k] for c in self.columns(signals)])
-        self.fh.write((self.row * k.size) % tuple(block.ravel().tolist()))   # one format call
+        self.fh.write(format_rows(np.column_stack([t] + [c[rows] for c in self.columns(signals)])))
 
     def close(self) -> None:
         self.fh.close()
