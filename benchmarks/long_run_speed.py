@@ -3,17 +3,20 @@
 Run ``python benchmarks/long_run_speed.py [--scenario soak] [--seconds 300]``. In one process,
 on the same scenario:
 
-1. **rollout**: the compiled chunked rollout alone, run and floor run, segment by segment with
-   the inputs computed outside the timer and the chunks dropped (a no-op sink);
+1. **rollout**: the compiled chunked rollout alone, run and floor run one after the other,
+   segment by segment with the inputs computed outside the timer and the chunks dropped (a
+   no-op sink);
 2. **end to end**: ``gimbal run`` itself (``scenarios.cli.main``): inputs, rollout, the HDF5
    signal file, CSV (decimated beyond 60 s), residual log, incremental metrics, MTE windows,
-   envelopes and figures, metrics.json;
+   envelopes and figures, metrics.json; by default the floor run goes on a second thread
+   alongside the run;
+3. **end to end, floor after**: the same with ``--floor-after`` (one thread).
 
-and prints both, as wall time and as CPU time of the process (the CPU time is what to
-compare on a machine shared with other jobs), their ratios, the peak resident memory and the
-output sizes per simulated minute. The two are run ``--repeat`` times, interleaved, and the
-best of each is kept. The loop is compiled (or loaded from the cache) before anything is
-timed.
+and prints each, as wall time and as CPU time of the process (all its threads; the CPU time
+is what to compare on a machine shared with other jobs), their ratios, the peak resident
+memory and the output sizes per simulated minute. The three are run ``--repeat`` times,
+interleaved, and the best of each is kept. The loop is compiled (or loaded from the cache)
+before anything is timed.
 """
 
 from __future__ import annotations
@@ -64,30 +67,34 @@ def main() -> None:
     loop = ClosedLoop(setup.plant, make_controller("adrc", setup), setup.loop_config)
     loop.compiled_rollout(loop.pattern([setup.plant.p(), setup.nominal.to_vector(),
                                         setup.plant.k_dist()]))   # compile or load first
-    roll, e2e = [], []
+    roll: list[tuple[float, float, float, float]] = []
+    e2e: dict[str, list[tuple[float, float]]] = {"alongside": [], "after": []}
     with tempfile.TemporaryDirectory() as tmp:
         for rep in range(args.repeat):
             run, floor = rollout_only(loop, setup, False), rollout_only(loop, setup, True)
             roll.append((run[0] + floor[0], run[1] + floor[1], run[2] + floor[2], run[1]))
-            out = Path(tmp) / f"run{rep}"
-            t0, c0 = time.perf_counter(), time.process_time()
-            code = gimbal(["run", args.scenario, "--duration", f"{args.seconds:g}",
-                           "--controllers", "adrc", "--out", str(out), "--quiet"])
-            e2e.append((time.perf_counter() - t0, time.process_time() - c0))
-            res = json.loads((out / "resources.json").read_text())
+            for mode, extra in (("alongside", []), ("after", ["--floor-after"])):
+                out = Path(tmp) / f"{mode}{rep}"
+                t0, c0 = time.perf_counter(), time.process_time()
+                code = gimbal(["run", args.scenario, "--duration", f"{args.seconds:g}",
+                               "--controllers", "adrc", "--out", str(out), "--quiet", *extra])
+                e2e[mode].append((time.perf_counter() - t0, time.process_time() - c0))
+                if mode == "alongside":
+                    res = json.loads((out / "resources.json").read_text())
     sizes = res["file_bytes"]
     wall_roll, cpu_roll = min(r[0] for r in roll), min(r[1] for r in roll)
-    wall_e2e, cpu_e2e = min(e[0] for e in e2e), min(e[1] for e in e2e)
     minutes = args.seconds / 60.0
     print(f"{args.scenario}, {args.seconds:g} s simulated, best of {args.repeat} "
           f"(exit code {code})")
     print(f"  compiled rollout alone (run + floor): wall {wall_roll:8.2f} s, CPU "
           f"{cpu_roll:8.2f} s ({args.seconds / cpu_roll:6.1f} x real time on CPU time); "
           f"the run alone {min(r[3] for r in roll):.2f} s CPU")
-    print(f"  gimbal run end to end               : wall {wall_e2e:8.2f} s, CPU "
-          f"{cpu_e2e:8.2f} s ({args.seconds / cpu_e2e:6.1f} x real time on CPU time)")
-    print(f"  ratio end to end / rollout          : wall {wall_e2e / wall_roll:.2f}, CPU "
-          f"{cpu_e2e / cpu_roll:.2f}")
+    for mode, label in (("alongside", "gimbal run end to end               "),
+                        ("after", "gimbal run --floor-after            ")):
+        wall_e2e, cpu_e2e = min(e[0] for e in e2e[mode]), min(e[1] for e in e2e[mode])
+        print(f"  {label}: wall {wall_e2e:8.2f} s, CPU {cpu_e2e:8.2f} s "
+              f"({args.seconds / cpu_e2e:6.1f} x real time on CPU time): ratio to the rollout "
+              f"wall {wall_e2e / wall_roll:.2f}, CPU {cpu_e2e / cpu_roll:.2f}")
     print(f"  inside gimbal run (last, wall)      : {json.dumps(res['wall_s']['adrc'])}")
     print(f"  peak resident memory                : {peak_rss_bytes() / 2**20:.0f} MB")
     for name, size in sorted(sizes.items()):

@@ -28,8 +28,10 @@ import math
 import os
 import resource
 import shutil
+import threading
 import time
 from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -75,6 +77,10 @@ CSV_VALUE_BYTES = 17
 FIXED_OVERHEAD = 200 * 2**20
 
 
+class _Stopped(Exception):
+    """A floor run on its own thread stopped because its run raised."""
+
+
 class ResourceLimitError(ValueError):
     """A run would need more memory or disk than allowed; the message gives the figures."""
 
@@ -92,6 +98,9 @@ class OutputOptions:
     """Length of the MTE windows [s]."""
     floor_signals: bool = False
     """Also write the floor run's signals (``<name>_floor.h5``)."""
+    floor_thread: bool = True
+    """Run a compiled floor run that writes no signals on a second thread, alongside its run
+    (the same results; a second core takes its rollout off the wall time)."""
     h5_compression: str = "auto"
     """HDF5 filter of the signal files: ``"auto"`` (``"gzip"`` up to :data:`FULL_CSV_MAX_S`,
     ``"none"`` beyond: gzip alone would cost more than the rollout), or a key of
@@ -286,7 +295,9 @@ class StreamedRun:
     """Written files by role."""
     wall_s: dict[str, float]
     """Wall time of the run and of its floor run [s], and their parts (``run_rollout_s``,
-    ``run_inputs_s``, ``run_sinks_s``, ``floor_...``: see :func:`scenarios.runner.simulate`)."""
+    ``run_inputs_s``, ``run_sinks_s``, ``floor_...``: see :func:`scenarios.runner.simulate`);
+    ``floor_alongside`` (1.0 if the floor ran on a second thread alongside the run, else 0.0)
+    and ``floor_waited_s`` (from the end of the run to the end of its floor)."""
     result: SimResult
     """Status, message, events and metadata (no samples)."""
 
@@ -302,6 +313,7 @@ def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
                 nets: Mapping[str, str | Path] | None = None
                 ) -> tuple[SimResult, MetricsAccumulator, Envelope, dict[str, Path],
                            AdaptationMetrics]:
+    t0 = time.perf_counter()
     dt = setup.loop_config.dt
     acc = MetricsAccumulator(dt, window_s=None if floor else options.mte_window_s)
     adapt = AdaptationMetrics(dt, setup.n)
@@ -353,6 +365,7 @@ def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
         files["updates_json"].write_text(json.dumps(
             {"summary": result.meta["online"], "updates": result.meta["online_updates"]},
             indent=2))
+    timings["wall_s"] = time.perf_counter() - t0
     return result, acc, env, files, adapt
 
 
@@ -385,17 +398,35 @@ def run_to_files(setup: ScenarioSetup, loops: dict[str, ClosedLoop], out: Path,
         if compiled:                     # build or load the loop before the clocks start
             loop.compiled_rollout(loop.pattern([setup.plant.p(), setup.nominal.to_vector(),
                                                 setup.plant.k_dist()]))
-        t0 = time.perf_counter()
-        result, acc, env, files, adapt = _stream_one(loop, setup, out, name, options, False,
-                                                     compiled, report, t_run, nets)
-        t1 = time.perf_counter()
+        stop = threading.Event()
 
-        def report_floor(done: int, total: int, label: str = f"{name} floor") -> None:
+        def report_floor(done: int, total: int, label: str = f"{name} floor",
+                         stop: threading.Event = stop) -> None:
+            if stop.is_set():
+                raise _Stopped(f"{label}: stopped because its run stopped")
             report(done, total, label)
 
-        floor, floor_acc, _, floor_files, _ = _stream_one(loop, setup, out, name, options,
-                                                          True, compiled, report_floor, t_floor,
-                                                          nets)
+        # A floor scored for its MTE alone shares nothing with its run but the compiled loop
+        # (each run binds its own work arrays, and the C loop releases the GIL): it runs on a
+        # second thread alongside. A floor that writes its signals evaluates tau_res with the
+        # model's shared work arrays, so it runs after the run.
+        alongside = compiled and options.floor_thread and not options.floor_signals
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="floor") as pool:
+            t0 = time.perf_counter()
+            job = (pool.submit(_stream_one, loop, setup, out, name, options, True, compiled,
+                               report_floor, t_floor, nets) if alongside else None)
+            try:
+                result, acc, env, files, adapt = _stream_one(loop, setup, out, name, options,
+                                                             False, compiled, report, t_run,
+                                                             nets)
+                t1 = time.perf_counter()
+                floor, floor_acc, _, floor_files, _ = (
+                    job.result() if job is not None else
+                    _stream_one(loop, setup, out, name, options, True, compiled, report_floor,
+                                t_floor, nets))
+            except BaseException:
+                stop.set()                  # the floor stops at its next chunk
+                raise
         t2 = time.perf_counter()
         metrics: dict[str, Any] = acc.result()
         metrics["floor_mte_deg"] = floor_acc.result()["mte_deg"]
@@ -410,8 +441,9 @@ def run_to_files(setup: ScenarioSetup, loops: dict[str, ClosedLoop], out: Path,
         if "signals" in floor_files:
             files["floor_signals"] = floor_files["signals"]
         view = env.view(result.meta, result.status, result.message)
-        wall = {"compile_s": t0 - tc, "run": t1 - t0, "floor": t2 - t1,
-                **{f"run_{k}": v for k, v in t_run.items()},
+        wall = {"compile_s": t0 - tc, "run": t1 - t0, "floor": t_floor.pop("wall_s"),
+                "floor_alongside": float(alongside), "floor_waited_s": t2 - t1,
+                **{f"run_{k}": v for k, v in t_run.items() if k != "wall_s"},
                 **{f"floor_{k}": v for k, v in t_floor.items()}}
         runs[name] = StreamedRun(name, metrics, windows, view, files, wall, result)
     return runs

@@ -4,6 +4,7 @@ ones, an interrupted run leaves a readable file marked incomplete, and the resou
 from __future__ import annotations
 
 import dataclasses
+import threading
 
 import numpy as np
 import pytest
@@ -99,10 +100,18 @@ def test_floor_scored_for_its_mte_only_gives_the_same_floor(setup, loop, memory_
     assert "tau_res" not in bare.signals and bare.events == []
     for name, sig in bare.signals.items():
         np.testing.assert_array_equal(sig, floor.signals[name], err_msg=name)
-    with_file = run_to_files(setup, {"adrc": loop}, tmp_path / "a",
-                             OutputOptions(floor_signals=True))["adrc"].metrics
-    without = run_to_files(setup, {"adrc": loop}, tmp_path / "b", OutputOptions())["adrc"].metrics
-    assert without["floor_mte_deg"] == with_file["floor_mte_deg"]
+    written = run_to_files(setup, {"adrc": loop}, tmp_path / "a",
+                           OutputOptions(floor_signals=True))["adrc"]
+    with_file = written.metrics
+    without = run_to_files(setup, {"adrc": loop}, tmp_path / "b", OutputOptions())["adrc"]
+    # A floor that writes its signals runs after its run (tau_res shares the model's work
+    # arrays), one scored for its MTE alone runs alongside on a second thread.
+    assert written.wall_s["floor_alongside"] == 0.0 and without.wall_s["floor_alongside"] == 1.0
+    assert without.metrics["floor_mte_deg"] == with_file["floor_mte_deg"]
+    # The floor on its own thread, alongside the run, gives the same metrics as after it.
+    after = run_to_files(setup, {"adrc": loop}, tmp_path / "c", OutputOptions(floor_thread=False))
+    assert after["adrc"].wall_s["floor_alongside"] == 0.0
+    assert after["adrc"].metrics == without.metrics
     # The CSV rows are each sample's values formatted one by one with .10g.
     result = memory_runs[0]
     rows = np.column_stack([result.t] + [result.signals[k] for k in result.signals])
@@ -124,22 +133,29 @@ def test_decimated_csv_keeps_every_nth_sample(setup, loop, memory_runs, tmp_path
     np.testing.assert_allclose(rows[:, 3:5], result.signals["q"][::7], rtol=1e-9, atol=1e-15)
 
 
-def test_interrupted_run_leaves_an_incomplete_file(setup, loop, memory_runs, tmp_path) -> None:
-    seen = []
+@pytest.mark.parametrize("floor_thread", [True, False])
+def test_interrupted_run_leaves_an_incomplete_file(setup, loop, memory_runs, tmp_path,
+                                                    floor_thread) -> None:
+    seen: dict[str, list[int]] = {"adrc": [], "adrc floor": []}
 
     def progress(name: str, done: int, total: int) -> None:
-        seen.append(done)
-        if done >= 1000:
+        seen[name].append(done)
+        if name == "adrc" and done >= 1000:
             raise KeyboardInterrupt("stopped by the user")
 
-    with pytest.raises(KeyboardInterrupt):
-        run_to_files(setup, {"adrc": loop}, tmp_path, OutputOptions(), progress=progress)
+    with pytest.raises(KeyboardInterrupt):        # the user's interrupt, not the floor's stop
+        run_to_files(setup, {"adrc": loop}, tmp_path, OutputOptions(floor_thread=floor_thread),
+                     progress=progress)
+    assert not any(t.name.startswith("floor") for t in threading.enumerate())
     got = read_signals(tmp_path / "adrc.h5")
     assert not got.meta["complete"]
     assert got.status == "interrupted" and "stopped by the user" in got.message
-    assert seen == [500, 1000] and got.t.size == 1000       # both finished chunks
+    assert seen["adrc"] == [500, 1000] and got.t.size == 1000       # both finished chunks
     for name, sig in memory_runs[0].signals.items():
         np.testing.assert_array_equal(got.signals[name], sig[:1000], err_msg=name)
+    # Alongside, the floor ran (or was stopped) on its thread; after the run, never started.
+    assert seen["adrc floor"] == [] if not floor_thread else set(seen["adrc floor"]) <= {
+        500, 1000, 1500}
 
 
 def test_estimate_scales_and_refuses(setup, loop, tmp_path, capsys) -> None:
