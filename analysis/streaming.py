@@ -18,6 +18,8 @@ number of bins, so a one-hour run costs the same memory as a ten-second one:
 from __future__ import annotations
 
 import math
+import queue
+import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -26,7 +28,8 @@ from numpy.typing import NDArray
 
 from adaptive.results import AXES, SimResult
 
-__all__ = ["MetricsAccumulator", "Envelope", "BlockSink", "fan_out", "window_drift"]
+__all__ = ["MetricsAccumulator", "Envelope", "BlockSink", "ThreadSink", "fan_out",
+           "window_drift"]
 
 Signals = dict[str, NDArray[np.float64]]
 
@@ -87,6 +90,57 @@ class BlockSink:
         start, first = pending[0]
         self.sink(start, first if len(pending) == 1 else {
             k: np.concatenate([c[k] for _, c in pending]) for k in first})
+
+
+class ThreadSink:
+    """Chunk sink handing each block to ``sink`` on a worker thread, in order.
+
+    For sinks that spend their time in code that releases the GIL (HDF5 and file writes,
+    the compiled CSV formatter, numpy on whole blocks): the loop computes the next block
+    meanwhile. At most ``depth`` blocks wait (memory stays bounded; a full queue makes the
+    caller wait). An exception in ``sink`` is raised again by the next call or by
+    :meth:`close`; the blocks after it are dropped.
+
+    Parameters
+    ----------
+    sink : callable
+        ``sink(start, signals)`` (:data:`adaptive.loop.ChunkSink`).
+    depth : int, optional
+        Blocks that may wait for the worker (default 2).
+    """
+
+    def __init__(self, sink: Callable[[int, Signals], None], depth: int = 2) -> None:
+        self.sink = sink
+        self._queue: queue.Queue[tuple[int, Signals] | None] = queue.Queue(maxsize=depth)
+        self._error: BaseException | None = None        # to raise in the caller, once
+        self._failed = False                            # the worker drops what follows
+        self._thread = threading.Thread(target=self._work, name="sink-writer", daemon=True)
+        self._thread.start()
+
+    def _work(self) -> None:
+        while (item := self._queue.get()) is not None:
+            if not self._failed:
+                try:
+                    self.sink(*item)
+                except BaseException as exc:            # raised in the caller's thread
+                    self._failed, self._error = True, exc
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
+
+    def __call__(self, start: int, signals: Signals) -> None:
+        """Queue the block of samples ``start ..`` for the worker."""
+        self._raise()
+        self._queue.put((start, signals))
+
+    def close(self) -> None:
+        """Wait until the worker has passed on every queued block; raise its error, if any."""
+        if self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join()
+        self._raise()
 
 
 def _finite(name: str, block: NDArray[np.float64], start: int, dt: float) -> None:

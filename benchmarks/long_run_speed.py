@@ -10,7 +10,7 @@ on the same scenario:
    signal file, CSV (decimated beyond 60 s), residual log, incremental metrics, MTE windows,
    envelopes and figures, metrics.json; by default the floor run goes on a second thread
    alongside the run;
-3. **end to end, floor after**: the same with ``--floor-after`` (one thread).
+3. **end to end, one thread**: the same with ``--one-thread``.
 
 and prints each, as wall time and as CPU time of the process (all its threads; the CPU time
 is what to compare on a machine shared with other jobs), their ratios, the peak resident
@@ -68,18 +68,18 @@ def main() -> None:
     loop.compiled_rollout(loop.pattern([setup.plant.p(), setup.nominal.to_vector(),
                                         setup.plant.k_dist()]))   # compile or load first
     roll: list[tuple[float, float, float, float]] = []
-    e2e: dict[str, list[tuple[float, float]]] = {"alongside": [], "after": []}
+    e2e: dict[str, list[tuple[float, float]]] = {"threads": [], "one": []}
     with tempfile.TemporaryDirectory() as tmp:
         for rep in range(args.repeat):
             run, floor = rollout_only(loop, setup, False), rollout_only(loop, setup, True)
             roll.append((run[0] + floor[0], run[1] + floor[1], run[2] + floor[2], run[1]))
-            for mode, extra in (("alongside", []), ("after", ["--floor-after"])):
+            for mode, extra in (("threads", []), ("one", ["--one-thread"])):
                 out = Path(tmp) / f"{mode}{rep}"
                 t0, c0 = time.perf_counter(), time.process_time()
                 code = gimbal(["run", args.scenario, "--duration", f"{args.seconds:g}",
                                "--controllers", "adrc", "--out", str(out), "--quiet", *extra])
                 e2e[mode].append((time.perf_counter() - t0, time.process_time() - c0))
-                if mode == "alongside":
+                if mode == "threads":
                     res = json.loads((out / "resources.json").read_text())
     sizes = res["file_bytes"]
     wall_roll, cpu_roll = min(r[0] for r in roll), min(r[1] for r in roll)
@@ -89,8 +89,8 @@ def main() -> None:
     print(f"  compiled rollout alone (run + floor): wall {wall_roll:8.2f} s, CPU "
           f"{cpu_roll:8.2f} s ({args.seconds / cpu_roll:6.1f} x real time on CPU time); "
           f"the run alone {min(r[3] for r in roll):.2f} s CPU")
-    for mode, label in (("alongside", "gimbal run end to end               "),
-                        ("after", "gimbal run --floor-after            ")):
+    for mode, label in (("threads", "gimbal run end to end               "),
+                        ("one", "gimbal run --one-thread             ")):
         wall_e2e, cpu_e2e = min(e[0] for e in e2e[mode]), min(e[1] for e in e2e[mode])
         print(f"  {label}: wall {wall_e2e:8.2f} s, CPU {cpu_e2e:8.2f} s "
               f"({args.seconds / cpu_e2e:6.1f} x real time on CPU time): ratio to the rollout "

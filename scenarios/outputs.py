@@ -47,6 +47,7 @@ from analysis.streaming import (
     BlockSink,
     Envelope,
     MetricsAccumulator,
+    ThreadSink,
     fan_out,
     window_drift,
 )
@@ -98,9 +99,11 @@ class OutputOptions:
     """Length of the MTE windows [s]."""
     floor_signals: bool = False
     """Also write the floor run's signals (``<name>_floor.h5``)."""
-    floor_thread: bool = True
-    """Run a compiled floor run that writes no signals on a second thread, alongside its run
-    (the same results; a second core takes its rollout off the wall time)."""
+    threads: bool = True
+    """Use worker threads (the same results and files): a compiled floor run that writes no
+    signals runs alongside its run, and a run's files are written and its metrics
+    accumulated while the loop computes the next block (:class:`analysis.streaming.ThreadSink`);
+    False: one thread, the floor after its run."""
     h5_compression: str = "auto"
     """HDF5 filter of the signal files: ``"auto"`` (``"gzip"`` up to :data:`FULL_CSV_MAX_S`,
     ``"none"`` beyond: gzip alone would cost more than the rollout), or a key of
@@ -338,18 +341,30 @@ def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
                          lambda s: [s[k] for k in names]),
                 _CsvSink(files["residual_log"], RESIDUAL_HEADER, step, dt,
                          lambda s: [s["q"], s["qd"], s["tau_res"]])]
-    blocks = BlockSink(fan_out(*sinks, *csvs))
+    schedule = make_schedule(name, loop, setup, floor, nets)
+    # The files are written on a worker thread while the loop computes the next block
+    # (not beside an online trainer, which decides between chunks).
+    threaded = (writer is not None and options.threads
+                and (schedule is None or schedule.trainer is None))
+    consumers = fan_out(*sinks, *csvs)
+    background = ThreadSink(consumers) if threaded else None
+    blocks = BlockSink(background if background is not None else consumers)
     bare = writer is None and floor     # a floor scored for its MTE: only what that needs
+
+    def close() -> None:
+        blocks.close()
+        if background is not None:
+            background.close()
+
     try:
         result = simulate(loop, setup, floor=floor, compiled=compiled, progress=progress,
-                          sink=blocks, keep=False, timings=timings,
-                          schedule=make_schedule(name, loop, setup, floor, nets),
+                          sink=blocks, keep=False, timings=timings, schedule=schedule,
                           derived=not bare,
                           channels=MetricsAccumulator.CHANNELS if bare else None)
-        blocks.close()
+        close()
     except BaseException as exc:
         with contextlib.suppress(Exception):        # every chunk received goes to the file;
-            blocks.close()                          # the first error is the one raised
+            close()                                 # the first error is the one raised
         if writer is not None:
             writer.close("interrupted", f"{type(exc).__name__}: {exc}", complete=False)
         raise
@@ -410,7 +425,7 @@ def run_to_files(setup: ScenarioSetup, loops: dict[str, ClosedLoop], out: Path,
         # (each run binds its own work arrays, and the C loop releases the GIL): it runs on a
         # second thread alongside. A floor that writes its signals evaluates tau_res with the
         # model's shared work arrays, so it runs after the run.
-        alongside = compiled and options.floor_thread and not options.floor_signals
+        alongside = compiled and options.threads and not options.floor_signals
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="floor") as pool:
             t0 = time.perf_counter()
             job = (pool.submit(_stream_one, loop, setup, out, name, options, True, compiled,

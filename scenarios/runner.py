@@ -57,6 +57,15 @@ NOISE_BLOCK = 65_536
 DERIVED_FROM = ("q", "qd", "qdd", "tau_motor", "contact")
 
 
+@functools.lru_cache(maxsize=2)
+def _noise_block(seed: int, b: int, std: float) -> NDArray[np.float64]:
+    """Encoder noise block ``b`` (:data:`NOISE_BLOCK` steps, read-only): cached, because a
+    run's segments are shorter than a block and ask for each block several times."""
+    draw = np.random.default_rng([seed, b]).normal(0.0, std, (NOISE_BLOCK, 2))
+    draw.flags.writeable = False
+    return draw
+
+
 @dataclass(frozen=True)
 class ScenarioSetup:
     """Everything a scenario defines, loaded and in SI.
@@ -112,8 +121,7 @@ class ScenarioSetup:
             return np.zeros((k1 - k0, 2))
         blocks = []
         for b in range(k0 // NOISE_BLOCK, (k1 - 1) // NOISE_BLOCK + 1 if k1 > k0 else 0):
-            rng = np.random.default_rng([self.noise_seed, b])
-            draw = rng.normal(0.0, self.noise_std, (NOISE_BLOCK, 2))
+            draw = _noise_block(self.noise_seed, b, self.noise_std)
             lo, hi = max(k0 - b * NOISE_BLOCK, 0), min(k1 - b * NOISE_BLOCK, NOISE_BLOCK)
             blocks.append(draw[lo:hi])
         return np.vstack(blocks) if blocks else np.zeros((0, 2))

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 
 from adaptive.results import SimResult
 from analysis.metrics import tracking_metrics
-from analysis.streaming import BlockSink, Envelope, MetricsAccumulator, window_drift
+from analysis.streaming import BlockSink, Envelope, MetricsAccumulator, ThreadSink, window_drift
 
 DT = 1e-3
 
@@ -151,3 +153,49 @@ def test_block_sink_joins_chunks_in_order() -> None:
     # Two chunks of 10 joined into one block of 20, the rest at close; every sample in order.
     assert [s for s, _ in got] == [0, 20]
     assert [v for _, vals in got for v in vals] == list(np.arange(30.0))
+
+
+def test_block_sink_on_close_only_and_with_chosen_channels() -> None:
+    got: list[tuple[int, dict]] = []
+    blocks = BlockSink(lambda start, signals: got.append((start, signals)), block=None,
+                       channels=("q",))
+    for k in range(0, 50, 10):
+        blocks(k, {"q": np.full((10, 2), float(k)), "y": np.zeros((10, 2))})
+    assert got == []                            # block=None: nothing passes before close
+    blocks.close()
+    assert [s for s, _ in got] == [0] and list(got[0][1]) == ["q"]
+    np.testing.assert_array_equal(got[0][1]["q"][:, 0], np.repeat(np.arange(0.0, 50, 10), 10))
+
+
+def test_thread_sink_passes_every_block_in_order_on_its_thread() -> None:
+    seen: list[tuple[int, float, str]] = []
+
+    def sink(start: int, signals: dict) -> None:
+        seen.append((start, float(signals["q"][0, 0]), threading.current_thread().name))
+
+    background = ThreadSink(sink, depth=1)
+    for k in range(20):
+        background(10 * k, {"q": np.full((10, 2), float(k))})
+    background.close()
+    assert [(s, v) for s, v, _ in seen] == [(10 * k, float(k)) for k in range(20)]
+    assert {name for _, _, name in seen} == {"sink-writer"}
+    background.close()                          # closing twice is harmless
+
+
+def test_thread_sink_raises_the_sinks_error_in_the_caller() -> None:
+    calls: list[int] = []
+
+    def sink(start: int, signals: dict) -> None:
+        calls.append(start)
+        if start == 10:
+            raise OSError("disk full")
+
+    background = ThreadSink(sink)
+    background(0, {"q": np.zeros((10, 2))})
+    background(10, {"q": np.zeros((10, 2))})
+    with pytest.raises(OSError, match="disk full"):     # by a later call or by close
+        for k in range(20, 200, 10):
+            background(k, {"q": np.zeros((10, 2))})
+        background.close()
+    background.close()
+    assert calls[:2] == [0, 10] and all(c <= 10 for c in calls)   # nothing after the error

@@ -109,7 +109,7 @@ def test_floor_scored_for_its_mte_only_gives_the_same_floor(setup, loop, memory_
     assert written.wall_s["floor_alongside"] == 0.0 and without.wall_s["floor_alongside"] == 1.0
     assert without.metrics["floor_mte_deg"] == with_file["floor_mte_deg"]
     # The floor on its own thread, alongside the run, gives the same metrics as after it.
-    after = run_to_files(setup, {"adrc": loop}, tmp_path / "c", OutputOptions(floor_thread=False))
+    after = run_to_files(setup, {"adrc": loop}, tmp_path / "c", OutputOptions(threads=False))
     assert after["adrc"].wall_s["floor_alongside"] == 0.0
     assert after["adrc"].metrics == without.metrics
     # The CSV rows are each sample's values formatted one by one with .10g.
@@ -133,9 +133,9 @@ def test_decimated_csv_keeps_every_nth_sample(setup, loop, memory_runs, tmp_path
     np.testing.assert_allclose(rows[:, 3:5], result.signals["q"][::7], rtol=1e-9, atol=1e-15)
 
 
-@pytest.mark.parametrize("floor_thread", [True, False])
+@pytest.mark.parametrize("threads", [True, False])
 def test_interrupted_run_leaves_an_incomplete_file(setup, loop, memory_runs, tmp_path,
-                                                    floor_thread) -> None:
+                                                    threads) -> None:
     seen: dict[str, list[int]] = {"adrc": [], "adrc floor": []}
 
     def progress(name: str, done: int, total: int) -> None:
@@ -144,7 +144,7 @@ def test_interrupted_run_leaves_an_incomplete_file(setup, loop, memory_runs, tmp
             raise KeyboardInterrupt("stopped by the user")
 
     with pytest.raises(KeyboardInterrupt):        # the user's interrupt, not the floor's stop
-        run_to_files(setup, {"adrc": loop}, tmp_path, OutputOptions(floor_thread=floor_thread),
+        run_to_files(setup, {"adrc": loop}, tmp_path, OutputOptions(threads=threads),
                      progress=progress)
     assert not any(t.name.startswith("floor") for t in threading.enumerate())
     got = read_signals(tmp_path / "adrc.h5")
@@ -154,7 +154,7 @@ def test_interrupted_run_leaves_an_incomplete_file(setup, loop, memory_runs, tmp
     for name, sig in memory_runs[0].signals.items():
         np.testing.assert_array_equal(got.signals[name], sig[:1000], err_msg=name)
     # Alongside, the floor ran (or was stopped) on its thread; after the run, never started.
-    assert seen["adrc floor"] == [] if not floor_thread else set(seen["adrc floor"]) <= {
+    assert seen["adrc floor"] == [] if not threads else set(seen["adrc floor"]) <= {
         500, 1000, 1500}
 
 
