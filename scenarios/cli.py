@@ -190,7 +190,7 @@ def _run(args: argparse.Namespace) -> int:
     from .runner import setup_scenario
     from .scenario import load_scenario
 
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     _check_run_options(args)
     scenario = load_scenario(args.scenario, max_duration=args.max_duration)
     timing = {k: v for k, v in (("mode", args.mode), ("scheme", args.scheme),
@@ -251,15 +251,18 @@ def _run(args: argparse.Namespace) -> int:
     (out / "metrics.json").write_text(json.dumps(summary, indent=2))
     if "adrc" in runs and len(runs) > 1:
         (out / "metrics.md").write_text(metrics_table(per_controller) + "\n")
-    resources = resources_summary(estimate, runs, time.perf_counter() - wall0)
+    resources = resources_summary(estimate, runs, time.perf_counter() - wall0,
+                                  time.process_time() - cpu0)
     (out / "resources.json").write_text(json.dumps(resources, indent=2))
     step = options.csv_step(scenario.duration)
     csv_note = ("no CSV" if step is None else "CSV at full rate" if step == 1
                 else f"CSV every {step}th sample (full rate in the .h5)")
     print(f"  wrote {out}/metrics.json, resources.json, <controller>.h5 (all signals, full "
           f"rate), {csv_note}, _residual_log.csv, _mte_windows.csv, figures")
+    alongside = any(run.wall_s["floor_alongside"] for run in runs.values())
     print(f"  peak memory {resources['peak_rss_bytes'] / 2**20:.0f} MB; wall time "
-          f"{resources['wall_total_s']:.1f} s, of which the compiled rollout (run and floor) "
+          f"{resources['wall_total_s']:.1f} s, CPU time {resources['cpu_total_s']:.1f} s; "
+          f"compiled rollout (run and floor{', on two threads' if alongside else ''}) "
           f"{resources['rollout_total_s']:.1f} s")
     return 3 if any(run.diverged for run in runs.values()) else 0
 

@@ -15,8 +15,10 @@ Per controller ``<name>``, all written chunk by chunk as the loop computes them:
     The floor run's signals, only with ``floor_signals`` (its metrics are always computed).
 
 Figures are drawn from min/max envelopes (:class:`analysis.streaming.Envelope`, 2000 bins),
-so a one-hour run gives its figures in about a second. :func:`estimate_run` predicts the
-memory and disk a run needs, and :func:`check_limits` refuses one that does not fit.
+so a one-hour run gives its figures in about a second. With ``threads`` (default) the files
+are written on a worker thread while the loop computes the next block, and a floor run that
+writes no signals runs on a second thread alongside its run. :func:`estimate_run` predicts
+the memory and disk a run needs, and :func:`check_limits` refuses one that does not fit.
 """
 
 from __future__ import annotations
@@ -208,8 +210,9 @@ def estimate_run(setup: ScenarioSetup, loops: dict[str, ClosedLoop],
                  options: OutputOptions) -> RunEstimate:
     """Predict the peak memory and the disk use of :func:`run_to_files`.
 
-    Memory: the process as it is now, the stream buffers (a segment of inputs, the synthetic
-    base motion's temporaries, the HDF5 write buffer, the envelopes) and
+    Memory: the process as it is now, the stream buffers (a segment of inputs and the
+    synthetic base motion's temporaries, for the run and, with ``threads``, its floor at the
+    same time; the blocks on their way to the files; the envelopes) and
     :data:`FIXED_OVERHEAD`; none of it grows with the run length. Disk: the signal files at
     :data:`H5_RATIO` of their raw size, CSV rows at :data:`CSV_VALUE_BYTES` per value.
     """
@@ -230,9 +233,12 @@ def estimate_run(setup: ScenarioSetup, loops: dict[str, ClosedLoop],
             files[f"{name}_residual_log.csv"] = rows * CSV_VALUE_BYTES * len(RESIDUAL_HEADER)
         files[f"{name}_mte_windows.csv"] = 64 * (1 + int(n * setup.loop_config.dt
                                                          / options.mte_window_s))
-        buffers = max(buffers, 3 * bytes_per_sample(names) * 10_000)   # HDF5 buffer + stack
-    inputs = 8 * (SEGMENT_STEPS + 1) * (2 + 12 + 2 + 1) * 3           # inputs + conversions
-    synthetic = 8 * 20_000 * 24 * 5                                   # one window's sines
+        # blocks of a segment: being collected, joined, queued for the writer thread
+        # (ThreadSink's depth 2) and being written
+        buffers = max(buffers, 5 * bytes_per_sample(names) * SEGMENT_STEPS)
+    threads = 2 if options.threads else 1                             # run and floor at once
+    inputs = threads * 8 * (SEGMENT_STEPS + 1) * (2 + 12 + 2 + 1) * 3  # inputs + conversions
+    synthetic = threads * 8 * 20_000 * 24 * 5                          # one window's sines
     envelopes = len(loops) * len(PLOT_CHANNELS) * 2000 * 2 * 2 * 8
     memory = _current_rss_bytes() + inputs + synthetic + buffers + envelopes + FIXED_OVERHEAD
     runs = len(loops) * 2
@@ -472,14 +478,18 @@ def _write_windows(path: Path, windows: list[dict[str, Any]]) -> None:
 
 
 def resources_summary(estimate: RunEstimate, runs: dict[str, StreamedRun],
-                      wall_total_s: float) -> dict[str, Any]:
-    """The resources a run used next to the estimate (``resources.json``)."""
+                      wall_total_s: float, cpu_total_s: float | None = None) -> dict[str, Any]:
+    """The resources a run used next to the estimate (``resources.json``): ``rollout_total_s``
+    adds the run's and the floor's rollout times, which overlap when the floor ran alongside
+    (``floor_alongside`` in ``wall_s``); ``cpu_total_s`` is the process's CPU time, all
+    threads."""
     sizes = {str(p.name): p.stat().st_size for run in runs.values() for p in run.files.values()
              if p.exists()}
     rollout = sum(run.wall_s.get("run_rollout_s", 0.0) + run.wall_s.get("floor_rollout_s", 0.0)
                   for run in runs.values())
     return {"estimate": asdict(estimate), "peak_rss_bytes": peak_rss_bytes(),
-            "wall_total_s": wall_total_s, "rollout_total_s": rollout,
+            "wall_total_s": wall_total_s, "cpu_total_s": cpu_total_s,
+            "rollout_total_s": rollout,
             "wall_over_rollout": wall_total_s / rollout if rollout > 0 else None,
             "wall_s": {name: run.wall_s for name, run in runs.items()},
             "file_bytes": sizes}
