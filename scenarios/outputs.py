@@ -306,7 +306,9 @@ class StreamedRun:
     """Wall time of the run and of its floor run [s], and their parts (``run_rollout_s``,
     ``run_inputs_s``, ``run_sinks_s``, ``floor_...``: see :func:`scenarios.runner.simulate`);
     ``floor_alongside`` (1.0 if the floor ran on a second thread alongside the run, else 0.0)
-    and ``floor_waited_s`` (from the end of the run to the end of its floor)."""
+    and ``floor_waited_s`` (from the end of the run to the end of its floor). With threads,
+    ``run_sinks_s`` is the loop's thread's part (joining, ``tau_res``, queueing the blocks);
+    the files are written meanwhile on the worker thread."""
     result: SimResult
     """Status, message, events and metadata (no samples)."""
 
