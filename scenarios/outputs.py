@@ -421,19 +421,20 @@ def run_to_files(setup: ScenarioSetup, loops: dict[str, ClosedLoop], out: Path,
         if compiled:                     # build or load the loop before the clocks start
             loop.compiled_rollout(loop.pattern([setup.plant.p(), setup.nominal.to_vector(),
                                                 setup.plant.k_dist()]))
+        # A floor scored for its MTE alone shares nothing with its run but the compiled loop
+        # (each run binds its own work arrays, and the C loop releases the GIL): it runs on a
+        # second thread alongside (its run's progress is the one shown). A floor that writes
+        # its signals evaluates tau_res with the model's shared work arrays, so it runs after.
+        alongside = compiled and options.threads and not options.floor_signals
         stop = threading.Event()
 
         def report_floor(done: int, total: int, label: str = f"{name} floor",
-                         stop: threading.Event = stop) -> None:
+                         stop: threading.Event = stop, shown: bool = not alongside) -> None:
             if stop.is_set():
                 raise _Stopped(f"{label}: stopped because its run stopped")
-            report(done, total, label)
+            if shown:
+                report(done, total, label)
 
-        # A floor scored for its MTE alone shares nothing with its run but the compiled loop
-        # (each run binds its own work arrays, and the C loop releases the GIL): it runs on a
-        # second thread alongside. A floor that writes its signals evaluates tau_res with the
-        # model's shared work arrays, so it runs after the run.
-        alongside = compiled and options.threads and not options.floor_signals
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="floor") as pool:
             t0 = time.perf_counter()
             job = (pool.submit(_stream_one, loop, setup, out, name, options, True, compiled,

@@ -153,9 +153,8 @@ def test_interrupted_run_leaves_an_incomplete_file(setup, loop, memory_runs, tmp
     assert seen["adrc"] == [500, 1000] and got.t.size == 1000       # both finished chunks
     for name, sig in memory_runs[0].signals.items():
         np.testing.assert_array_equal(got.signals[name], sig[:1000], err_msg=name)
-    # Alongside, the floor ran (or was stopped) on its thread; after the run, never started.
-    assert seen["adrc floor"] == [] if not threads else set(seen["adrc floor"]) <= {
-        500, 1000, 1500}
+    # After the run the floor never started; alongside it, its progress is not shown.
+    assert seen["adrc floor"] == []
 
 
 def test_estimate_scales_and_refuses(setup, loop, tmp_path, capsys) -> None:
