@@ -331,7 +331,8 @@ def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
     env = Envelope(setup.n, dt, PLOT_CHANNELS)
     names = (*loop.signal_names, "tau_res")
     files: dict[str, Path] = {}
-    sinks: list[Any] = [acc] if floor else [acc, adapt, env]   # the floor gives its metrics
+    adapting = bool(setup.scenario.switch or setup.scenario.roles)  # else no adaptation block
+    sinks: list[Any] = [acc] if floor else [acc, adapt if adapting else None, env]
     csvs: list[_CsvSink] = []
     writer = None
     if not floor or options.floor_signals:

@@ -517,7 +517,8 @@ def run_scenario(scenario: Scenario, controllers: list[str] | None = None,
         adapt = AdaptationMetrics(setup.loop_config.dt, setup.n)
 
         result = simulate(loop, setup, compiled=compiled, progress=report,
-                          sink=fan_out(acc, adapt),
+                          sink=fan_out(acc, adapt if scenario.switch or scenario.roles
+                                       else None),
                           schedule=make_schedule(name, loop, setup, False, nets))
         metrics: dict[str, Any] = acc.result()
         metrics.update(adaptation_block(scenario, adapt, result.meta))
