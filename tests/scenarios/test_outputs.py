@@ -100,6 +100,11 @@ def test_floor_scored_for_its_mte_only_gives_the_same_floor(setup, loop, memory_
     assert "tau_res" not in bare.signals and bare.events == []
     for name, sig in bare.signals.items():
         np.testing.assert_array_equal(sig, floor.signals[name], err_msg=name)
+    few = simulate(loop, setup, floor=True, derived=False, channels=("q", "ref"))
+    assert list(few.signals) == ["q", "ref"]
+    np.testing.assert_array_equal(few.signals["q"], floor.signals["q"])
+    with pytest.raises(ValueError, match=r"lack \['contact', 'qd', 'qdd', 'tau_motor'\]"):
+        simulate(loop, setup, channels=("q", "ref"))
     written = run_to_files(setup, {"adrc": loop}, tmp_path / "a",
                            OutputOptions(floor_signals=True))["adrc"]
     with_file = written.metrics
