@@ -203,7 +203,7 @@ def _run(args: argparse.Namespace) -> int:
                                list(scenario.roles))
     options = OutputOptions(csv=args.csv, csv_every=args.csv_every,
                             mte_window_s=args.mte_window, floor_signals=args.floor_signals,
-                            threads=not args.one_thread,
+                            threads=False if args.one_thread else None,
                             h5_compression=args.h5_compression)
     out = args.outputs.folder(Path(args.out or f"runs/{scenario.name}"), "--out")
     _check_cache(args.outputs)
@@ -531,8 +531,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--floor-signals", action="store_true",
                      help="also write the floor run's signals (<controller>_floor.h5)")
     run.add_argument("--one-thread", action="store_true",
-                     help="no worker threads: the floor run after its run, the files written "
-                          "between the loop's blocks (the same results; for one core)")
+                     help="no worker threads (used beyond 60 s by default): the floor run "
+                          "after its run, the files written between the loop's blocks (the "
+                          "same results; for one core)")
     run.add_argument("--max-memory-gb", type=float, default=2.0,
                      help="refuse a run estimated to need more memory (default 2)")
     run.add_argument("--max-disk-gb", type=float, default=5.0,

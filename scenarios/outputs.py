@@ -15,9 +15,10 @@ Per controller ``<name>``, all written chunk by chunk as the loop computes them:
     The floor run's signals, only with ``floor_signals`` (its metrics are always computed).
 
 Figures are drawn from min/max envelopes (:class:`analysis.streaming.Envelope`, 2000 bins),
-so a one-hour run gives its figures in about a second. With ``threads`` (default) the files
-are written on a worker thread while the loop computes the next block, and a floor run that
-writes no signals runs on a second thread alongside its run. :func:`estimate_run` predicts
+so a one-hour run gives its figures in about a second. Runs longer than
+:data:`FULL_CSV_MAX_S` use threads (``threads``): the files are written on a worker thread
+while the loop computes the next block, and a floor run that writes no signals runs on a
+second thread alongside its run. :func:`estimate_run` predicts
 the memory and disk a run needs, and :func:`check_limits` refuses one that does not fit.
 """
 
@@ -101,11 +102,13 @@ class OutputOptions:
     """Length of the MTE windows [s]."""
     floor_signals: bool = False
     """Also write the floor run's signals (``<name>_floor.h5``)."""
-    threads: bool = True
+    threads: bool | None = None
     """Use worker threads (the same results and files): a compiled floor run that writes no
-    signals runs alongside its run, and a run's files are written and its metrics
-    accumulated while the loop computes the next block (:class:`analysis.streaming.ThreadSink`);
-    False: one thread, the floor after its run."""
+    signals runs alongside its run, and a run's files, if uncompressed, are written and its
+    metrics accumulated while the loop computes the next block
+    (:class:`analysis.streaming.ThreadSink`). None (default): for runs longer than
+    :data:`FULL_CSV_MAX_S` (shorter ones, with their full-rate CSV and gzip, were measured
+    10-15 % slower in wall time with them); False: one thread, the floor after its run."""
     h5_compression: str = "auto"
     """HDF5 filter of the signal files: ``"auto"`` (``"gzip"`` up to :data:`FULL_CSV_MAX_S`,
     ``"none"`` beyond: gzip alone would cost more than the rollout), or a key of
@@ -122,6 +125,12 @@ class OutputOptions:
                              f"{['auto', *COMPRESSIONS]}")
         if not (math.isfinite(self.mte_window_s) and self.mte_window_s > 0):
             raise ValueError(f"mte_window_s = {self.mte_window_s!r} must be > 0 [s]")
+        if self.threads not in (None, True, False):
+            raise ValueError(f"threads = {self.threads!r}; allowed: None, True, False")
+
+    def threaded(self, duration: float) -> bool:
+        """Whether a run of ``duration`` [s] uses worker threads (resolves None)."""
+        return self.threads if self.threads is not None else duration > FULL_CSV_MAX_S
 
     def compression(self, duration: float) -> str:
         """The HDF5 filter of a run of ``duration`` [s] (resolves ``"auto"``)."""
@@ -236,7 +245,7 @@ def estimate_run(setup: ScenarioSetup, loops: dict[str, ClosedLoop],
         # blocks of a segment: being collected, joined, queued for the writer thread
         # (ThreadSink's depth 2) and being written
         buffers = max(buffers, 5 * bytes_per_sample(names) * SEGMENT_STEPS)
-    threads = 2 if options.threads else 1                             # run and floor at once
+    threads = 2 if options.threaded(setup.scenario.duration) else 1   # run and floor at once
     inputs = threads * 8 * (SEGMENT_STEPS + 1) * (2 + 12 + 2 + 1) * 3  # inputs + conversions
     synthetic = threads * 8 * 20_000 * 24 * 5                          # one window's sines
     envelopes = len(loops) * len(PLOT_CHANNELS) * 2000 * 2 * 2 * 8
@@ -351,9 +360,11 @@ def _stream_one(loop: ClosedLoop, setup: ScenarioSetup, out: Path, name: str,
                 _CsvSink(files["residual_log"], RESIDUAL_HEADER, step, dt,
                          lambda s: [s["q"], s["qd"], s["tau_res"]])]
     schedule = make_schedule(name, loop, setup, floor, nets)
-    # The files are written on a worker thread while the loop computes the next block
-    # (not beside an online trainer, which decides between chunks).
-    threaded = (writer is not None and options.threads
+    # The files are written on a worker thread while the loop computes the next block; not
+    # beside an online trainer (it decides between chunks), nor into a compressed HDF5 file
+    # (h5py holds the GIL while it compresses, and the loop would wait for it).
+    threaded = (writer is not None and options.threaded(setup.scenario.duration)
+                and options.compression(setup.scenario.duration) == "none"
                 and (schedule is None or schedule.trainer is None))
     consumers = fan_out(*sinks, *csvs)
     background = ThreadSink(consumers) if threaded else None
@@ -426,7 +437,8 @@ def run_to_files(setup: ScenarioSetup, loops: dict[str, ClosedLoop], out: Path,
         # (each run binds its own work arrays, and the C loop releases the GIL): it runs on a
         # second thread alongside (its run's progress is the one shown). A floor that writes
         # its signals evaluates tau_res with the model's shared work arrays, so it runs after.
-        alongside = compiled and options.threads and not options.floor_signals
+        alongside = (compiled and options.threaded(setup.scenario.duration)
+                     and not options.floor_signals)
         stop = threading.Event()
 
         def report_floor(done: int, total: int, label: str = f"{name} floor",

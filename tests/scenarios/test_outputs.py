@@ -106,9 +106,10 @@ def test_floor_scored_for_its_mte_only_gives_the_same_floor(setup, loop, memory_
     with pytest.raises(ValueError, match=r"lack \['contact', 'qd', 'qdd', 'tau_motor'\]"):
         simulate(loop, setup, channels=("q", "ref"))
     written = run_to_files(setup, {"adrc": loop}, tmp_path / "a",
-                           OutputOptions(floor_signals=True))["adrc"]
+                           OutputOptions(floor_signals=True, threads=True))["adrc"]
     with_file = written.metrics
-    without = run_to_files(setup, {"adrc": loop}, tmp_path / "b", OutputOptions())["adrc"]
+    without = run_to_files(setup, {"adrc": loop}, tmp_path / "b",
+                           OutputOptions(threads=True))["adrc"]
     # A floor that writes its signals runs after its run (tau_res shares the model's work
     # arrays), one scored for its MTE alone runs alongside on a second thread.
     assert written.wall_s["floor_alongside"] == 0.0 and without.wall_s["floor_alongside"] == 1.0
@@ -127,6 +128,7 @@ def test_floor_scored_for_its_mte_only_gives_the_same_floor(setup, loop, memory_
 
 def test_decimated_csv_keeps_every_nth_sample(setup, loop, memory_runs, tmp_path) -> None:
     run_to_files(setup, {"adrc": loop}, tmp_path, OutputOptions(csv="decimated", csv_every=7,
+                                                                threads=True,
                                                                 h5_compression="none"))
     rows = np.loadtxt(tmp_path / "adrc.csv", delimiter=",", skiprows=1)
     result = memory_runs[0]
@@ -149,7 +151,8 @@ def test_interrupted_run_leaves_an_incomplete_file(setup, loop, memory_runs, tmp
             raise KeyboardInterrupt("stopped by the user")
 
     with pytest.raises(KeyboardInterrupt):        # the user's interrupt, not the floor's stop
-        run_to_files(setup, {"adrc": loop}, tmp_path, OutputOptions(threads=threads),
+        run_to_files(setup, {"adrc": loop}, tmp_path,   # uncompressed: the writer thread too
+                     OutputOptions(threads=threads, h5_compression="none"),
                      progress=progress)
     assert not any(t.name.startswith("floor") for t in threading.enumerate())
     got = read_signals(tmp_path / "adrc.h5")
@@ -163,7 +166,7 @@ def test_interrupted_run_leaves_an_incomplete_file(setup, loop, memory_runs, tmp
 
 
 def test_estimate_scales_and_refuses(setup, loop, tmp_path, capsys) -> None:
-    opts = OutputOptions(csv="none", h5_compression="gzip")
+    opts = OutputOptions(csv="none", h5_compression="gzip", threads=True)
     short = estimate_run(setup, {"adrc": loop}, opts)
     long_setup = setup_scenario(dataclasses.replace(setup.scenario, duration=3600.0))
     long = estimate_run(long_setup, {"adrc": loop}, opts)
@@ -184,6 +187,9 @@ def test_estimate_scales_and_refuses(setup, loop, tmp_path, capsys) -> None:
 
 def test_auto_compression_follows_the_run_length() -> None:
     opts = OutputOptions()
+    assert not opts.threaded(60.0) and opts.threaded(60.001)      # threads for long runs
+    assert OutputOptions(threads=True).threaded(1.0) and not OutputOptions(
+        threads=False).threaded(3600.0)
     assert opts.compression(60.0) == "gzip" and opts.compression(60.001) == "none"
     assert OutputOptions(h5_compression="lzf").compression(3600.0) == "lzf"
     with pytest.raises(ValueError, match=r"h5_compression = 'fast'; allowed: \['auto', 'gzip'"):
