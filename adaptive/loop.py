@@ -51,6 +51,8 @@ the compiled rollout to rounding.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import hashlib
 import json
 import logging
@@ -71,7 +73,15 @@ from codegen import validation as check
 from .controllers.base import Controller
 from .integrators import StiffBlock, etdrk4, rk4
 from .plant import GimbalPlant
-from .rollout import BAD_SIGNAL, BAD_STATE, OK, CompiledRollout, driver_source, split_constant_parts
+from .rollout import (
+    BAD_SIGNAL,
+    BAD_STATE,
+    OK,
+    CompiledRollout,
+    driver_source,
+    rollout_sizes,
+    split_constant_parts,
+)
 
 __all__ = ["LoopConfig", "ClosedLoop", "RolloutOutput", "ChunkSink", "DIVERGENCE_BOUNDS",
            "TIMING_MODES", "TIMING_LIMITS", "LOOP_CFLAGS", "SCHEMES", "REF_SCHEMES"]
@@ -159,7 +169,8 @@ class LoopConfig:
 
 
 #: ``sink(start, signals)``: called once per chunk with the index of the chunk's first sample
-#: and its signals (name -> (m, 2) array), in order; the arrays are the sink's to keep.
+#: and its signals (name -> (m, 2) array, read-only views of the run's output rows), in
+#: order; the arrays are the sink's to keep (nothing writes to them again).
 ChunkSink = Callable[[int, dict[str, NDArray[np.float64]]], None]
 
 
@@ -220,11 +231,16 @@ class ClosedLoop:
         self.uses_flow = bool(
             self.reference_states and config.ref_scheme == "flow"
             and tuple(getattr(controller, "reference_flow_states", ())) == self.reference_states)
-        self.step = self._build_step()
         #: compiled rollouts by zero pattern of the run constants (None: general code)
         self._compiled: dict[Pattern | None, CompiledRollout | None] = {}
 
     # -- construction --------------------------------------------------------------------
+    @functools.cached_property
+    def step(self) -> ca.Function:
+        """The control step as one CasADi function (see the module docstring), built on first
+        use: a loop whose compiled rollout is cached runs without it."""
+        return self._build_step()
+
     def _symbols(self) -> dict[str, ca.SX]:
         n_p = self.plant.p().size
         return {"X": ca.SX.sym("X", self.n_x), "ref0": ca.SX.sym("ref0", 2),
@@ -495,22 +511,23 @@ class ClosedLoop:
                     all(h or not p for h, p in zip(hm, pm, strict=True))
                     for hm, pm in zip(have, pattern, strict=True))):
                 return roll
-        parts = self._step_parts() or (self.step,)
-        consts_fn, *fns = split_constant_parts(
-            *(self.specialized_step(pattern, f) for f in parts))
-        step, ref_fns = fns[-1], fns[:-1]
 
         def build(folder: Path) -> dict[str, Any]:
+            parts = self._step_parts() or (self.step,)
+            consts_fn, *fns = split_constant_parts(
+                *(self.specialized_step(pattern, f) for f in parts))
+            step, ref_fns = fns[-1], fns[:-1]
             for fn in (consts_fn, *fns):
                 fn.save(str(folder / f"{fn.name()}.casadi"))
-            return cache.compile_c([consts_fn, *fns], folder, "loop", LOOP_CFLAGS,
+            meta = cache.compile_c([consts_fn, *fns], folder, "loop", LOOP_CFLAGS,
                                    driver_source(step, consts_fn, *ref_fns))
+            return {**meta, "sizes": rollout_sizes(consts_fn, step, ref_fns)}
 
         entry, built = cache.load_or_build(self.digest(pattern), build, kind="loops")
         roll = None
         if entry.manifest.get("compiled"):
-            roll = CompiledRollout(entry.path("loop.so"), consts_fn, step, self._bounds(),
-                                   ref_fns)
+            roll = CompiledRollout(entry.path("loop.so"), entry.manifest["sizes"],
+                                   self._bounds())
         else:
             log.warning("no compiled loop in %s (%s); using the Python step loop", entry.folder,
                         entry.manifest.get("compiler_error", ""))
@@ -524,7 +541,8 @@ class ClosedLoop:
             p_nom: NDArray[np.float64], k_dist: NDArray[np.float64],
             p_ctrl: NDArray[np.float64], compiled: bool = True,
             progress: Callable[[int, int], None] | None = None, *,
-            sink: ChunkSink | None = None, start_step: int = 0) -> RolloutOutput:
+            sink: ChunkSink | None = None, sink_block: int | None = None,
+            start_step: int = 0) -> RolloutOutput:
         """Simulate ``n = len(noise)`` control steps.
 
         Parameters
@@ -552,6 +570,10 @@ class ClosedLoop:
             ``sink(start, signals)`` receives each chunk's samples as it is computed (index of
             its first sample, name -> (m, 2) arrays) instead of the run keeping them, so
             memory does not grow with the run (:data:`ChunkSink`).
+        sink_block : int, optional
+            Give ``sink`` blocks of at least this many samples (consecutive chunks as one
+            view, no copy; the rest at the end or at a divergence, and the finished samples
+            when an exception stops the run) instead of one call per chunk.
         start_step : int
             Index of the first step when this run continues an earlier one at
             ``t = start_step dt``: shifts the sample indices given to ``sink``, the returned
@@ -569,7 +591,7 @@ class ClosedLoop:
         roll = self.compiled_rollout(self.pattern(consts)) if compiled else None
         chunk = self.config.chunk if roll is not None else 1
         return self._rollout(roll, x0, ref, base, noise, consts, chunk, progress, sink,
-                             start_step)
+                             sink_block or 1, start_step)
 
     def _check_shapes(self, ref: NDArray[np.float64], base: NDArray[np.float64],
                       noise: NDArray[np.float64], where: str) -> None:
@@ -597,38 +619,55 @@ class ClosedLoop:
                  ref: NDArray[np.float64], base: NDArray[np.float64],
                  noise: NDArray[np.float64], consts: list[NDArray[np.float64]], chunk: int,
                  progress: Callable[[int, int], None] | None, sink: ChunkSink | None,
-                 start_step: int) -> RolloutOutput:
+                 sink_block: int, start_step: int) -> RolloutOutput:
         """Chunks of the compiled C loop (``roll``) or of Python steps (``roll`` None)."""
         n = noise.shape[0]
         ref, base, noise = (np.ascontiguousarray(a, dtype=np.float64) for a in (ref, base, noise))
         out = np.empty((n, 2 * len(self.signal_names)))
         x = np.array(x0, dtype=np.float64)
         bound = roll.bind(consts) if roll is not None else None
-        done, bad = 0, None
-        while done < n:
-            m = min(chunk, n - done)
-            if bound is not None:
-                st = bound(m, x, ref[done:], base[done:], noise[done:], out[done:])
-                kept, code = st.kept, st.code
-            else:
-                kept, code, x = self._python_steps(m, x, ref[done:], base[done:], noise[done:],
-                                                   consts, out[done:])
-            if code == BAD_SIGNAL:
-                bad = self._first_divergence(out[done + kept:done + kept + 1],
-                                             np.zeros((0, 0)), done + kept)
-            elif code == BAD_STATE:
-                bad = (done + kept, "loop state not finite")
-            elif code != OK:
-                raise RuntimeError(f"compiled loop step failed at sample {done + kept}")
-            if sink is not None and kept:
-                block = out[done:done + kept]
-                sink(start_step + done, {name: block[:, 2 * j:2 * j + 2].copy()
-                                         for j, name in enumerate(self.signal_names)})
-            done += kept
-            if bad is not None:
-                break
-            if progress is not None:
-                progress(done, n)
+        done, bad, given = 0, None, 0
+
+        def give(upto: int) -> None:
+            """Rows ``given .. upto`` to the sink, as views (rows of ``out`` are written
+            once, so the sink may keep them)."""
+            nonlocal given
+            if sink is None or upto <= given:
+                return
+            block = out[given:upto]
+            block.flags.writeable = False
+            first, given = given, upto
+            sink(start_step + first, {name: block[:, 2 * j:2 * j + 2]
+                                      for j, name in enumerate(self.signal_names)})
+
+        try:
+            while done < n:
+                m = min(chunk, n - done)
+                if bound is not None:
+                    st = bound(m, x, ref[done:], base[done:], noise[done:], out[done:])
+                    kept, code = st.kept, st.code
+                else:
+                    kept, code, x = self._python_steps(m, x, ref[done:], base[done:],
+                                                       noise[done:], consts, out[done:])
+                if code == BAD_SIGNAL:
+                    bad = self._first_divergence(out[done + kept:done + kept + 1],
+                                                 np.zeros((0, 0)), done + kept)
+                elif code == BAD_STATE:
+                    bad = (done + kept, "loop state not finite")
+                elif code != OK:
+                    raise RuntimeError(f"compiled loop step failed at sample {done + kept}")
+                done += kept
+                if bad is not None:
+                    break
+                if done - given >= sink_block:
+                    give(done)
+                if progress is not None:
+                    progress(done, n)
+        except BaseException:
+            with contextlib.suppress(Exception):      # the finished samples reach the sink
+                give(done)
+            raise
+        give(done)
         status, message = "ok", ""
         if bad is not None:
             status = "diverged"
@@ -704,7 +743,7 @@ class ClosedLoop:
             m = noise_i.shape[0]
             self._check_shapes(r, b, noise_i, f"run_batch: variant {i}")
             chunk = max(m, 1) if roll is not None else 1
-            return self._rollout(roll, x, r, b, noise_i, consts[i], chunk, None, None, 0)
+            return self._rollout(roll, x, r, b, noise_i, consts[i], chunk, None, None, 1, 0)
 
         if roll is None:
             return [one(i) for i in range(n_var)]

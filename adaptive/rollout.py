@@ -24,8 +24,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["split_constant_parts", "driver_source", "CompiledRollout", "BoundRollout", "RunStatus",
-           "STEP_INPUTS"]
+__all__ = ["split_constant_parts", "driver_source", "rollout_sizes", "CompiledRollout",
+           "BoundRollout", "RunStatus", "STEP_INPUTS"]
 
 #: The step's inputs before its run constants, with their per-sample widths.
 STEP_INPUTS = ("X", "ref0", "ref1", "base0", "base1", "noise")
@@ -132,6 +132,16 @@ casadi_int loop_run(casadi_int n, double* x, const double* ref, const double* ba
 """
 
 
+def rollout_sizes(consts: ca.Function, step: ca.Function, others: Sequence[ca.Function] = ()
+                  ) -> dict[str, int]:
+    """What :class:`CompiledRollout` needs to know of the generated functions (row widths,
+    the number of run constants, work-vector lengths), as plain data for a cache manifest."""
+    fns = (step, consts, *others)
+    return {"n_x": step.nnz_in(0), "n_out": step.nnz_out(1), "n_ref": step.nnz_in(1),
+            "n_base": step.nnz_in(3), "n_noise": step.nnz_in(5), "n_const": consts.n_in(),
+            "sz_w": max(*(f.sz_w() for f in fns), 1), "sz_iw": max(*(f.sz_iw() for f in fns), 1)}
+
+
 @dataclass(frozen=True)
 class RunStatus:
     """What one ``loop_run`` call did."""
@@ -150,29 +160,28 @@ class CompiledRollout:
     ----------
     library : Path
         The shared library holding ``loop_consts``, ``loop_step`` and ``loop_run``.
-    consts, step : casadi.Function
-        The functions it was generated from (:func:`split_constant_parts`; sizes and
-        work-vector lengths).
+    sizes : dict
+        :func:`rollout_sizes` of the functions it was generated from (kept in the cache
+        manifest, so that a cached loop is used without building its functions again).
     bound : ndarray, shape (n_out,)
         Largest allowed ``|out[j]|`` per output entry (``inf``: only finiteness is checked).
-    others : sequence of casadi.Function, optional
-        Further generated functions the loop calls (their work-vector lengths).
     """
 
-    def __init__(self, library: Path, consts: ca.Function, step: ca.Function,
-                 bound: NDArray[np.float64], others: Sequence[ca.Function] = ()) -> None:
+    def __init__(self, library: Path, sizes: dict[str, int], bound: NDArray[np.float64]
+                 ) -> None:
         self._lib = ctypes.CDLL(str(library))
         self._fn = self._lib.loop_run
         self._fn.restype = ctypes.c_longlong
         # raw addresses: converting each array to a ctypes pointer per call costs microseconds
         self._fn.argtypes = [ctypes.c_longlong, *([ctypes.c_void_p] * 10), _INT_P]
-        self.n_x, self.n_out = step.nnz_in(0), step.nnz_out(1)
-        self.n_ref, self.n_base, self.n_noise = step.nnz_in(1), step.nnz_in(3), step.nnz_in(5)
-        self.n_const = consts.n_in()
-        fns = (step, consts, *others)
-        self._sz_w = max(*(f.sz_w() for f in fns), 1)
-        self._sz_iw = max(*(f.sz_iw() for f in fns), 1)
+        self.n_x, self.n_out = sizes["n_x"], sizes["n_out"]
+        self.n_ref, self.n_base, self.n_noise = sizes["n_ref"], sizes["n_base"], sizes["n_noise"]
+        self.n_const = sizes["n_const"]
+        self._sz_w, self._sz_iw = sizes["sz_w"], sizes["sz_iw"]
         self._bound = np.ascontiguousarray(bound, dtype=np.float64)
+        if self._bound.shape != (self.n_out,):
+            raise ValueError(f"CompiledRollout: {self.n_out} bounds expected, got "
+                             f"{self._bound.shape}")
 
     def bind(self, consts: list[NDArray[np.float64]]) -> BoundRollout:
         """A caller of ``loop_run`` for one run's constants, with its own work arrays (one per

@@ -13,7 +13,6 @@ through the same path (``keep=True``).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 import logging
@@ -34,7 +33,7 @@ from adaptive.imu import ImuModel
 from adaptive.loop import ChunkSink, ClosedLoop, LoopConfig
 from adaptive.plant import GimbalPlant
 from adaptive.results import AXES, SimResult
-from analysis.streaming import BlockSink, MetricsAccumulator, fan_out
+from analysis.streaming import MetricsAccumulator, fan_out
 from codegen import GimbalParams, build_model, load_params
 from codegen.validation import ParameterError, merge_tables, read_table
 
@@ -389,71 +388,65 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
     x = loop.initial_state(setup.reference(np.zeros(1))[0])
     out = None
     clock = {"inputs_s": 0.0, "rollout_s": 0.0, "sinks_s": 0.0}
-    blocks = BlockSink(lambda start, signals: None)
-    try:
-        for k0 in range(0, n, SEGMENT_STEPS):
-            k1 = min(k0 + SEGMENT_STEPS, n)
-            t0 = time.perf_counter()
-            ref, base, noise = setup.inputs(k0, k1, floor)
-            clock["inputs_s"] += time.perf_counter() - t0
+    # an exception (a Ctrl-C) stops loop.run after it has passed its finished chunks on
+    for k0 in range(0, n, SEGMENT_STEPS):
+        k1 = min(k0 + SEGMENT_STEPS, n)
+        t0 = time.perf_counter()
+        ref, base, noise = setup.inputs(k0, k1, floor)
+        clock["inputs_s"] += time.perf_counter() - t0
 
-            def block(start: int, signals: dict[str, NDArray[np.float64]], k0: int = k0,
-                      base: NDArray[np.float64] = base) -> None:
-                nonlocal contact_prev
-                if derived:
-                    m = signals["q"].shape[0]
-                    tau_ctm, _ = plant.model.inverse(signals["q"], signals["qd"],
-                                                     signals["qdd"],
-                                                     base[start - k0:start - k0 + m],
-                                                     setup.nominal)
-                    signals["tau_res"] = np.asarray(tau_ctm) - signals["tau_motor"]
-                    contact = signals["contact"] > 0.5
-                    prev = np.vstack([contact_prev, contact[:-1]])
-                    for k, j in np.argwhere(contact & ~prev):
-                        events.append({"kind": "end_stop", "axis": AXES[j],
-                                       "t": float((start + k) * setup.loop_config.dt)})
-                    contact_prev = contact[-1]
-                for consumer in consumers:
-                    consumer(start, signals)
+        def block(start: int, signals: dict[str, NDArray[np.float64]], k0: int = k0,
+                  base: NDArray[np.float64] = base) -> None:
+            nonlocal contact_prev
+            t_block = time.perf_counter()
+            if channels is not None:
+                signals = {k: signals[k] for k in channels}
+            if derived:
+                m = signals["q"].shape[0]
+                tau_ctm, _ = plant.model.inverse(signals["q"], signals["qd"],
+                                                 signals["qdd"],
+                                                 base[start - k0:start - k0 + m],
+                                                 setup.nominal)
+                signals["tau_res"] = np.asarray(tau_ctm) - signals["tau_motor"]
+                contact = signals["contact"] > 0.5
+                prev = np.vstack([contact_prev, contact[:-1]])
+                for k, j in np.argwhere(contact & ~prev):
+                    events.append({"kind": "end_stop", "axis": AXES[j],
+                                   "t": float((start + k) * setup.loop_config.dt)})
+                contact_prev = contact[-1]
+            for consumer in consumers:
+                consumer(start, signals)
+            clock["sinks_s"] += time.perf_counter() - t_block
 
-            # The chunks of one loop.run call are joined into one block (tau_res is
-            # evaluated once per block, the sinks are called once): same samples, in order.
-            blocks = BlockSink(block, block=None, channels=channels)
+        def seg_progress(done: int, total: int, k0: int = k0) -> None:
+            if progress is not None:
+                progress(k0 + done, n)
 
-            def seg_progress(done: int, total: int, k0: int = k0) -> None:
-                if progress is not None:
-                    progress(k0 + done, n)
+        a = k0
+        while a < k1:
+            b = k1
+            if schedule is not None:
+                p_true, k_dist, p_ctrl = schedule.apply(a, p_true, k_dist, p_ctrl)
+                b = schedule.horizon(a, loop.config.chunk, k1)
 
-            a = k0
-            while a < k1:
-                b = k1
-                if schedule is not None:
-                    p_true, k_dist, p_ctrl = schedule.apply(a, p_true, k_dist, p_ctrl)
-                    b = schedule.horizon(a, loop.config.chunk, k1)
+            def piece_progress(done: int, total: int, a: int = a, k0: int = k0,
+                               k1: int = k1) -> None:
+                seg_progress(a - k0 + done, k1 - k0)
 
-                def piece_progress(done: int, total: int, a: int = a, k0: int = k0,
-                                   k1: int = k1) -> None:
-                    seg_progress(a - k0 + done, k1 - k0)
-
-                t0 = time.perf_counter()
-                out = loop.run(x, ref[a - k0:b - k0 + 1], base[a - k0:b - k0 + 1],
-                               noise[a - k0:b - k0], p_true, p_nom, k_dist, p_ctrl,
-                               compiled=compiled, progress=piece_progress, sink=blocks,
-                               start_step=a)
-                t1 = time.perf_counter()
-                blocks.close()
-                clock["rollout_s"] += t1 - t0
-                clock["sinks_s"] += time.perf_counter() - t1
-                x = out.final_state
-                if out.status != "ok":
-                    break
-                a = b
-            if out is not None and out.status != "ok":
+            # the chunks of one loop.run call reach the sinks as one block (tau_res is
+            # evaluated once per block, the sinks are called once): same samples, in order
+            t0, s0 = time.perf_counter(), clock["sinks_s"]
+            out = loop.run(x, ref[a - k0:b - k0 + 1], base[a - k0:b - k0 + 1],
+                           noise[a - k0:b - k0], p_true, p_nom, k_dist, p_ctrl,
+                           compiled=compiled, progress=piece_progress, sink=block,
+                           sink_block=b - a, start_step=a)
+            clock["rollout_s"] += time.perf_counter() - t0 - (clock["sinks_s"] - s0)
+            x = out.final_state
+            if out.status != "ok":
                 break
-    except BaseException:
-        with contextlib.suppress(Exception):   # every finished chunk reaches the sinks;
-            blocks.close()                     # the first error is the one raised
-        raise
+            a = b
+        if out is not None and out.status != "ok":
+            break
     assert out is not None                                  # n >= 1 (check_duration)
     if timings is not None:
         timings.update(clock)

@@ -241,3 +241,38 @@ def test_run_refuses_noise_of_another_width():
         loop.run(x0, setup.ref, setup.base.values[: n + 1], np.zeros((n, 14)), *args)
     with pytest.raises(ValueError, match="variant 0"):
         loop.run_batch(x0, setup.ref, setup.base.values[: n + 1], np.zeros((2, n, 14)), *args)
+
+
+def test_run_sink_blocks_are_the_runs_samples_as_views_and_survive_an_exception():
+    setup = short_setup("discrete", 0.3)
+    loop = loop_for(setup, chunk=50)                    # chunk is not in the cache key
+    n = setup.n
+    args = (setup.ref, setup.base.values[: n + 1], setup.noise, setup.plant.p(),
+            setup.nominal.to_vector(), setup.plant.k_dist(), loop.controller.params())
+    x0 = loop.initial_state(setup.ref[0])
+    whole = loop.run(x0, *args)
+
+    def collect(**kw):
+        calls = []
+        loop.run(x0, *args, sink=lambda start, sig: calls.append((start, sig)), **kw)
+        return calls
+
+    per_chunk, blocks = collect(), collect(sink_block=120)
+    assert [c[0] for c in per_chunk] == list(range(0, n, 50))
+    assert [c[0] for c in blocks] == [0, 150]               # >= 120 samples each, then the rest
+    for calls in (per_chunk, blocks):
+        for name, want in whole.signals.items():
+            got = np.concatenate([sig[name] for _, sig in calls])
+            np.testing.assert_array_equal(got, want, err_msg=name)
+    q, qd = blocks[0][1]["q"], blocks[0][1]["qd"]
+    assert q.base is not None and q.base is qd.base and not q.flags.writeable  # views
+
+    def stop(done, total):
+        if done >= 200:
+            raise KeyboardInterrupt
+    calls = []
+    with pytest.raises(KeyboardInterrupt):
+        loop.run(x0, *args, progress=stop, sink=lambda s, sig: calls.append((s, sig)),
+                 sink_block=1000)
+    assert [c[0] for c in calls] == [0] and calls[0][1]["q"].shape == (200, 2)
+    np.testing.assert_array_equal(calls[0][1]["q"], whole.signals["q"][:200])
