@@ -12,8 +12,9 @@ on the same scenario:
    alongside the run;
 3. **end to end, one thread**: the same with ``--one-thread``.
 
-and prints each, as wall time and as CPU time of the process (all its threads; the CPU time
-is what to compare on a machine shared with other jobs), their ratios, the peak resident
+and prints each, as wall time and as CPU time of the process (all its threads and its
+ended children, which draw some figures; the CPU time is what to compare on a machine shared
+with other jobs), their ratios, the peak resident
 memory and the output sizes per simulated minute. The three are run ``--repeat`` times,
 interleaved, and the best of each is kept. The loop is compiled (or loaded from the cache)
 before anything is timed.
@@ -30,7 +31,7 @@ from pathlib import Path
 
 from adaptive.loop import ClosedLoop
 from scenarios.cli import main as gimbal
-from scenarios.outputs import peak_rss_bytes
+from scenarios.outputs import cpu_time_s, peak_rss_bytes
 from scenarios.runner import SEGMENT_STEPS, ScenarioSetup, make_controller, setup_scenario
 from scenarios.scenario import load_scenario
 
@@ -75,10 +76,10 @@ def main() -> None:
             roll.append((run[0] + floor[0], run[1] + floor[1], run[2] + floor[2], run[1]))
             for mode, extra in (("threads", []), ("one", ["--one-thread"])):
                 out = Path(tmp) / f"{mode}{rep}"
-                t0, c0 = time.perf_counter(), time.process_time()
+                t0, c0 = time.perf_counter(), cpu_time_s()
                 code = gimbal(["run", args.scenario, "--duration", f"{args.seconds:g}",
                                "--controllers", "adrc", "--out", str(out), "--quiet", *extra])
-                e2e[mode].append((time.perf_counter() - t0, time.process_time() - c0))
+                e2e[mode].append((time.perf_counter() - t0, cpu_time_s() - c0))
                 if mode == "threads":
                     res = json.loads((out / "resources.json").read_text())
     sizes = res["file_bytes"]

@@ -173,16 +173,15 @@ def _run(args: argparse.Namespace) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    from analysis.adaptation_report import mark_events
     from analysis.metrics import metrics_table
-    from analysis.plots import plot_error, plot_torques, plot_tracking, plot_window_mte
 
+    from .figures import FigureJob, draw_all
     from .outputs import (
         OutputOptions,
         build_loops,
         check_limits,
+        cpu_time_s,
         estimate_run,
         resources_summary,
         run_to_files,
@@ -190,7 +189,7 @@ def _run(args: argparse.Namespace) -> int:
     from .runner import setup_scenario
     from .scenario import load_scenario
 
-    wall0, cpu0 = time.perf_counter(), time.process_time()
+    wall0, cpu0 = time.perf_counter(), cpu_time_s()
     _check_run_options(args)
     scenario = load_scenario(args.scenario, max_duration=args.max_duration)
     timing = {k: v for k, v in (("mode", args.mode), ("scheme", args.scheme),
@@ -222,9 +221,6 @@ def _run(args: argparse.Namespace) -> int:
                "timing": dict(scenario.timing), "duration_s": scenario.duration,
                "controllers": per_controller}
     for name, run in runs.items():
-        fig = plot_torques(run.envelope)
-        fig.savefig(out / f"{name}_torques.png", dpi=110)
-        plt.close(fig)
         per_controller[name] = run.metrics
         m = run.metrics
         print(f"  {name:10s} MTE az {m['mte_deg']['azimuth']:.4f} deg, el "
@@ -238,21 +234,24 @@ def _run(args: argparse.Namespace) -> int:
     switch_s = scenario.switch.get("t_s") if scenario.switch else None
     updates = {n: r.result.meta["online"]["activations_t_s"] for n, r in runs.items()
                if "online" in r.result.meta}
-    figures = [(mark_events(plot_tracking(views), switch_s, updates), "tracking"),
-               (mark_events(plot_error(views, metrics={n: r.metrics for n, r in runs.items()}),
-                            switch_s, updates), "error")]
+    jobs = [FigureJob("tracking", views, out / "tracking.png", switch_s=switch_s,
+                      updates=updates),
+            FigureJob("error", views, out / "error.png", switch_s=switch_s, updates=updates,
+                      metrics={n: r.metrics for n, r in runs.items()}),
+            *(FigureJob("torques", {n: r.envelope}, out / f"{n}_torques.png")
+              for n, r in runs.items())]
     if any(len(run.windows) > 1 for run in runs.values()):
-        figures.append((plot_window_mte({n: r.windows for n, r in runs.items()}), "mte_windows"))
-    for fig, stem in figures:
-        fig.savefig(out / f"{stem}.png", dpi=110)
-        plt.close(fig)
+        jobs.append(FigureJob("mte_windows", views, out / "mte_windows.png",
+                              windows={n: r.windows for n, r in runs.items()}))
+    # a long run's figures on both cores (the run's threads have ended: the child forks)
+    draw_all(jobs, workers=2 if options.threaded(scenario.duration) else 1)
     summary.update(_learning_block(per_controller))
     _adaptation_outputs(scenario, runs, out)
     (out / "metrics.json").write_text(json.dumps(summary, indent=2))
     if "adrc" in runs and len(runs) > 1:
         (out / "metrics.md").write_text(metrics_table(per_controller) + "\n")
     resources = resources_summary(estimate, runs, time.perf_counter() - wall0,
-                                  time.process_time() - cpu0)
+                                  cpu_time_s() - cpu0)
     (out / "resources.json").write_text(json.dumps(resources, indent=2))
     step = options.csv_step(scenario.duration)
     csv_note = ("no CSV" if step is None else "CSV at full rate" if step == 1

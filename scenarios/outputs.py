@@ -61,7 +61,7 @@ from .runner import SEGMENT_STEPS, ScenarioSetup, make_controller, simulate
 __all__ = ["write_updates", "CSV_MODES", "FULL_CSV_MAX_S", "OutputOptions", "RunEstimate",
            "ResourceLimitError",
            "StreamedRun", "build_loops", "estimate_run", "check_limits", "run_to_files",
-           "peak_rss_bytes", "resources_summary"]
+           "peak_rss_bytes", "cpu_time_s", "resources_summary"]
 
 CSV_MODES = ("auto", "full", "decimated", "none")
 #: ``csv = "auto"`` writes full-rate CSV for runs up to this length [s], decimated beyond.
@@ -190,6 +190,13 @@ class RunEstimate:
         return (f"{self.runs} run(s) of {self.steps} steps: about "
                 f"{self.memory_bytes / 2**20:.0f} MB of memory, "
                 f"{self.disk_bytes / 2**20:.0f} MB of disk")
+
+
+def cpu_time_s() -> float:
+    """CPU time of this process and of its children that have ended [s] (user + system; a
+    long run's figures are partly drawn by a child)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
 
 
 def peak_rss_bytes() -> int:

@@ -13,6 +13,7 @@ import scenarios.runner as runner
 from adaptive.signal_file import read_signals
 from analysis.metrics import tracking_metrics
 from scenarios.cli import main
+from scenarios.figures import FigureJob, draw, draw_all
 from scenarios.outputs import (
     OutputOptions,
     ResourceLimitError,
@@ -194,3 +195,22 @@ def test_auto_compression_follows_the_run_length() -> None:
     assert OutputOptions(h5_compression="lzf").compression(3600.0) == "lzf"
     with pytest.raises(ValueError, match=r"h5_compression = 'fast'; allowed: \['auto', 'gzip'"):
         OutputOptions(h5_compression="fast")
+
+
+def test_figures_drawn_with_a_forked_child_are_the_same_files(setup, loop, tmp_path) -> None:
+    run = run_to_files(setup, {"adrc": loop}, tmp_path / "r", OutputOptions(threads=False))
+    views = {"adrc": run["adrc"].envelope}
+    for where in ("one", "two"):
+        (tmp_path / where).mkdir()
+    jobs = {where: [FigureJob("tracking", views, tmp_path / where / "tracking.png",
+                              switch_s=0.5, updates={"adrc": [0.25]}),
+                    FigureJob("error", views, tmp_path / where / "error.png",
+                              metrics={"adrc": run["adrc"].metrics}),
+                    FigureJob("torques", views, tmp_path / where / "adrc_torques.png")]
+            for where in ("one", "two")}
+    assert draw_all(jobs["one"], workers=1) == [j.path for j in jobs["one"]]
+    assert draw_all(jobs["two"], workers=2) == [j.path for j in jobs["two"]]
+    for a, b in zip(jobs["one"], jobs["two"], strict=True):
+        assert a.path.read_bytes() == b.path.read_bytes(), a.path.name
+    with pytest.raises(ValueError, match="figure kind 'bode'"):
+        draw(FigureJob("bode", views, tmp_path / "x.png"))

@@ -1,0 +1,83 @@
+"""The figures of a ``gimbal run``, drawn in this process or split with a forked child.
+
+Drawing is pure Python (matplotlib) and holds the GIL, so after a long run its figures
+(0.8 s for a controller's four) are the one part left that uses one core of two. With
+``workers = 2`` every other figure is drawn by a child process forked for the purpose (it
+starts with matplotlib imported and gets its jobs' data, the min/max envelopes, through a
+pipe). The files are the same either way: a figure is a
+function of its data (tested byte for byte).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+__all__ = ["FigureJob", "draw", "draw_all"]
+
+
+@dataclass(frozen=True)
+class FigureJob:
+    """One figure of a run: what to draw, from what, and where to save it."""
+
+    kind: str
+    """``"torques"`` (one controller), ``"tracking"``, ``"error"`` or ``"mte_windows"``."""
+    views: Mapping[str, Any]
+    """Envelope view (:class:`~adaptive.results.SimResult`) per controller (``torques``: one)."""
+    path: Path
+    """PNG file to write."""
+    metrics: Mapping[str, Any] | None = None
+    """Per controller metrics (``error``: the MTE in the legend)."""
+    windows: Mapping[str, Sequence[Mapping[str, Any]]] | None = None
+    """Per controller MTE windows (``mte_windows``)."""
+    switch_s: float | None = None
+    """Time of a plant switch to mark [s] (``tracking``, ``error``)."""
+    updates: Mapping[str, Sequence[float]] | None = None
+    """Times new online weights act, per controller (``tracking``, ``error``)."""
+
+
+def draw(job: FigureJob) -> Path:
+    """Draw and save one figure (dpi 110); return its path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from analysis.adaptation_report import mark_events
+    from analysis.plots import plot_error, plot_torques, plot_tracking, plot_window_mte
+
+    if job.kind == "torques":
+        fig = plot_torques(next(iter(job.views.values())))
+    elif job.kind == "tracking":
+        fig = mark_events(plot_tracking(job.views), job.switch_s, job.updates or {})
+    elif job.kind == "error":
+        fig = mark_events(plot_error(job.views, metrics=job.metrics), job.switch_s,
+                          job.updates or {})
+    elif job.kind == "mte_windows":
+        fig = plot_window_mte(job.windows or {})
+    else:
+        raise ValueError(f"figure kind {job.kind!r}; allowed: torques, tracking, error, "
+                         "mte_windows")
+    fig.savefig(job.path, dpi=110)
+    plt.close(fig)
+    return job.path
+
+
+def draw_all(jobs: Sequence[FigureJob], workers: int = 1) -> list[Path]:
+    """Draw every job: all here (``workers = 1``), or every other one in a forked child
+    (``workers = 2``; call it with no other threads running)."""
+    if workers < 2 or len(jobs) < 2:
+        return [draw(job) for job in jobs]
+    with ProcessPoolExecutor(max_workers=1,
+                             mp_context=multiprocessing.get_context("fork")) as pool:
+        theirs = [pool.submit(draw, job) for job in jobs[1::2]]
+        mine = [draw(job) for job in jobs[0::2]]
+        done = [f.result() for f in theirs]
+    paths = []
+    for k in range(len(jobs)):
+        paths.append(mine[k // 2] if k % 2 == 0 else done[k // 2])
+    return paths
