@@ -199,13 +199,16 @@ class MetricsAccumulator:
             if name not in signals:
                 raise ValueError(f"result has no {name!r} channel; channels present: "
                                  f"{sorted(signals)}")
-            _finite(name, signals[name], start, self.dt)
         m = signals["q"].shape[0]
         if m == 0:
             return
         # Axis-major copies: numpy reduces a (2, m) array along its rows 10-20x faster than
-        # an (m, 2) one along its columns.
-        ref, q, tau, cur, con = (np.ascontiguousarray(signals[c].T) for c in self.CHANNELS)
+        # an (m, 2) one along its columns (the finiteness check too).
+        copies = [np.ascontiguousarray(signals[c].T) for c in self.CHANNELS]
+        for name, c in zip(self.CHANNELS, copies, strict=True):
+            if not np.isfinite(c).all():
+                _finite(name, signals[name], start, self.dt)
+        ref, q, tau, cur, con = copies
         err = ref - q                           # (not in place: a copy may be a view)
         np.rad2deg(err, out=err)
         abs_err = np.abs(err)
