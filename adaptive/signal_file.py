@@ -179,28 +179,45 @@ def write_signals(result: SimResult, path: str | Path,
         return writer.close(result.status, result.message, result.events, metrics)
 
 
-def read_signals(path: str | Path) -> SimResult:
+def read_signals(path: str | Path, names: tuple[str, ...] | list[str] | None = None,
+                 every: int = 1) -> SimResult:
     """Read a signal file (complete or not) into memory.
 
     ``meta`` gains ``complete`` (False for an interrupted run: the file holds every chunk
     written before), ``metrics`` (as stored at the end) and ``units`` (channel -> unit).
 
+    Parameters
+    ----------
+    path : str or Path
+    names : sequence of str, optional
+        Read only these channels (default: all).
+    every : int, optional
+        Read every ``every``-th sample (default 1: all), e.g. to fit an hour of a run.
+
     Raises
     ------
     ValueError
-        If the file is not a signal file.
+        If the file is not a signal file, or lacks a channel of ``names``.
     """
     path = Path(path)
+    if not (isinstance(every, int) and every >= 1):
+        raise ValueError(f"read_signals: every = {every!r} must be an integer >= 1")
     with h5py.File(path, "r", libver="latest", swmr=True) as f:
         if f.attrs.get("format") != FORMAT:
             raise ValueError(f"{path}: not a {FORMAT!r} file (format attribute "
                              f"{f.attrs.get('format')!r})")
         group = f["signals"]
+        missing = [k for k in names or () if k not in group]
+        if missing:
+            raise ValueError(f"{path}: no channel(s) {missing}; channels present: "
+                             f"{list(group)}")
         n = f["t"].shape[0]
-        signals = {name: group[name][:n] for name in group}
+        chosen = list(group) if names is None else list(names)
+        signals = {name: group[name][:n:every] for name in chosen}
         meta = json.loads(f.attrs["meta"])
         meta.update({"complete": bool(f.attrs["complete"]),
                      "metrics": json.loads(f.attrs["metrics"]),
-                     "units": {name: str(group[name].attrs["unit"]) for name in group}})
-        return SimResult(t=f["t"][:n], signals=signals, meta=meta, status=str(f.attrs["status"]),
+                     "units": {name: str(group[name].attrs["unit"]) for name in chosen}})
+        return SimResult(t=f["t"][:n:every], signals=signals, meta=meta,
+                         status=str(f.attrs["status"]),
                          message=str(f.attrs["message"]), events=json.loads(f.attrs["events"]))

@@ -47,6 +47,7 @@ __all__ = [
     "RankDeficientFitWarning",
     "fit_eq7",
     "fit_eq7_csv",
+    "fit_eq7_file",
     "read_log_csv",
     "write_fit_table",
 ]
@@ -263,11 +264,45 @@ def fit_eq7_csv(path: str | Path, rcond: float | None = None,
     dict[str, Eq7Fit]
         ``{"azimuth": fit of tau_res_a_Nm, "elevation": fit of tau_res_m_Nm}``.
     """
-    d = read_log_csv(path)
-    q = np.column_stack([d["psi_a_rad"], d["theta_m_rad"]])
-    qd = np.column_stack([d["psi_a_dot_rad_s"], d["theta_m_dot_rad_s"]])
-    return {"azimuth": fit_eq7(q, qd, d["tau_res_a_Nm"], rcond=rcond, ridge=ridge),
-            "elevation": fit_eq7(q, qd, d["tau_res_m_Nm"], rcond=rcond, ridge=ridge)}
+    return _fit_axes(*_csv_arrays(path), rcond, ridge)
+
+
+def _csv_arrays(path: str | Path, every: int = 1
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """``q, qd, tau_res`` (each (N, 2)) of a CSV log, every ``every``-th row."""
+    d = {k: v[::every] for k, v in read_log_csv(path).items()}
+    return (np.column_stack([d["psi_a_rad"], d["theta_m_rad"]]),
+            np.column_stack([d["psi_a_dot_rad_s"], d["theta_m_dot_rad_s"]]),
+            np.column_stack([d["tau_res_a_Nm"], d["tau_res_m_Nm"]]))
+
+
+def _fit_axes(q: NDArray[np.float64], qd: NDArray[np.float64], tau: NDArray[np.float64],
+              rcond: float | None, ridge: float) -> dict[str, Eq7Fit]:
+    return {axis: fit_eq7(q, qd, tau[:, j], rcond=rcond, ridge=ridge)
+            for j, axis in enumerate(AXES)}
+
+
+def fit_eq7_file(path: str | Path, rcond: float | None = None, ridge: float = 0.0,
+                 every: int = 1) -> dict[str, Eq7Fit]:
+    """Fit both axes from a run's log: a CSV log (:func:`read_log_csv`) or a signal file
+    (``.h5``/``.hdf5``, :func:`adaptive.signal_file.read_signals`: its full-rate ``q``,
+    ``qd`` and ``tau_res``; a long run's CSV residual log is decimated), using every
+    ``every``-th sample.
+
+    Returns
+    -------
+    dict[str, Eq7Fit]
+        ``{"azimuth": ..., "elevation": ...}``.
+    """
+    path = Path(path)
+    if not (isinstance(every, int) and every >= 1):
+        raise ValueError(f"fit_eq7_file: every = {every!r} must be an integer >= 1")
+    if path.suffix.lower() not in (".h5", ".hdf5"):
+        return _fit_axes(*_csv_arrays(path, every), rcond, ridge)
+    from adaptive.signal_file import read_signals
+
+    s = read_signals(path, names=("q", "qd", "tau_res"), every=every).signals
+    return _fit_axes(s["q"], s["qd"], s["tau_res"], rcond, ridge)
 
 
 def write_fit_table(fits: Mapping[str, Eq7Fit], path: str | Path, table: str = "disturbance",

@@ -348,12 +348,13 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 
 def _fit(args: argparse.Namespace) -> int:
-    from analysis.disturbance_fit import fit_eq7_csv, write_fit_table
+    from analysis.disturbance_fit import fit_eq7_file, write_fit_table
     from codegen import validation as check
 
     check.number(args.ridge, "--ridge", 0.0)
+    check.integer(args.every, "--every", 1, 1_000_000)
     args.outputs.file(Path(args.out), "--out")
-    fits = fit_eq7_csv(args.log, ridge=args.ridge)
+    fits = fit_eq7_file(args.log, ridge=args.ridge, every=args.every)
     for axis, fit in fits.items():
         print(f"{axis:9s}: r2 = {fit.r2:.6f}, rms residual = {fit.rms_residual:.3g} N m, "
               f"rank {fit.rank}/37, scaled condition number {fit.condition_number:.3g}, "
@@ -556,7 +557,10 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=_reproduce)
     fit = sub.add_parser("fit-disturbance",
                          help="least-squares fit of the Eq. 7 coefficients from a logged run")
-    fit.add_argument("log", help="CSV log (columns: see analysis.disturbance_fit)")
+    fit.add_argument("log", help="CSV log (columns: see analysis.disturbance_fit) or a run's "
+                     "signal file (.h5: its full-rate q, qd and tau_res)")
+    fit.add_argument("--every", type=int, default=1,
+                     help="use every N-th sample (default 1; e.g. 10 for an hour of a run)")
     fit.add_argument("--out", default="eq7_fit.toml", help="TOML file to write")
     fit.add_argument("--ridge", type=float, default=0.0, help="ridge regularisation (0: none)")
     fit.set_defaults(func=_fit)

@@ -81,3 +81,32 @@ def test_list_and_errors(capsys) -> None:
     assert "no scenario 'no_such_scenario'" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["run", "example1", "--mode", "sideways"])
+
+
+def test_fit_from_the_signal_file_equals_the_fit_from_the_csv_log(tmp_path, capsys) -> None:
+    from analysis.disturbance_fit import fit_eq7_file
+
+    out = tmp_path / "ex1"
+    assert main(["run", "example1", "--duration", "2", "--out", str(out), "--quiet",
+                 "--controllers", "adrc"]) == 0
+    # runs <= 60 s log the residual at full rate (%.10g text): both fits see the same samples
+    from_h5, from_csv = fit_eq7_file(out / "adrc.h5"), fit_eq7_file(out / "adrc_residual_log.csv")
+    for axis in ("azimuth", "elevation"):
+        a, b = from_h5[axis], from_csv[axis]
+        assert a.n_samples == b.n_samples == 2000
+        assert a.rms_residual == pytest.approx(b.rms_residual, rel=1e-6, abs=1e-12)
+        assert a.r2 == pytest.approx(b.r2, abs=1e-9)
+    assert fit_eq7_file(out / "adrc.h5", every=10)["azimuth"].n_samples == 200
+    table = tmp_path / "fit_h5.toml"
+    assert main(["fit-disturbance", str(out / "adrc.h5"), "--every", "2", "--out",
+                 str(table)]) == 0
+    assert "N = 1000" in capsys.readouterr().out and table.exists()
+    # a signal file without the residual says which channels it has
+    from adaptive.signal_file import read_signals, write_signals
+
+    part = read_signals(out / "adrc.h5", names=["q", "qd"])
+    write_signals(part, tmp_path / "no_res.h5")
+    with pytest.raises(ValueError, match=r"no_res\.h5: no channel\(s\) \['tau_res'\]"):
+        fit_eq7_file(tmp_path / "no_res.h5")
+    assert main(["fit-disturbance", str(out / "adrc.h5"), "--every", "0"]) == 2
+    assert "--every" in capsys.readouterr().err
