@@ -24,7 +24,7 @@ from .online_config import OnlineConfig
 
 if TYPE_CHECKING:
     from .io import FORMAT_VERSION, WeightsFileError, load_compensator, save_compensator
-    from .lm import LmConfig, LmResult, levenberg_marquardt, lm_step
+    from .lm import LmConfig, LmHistory, LmResult, levenberg_marquardt, lm_step
     from .mlp import MlpCompensator, mlp_jacobian, mlp_normalised
     from .online import TRAINER_SIGNALS, OnlineTrainer, UpdateRecord
     from .training import TrainingConfig, TrainingReport, fit_compensator, split_samples
@@ -33,7 +33,7 @@ if TYPE_CHECKING:
 # the CasADi forward pass, and importing torch costs seconds and hundreds of MB.
 _LAZY = {
     "io": ("FORMAT_VERSION", "WeightsFileError", "load_compensator", "save_compensator"),
-    "lm": ("LmConfig", "LmResult", "levenberg_marquardt", "lm_step"),
+    "lm": ("LmConfig", "LmHistory", "LmResult", "levenberg_marquardt", "lm_step"),
     "mlp": ("MlpCompensator", "mlp_jacobian", "mlp_normalised"),
     "online": ("TRAINER_SIGNALS", "OnlineTrainer", "UpdateRecord"),
     "training": ("TrainingConfig", "TrainingReport", "fit_compensator", "split_samples"),
@@ -66,6 +66,7 @@ __all__ = [
     "PAPER_INPUTS",
     "PAPER_OUTPUTS",
     "LmConfig",
+    "LmHistory",
     "LmResult",
     "MlpCompensator",
     "MlpLayout",

@@ -47,7 +47,7 @@ import torch
 from numpy.typing import NDArray
 from torch.func import jacrev, vmap
 
-__all__ = ["LmConfig", "LmResult", "levenberg_marquardt", "lm_step"]
+__all__ = ["LmConfig", "LmHistory", "LmResult", "levenberg_marquardt", "lm_step"]
 
 
 @dataclass(frozen=True)
@@ -98,11 +98,9 @@ def _finite(v: object) -> bool:
 
 
 @dataclass(frozen=True)
-class LmResult:
-    """Outcome of :func:`levenberg_marquardt`; per-iteration arrays start at iteration 0."""
+class LmHistory:
+    """What one LM run did, per iteration (the arrays start at iteration 0, the start)."""
 
-    weights: torch.Tensor
-    """The returned weights: best validation loss if validation data was given, else the last."""
     train_loss: NDArray[np.float64]
     """Training mean squared error per iteration (without the prior term)."""
     val_loss: NDArray[np.float64]
@@ -115,6 +113,14 @@ class LmResult:
     """Iteration whose weights are returned."""
     stop_reason: str
     """``"max_iter"``, ``"max_fail"``, ``"mu_max"``, ``"min_grad"`` or ``"goal"``."""
+
+
+@dataclass(frozen=True)
+class LmResult(LmHistory):
+    """Outcome of :func:`levenberg_marquardt`: its history and the weights it returns."""
+
+    weights: torch.Tensor
+    """The returned weights: best validation loss if validation data was given, else the last."""
 
 
 def lm_step(J: torch.Tensor, e: torch.Tensor, mu: float) -> torch.Tensor:

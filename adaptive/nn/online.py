@@ -171,8 +171,8 @@ def fit_output_layer(X: NDArray[np.float64], Y: NDArray[np.float64], config: Tra
     """Warm-started LM on the last layer of ``init`` only (same call as ``fit_compensator``).
 
     The hidden layers and the normalisation stay; the prior ``config.lm.prior_weight`` pulls
-    the last layer toward ``init``'s. The returned result has ``train_loss`` and
-    ``best_iteration`` like a :class:`~adaptive.nn.training.TrainingReport`.
+    the last layer toward ``init``'s. The result is an
+    :class:`~adaptive.nn.lm.LmHistory`, as ``fit_compensator``'s report is.
     """
     if init is None:
         raise ValueError("trainable = 'output_layer' needs a running net to start from")

@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
-from .lm import LmConfig, levenberg_marquardt
+from .lm import LmConfig, LmHistory, levenberg_marquardt
 from .mlp import MlpCompensator, MlpLayout, mlp_jacobian, mlp_normalised
 
 __all__ = ["TrainingConfig", "TrainingReport", "fit_compensator", "split_samples"]
@@ -61,21 +61,11 @@ class TrainingConfig:
 
 
 @dataclass(frozen=True)
-class TrainingReport:
-    """What :func:`fit_compensator` did; per-iteration arrays start at iteration 0 (the start)."""
+class TrainingReport(LmHistory):
+    """What :func:`fit_compensator` did: its LM history (losses are MSEs of the normalised
+    outputs; ``best_iteration`` is the one whose weights the returned model has) and the data
+    it was trained on."""
 
-    train_loss: NDArray[np.float64]
-    """Training MSE of the normalised outputs per LM iteration."""
-    val_loss: NDArray[np.float64]
-    """Validation MSE of the normalised outputs per LM iteration (NaN without validation)."""
-    mu: NDArray[np.float64]
-    """LM damping of each iteration's accepted step."""
-    wall_time_s: NDArray[np.float64]
-    """Wall time since the start of LM per iteration [s]."""
-    best_iteration: int
-    """Iteration whose weights the returned model has (best validation loss)."""
-    stop_reason: str
-    """Why LM stopped (see :class:`~adaptive.nn.lm.LmResult`)."""
     seed: int
     """Seed of the split and of the initial weights."""
     n_samples: int
@@ -225,9 +215,8 @@ def fit_compensator(
     idx = val_idx if n_val > 0 else train_idx
     rms = np.sqrt(np.mean((model.predict(Xs[idx]) - Ys[idx]) ** 2, axis=0))
     report = TrainingReport(
-        train_loss=result.train_loss, val_loss=result.val_loss, mu=result.mu,
-        wall_time_s=result.wall_time_s, best_iteration=result.best_iteration,
-        stop_reason=result.stop_reason, seed=int(seed), n_samples=len(Xa),
+        **{f.name: getattr(result, f.name) for f in fields(LmHistory)},
+        seed=int(seed), n_samples=len(Xa),
         n_train=len(train_idx), n_val=n_val, stride=config.stride,
         constant_inputs=constant, val_rms=tuple(float(v) for v in rms),
     )
