@@ -276,14 +276,17 @@ class ClosedLoop:
     def _build_step(self) -> ca.Function:
         """The control step as one SX function (outputs sampled at the start of the step)."""
         s = self._symbols()
-        grid = None
-        if self.uses_flow:
-            flow, ok = self._reference_grid(s, "flow")
-            fine, _ = self._reference_grid(s, "rk4")
-            grid = [ca.if_else(ok, a, b) for a, b in zip(flow, fine, strict=True)]
-        elif self.reference_states:
-            grid = self._reference_grid(s, "rk4")[0]
-        x_next, out = self._outputs(s, grid)
+        parts = self._step_parts()
+        if parts is not None:
+            # the C loop's branch, as a selection: the same parts, so the same values
+            flow_fn, rk4_fn, core_fn = parts
+            sx = list(s.values())
+            flow, ok = flow_fn.call(sx)
+            (fine,) = rk4_fn.call(sx)
+            x_next, out = core_fn.call([*sx, ca.if_else(ok, flow, fine)])
+        else:
+            grid = self._reference_grid(s, "rk4")[0] if self.reference_states else None
+            x_next, out = self._outputs(s, grid)
         return ca.Function("loop_step", list(s.values()), [x_next, out], list(s),
                            ["X_next", "out"], {"cse": True})
 
@@ -435,9 +438,8 @@ class ClosedLoop:
         names, sx = list(s), list(s.values())
         flow, ok = self._reference_grid(s, "flow")
         fine, _ = self._reference_grid(s, "rk4")
-        grid_sym = ca.SX.sym("ref_grid", sum(v.numel() for v in flow[1:]))
-        grid = [flow[0], *ca.vertsplit(grid_sym, list(np.cumsum([0, *(v.numel() for v in
-                                                                       flow[1:])])))]
+        grid_sym = ca.SX.sym("ref_grid", len(self.reference_states) * (len(flow) - 1))
+        grid = [flow[0], *ca.vertsplit(grid_sym, len(self.reference_states))]
         x_next, out = self._outputs(s, grid)
         return (ca.Function("loop_ref_flow", sx, [ca.vertcat(*flow[1:]), ok], names,
                             ["ref_grid", "valid"], {"cse": True}),

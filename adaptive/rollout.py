@@ -72,9 +72,9 @@ def driver_source(step: ca.Function, consts: ca.Function,
     first computes the grid by the flow, by RK4 only where the flow is not valid, and
     passes it to ``loop_step`` as its last input."""
     fns = [f for f in (step, consts, ref_flow, ref_rk4) if f is not None]
-    n_x, n_out = step.nnz_in(0), step.nnz_out(1)
-    n_ref, n_base, n_noise = step.nnz_in(1), step.nnz_in(3), step.nnz_in(5)
-    n_const = consts.n_in()
+    z = rollout_sizes(consts, step)
+    n_x, n_out, n_ref, n_base, n_noise, n_const = (
+        z[k] for k in ("n_x", "n_out", "n_ref", "n_base", "n_noise", "n_const"))
     n_hoist = max(consts.nnz_out(0), 1)
     k_hoist = len(STEP_INPUTS) + n_const
     declare = "".join(f"int {f.name()}(const double** arg, double** res, casadi_int* iw, "
