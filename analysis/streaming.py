@@ -59,27 +59,20 @@ class BlockSink:
     ----------
     sink : callable
         ``sink(start, signals)`` (:data:`adaptive.loop.ChunkSink`).
-    block : int or None, optional
-        Samples per call of ``sink`` (default 10 000; :meth:`close` passes the rest); None:
-        only :meth:`close` passes the chunks on.
-    channels : sequence of str, optional
-        Keep only these channels of each chunk (default: all).
+    block : int, optional
+        Samples per call of ``sink`` (default 10 000; :meth:`close` passes the rest).
     """
 
-    def __init__(self, sink: Callable[[int, Signals], None], block: int | None = 10_000,
-                 channels: Sequence[str] | None = None) -> None:
+    def __init__(self, sink: Callable[[int, Signals], None], block: int = 10_000) -> None:
         self.sink, self.block = sink, block
-        self.channels = None if channels is None else tuple(channels)
         self._pending: list[tuple[int, Signals]] = []
         self._size = 0
 
     def __call__(self, start: int, signals: Signals) -> None:
         """Add the chunk of samples ``start ..``; pass a block on when it is full."""
-        if self.channels is not None:
-            signals = {k: signals[k] for k in self.channels}
         self._pending.append((start, signals))
         self._size += next(iter(signals.values())).shape[0] if signals else 0
-        if self.block is not None and self._size >= self.block:
+        if self._size >= self.block:
             self.close()
 
     def close(self) -> None:
@@ -95,10 +88,10 @@ class BlockSink:
 class ThreadSink:
     """Chunk sink handing each block to ``sink`` on a worker thread, in order.
 
-    For sinks that spend their time in code that releases the GIL (HDF5 and file writes,
-    the compiled CSV formatter, numpy on whole blocks): the loop computes the next block
-    meanwhile. At most ``depth`` blocks wait (memory stays bounded; a full queue makes the
-    caller wait). An exception in ``sink`` is raised again by the next call or by
+    For sinks that spend their time in code that releases the GIL (file writes, the
+    compiled CSV formatter, numpy on whole blocks; h5py does not): the loop computes the
+    next block meanwhile. At most ``depth`` blocks wait (memory stays bounded; a full queue
+    makes the caller wait). An exception in ``sink`` is raised again by the next call or by
     :meth:`close`; the blocks after it are dropped.
 
     Parameters

@@ -155,18 +155,6 @@ def test_block_sink_joins_chunks_in_order() -> None:
     assert [v for _, vals in got for v in vals] == list(np.arange(30.0))
 
 
-def test_block_sink_on_close_only_and_with_chosen_channels() -> None:
-    got: list[tuple[int, dict]] = []
-    blocks = BlockSink(lambda start, signals: got.append((start, signals)), block=None,
-                       channels=("q",))
-    for k in range(0, 50, 10):
-        blocks(k, {"q": np.full((10, 2), float(k)), "y": np.zeros((10, 2))})
-    assert got == []                            # block=None: nothing passes before close
-    blocks.close()
-    assert [s for s, _ in got] == [0] and list(got[0][1]) == ["q"]
-    np.testing.assert_array_equal(got[0][1]["q"][:, 0], np.repeat(np.arange(0.0, 50, 10), 10))
-
-
 def test_thread_sink_passes_every_block_in_order_on_its_thread() -> None:
     seen: list[tuple[int, float, str]] = []
 
