@@ -342,11 +342,20 @@ def fhan(x1: S, x2: S, r: float | Any, h: float | Any) -> S:
         Acceleration [rad/s^2], bounded by ``r`` in magnitude.
     """
     d = r * h
+    a = _fhan_zone(x1, x2, r, h)[1]
+    return cast(S, ca.if_else(ca.fabs(a) > d, -r * ca.sign(a), -r * a / d))
+
+
+def _fhan_zone(x1: S, x2: S, r: float | Any, h: float | Any) -> tuple[S, S, S]:
+    """fhan's ``y``, ``a`` and ``a0`` (see :func:`fhan`). ``a0`` is taken at
+    ``max(|y|, d0)``: the same ``a`` (the square root only serves ``|y| > d0``), and
+    ``2 r / a0 <= 2 / (3 h)`` everywhere (:func:`td_flow` divides by ``2 r / a0 - 1 / h``)."""
+    d = r * h
     d0 = h * d
     y = x1 + h * x2
-    a0 = ca.sqrt(d * d + 8.0 * r * ca.fabs(y))
+    a0 = ca.sqrt(d * d + 8.0 * r * ca.fmax(ca.fabs(y), d0))
     a = ca.if_else(ca.fabs(y) > d0, x2 + 0.5 * (a0 - d) * ca.sign(y), x2 + y / h)
-    return cast(S, ca.if_else(ca.fabs(a) > d, -r * ca.sign(a), -r * a / d))
+    return cast(S, y), cast(S, a), cast(S, a0)
 
 
 def td_rhs(v1: S, v2: S, v: S, gains: Gains) -> tuple[S, S]:
@@ -408,12 +417,8 @@ def _phi1(z: S) -> S:
 def td_saturated(v1: S, v2: S, v: S, gains: Gains) -> S:
     """1 where fhan of the TD at ``(v1 - v, v2)`` is in its saturated zone ``|a| > d`` (its
     output is ``-+r``), else 0: where :func:`td_flow` stops being exact."""
-    r, h0 = gains.r, gains.h0
-    d = r * h0
-    y = v1 - v + h0 * v2
-    a0 = ca.sqrt(d * d + 8.0 * r * ca.fabs(y))
-    a = ca.if_else(ca.fabs(y) > h0 * d, v2 + 0.5 * (a0 - d) * ca.sign(y), v2 + y / h0)
-    return cast(S, ca.fabs(a) > d)
+    a = _fhan_zone(v1 - v, v2, gains.r, gains.h0)[1]
+    return cast(S, ca.fabs(a) > gains.r * gains.h0)
 
 
 def td_flow(v1: S, v2: S, v_start: S, v_end: S, gains: Gains, h: float | Any) -> tuple[S, S]:
@@ -451,13 +456,10 @@ def td_flow(v1: S, v2: S, v_start: S, v_end: S, gains: Gains, h: float | Any) ->
     d0 = h0 * d
     rho = (v_end - v_start) / h
     x1, x2 = v1 - v_start, v2
-    y = x1 + h0 * x2
+    y, a, a0 = _fhan_zone(x1, x2, r, h0)
     linear = ca.fabs(y) <= d0
-    # a0 of the square-root zone, its |y| kept >= d0 so that g' <= 2 / (3 h0) < 1 / h0
-    a0 = ca.sqrt(d * d + 8.0 * r * ca.fmax(ca.fabs(y), d0))
-    a = ca.if_else(linear, x2 + y / h0, x2 + 0.5 * (a0 - d) * ca.sign(y))
     saturated = ca.fabs(a) > d
-    f1, f2 = x2 - rho, ca.if_else(saturated, -r * ca.sign(a), -r * a / d)
+    f1, f2 = x2 - rho, fhan(x1, x2, r, h0)
     # phi1(h J) per zone: J = [[0, 1], [0, 0]] (saturated), the double pole (linear),
     # the poles -1/h0 and -g' (square root, Sylvester's formula)
     z = -h / h0

@@ -322,7 +322,8 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
 
     The run goes segment by segment (:data:`SEGMENT_STEPS` steps of inputs at a time) and
     chunk by chunk. The chunks of each ``ClosedLoop.run`` call (a segment, or the piece of
-    it up to the next scheduled change) are joined into one block; the block's signals, with
+    it up to the next scheduled change) come as one block (views of the loop's output rows,
+    ``sink_block``); the block's signals, with
     the derived channel ``tau_res`` (the Eq. 7 residual: the nominal CTM's torque at the true
     motion minus the motor torque [N m], the joint disturbance that
     :func:`analysis.disturbance_fit.fit_eq7_csv` fits), go to ``sink``. An exception (e.g. a
@@ -346,9 +347,8 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
         no samples, for runs whose samples went to ``sink`` (memory bounded by a constant).
     timings : dict, optional
         Filled with the wall times [s] spent computing the inputs (``inputs_s``), in the
-        compiled rollout itself (``rollout_s``: ``ClosedLoop.run``, which only collects the
-        chunks) and in the sinks, joining the chunks, ``tau_res`` and events included
-        (``sinks_s``).
+        compiled rollout itself (``rollout_s``: ``ClosedLoop.run`` less its sink calls) and
+        in the sinks, ``tau_res`` and events included (``sinks_s``).
     schedule : InputSchedule, optional
         Changes of ``p_true``, ``k_dist`` and the weights in ``p_ctrl`` during the run
         (:mod:`scenarios.schedule`): the run is split at their steps, and with an online
