@@ -225,9 +225,10 @@ def test_td_flow_is_second_order_and_stable_in_the_square_root_zone(rate: float)
     assert errors[0] < 1e-5                      # half a control step: ~4e-6 rad/s at most
     # local error of a second-order method: O(h^3), 8x per halving once h << h0 (allow 5.5x)
     assert errors[1] / errors[2] > 5.5 and errors[2] / errors[3] > 5.5
-    # a step 25x h0 stays bounded and heads for the ramp (explicit RK4 in one step blows up)
+    # a step 25x h0 in one go (explicit RK4 in one step blows up) lands on the fine solution
     big = flow(v1, v2, 0.0, rate * 5e-3, 5e-3)
-    assert abs(big[1] - rate) < abs(v2 - rate)
+    want = td_fine(v1, v2, 0.0, rate * 5e-3, 5e-3)
+    assert abs(big[0] - want[0]) < 1e-7 and abs(big[1] - want[1]) < 1e-6 * abs(rate)
 
 
 def test_td_saturated_marks_where_fhan_is_at_its_bound(rng) -> None:

@@ -128,10 +128,11 @@ def test_flow_scheme_meets_the_accuracy_bound_through_a_reference_step(step_runs
     # 0.3 s elevation's MTE is mostly the first steps' transient)
     assert abs(mte_deg(fast)[0] - mte_deg(fine)[0]) < 1e-4
     err = np.abs(fine.signals["ref"] - fine.signals["q"]).max()
-    np.testing.assert_allclose(fast.signals["q"], fine.signals["q"], rtol=0, atol=0.01 * err)
-    # the TD profile through the step: within 1 % of the step of the reference's
+    np.testing.assert_allclose(fast.signals["q"], fine.signals["q"], rtol=0, atol=0.002 * err)
+    # the TD profile through the step: within 0.5 % of the step of the reference's (1.7e-4
+    # rad at most, in the switch from saturation to the linear zone)
     np.testing.assert_allclose(fast.signals["v1"], fine.signals["v1"], rtol=0,
-                               atol=0.01 * np.deg2rad(3.0))
+                               atol=0.005 * np.deg2rad(3.0))
 
 
 def test_batch_equals_single_runs():
