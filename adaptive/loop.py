@@ -276,7 +276,7 @@ class ClosedLoop:
     def _build_step(self) -> ca.Function:
         """The control step as one SX function (outputs sampled at the start of the step)."""
         s = self._symbols()
-        parts = self._step_parts()
+        parts = self._step_parts
         if parts is not None:
             # the C loop's branch, as a selection: the same parts, so the same values
             flow_fn, rk4_fn, core_fn = parts
@@ -426,12 +426,14 @@ class ClosedLoop:
                     self.n_sub, dt)
         return ca.vertcat(z1[:n_p], self._scatter(grid[-1], z1[n_p:]))
 
+    @functools.cached_property
     def _step_parts(self) -> tuple[ca.Function, ca.Function, ca.Function] | None:
         """With the ``flow`` reference scheme, :attr:`step` in three functions for the C loop,
         all on :attr:`step`'s inputs: ``loop_ref_flow`` (the reference-driven states by their
         flow: grid and validity), ``loop_ref_rk4`` (the same grid by RK4) and ``loop_step``
         (the step given the grid as its last input ``ref_grid``). The loop calls the RK4
-        part only where the flow is not valid; otherwise None."""
+        part only where the flow is not valid; otherwise None. Built once, on first use (by
+        :attr:`step` or by a compile)."""
         if not self.uses_flow:
             return None
         s = self._symbols()
@@ -515,7 +517,7 @@ class ClosedLoop:
                 return roll
 
         def build(folder: Path) -> dict[str, Any]:
-            parts = self._step_parts() or (self.step,)
+            parts = self._step_parts or (self.step,)
             consts_fn, *fns = split_constant_parts(
                 *(self.specialized_step(pattern, f) for f in parts))
             step, ref_fns = fns[-1], fns[:-1]
