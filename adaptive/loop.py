@@ -51,6 +51,7 @@ the compiled rollout to rounding.
 
 from __future__ import annotations
 
+import ast
 import contextlib
 import functools
 import hashlib
@@ -88,8 +89,57 @@ __all__ = ["LoopConfig", "ClosedLoop", "RolloutOutput", "ChunkSink", "DIVERGENCE
 
 log = logging.getLogger(__name__)
 _HERE = Path(__file__).resolve().parent
-#: Sources whose content defines the generated loop (part of its cache key).
-LOOP_SOURCES = tuple(sorted([*_HERE.glob("*.py"), *(_HERE / "controllers").glob("*.py")]))
+_PROJECT = _HERE.parent
+_TYPE_CHECKING = ("TYPE_CHECKING", "typing.TYPE_CHECKING")
+
+
+def _module_file(name: str) -> Path | None:
+    """The project file of module ``name`` (``None`` for a third-party or builtin one)."""
+    base = _PROJECT.joinpath(*name.split("."))
+    return next((f for f in (base.with_suffix(".py"), base / "__init__.py") if f.is_file()),
+                None)
+
+
+def _imported_names(path: Path) -> list[str]:
+    """Modules ``path`` imports (also inside functions), ``from m import x`` giving ``m`` and
+    ``m.x`` (a submodule or not); imports under ``if TYPE_CHECKING:`` run no code and are
+    left out."""
+    parts = path.relative_to(_PROJECT).with_suffix("").parts
+    package = list(parts[:-1])
+    names: list[str] = []
+    todo: list[ast.AST] = [ast.parse(path.read_text(), str(path))]
+    while todo:
+        node = todo.pop()
+        if isinstance(node, ast.If) and ast.unparse(node.test) in _TYPE_CHECKING:
+            todo += node.orelse
+            continue
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = package[:len(package) - node.level + 1] if node.level else []
+            mod = ".".join([*base, *([node.module] if node.module else [])])
+            names += [mod, *(f"{mod}.{a.name}" for a in node.names)]
+        todo += ast.iter_child_nodes(node)
+    return names
+
+
+def _source_closure(roots: Sequence[Path]) -> tuple[Path, ...]:
+    """``roots`` and every project module they import, transitively, sorted."""
+    seen: set[Path] = set()
+    todo = list(roots)
+    while todo:
+        path = todo.pop()
+        if path not in seen:
+            seen.add(path)
+            todo += [f for n in _imported_names(path) if (f := _module_file(n)) is not None]
+    return tuple(sorted(seen))
+
+
+#: Sources whose content defines the generated loop (part of its cache key): this module and
+#: every controller, with all project modules they import (e.g. the NN's ``casadi_mlp``),
+#: derived from the imports so that no file that generates loop code can be left out.
+LOOP_SOURCES = _source_closure([Path(__file__).resolve(),
+                                *sorted((_HERE / "controllers").glob("*.py"))])
 #: gcc flags for the loop (-O3: 5 % faster than -O2 in discrete mode, same compile time).
 #: -fno-semantic-interposition lets gcc inline CasADi's generated
 #: fmin/fmax/sign helpers and -fno-math-errno the square roots; -freciprocal-math turns the

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -330,3 +332,52 @@ def test_run_rejects_mismatched_input_shapes(model, paper):
     with pytest.raises(ValueError, match="ref must be"):
         loop.run(x0, np.zeros((10, 2)), np.zeros((11, 12)), np.zeros((10, 2)), p, p,
                  loop.plant.k_dist(), loop.controller.params())
+
+
+# -- cache key -------------------------------------------------------------------------------------
+@pytest.mark.parametrize("mode", ["continuous", "discrete"])
+def test_cache_key_hashes_every_project_module_that_builds_a_loop(mode):
+    """Every project function that runs while a controller is built and its loop's step (and
+    the C loop's parts) is generated lies in a file of LOOP_SOURCES, for every controller:
+    a module left out would let a warm cache keep running its old code. Recorded by a
+    profiler hook, independently of how LOOP_SOURCES is derived."""
+    import adaptive
+    from adaptive.controllers import CONTROLLERS
+    from adaptive.loop import LOOP_SOURCES
+    from adaptive.rollout import driver_source, split_constant_parts
+    from scenarios.runner import controller_source, controller_table
+
+    root = str(Path(adaptive.__file__).resolve().parents[1])
+
+    scenario = load_scenario("example1").with_changes(timing={"mode": mode})
+    setup = setup_scenario(scenario)
+    hashed = {str(p) for p in LOOP_SOURCES}
+    for name, (config_cls, controller_cls) in CONTROLLERS.items():
+        config = config_cls.from_dict(controller_table(name, scenario),
+                                      controller_source(name, scenario))
+        ran: set[str] = set()
+
+        def record(frame, event, arg, ran=ran):
+            if event == "call":
+                ran.add(frame.f_code.co_filename)
+
+        sys.setprofile(record)
+        try:
+            if hasattr(controller_cls, "build"):
+                ctrl = controller_cls.build(config, setup.plant, setup.loop_config)
+            else:
+                ctrl = controller_cls(config, setup.plant.model, setup.plant.torque_limits,
+                                      setup.loop_config)
+            loop = ClosedLoop(setup.plant, ctrl, setup.loop_config)
+            # what ClosedLoop.compiled_rollout generates, short of calling the C compiler
+            pattern = loop.pattern((setup.plant.p(), setup.nominal.to_vector(),
+                                    setup.plant.k_dist()))
+            consts, *fns = split_constant_parts(*(loop.specialized_step(pattern, f)
+                                                  for f in loop._step_parts or (loop.step,)))
+            driver_source(fns[-1], consts, *fns[:-1])
+        finally:
+            sys.setprofile(None)
+        project = {f for f in ran if f.startswith(root) and "/tests/" not in f}
+        assert project, name
+        assert project <= hashed, (name, sorted(project - hashed))
+    assert any(p.name == "layout.py" and p.parent.name == "nn" for p in LOOP_SOURCES)
