@@ -127,3 +127,27 @@ def test_smoother_removes_the_filter_lag(encoder, rng):
     err_s = np.sqrt(np.mean((est.smooth(y)[keep, 0, 2] - acc[keep]) ** 2))
     assert err_s < 0.2 * err_f
     assert err_s < 0.05 * np.sqrt(np.mean(acc**2))
+
+
+def test_estimates_read_each_axis_of_either_model(estimator):
+    """A polynomial of degree n - 1 (a cubic for the constant-jerk model) lies in the model's
+    null space of error: after the transient the compiled step and ``estimates`` (what the
+    assisted controllers read) give each axis's own angle, rate and acceleration, the two axes
+    made different so that reading the elevation's states at the wrong offset shows."""
+    n, N = estimator.n, 600
+    t = np.arange(N) * DT
+    coef = np.array([[0.01, 0.3, 2.0, 4.0], [-0.02, -0.1, -1.5, -3.0]])[:, :n]   # per axis
+    powers = np.arange(n)
+    r = (coef[:, None, :] * t[None, :, None] ** powers).sum(-1).T               # (N, 2)
+    rd = (coef[:, None, 1:] * powers[1:] * t[None, :, None] ** (powers[1:] - 1)).sum(-1).T
+    rdd = (coef[:, None, 2:] * (powers[2:] * (powers[2:] - 1))
+           * t[None, :, None] ** (powers[2:] - 2)).sum(-1).T
+    xe, yk = ca.SX.sym("xe", 2 * n), ca.SX.sym("y", 2)
+    step = ca.Function("kf", [xe, yk], [estimator.update(xe, yk)])
+    xs = np.asarray(step.mapaccum("kf_roll", N)(estimator.initial_state(r[0]), r.T))
+    read = ca.Function("est", [xe], list(estimator.estimates(xe)))
+    got = [np.asarray(v).ravel() for v in read(xs[:, -1])]
+    np.testing.assert_allclose(got[0], r[-1], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(got[1], rd[-1], rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(got[2], rdd[-1], rtol=1e-4, atol=1e-4)
+    assert abs(rdd[-1, 0] - rdd[-1, 1]) > 1.0

@@ -126,3 +126,20 @@ def test_eso_transfer_functions_and_their_bandwidths():
     y = b0 / s**2
     z = [complex(eso.system[i, 0](s)) * y + complex(eso.system[i, 1](s)) for i in range(3)]
     np.testing.assert_allclose(z, [y, s * y, 0.0], atol=1e-12)
+
+
+def test_slowest_pole_against_error_amplitude():
+    """Outside the linear zone fal's gains fall and the triple pole splits: the slowest pole is
+    the smallest root of s^3 + l1 s^2 + l2 N2(A) s + l3 N3(A), below the equivalent bandwidth
+    (the poles' geometric mean), and the linear zone's triple pole is omega_o."""
+    g = gains(50.0)
+    amps = np.array([0.5, 10.0, 1e3]) * DELTA
+    res = eso_bandwidth_vs_amplitude(g, amps)
+    assert res["slowest_pole_rad_s"][0] == pytest.approx(50.0, rel=1e-4)   # triple root
+    for k, a in enumerate(amps[1:], start=1):
+        n2 = float(fal_describing_gain(a, g.alpha1, DELTA)) * DELTA ** (1 - g.alpha1)
+        n3 = float(fal_describing_gain(a, g.alpha2, DELTA)) * DELTA ** (1 - g.alpha2)
+        roots = np.roots([1.0, 150.0, 3 * 50.0**2 * n2, 50.0**3 * n3])
+        assert res["slowest_pole_rad_s"][k] == pytest.approx(np.abs(roots).min(), rel=1e-9)
+        assert res["slowest_pole_rad_s"][k] < 0.6 * res["bandwidth_rad_s"][k]
+    assert np.all(np.diff(res["slowest_pole_rad_s"]) < 0)

@@ -6,15 +6,20 @@ from __future__ import annotations
 import math
 
 import control as ct
+import ladrc_by_hand
 import numpy as np
 import pytest
 from scipy.optimize import brentq
 
+from adaptive.adrc_blocks import AdrcGains
 from adaptive.motor import MotorParams
+from analysis.frequency import frequency_response
 from analysis.linear_loop import (
     axis_plant,
+    gain_sweep,
     linear_adrc_loop,
     loop_margins,
+    margin_sweep,
     stable_gain_interval,
 )
 
@@ -136,3 +141,129 @@ def test_bad_arguments_are_refused():
         linear_adrc_loop(10.0, 50.0, 1.0, DOUBLE_INTEGRATOR, dt=None, delay_steps=1)
     with pytest.raises(ValueError, match="continuous-time SISO"):
         linear_adrc_loop(10.0, 50.0, 1.0, ct.c2d(DOUBLE_INTEGRATOR, 0.01))
+
+
+# -- against the loop written out by hand (ladrc_by_hand) -------------------------------------------
+WI = MOTOR.current_bandwidth
+GAINS = AdrcGains.from_bandwidth(50.0, 100.0, r=2000.0, h0=2e-4, delta=0.002, b0=1.3)
+
+
+def _hand_loop(wc, wo, b0, k=1.0):
+    """``k C_y(jw) P(jw)`` of Gao's LADRC on the axis plant, from the closed form."""
+    eso = (3 * wo, 3 * wo**2, wo**3)
+
+    def loop(w):
+        s = 1j * np.asarray(w, dtype=float)
+        return k * ladrc_by_hand.feedback_controller(s, eso, wc**2, 2 * wc, b0) * \
+            ladrc_by_hand.axis_plant(s, 1.0, WI)
+
+    return loop
+
+
+def _hand_margins(loop):
+    """Gain margins (lower, upper), phase margin [deg] and Ms of a continuous loop: phase
+    crossovers by root finding on Im L = 0 (Re L < 0), gain crossovers on |L| = 1, Ms on a
+    dense grid."""
+    w = np.geomspace(1e-2, 1e6, 200_001)
+    lw = loop(w)
+
+    def roots(f, sign):
+        idx = np.flatnonzero(np.sign(sign[:-1]) != np.sign(sign[1:]))
+        return [brentq(f, w[i], w[i + 1], xtol=1e-14 * w[i]) for i in idx]
+
+    factors = np.array([-1.0 / loop(x).real for x in roots(lambda x: loop(x).imag, lw.imag)
+                        if loop(x).real < 0])
+    lower = factors[factors < 1].max() if np.any(factors < 1) else 0.0
+    upper = factors[factors > 1].min() if np.any(factors > 1) else math.inf
+    pm = min(((math.degrees(np.angle(loop(x))) + 360.0) % 360.0) - 180.0
+             for x in roots(lambda x: abs(loop(x)) - 1.0, np.abs(lw) - 1.0))
+    return lower, upper, pm, float(np.max(1.0 / np.abs(1.0 + lw)))
+
+
+@pytest.mark.parametrize("delay", [0, 2, 3])
+def test_discrete_loop_is_the_sampled_adrc_written_out_by_hand(delay):
+    """The sampled loop (ZOH plant with lag, forward-Euler ESO told the command that acts now,
+    ``delay`` samples late) equals the statements of ladrc_by_hand sample by sample; with two
+    or more samples of delay the ESO must see the oldest buffered command, not the newest."""
+    wc, wo, b0, dt = 100.0, 50.0, 1.3, 1e-3
+    res = linear_adrc_loop(wc, wo, b0, axis_plant(MOTOR), dt=dt, delay_steps=delay)
+    hand = ladrc_by_hand.SampledLoop((3 * wo, 3 * wo**2, wo**3), wc**2, 2 * wc, b0, 1.0, WI,
+                                     dt, delay)
+    y, u = hand.step_response(400)
+    t = np.arange(400) * dt
+    out = ct.forced_response(res.closed_loop, t, np.vstack([np.ones(400), np.zeros(400)]))
+    np.testing.assert_allclose(out.outputs[0], y, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(out.outputs[1], u, rtol=0, atol=1e-9 * np.abs(u).max())
+    assert np.abs(y[-50:] - 1.0).max() < 0.02                      # and it tracks the step
+
+
+def test_continuous_loop_is_the_closed_form_ladrc():
+    res = linear_adrc_loop(100.0, 50.0, 1.3, axis_plant(MOTOR))
+    loop = _hand_loop(100.0, 50.0, 1.3)
+    lower, upper, pm, ms = _hand_margins(loop)
+    w = np.geomspace(1.0, 1e4, 9)
+    np.testing.assert_allclose(frequency_response(res.loop, w), loop(w), rtol=1e-9)
+    np.testing.assert_allclose(res.gain_margins, (lower, upper), rtol=1e-7)
+    assert res.phase_margin_deg == pytest.approx(pm, abs=1e-6)
+    assert res.ms == pytest.approx(ms, rel=1e-6)
+
+
+def test_margin_sweep_numbers_are_the_closed_form_margins():
+    """Every grid point of margin_sweep: the smaller gain margin in dB (a positive distance
+    from 0 dB, here the lower margin's), phase margin, Ms and the stable b/b0 interval against
+    the closed form; rows are omega_c, columns omega_o."""
+    wos, wcs = [25.0, 50.0, 100.0], [60.0, 100.0]
+    sw = margin_sweep(GAINS, axis_plant(MOTOR), wos, wcs)
+    assert sw["gain_margin_db"].shape == (2, 3)
+    for i, wc in enumerate(wcs):
+        for j, wo in enumerate(wos):
+            lower, upper, pm, ms = _hand_margins(_hand_loop(wc, wo, 1.3))
+            assert 0 < lower < 1 < upper < math.inf
+            gm_db = min(-20 * math.log10(lower), 20 * math.log10(upper))
+            assert gm_db > 5.0
+            assert sw["gain_margin_db"][i, j] == pytest.approx(gm_db, rel=1e-7)
+            assert sw["phase_margin_deg"][i, j] == pytest.approx(pm, abs=1e-6)
+            assert sw["ms"][i, j] == pytest.approx(ms, rel=1e-6)
+            assert sw["b_ratio_low"][i, j] == pytest.approx(lower, rel=1e-7)
+            assert sw["b_ratio_high"][i, j] == pytest.approx(upper, rel=1e-7)
+            assert sw["delay_margin_s"][i, j] == pytest.approx(
+                math.radians(pm) / _crossover(wc, wo), rel=1e-6)
+
+
+def _crossover(wc, wo):
+    """Gain-crossover frequency of the closed-form loop [rad/s] (the only one here)."""
+    loop = _hand_loop(wc, wo, 1.3)
+    return brentq(lambda x: abs(loop(x)) - 1.0, 1.0, 1e4, xtol=1e-12)
+
+
+def test_discrete_margin_sweep_interval_ends_are_on_the_unit_circle():
+    """The sampled loop by hand with the plant gain at an end of the reported b/b0 interval
+    has its largest pole on |z| = 1, and the gain margin in dB is the nearer end's distance."""
+    sw = margin_sweep(GAINS, axis_plant(MOTOR), [25.0, 100.0], [100.0], dt=1e-3, delay_steps=2)
+    for j, wo in enumerate((25.0, 100.0)):
+        ends = sw["b_ratio_low"][0, j], sw["b_ratio_high"][0, j]
+        assert 0 < ends[0] < 1 < ends[1]
+        for b in ends:
+            hand = ladrc_by_hand.SampledLoop((3 * wo, 3 * wo**2, wo**3), 100.0**2, 200.0, 1.3,
+                                             b, WI, 1e-3, 2)
+            radius = np.abs(np.linalg.eigvals(hand.matrix())).max()
+            assert radius == pytest.approx(1.0, abs=1e-7)
+        gm_db = min(-20 * math.log10(ends[0]), 20 * math.log10(ends[1]))
+        assert sw["gain_margin_db"][0, j] == pytest.approx(gm_db, rel=1e-5)
+
+
+def test_gain_sweep_is_the_loop_with_the_plant_gain_scaled():
+    """Ms and phase margin at b/b0 = k are those of k L (closed form), and the loop is stable
+    exactly inside the margins."""
+    res = linear_adrc_loop(100.0, 50.0, 1.3, axis_plant(MOTOR))
+    ratios = np.array([0.2, 0.5, 1.0, 2.0, 3.0, 6.0])
+    sw = gain_sweep(res, ratios)
+    lower, upper, *_ = _hand_margins(_hand_loop(100.0, 50.0, 1.3))
+    np.testing.assert_array_equal(sw["stable"], (ratios > lower) & (ratios < upper))
+    for n, k in enumerate(ratios):
+        # gain_sweep reads a 1000-point grid (1.9 % apart): its Ms is 0.4 % low at k = 6, where
+        # the peak is sharp
+        _, _, pm, ms = _hand_margins(_hand_loop(100.0, 50.0, 1.3, k))
+        assert sw["ms"][n] == pytest.approx(ms, rel=1e-2), k
+        assert sw["phase_margin_deg"][n] == pytest.approx(pm, abs=0.05), k
+    assert sw["ms"].max() > 2 * sw["ms"][2]                     # Ms does change with k

@@ -6,6 +6,7 @@ import threading
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
 from adaptive.results import SimResult
 from analysis.metrics import tracking_metrics
@@ -187,3 +188,53 @@ def test_thread_sink_raises_the_sinks_error_in_the_caller() -> None:
         background.close()
     background.close()
     assert calls[:2] == [0, 10] and all(c <= 10 for c in calls)   # nothing after the error
+
+
+def _constant_error_run(n: int, err_deg: NDArray[np.float64]) -> SimResult:
+    """A run whose tracking error is ``err_deg`` (n, 2) [deg], no torque, no contact."""
+    t = np.arange(n, dtype=np.float64) * DT
+    zero = np.zeros((n, 2))
+    return SimResult(t, {"ref": zero, "q": -np.deg2rad(err_deg), "tau_motor": zero,
+                         "current": zero, "contact": zero.copy()})
+
+
+@pytest.mark.parametrize("sizes", [[100, 300], [250, 150], [251, 149], [400]])
+def test_window_starts_with_the_sample_at_start(sizes) -> None:
+    """``start`` on a sample time keeps that sample, wherever the chunks split: an error of
+    1 deg on samples 250 .. 399 and 101 deg on sample 250 only give an MTE of
+    (101 + 149) / 150 deg and a maximum of 101 deg from start = 0.25 s."""
+    err = np.zeros((400, 2))
+    err[250:] = 1.0
+    err[250, 0] = 101.0
+    result = _constant_error_run(400, err)
+    acc = MetricsAccumulator(DT, start=250 * DT)
+    _feed(acc, result, sizes)
+    inc = acc.result()
+    assert inc["mte_deg"]["azimuth"] == pytest.approx(250.0 / 150.0, rel=1e-12)
+    assert inc["mte_deg"]["elevation"] == pytest.approx(1.0, rel=1e-12)
+    assert inc["max_err_deg"]["azimuth"] == pytest.approx(101.0, rel=1e-12)
+    batch = tracking_metrics(result, start=250 * DT)
+    assert inc["mte_deg"]["azimuth"] == pytest.approx(batch["mte_deg"]["azimuth"], rel=1e-12)
+    assert inc["settling_s"] == batch["settling_s"]
+
+
+@pytest.mark.parametrize("sizes", [[100, 300], [105, 295], [103, 2, 295], [101, 1, 1, 297]])
+def test_contact_spanning_chunk_boundaries_counts_once(sizes) -> None:
+    """One contact over samples 100 .. 104 on azimuth and two on elevation (200 .. 209 and
+    300), split by the chunks in every way: counted one and two times, onsets at 0.1 s and
+    0.2 s."""
+    result = _constant_error_run(400, np.zeros((400, 2)))
+    contact = result.signals["contact"]
+    contact[100:105, 0] = 1.0
+    contact[200:210, 1] = 1.0
+    contact[300, 1] = 1.0
+    acc = MetricsAccumulator(DT)
+    _feed(acc, result, sizes)
+    inc = acc.result()
+    assert inc["end_stop_contacts"] == {"azimuth": 1, "elevation": 2}
+    assert inc["first_contact_s"]["azimuth"] == pytest.approx(0.1)
+    assert inc["first_contact_s"]["elevation"] == pytest.approx(0.2)
+    # a chunk starting in the middle of a contact after a start that cut it: not an onset
+    late = MetricsAccumulator(DT, start=0.102)
+    _feed(late, result, sizes)
+    assert late.result()["end_stop_contacts"] == {"azimuth": 0, "elevation": 2}

@@ -1,0 +1,61 @@
+"""CTM-ADRC's torque difference against the model's inverse dynamics, per axis and per variant."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from adaptive.controllers import CtmAdrcConfig, CtmAdrcController, IdealCtmAdrcController
+from adaptive.hardware import TABLE_DIR, load_hardware
+from adaptive.loop import LoopConfig
+from codegen.validation import read_table
+
+LIMITS = np.array([50.0, 50.0])        # far above the commands here: no saturation
+CONTINUOUS = LoopConfig(dt=1e-3, mode="continuous", delay_steps=1, substeps=0)
+GAINS = [0.3, 0.8]                     # different per axis
+
+
+@pytest.fixture(scope="module", params=[CtmAdrcController, IdealCtmAdrcController])
+def controller(request, model):
+    table = {**read_table(TABLE_DIR / "controllers.toml")["ctm_adrc"], "dtau_gain": GAINS}
+    table.pop("base", None)
+    table["adrc"] = read_table(TABLE_DIR / "controllers.toml")["adrc"]
+    config = CtmAdrcConfig.from_dict(table, "test [ctm_adrc]")
+    return request.param(config, model, LIMITS, CONTINUOUS,
+                         load_hardware("paper_hardware").encoder)
+
+
+def test_torque_difference_is_the_gain_times_the_two_ctms(controller, model, paper, rng):
+    """``dtau_j = g_j (T1 - T2)_j`` with ``T1`` the inverse dynamics at the TD's profile and the
+    ADRC's command and ``T2`` at the plant's motion: the estimator's states (continuous mode),
+    or the true motion for the ideal variant; the torque command is ``T1 + dtau``."""
+    n_c = len(controller.state_names)
+    xc_num = np.concatenate([rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.5, 0.5, 2),
+                             rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.5, 0.5, 2),
+                             rng.uniform(-5.0, 5.0, 2), rng.uniform(-0.2, 0.2, n_c - 10)])
+    n = controller.estimator.n
+    xe = xc_num[10:]
+    truth_num = {"q": rng.uniform(-0.3, 0.3, 2), "qd": rng.uniform(-1, 1, 2),
+                 "qdd": rng.uniform(-20, 20, 2)}
+    xc, base, p = ca.SX.sym("xc", n_c), ca.SX.sym("base", 12), ca.SX.sym("p", 27)
+    truth = {k: ca.SX.sym(k, 2) for k in truth_num}
+    p_ctrl = controller.params()
+    _, _, sig = controller.command(xc, base, p, ca.SX(p_ctrl), ca.SX.sym("y", 2), truth)
+    f = ca.Function("cmd", [xc, base, p, *truth.values()],
+                    [sig["u"], sig["dtau_ctm"], sig["tau_ctm"]])
+    nominal = paper.ideal()
+    base_num = np.zeros(12)          # the shipped table does not feed the base to the CTM
+    u, dtau, tau = (np.asarray(v).ravel() for v in f(xc_num, base_num, nominal.to_vector(),
+                                                      *truth_num.values()))
+    v1, v2 = xc_num[0:2], xc_num[2:4]
+    if isinstance(controller, IdealCtmAdrcController):
+        r, rd, rdd = truth_num["q"], truth_num["qd"], truth_num["qdd"]
+    else:
+        r, rd, rdd = xe[[0, n]], xe[[1, n + 1]], xe[[2, n + 2]]
+    t1 = model.inverse(v1, v2, u, base_num, nominal)[0]
+    t2 = model.inverse(r, rd, rdd, base_num, nominal)[0]
+    assert np.all(np.abs(t1 - t2) > 1e-3)
+    np.testing.assert_allclose(p_ctrl[-2:], GAINS)
+    np.testing.assert_allclose(dtau, np.array(GAINS) * (t1 - t2), rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(tau, t1 + dtau, rtol=1e-10, atol=1e-14)
