@@ -10,8 +10,15 @@ Jacobian of the residuals ``f - y`` is the same ``J``). The damping ``mu`` adapt
 ``trainlm``: after an accepted step (the sum of squared errors decreased) ``mu <- mu * mu_dec``;
 a rejected step is retried with ``mu <- mu * mu_inc`` until the loss decreases, and training
 stops when ``mu`` would exceed ``mu_max``. With validation data the loop keeps the weights of
-the best validation loss and stops after ``max_fail`` iterations without improving it (early
-stopping, trainlm's default 6).
+the best validation loss and stops after ``max_fail`` iterations in a row without improving it
+(early stopping, trainlm's default 6).
+
+A decrease counts only if it is real: a step is accepted, and a validation loss is a new best,
+only if it is below ``(1 - min_rel_decrease)`` times the value it competes with (default 1e-10;
+``trainlm`` compares with ``<``). A sum of m squares carries a relative rounding error up to
+about m * eps (1e-12 for m = 5000 errors), so near a minimum a plain ``<`` accepts steps that
+only round differently, and how many it accepts depends on the machine; a relative decrease of
+1e-10 is far above that rounding and far below any decrease worth an iteration.
 
 ``J`` is by default computed per sample as ``vmap(jacrev(f))`` (one reverse pass per output,
 batched over the samples), reshaped to (N * n_out, n_weights); a caller may pass a closed-form
@@ -72,6 +79,9 @@ class LmConfig:
     """Stop when the training loss (mean squared error) reaches this."""
     prior_weight: float = 0.0
     """lambda of the prior term lambda ||w - w_prior||^2 (0 = none); needs ``w_prior``."""
+    min_rel_decrease: float = 1e-10
+    """Least relative decrease of the objective that accepts a step, and of the validation
+    loss that makes a new best (module docstring), in [0, 1e-3]."""
 
     def __post_init__(self) -> None:
         checks = [
@@ -87,6 +97,9 @@ class LmConfig:
             ("goal", self.goal, _finite(self.goal) and self.goal >= 0.0, ">= 0"),
             ("prior_weight", self.prior_weight,
              _finite(self.prior_weight) and self.prior_weight >= 0.0, ">= 0"),
+            ("min_rel_decrease", self.min_rel_decrease,
+             _finite(self.min_rel_decrease) and 0.0 <= self.min_rel_decrease <= 1e-3,
+             "in [0, 1e-3]"),
         ]
         for name, value, ok, allowed in checks:
             if isinstance(value, bool) or not ok:
@@ -197,6 +210,7 @@ def levenberg_marquardt(
     if (X_val is None) != (Y_val is None):
         raise ValueError("give both X_val and Y_val or neither")
     lam = config.prior_weight
+    keep = 1.0 - config.min_rel_decrease          # a value must fall below keep * the old one
     if lam > 0.0 and w_prior is None:
         raise ValueError("LmConfig.prior_weight > 0 needs w_prior (the weights to stay near)")
     if w_prior is not None and w_prior.shape != w0.shape:
@@ -251,7 +265,7 @@ def levenberg_marquardt(
                 with torch.no_grad():
                     e_try = errors(w_try)
                 obj_try = objective(w_try, e_try)
-                if obj_try < obj:
+                if obj_try < keep * obj:
                     accepted = True
                     hist_mu.append(mu)
                     w, e, obj = w_try, e_try, obj_try
@@ -268,7 +282,7 @@ def levenberg_marquardt(
             callback(it, hist_t[-1], hist_v[-1], hist_mu[-1])
         if X_val is None:
             best_w, best_it = w, it
-        elif hist_v[-1] < best_val:
+        elif hist_v[-1] < keep * best_val:
             best_w, best_val, best_it, fails = w, hist_v[-1], it, 0
         else:
             fails += 1

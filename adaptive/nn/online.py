@@ -19,7 +19,10 @@ When
     On a schedule (every ``period_s``) and when the change detector
     (:class:`~adaptive.nn.detector.ResidualDetector`, on the residual of the running net) alarms;
     after an alarm the window starts at the detector's change-point estimate, so data from
-    before the change is dropped. One update is in flight at a time.
+    before the change is dropped. One update is in flight at a time, none during a probation.
+    New weights taking effect (an update or a rollback) restart the detector: it calibrates
+    on the new net's residual, alarms raised against the previous net no longer trigger, and
+    the first alarm of the next change moves the window's start again.
 How
     Warm-started Levenberg–Marquardt iterations (:func:`~adaptive.nn.training.fit_compensator`
     with ``init`` = the running net, its normalisation kept, at most ``max_iter`` iterations)
@@ -301,7 +304,7 @@ class OnlineTrainer:
         self.theta_ = self._theta(model)
         self.activations.append((k, self.records[-1].index))
         self.detector.restart(k)
-        self._alarm_open = False
+        self._alarm = self._alarm_open = False     # those alarms were about the previous net
         return self.theta_
 
     # -- the sink ------------------------------------------------------------------------

@@ -126,6 +126,8 @@ DAMAGE = {
                  r"normalisation 'y_std' has entries <= 0"),
     "input count": (lambda p, d: rewrite(p, d, header={"inputs": json.dumps(["a", "b"])}),
                     "header entry 'inputs' must list 6 signal names"),
+    "metadata not an object": (lambda p, d: rewrite(p, d, header={"metadata": json.dumps([1, 2])}),
+                               r"header entry 'metadata' must be a JSON object, got \[1, 2\]"),
 }
 
 
@@ -158,3 +160,13 @@ def test_missing_file_and_unsavable_metadata(tmp_path, saved) -> None:
         save_compensator(tmp_path / "x.safetensors", model, {"loss": float("nan")})
     with pytest.raises(ValueError, match="not JSON-serialisable"):
         save_compensator(tmp_path / "x.safetensors", model, {"arr": np.zeros(2)})
+
+
+def test_non_finite_weights_are_not_saved(tmp_path, saved) -> None:
+    _, model = saved
+    with torch.no_grad():
+        model.weights_[5] = float("inf")          # e.g. a diverged fit
+    dest = tmp_path / "diverged.safetensors"
+    with pytest.raises(ValueError, match=f"refusing to save non-finite weights to {dest}"):
+        save_compensator(dest, model, META)
+    assert not dest.exists() and not dest.with_name(dest.name + ".tmp").exists()

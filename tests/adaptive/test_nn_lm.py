@@ -1,5 +1,7 @@
 """Levenberg–Marquardt (adaptive.nn.lm): the step, damping, prior, early stopping, vs GD."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -81,7 +83,7 @@ def test_lm_fits_a_small_regression_where_gradient_descent_does_not() -> None:
                         output_names=["y"]).weights_.detach().clone()
     budget = 10
     res = levenberg_marquardt(predict, w0, x, y, LmConfig(max_iter=budget, min_grad=0.0))
-    assert len(res.train_loss) == budget + 1
+    assert len(res.train_loss) <= budget + 1              # at most as many Jacobians as GD
     assert res.train_loss[-1] < 1e-3
     # Plain gradient descent on the same sum of squares, same number of Jacobians, with steps
     # around the stability limit 2 / lambda_max(J^T J) of the start (larger ones diverge).
@@ -117,14 +119,73 @@ def test_early_stopping_returns_the_best_validation_weights(linear_problem) -> N
 def test_stops_at_mu_max_when_no_step_decreases_the_loss(linear_problem) -> None:
     A, y = linear_problem
     w_ls = torch.as_tensor(np.linalg.lstsq(A.numpy(), y.numpy()[:, 0], rcond=None)[0])
+    # From the least-squares solution a step can lower the loss only by rounding (relative
+    # 1e-16 here), far below min_rel_decrease = 1e-10: every trial mu is rejected.
     res = levenberg_marquardt(linear, w_ls, A, y, LmConfig(min_grad=0.0, mu_max=1e4))
     assert res.stop_reason == "mu_max" and res.best_iteration == 0
+    assert len(res.train_loss) == 1 and torch.equal(res.weights, w_ls)
     res = levenberg_marquardt(linear, w_ls, A, y, LmConfig(min_grad=1e-6))
     assert res.stop_reason == "min_grad"
 
 
+def test_a_step_needs_a_relative_decrease_above_rounding() -> None:
+    # y = x w on x = (1, 1), y = (2, 0): loss (2 - w)^2 + w^2 = 2 + 2 (w - 1)^2, minimum at 1.
+    X = torch.ones(2, 1, dtype=torch.float64)
+    Y = torch.tensor([[2.0], [0.0]], dtype=torch.float64)
+    cfg = LmConfig(min_grad=0.0, mu_max=1e4, max_iter=5)
+    # At the minimum the gradient is exactly 0, the step exactly 0: the loss stays equal.
+    exact = levenberg_marquardt(linear, torch.ones(1, dtype=torch.float64), X, Y, cfg)
+    assert exact.stop_reason == "mu_max" and len(exact.train_loss) == 1
+    # 1e-6 off the minimum the step gains 2e-12 of a loss of 2: a real decrease (1e4 times the
+    # rounding of these sums), but a relative 1e-12 < min_rel_decrease = 1e-10.
+    w0 = torch.tensor([1.0 + 1e-6], dtype=torch.float64)
+    tiny = levenberg_marquardt(linear, w0, X, Y, cfg)
+    assert tiny.stop_reason == "mu_max" and len(tiny.train_loss) == 1
+    assert torch.equal(tiny.weights, w0)
+    # With the threshold at 0 that decrease counts (a plain '<', as trainlm compares).
+    plain = levenberg_marquardt(linear, w0, X, Y, dataclasses.replace(cfg, min_rel_decrease=0.0))
+    assert plain.best_iteration >= 1 and abs(float(plain.weights[0]) - 1.0) < 1e-8
+
+
+def test_early_stopping_counts_failures_in_a_row_and_needs_a_real_improvement() -> None:
+    """One weight w fits y = 1 from x = 1 (every step accepted, w rising toward 1); the
+    validation prediction is g(w), a value chosen per LM iterate, so the validation loss g^2
+    follows a script and the stopping rule can be followed by hand."""
+    mu0, mu_dec, max_fail = 10.0, 0.9, 3
+    # The iterates by the documented step delta = J^T e / (J^T J + mu) with J = 1, e = 1 - w.
+    nodes, w, mu = [0.0], 0.0, mu0
+    for _ in range(11):
+        w += (1.0 - w) / (1.0 + mu)
+        mu *= mu_dec
+        nodes.append(w)
+    g_of = np.array([1.0, 0.5, 0.875, 0.75, 0.25, 0.375, 0.25, 0.625, 0.5, 0.5, 0.5, 0.5])
+    # val loss: 1, .25 best, .77 fail 1, .56 fail 2, .0625 best (count restarts), .14 fail 1,
+    # .0625 equal to the best: fail 2 (no real improvement), .39 fail 3: stop at 7, best 4.
+
+    def predict(wt: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        g = g_of[int(np.argmin(np.abs(np.array(nodes) - float(wt[0]))))]
+        return (x[..., 0] * wt[0] + x[..., 1] * g)[..., None]
+
+    def jacobian(wt: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        return x[:, :1]                               # d predict / dw on the training inputs
+
+    X = torch.tensor([[1.0, 0.0]], dtype=torch.float64)
+    Y = torch.tensor([[1.0]], dtype=torch.float64)
+    Xv = torch.tensor([[0.0, 1.0]], dtype=torch.float64)
+    Yv = torch.zeros(1, 1, dtype=torch.float64)
+    res = levenberg_marquardt(predict, torch.zeros(1, dtype=torch.float64), X, Y,
+                              LmConfig(mu=mu0, mu_dec=mu_dec, max_fail=max_fail, max_iter=11),
+                              Xv, Yv, jacobian=jacobian)
+    assert res.stop_reason == "max_fail" and len(res.train_loss) == 8
+    assert res.best_iteration == 4
+    np.testing.assert_allclose(res.val_loss, g_of[:8] ** 2, rtol=1e-12)
+    np.testing.assert_allclose(res.weights.numpy(), [nodes[4]], rtol=1e-12)
+    np.testing.assert_allclose(res.train_loss, (1.0 - np.array(nodes[:8])) ** 2, rtol=1e-9)
+
+
 @pytest.mark.parametrize("kwargs, message", [
     ({"mu": 0.0}, "LmConfig.mu must be > 0"),
+    ({"min_rel_decrease": 0.1}, r"LmConfig.min_rel_decrease must be in \[0, 1e-3\]"),
     ({"mu_dec": 1.5}, r"LmConfig.mu_dec must be in \(0, 1\)"),
     ({"mu_inc": 1.0}, "LmConfig.mu_inc must be > 1"),
     ({"mu_max": 1e-4}, "LmConfig.mu_max must be > mu"),

@@ -109,10 +109,32 @@ def test_detector_fires_on_a_step_not_on_stationary_noise() -> None:
 
 
 def test_cusum_matches_its_recursion() -> None:
-    g = np.array([1.0, 2.0, -5.0, 0.5, 3.0, 4.0])
+    g = np.array([1.0, 2.0, -5.0, 0.5, 3.0, 4.0, 1.0, 2.0, 6.0, 0.0, 3.0])
     S, alarms = cusum(g, 0.5, 5.0)
-    np.testing.assert_allclose(S, [0.5, 2.0, 0.0, 0.0, 2.5, 6.0])
-    assert alarms == [5]
+    # S_k = max(0, S_{k-1} + g_k - 0.5); after the alarm at 6.0 it restarts from 0, so the
+    # next alarm needs 7.5 from scratch (without the restart: 6.5, 8, 13.5, ... all alarms).
+    np.testing.assert_allclose(S, [0.5, 2.0, 0.0, 0.0, 2.5, 6.0, 0.5, 2.0, 7.5, 0.0, 2.5])
+    assert alarms == [5, 8]
+    S, alarms = cusum(g[:3], 0.5, 5.0, s0=3.0)
+    np.testing.assert_allclose(S, [3.5, 5.0, 0.0])
+    assert alarms == []
+
+
+def test_detector_gives_the_same_alarms_however_the_samples_are_chunked() -> None:
+    """Chunks ending on an alarm must not carry its statistic into the next chunk."""
+    rng = np.random.default_rng(7)
+    e = rng.normal(0.0, 0.1, (3000, 2))
+    e[1000:] *= 3.0                                # a variance step: alarms keep coming
+    cfg = DetectorConfig(drift=0.5, threshold=16.0, calib_samples=200)
+    whole = ResidualDetector(cfg)
+    change = whole.update(np.arange(3000), e)
+    assert change is not None and len(whole.alarms_) >= 10
+    cuts = [0, *[a + 1 for a in whole.alarms_], 3000]        # every chunk ends at an alarm
+    parts = ResidualDetector(cfg)
+    firsts = [parts.update(np.arange(lo, hi), e[lo:hi]) for lo, hi in zip(cuts[:-1], cuts[1:], strict=True)]
+    assert parts.alarms_ == whole.alarms_
+    np.testing.assert_allclose(parts.trace_s, whole.trace_s, rtol=1e-12)
+    assert firsts[0] == change
 
 
 def test_bad_config_fields_are_named() -> None:

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from adaptive.nn import LmConfig, TrainingConfig, fit_compensator
+from adaptive.nn import LmConfig, TrainingConfig, fit_compensator, split_samples
 
 
 def gimbal_like(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -47,7 +47,8 @@ def test_fit_learns_the_regression_and_reports_consistently(data) -> None:
     assert (rep.n_samples, rep.n_train, rep.n_val, rep.stride) == (6000, 510, 90, 10)
     # From about the targets' variance to < 3 % of it.
     assert rep.val_loss[0] > 0.5 and rep.val_loss[rep.best_iteration] < 0.03
-    assert rep.val_loss[rep.best_iteration] == np.nanmin(rep.val_loss)
+    # The best iterate: no other reaches a validation loss lower by more than min_rel_decrease.
+    assert rep.val_loss[rep.best_iteration] <= np.nanmin(rep.val_loss) * (1 + 1e-9)
     assert len(seen) == len(rep.train_loss) and seen[-1][0] == len(rep.train_loss) - 1
     # val_rms is in SI: mean over outputs of (rms / y_std)^2 is the normalised validation MSE.
     y_std = model.y_std_.numpy()
@@ -68,6 +69,29 @@ def test_normalisation_comes_from_the_subsampled_training_data(data) -> None:
     np.testing.assert_allclose(model.x_std_.numpy(), X[::7].std(axis=0), rtol=1e-12)
     np.testing.assert_allclose(model.y_std_.numpy(), Y[::7].std(axis=0), rtol=1e-12)
     assert rep.n_val == 0 and np.isnan(rep.val_loss).all()
+
+
+def test_normalisation_leaves_the_validation_split_out(data) -> None:
+    X, Y = data
+    Xs, Ys = X[::7], Y[::7]
+    # The validation rows get far-off values: any share of them in the statistics shows.
+    train_idx, val_idx = split_samples(len(Xs), 0.3, 4)
+    assert len(val_idx) == round(0.3 * len(Xs)) and len(train_idx) + len(val_idx) == len(Xs)
+    Xs, Ys = Xs.copy(), Ys.copy()
+    Xs[val_idx] += 100.0
+    Ys[val_idx] *= 30.0
+    Xl, Yl = np.repeat(Xs, 7, axis=0), np.repeat(Ys, 7, axis=0)   # stride 7 gives Xs back
+    cfg = TrainingConfig(stride=7, val_fraction=0.3, hidden=(4,), lm=LmConfig(max_iter=1))
+    model, rep = fit_compensator(Xl, Yl, cfg, seed=4)
+    assert rep.n_val == len(val_idx)
+    t = Xs[train_idx], Ys[train_idx]
+    np.testing.assert_allclose(model.x_mean_.numpy(), t[0].mean(axis=0), rtol=1e-12)
+    np.testing.assert_allclose(model.x_std_.numpy(), t[0].std(axis=0), rtol=1e-12)
+    np.testing.assert_allclose(model.y_mean_.numpy(), t[1].mean(axis=0), rtol=1e-12,
+                               atol=1e-12 * np.abs(t[1]).max())
+    np.testing.assert_allclose(model.y_std_.numpy(), t[1].std(axis=0), rtol=1e-12)
+    # Validation rows in the statistics would move the input means by 30 (0.3 * 100).
+    assert np.all(np.abs(model.x_mean_.numpy() - Xs.mean(axis=0)) > 10.0)
 
 
 def test_constant_input_is_recorded_not_divided_by_zero(data) -> None:
