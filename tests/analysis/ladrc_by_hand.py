@@ -14,8 +14,12 @@ computation delay), so that the closed-loop map is read off by applying it.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+
 import numpy as np
 import scipy.linalg
+from scipy.optimize import brentq
 
 
 def feedback_controller(s: np.ndarray, gains: tuple[float, float, float], kp: float, kd: float,
@@ -30,6 +34,38 @@ def axis_plant(s: np.ndarray, b: float, wi: float | None) -> np.ndarray:
     """``b / s^2``, behind the current loop's lag ``wi / (s + wi)`` if ``wi`` is given."""
     lag = 1.0 if wi is None else wi / (s + wi)
     return b * lag / s**2
+
+
+def continuous_loop(gains: tuple[float, float, float], kp: float, kd: float, b0: float,
+                    wi: float | None, k: float = 1.0) -> Callable[[np.ndarray], np.ndarray]:
+    """``w -> k C_y(jw) P(jw)``: the loop broken at the plant input, plant gain ``k b0``."""
+    def loop(w: np.ndarray) -> np.ndarray:
+        s = 1j * np.asarray(w, dtype=float)
+        return k * feedback_controller(s, gains, kp, kd, b0) * axis_plant(s, 1.0, wi)
+
+    return loop
+
+
+def margins(loop: Callable[[np.ndarray], np.ndarray]) -> dict[str, float]:
+    """Gain margins ``lower``/``upper`` (0/inf if none), the smallest phase margin ``pm``
+    [deg] at its crossover ``wgc`` [rad/s], and ``ms`` of a continuous loop: phase crossovers
+    by root finding on Im L = 0 with Re L < 0, gain crossovers on |L| = 1, Ms on a dense
+    grid."""
+    w = np.geomspace(1e-2, 1e6, 200_001)
+    lw = loop(w)
+
+    def roots(f: Callable[[float], float], sign: np.ndarray) -> list[float]:
+        idx = np.flatnonzero(np.sign(sign[:-1]) != np.sign(sign[1:]))
+        return [brentq(f, w[i], w[i + 1], xtol=1e-14 * w[i]) for i in idx]
+
+    factors = np.array([-1.0 / loop(x).real for x in roots(lambda x: loop(x).imag, lw.imag)
+                        if loop(x).real < 0])
+    crossings = [(((math.degrees(np.angle(loop(x))) + 360.0) % 360.0) - 180.0, x)
+                 for x in roots(lambda x: abs(loop(x)) - 1.0, np.abs(lw) - 1.0)]
+    pm, wgc = min(crossings)
+    return {"lower": factors[factors < 1].max() if np.any(factors < 1) else 0.0,
+            "upper": factors[factors > 1].min() if np.any(factors > 1) else math.inf,
+            "pm": pm, "wgc": wgc, "ms": float(np.max(1.0 / np.abs(1.0 + lw)))}
 
 
 def zoh_plant(b: float, wi: float | None, dt: float) -> tuple[np.ndarray, np.ndarray]:

@@ -149,35 +149,13 @@ GAINS = AdrcGains.from_bandwidth(50.0, 100.0, r=2000.0, h0=2e-4, delta=0.002, b0
 
 
 def _hand_loop(wc, wo, b0, k=1.0):
-    """``k C_y(jw) P(jw)`` of Gao's LADRC on the axis plant, from the closed form."""
-    eso = (3 * wo, 3 * wo**2, wo**3)
-
-    def loop(w):
-        s = 1j * np.asarray(w, dtype=float)
-        return k * ladrc_by_hand.feedback_controller(s, eso, wc**2, 2 * wc, b0) * \
-            ladrc_by_hand.axis_plant(s, 1.0, WI)
-
-    return loop
+    """``k C_y P`` of Gao's LADRC on the axis plant, from the closed form."""
+    return ladrc_by_hand.continuous_loop((3 * wo, 3 * wo**2, wo**3), wc**2, 2 * wc, b0, WI, k)
 
 
 def _hand_margins(loop):
-    """Gain margins (lower, upper), phase margin [deg] and Ms of a continuous loop: phase
-    crossovers by root finding on Im L = 0 (Re L < 0), gain crossovers on |L| = 1, Ms on a
-    dense grid."""
-    w = np.geomspace(1e-2, 1e6, 200_001)
-    lw = loop(w)
-
-    def roots(f, sign):
-        idx = np.flatnonzero(np.sign(sign[:-1]) != np.sign(sign[1:]))
-        return [brentq(f, w[i], w[i + 1], xtol=1e-14 * w[i]) for i in idx]
-
-    factors = np.array([-1.0 / loop(x).real for x in roots(lambda x: loop(x).imag, lw.imag)
-                        if loop(x).real < 0])
-    lower = factors[factors < 1].max() if np.any(factors < 1) else 0.0
-    upper = factors[factors > 1].min() if np.any(factors > 1) else math.inf
-    pm = min(((math.degrees(np.angle(loop(x))) + 360.0) % 360.0) - 180.0
-             for x in roots(lambda x: abs(loop(x)) - 1.0, np.abs(lw) - 1.0))
-    return lower, upper, pm, float(np.max(1.0 / np.abs(1.0 + lw)))
+    m = ladrc_by_hand.margins(loop)
+    return m["lower"], m["upper"], m["pm"], m["ms"]
 
 
 @pytest.mark.parametrize("delay", [0, 2, 3])
@@ -226,14 +204,8 @@ def test_margin_sweep_numbers_are_the_closed_form_margins():
             assert sw["ms"][i, j] == pytest.approx(ms, rel=1e-6)
             assert sw["b_ratio_low"][i, j] == pytest.approx(lower, rel=1e-7)
             assert sw["b_ratio_high"][i, j] == pytest.approx(upper, rel=1e-7)
-            assert sw["delay_margin_s"][i, j] == pytest.approx(
-                math.radians(pm) / _crossover(wc, wo), rel=1e-6)
-
-
-def _crossover(wc, wo):
-    """Gain-crossover frequency of the closed-form loop [rad/s] (the only one here)."""
-    loop = _hand_loop(wc, wo, 1.3)
-    return brentq(lambda x: abs(loop(x)) - 1.0, 1.0, 1e4, xtol=1e-12)
+            wgc = ladrc_by_hand.margins(_hand_loop(wc, wo, 1.3))["wgc"]
+            assert sw["delay_margin_s"][i, j] == pytest.approx(math.radians(pm) / wgc, rel=1e-6)
 
 
 def test_discrete_margin_sweep_interval_ends_are_on_the_unit_circle():

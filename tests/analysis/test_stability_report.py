@@ -6,9 +6,11 @@ from __future__ import annotations
 import json
 import math
 
+import ladrc_by_hand
 import numpy as np
 import pytest
 
+from adaptive.adrc_blocks import AdrcGains
 from analysis.linear_loop import axis_plant, linear_adrc_loop
 from codegen.params import NonphysicalInertiaWarning
 from scenarios.cli import main
@@ -63,25 +65,55 @@ def test_eso_numbers_are_the_tables_bandwidths(analysis_dir):
             wo * math.sqrt(2 ** (1 / 3) - 1), rel=1e-8)
 
 
-def test_loop_numbers_are_consistent(analysis_dir):
+def _linear_gains(d):
+    """The fal-ESO table in its linear zone: ``(l1, l2, l3), kp, kd, b0`` (Eqs. 4-6)."""
+    g = AdrcGains(**d)
+    eso = (g.beta01, g.beta02 * g.delta ** (g.alpha1 - 1), g.beta03 * g.delta ** (g.alpha2 - 1))
+    return eso, g.k1, g.k2, g.b0
+
+
+def _current_bandwidths():
+    from scenarios import load_scenario
+    from scenarios.runner import setup_scenario
+
+    return [m.current_bandwidth for m in setup_scenario(load_scenario("example1")).plant
+            .hardware.motors]
+
+
+def test_loop_numbers_are_the_hand_written_loops(analysis_dir):
+    """Each axis's continuous margins against the closed form of the LADRC loop
+    (ladrc_by_hand: phase and gain crossovers found on C_y P itself), and the discrete ones
+    by the sampled loop written out by hand: at each end of the reported b/b0 interval its
+    largest pole is on the unit circle."""
     data = json.loads((analysis_dir / "analysis.json").read_text())
-    for ax in AXES:
+    for ax, wi in zip(AXES, _current_bandwidths(), strict=True):
         by_mode = data["axes"][ax]["loop_by_mode"]
         assert data["axes"][ax]["loop"] == by_mode["continuous"]      # example1 is continuous
-        for mode in ("continuous", "discrete"):
-            lp = by_mode[mode]
-            assert lp["stable"] and lp["failing"] == []
-            lo, hi = lp["b_ratio_stable"]
-            np.testing.assert_allclose([lo, hi], lp["gain_margins"], rtol=1e-6)
-            assert lp["gain_margin_db"] == min(lp["gain_margins_db"])
-            assert lp["gain_margins_db"][0] == pytest.approx(
-                -20 * math.log10(lp["gain_margins"][0]), rel=1e-12)
-            assert lp["delay_margin_s"] == pytest.approx(
-                math.radians(lp["phase_margin_deg"]) / lp["crossover_rad_s"], rel=1e-9)
-        assert by_mode["discrete"]["delay_steps"] == 1
+        cont = by_mode["continuous"]
+        eso, kp, kd, b0 = _linear_gains(data["axes"][ax]["gains"]["continuous"])
+        hand = ladrc_by_hand.margins(ladrc_by_hand.continuous_loop(eso, kp, kd, b0, wi))
+        assert cont["stable"] and cont["failing"] == []
+        np.testing.assert_allclose(cont["gain_margins"], [hand["lower"], hand["upper"]],
+                                   rtol=1e-7)
+        np.testing.assert_allclose(cont["b_ratio_stable"], [hand["lower"], hand["upper"]],
+                                   rtol=1e-7)
+        assert cont["gain_margin_db"] == pytest.approx(
+            min(-20 * math.log10(hand["lower"]), 20 * math.log10(hand["upper"])), rel=1e-7)
+        assert cont["gain_margin_db"] > 6.0
+        assert cont["phase_margin_deg"] == pytest.approx(hand["pm"], abs=1e-6)
+        assert cont["crossover_rad_s"] == pytest.approx(hand["wgc"], rel=1e-8)
+        assert cont["ms"] == pytest.approx(hand["ms"], rel=1e-6)
+        disc = by_mode["discrete"]
+        assert disc["stable"] and disc["delay_steps"] == 1 and disc["dt_s"] == pytest.approx(1e-3)
+        eso, kp, kd, b0 = _linear_gains(data["axes"][ax]["gains"]["discrete"])
+        for b in disc["b_ratio_stable"]:
+            loop = ladrc_by_hand.SampledLoop(eso, kp, kd, b0, b, wi, 1e-3, 1)
+            assert np.abs(np.linalg.eigvals(loop.matrix())).max() == pytest.approx(1.0,
+                                                                                  abs=1e-7)
+        np.testing.assert_allclose(disc["gain_margins"], disc["b_ratio_stable"], rtol=1e-5)
         # sampling and the computation delay cost margin
-        assert by_mode["discrete"]["gain_margins"][1] < by_mode["continuous"]["gain_margins"][1]
-        assert by_mode["discrete"]["phase_margin_deg"] < by_mode["continuous"]["phase_margin_deg"]
+        assert disc["gain_margins"][1] < cont["gain_margins"][1]
+        assert disc["phase_margin_deg"] < cont["phase_margin_deg"] - 0.3
 
 
 def test_closed_loop_numbers(analysis_dir):
@@ -106,15 +138,40 @@ def test_closed_loop_numbers(analysis_dir):
     np.testing.assert_allclose(ref["damping_1_s"], [0.1 / 0.006, 0.075 / 0.003], rtol=2e-4)
 
 
-def test_sweeps_are_in_the_json(analysis_dir):
-    sw = json.loads((analysis_dir / "analysis.json").read_text())["sweeps"]
+def test_sweep_numbers_are_the_hand_written_loops(analysis_dir):
+    """The b/b0 sweep: stable exactly inside the interval, its phase margin and Ms at each
+    factor k those of k C_y P (closed form; the sweep reads a 1000-point grid, 1.9 % apart:
+    Ms within 1 %, the phase margin within 0.05 deg); the omega_o sweep (the tuning's omega_o
+    times 1/4 and 4, --points 2) against the closed form of Gao's LADRC at those bandwidths."""
+    data = json.loads((analysis_dir / "analysis.json").read_text())
+    sw = data["sweeps"]
+    wi = _current_bandwidths()[0]
     gain = sw["b_ratio"]["continuous"]["azimuth"]
     ratio = np.array(gain["ratio"])
-    stable = np.array(gain["stable"]) > 0.5
-    lo, hi = json.loads((analysis_dir / "analysis.json").read_text())[
-        "axes"]["azimuth"]["loop"]["b_ratio_stable"]
-    np.testing.assert_array_equal(stable, (ratio > lo) & (ratio < hi))
-    assert len(sw["omega_o"]["discrete"]["elevation"]["omega_o_rad_s"]) == 2
+    lo, hi = data["axes"]["azimuth"]["loop"]["b_ratio_stable"]
+    np.testing.assert_array_equal(np.array(gain["stable"]) > 0.5, (ratio > lo) & (ratio < hi))
+    eso, kp, kd, b0 = _linear_gains(data["axes"]["azimuth"]["gains"]["continuous"])
+    picks = [0, 40, 60, 80, 100]                              # k = 0.1, 0.46, 1, 2.15, 4.6
+    for n in picks:
+        hand = ladrc_by_hand.margins(ladrc_by_hand.continuous_loop(eso, kp, kd, b0, wi,
+                                                                   ratio[n]))
+        assert gain["ms"][n] == pytest.approx(hand["ms"], rel=1e-2), ratio[n]
+        assert gain["phase_margin_deg"][n] == pytest.approx(hand["pm"], abs=0.05), ratio[n]
+    assert gain["ms"][100] > 2 * gain["ms"][60]
+    om = sw["omega_o"]["continuous"]["azimuth"]
+    wo_table = 50.0                                                 # controllers.toml
+    np.testing.assert_allclose(om["omega_o_rad_s"], [wo_table / 4, wo_table * 4], rtol=1e-9)
+    (wc,) = om["omega_c_rad_s"]
+    assert wc == pytest.approx(math.sqrt(kp), rel=1e-12)
+    for j, wo in enumerate(om["omega_o_rad_s"]):
+        hand = ladrc_by_hand.margins(ladrc_by_hand.continuous_loop(
+            (3 * wo, 3 * wo**2, wo**3), wc**2, 2 * wc, b0, wi))
+        gm_db = min(-20 * math.log10(hand["lower"]), 20 * math.log10(hand["upper"]))
+        assert om["gain_margin_db"][0][j] == pytest.approx(gm_db, rel=1e-7)
+        assert om["b_ratio_low"][0][j] == pytest.approx(hand["lower"], rel=1e-7)
+        assert om["b_ratio_high"][0][j] == pytest.approx(hand["upper"], rel=1e-7)
+        assert om["phase_margin_deg"][0][j] == pytest.approx(hand["pm"], abs=1e-6)
+        assert om["ms"][0][j] == pytest.approx(hand["ms"], rel=1e-6)
 
 
 def test_unstable_loop_serialises_with_what_fails():
