@@ -19,11 +19,17 @@ Layout of one file (one run)::
 
 ``complete`` is written ``False`` when the file is created and set ``True`` only after the
 last sample; :func:`read_signals` reports it in ``meta["complete"]``.
+
+Reading (:func:`open_for_reading`) never waits: a finished file opens as a plain HDF5 file,
+and only a file a writer holds open (a running or killed run) in SWMR mode, where the HDF5
+library retries unreadable metadata without end; a truncated file (shorter than the length
+its superblock records) is refused before that.
 """
 
 from __future__ import annotations
 
 import json
+import struct
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -35,11 +41,13 @@ from numpy.typing import NDArray
 from .results import AXES, SIGNAL_UNITS, SimResult
 
 __all__ = ["SIGNAL_UNITS", "FORMAT", "COMPRESSIONS", "SignalWriter", "read_signals",
-           "write_signals", "bytes_per_sample"]
+           "write_signals", "bytes_per_sample", "open_for_reading", "HDF5_SIGNATURE"]
 
 #: Value of the root attribute ``format``.
 FORMAT = "gimbal-adrc signals"
 _VERSION = 1
+#: The first 8 bytes of an HDF5 file (its superblock's signature).
+HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 #: HDF5 chunk length [samples] of every dataset, and the writer's default flush size.
 CHUNK_ROWS = 10_000
 #: HDF5 filters of :class:`SignalWriter`: ``"gzip"`` (level 1 with byte shuffling: read by
@@ -179,6 +187,53 @@ def write_signals(result: SimResult, path: str | Path,
         return writer.close(result.status, result.message, result.events, metrics)
 
 
+def _recorded_length(head: bytes) -> int | None:
+    """The file length recorded in a version 2/3 superblock (what h5py writes with
+    ``libver="latest"``), or None for another version."""
+    if len(head) < 36 or head[8] not in (2, 3) or head[9] != 8:
+        return None
+    base, _, eof = struct.unpack_from("<3Q", head, 12)
+    return int(base + eof)
+
+
+def open_for_reading(path: str | Path) -> h5py.File:
+    """Open a signal file for reading without ever waiting on it.
+
+    Raises
+    ------
+    FileNotFoundError
+        If there is no such file.
+    ValueError
+        If ``path`` is a folder, empty, not an HDF5 file, truncated or unreadable; the
+        message names the file.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file")
+    if path.is_dir():
+        raise ValueError(f"{path}: is a folder, not a signal file")
+    size = path.stat().st_size
+    with path.open("rb") as fh:
+        head = fh.read(48)
+    if not head:
+        raise ValueError(f"{path}: empty file (0 bytes), not a signal file")
+    if not head.startswith(HDF5_SIGNATURE):
+        raise ValueError(f"{path}: not an HDF5 file (no HDF5 signature at its start)")
+    recorded = _recorded_length(head)
+    if recorded is not None and size < recorded:
+        raise ValueError(f"{path}: truncated HDF5 file ({size} of the {recorded} bytes its "
+                         "header records: an interrupted copy or a full disk?)")
+    try:
+        return h5py.File(path, "r", libver="latest")
+    except OSError as exc:
+        if "already open for write" not in str(exc):
+            raise ValueError(f"{path}: unreadable HDF5 file ({exc})") from None
+    try:    # a writer holds it open (running, or killed): read what it has flushed
+        return h5py.File(path, "r", libver="latest", swmr=True)
+    except OSError as exc:
+        raise ValueError(f"{path}: unreadable HDF5 file ({exc})") from None
+
+
 def read_signals(path: str | Path, names: tuple[str, ...] | list[str] | None = None,
                  every: int = 1) -> SimResult:
     """Read a signal file (complete or not) into memory.
@@ -196,28 +251,34 @@ def read_signals(path: str | Path, names: tuple[str, ...] | list[str] | None = N
 
     Raises
     ------
+    FileNotFoundError
+        If there is no such file.
     ValueError
-        If the file is not a signal file, or lacks a channel of ``names``.
+        If the file is not a signal file (see :func:`open_for_reading`), or lacks a channel
+        of ``names``.
     """
     path = Path(path)
     if not (isinstance(every, int) and every >= 1):
         raise ValueError(f"read_signals: every = {every!r} must be an integer >= 1")
-    with h5py.File(path, "r", libver="latest", swmr=True) as f:
-        if f.attrs.get("format") != FORMAT:
-            raise ValueError(f"{path}: not a {FORMAT!r} file (format attribute "
-                             f"{f.attrs.get('format')!r})")
-        group = f["signals"]
-        missing = [k for k in names or () if k not in group]
-        if missing:
-            raise ValueError(f"{path}: no channel(s) {missing}; channels present: "
-                             f"{list(group)}")
-        n = f["t"].shape[0]
-        chosen = list(group) if names is None else list(names)
-        signals = {name: group[name][:n:every] for name in chosen}
-        meta = json.loads(f.attrs["meta"])
-        meta.update({"complete": bool(f.attrs["complete"]),
-                     "metrics": json.loads(f.attrs["metrics"]),
-                     "units": {name: str(group[name].attrs["unit"]) for name in chosen}})
-        return SimResult(t=f["t"][:n:every], signals=signals, meta=meta,
-                         status=str(f.attrs["status"]),
-                         message=str(f.attrs["message"]), events=json.loads(f.attrs["events"]))
+    with open_for_reading(path) as f:
+        try:
+            if f.attrs.get("format") != FORMAT:
+                raise ValueError(f"{path}: not a {FORMAT!r} file (format attribute "
+                                 f"{f.attrs.get('format')!r})")
+            group = f["signals"]
+            missing = [k for k in names or () if k not in group]
+            if missing:
+                raise ValueError(f"{path}: no channel(s) {missing}; channels present: "
+                                 f"{list(group)}")
+            n = f["t"].shape[0]
+            chosen = list(group) if names is None else list(names)
+            signals = {name: group[name][:n:every] for name in chosen}
+            meta = json.loads(f.attrs["meta"])
+            meta.update({"complete": bool(f.attrs["complete"]),
+                         "metrics": json.loads(f.attrs["metrics"]),
+                         "units": {name: str(group[name].attrs["unit"]) for name in chosen}})
+            return SimResult(t=f["t"][:n:every], signals=signals, meta=meta,
+                             status=str(f.attrs["status"]),
+                             message=str(f.attrs["message"]), events=json.loads(f.attrs["events"]))
+        except (OSError, KeyError) as exc:  # opened, but its objects cannot be read
+            raise ValueError(f"{path}: unreadable HDF5 file ({exc})") from None

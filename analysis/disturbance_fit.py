@@ -219,9 +219,21 @@ def read_log_csv(path: str | Path) -> dict[str, NDArray[np.float64]]:
         the message names the file, the column and the line.
     """
     path = Path(path)
-    with path.open(newline="", encoding="utf-8") as fh:
-        lines = [(no, line) for no, line in enumerate(fh, start=1)
-                 if line.strip() and not line.lstrip().startswith("#")]
+    if path.is_dir():
+        raise ValueError(f"{path}: is a folder, not a CSV log")
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            lines = [(no, line) for no, line in enumerate(fh, start=1)
+                     if line.strip() and not line.lstrip().startswith("#")]
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such file") from None
+    except UnicodeDecodeError as exc:
+        from adaptive.signal_file import HDF5_SIGNATURE
+
+        what = ("an HDF5 file: a run's signal file is read by its .h5 suffix"
+                if path.read_bytes()[:8] == HDF5_SIGNATURE else "a binary file?")
+        raise ValueError(f"{path}: not a text CSV log (byte {exc.object[exc.start]:#04x} at "
+                         f"offset {exc.start} is not UTF-8; {what})") from None
     if not lines:
         raise ValueError(f"{path}: empty file; expected a header with columns {CSV_COLUMNS}")
     rows = list(csv.reader(line for _, line in lines))
@@ -283,16 +295,25 @@ def _fit_axes(q: NDArray[np.float64], qd: NDArray[np.float64], tau: NDArray[np.f
 
 
 def fit_eq7_file(path: str | Path, rcond: float | None = None, ridge: float = 0.0,
-                 every: int = 1) -> dict[str, Eq7Fit]:
+                 every: int = 1, allow_incomplete: bool = False) -> dict[str, Eq7Fit]:
     """Fit both axes from a run's log: a CSV log (:func:`read_log_csv`) or a signal file
     (``.h5``/``.hdf5``, :func:`adaptive.signal_file.read_signals`: its full-rate ``q``,
     ``qd`` and ``tau_res``; a long run's CSV residual log is decimated), using every
     ``every``-th sample.
 
+    A signal file of a run that did not finish (``complete = False``: interrupted, killed or
+    still running) is refused unless ``allow_incomplete``, since its samples end early.
+
     Returns
     -------
     dict[str, Eq7Fit]
         ``{"azimuth": ..., "elevation": ...}``.
+
+    Raises
+    ------
+    ValueError
+        For an unreadable log, or an incomplete run's signal file without
+        ``allow_incomplete`` (the message says how far the run got).
     """
     path = Path(path)
     if not (isinstance(every, int) and every >= 1):
@@ -301,7 +322,15 @@ def fit_eq7_file(path: str | Path, rcond: float | None = None, ridge: float = 0.
         return _fit_axes(*_csv_arrays(path, every), rcond, ridge)
     from adaptive.signal_file import read_signals
 
-    s = read_signals(path, names=("q", "qd", "tau_res"), every=every).signals
+    run = read_signals(path, names=("q", "qd", "tau_res"), every=every)
+    if not (run.meta["complete"] or allow_incomplete):
+        total = run.meta.get("duration_s")
+        of = f" of {total:g} s" if isinstance(total, (int, float)) else ""
+        raise ValueError(f"{path}: the run did not finish (complete = False, status "
+                         f"{run.status!r}{': ' + run.message if run.message else ''}); it holds "
+                         f"{run.t[-1] if run.t.size else 0.0:g} s{of}. Fit what it holds "
+                         "with --allow-incomplete (allow_incomplete=True)")
+    s = run.signals
     return _fit_axes(s["q"], s["qd"], s["tau_res"], rcond, ridge)
 
 

@@ -7,12 +7,21 @@ lists the SHA-256 of every artifact: an entry
 whose manifest is missing, unreadable or does not match its files (an interrupted build, a
 truncated or edited file) is rebuilt, never used.
 
+Several processes may share the cache. Building holds an exclusive lock (``fcntl.flock`` on
+``.<digest>.lock`` beside the entry), and a process that waited for it uses the entry the
+other one built. An entry is built in a temporary folder and moved into place in one
+``rename``; an existing entry is never deleted in place: a rebuild replaces its files one
+by one with ``rename`` (manifest last), so a process loading it meanwhile reads either the
+old or the new file, each complete.
+
 The cache root is ``$GIMBAL_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/gimbal-adrc`` (by default
 ``~/.cache/gimbal-adrc``): outside the source tree.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import functools
 import hashlib
 import json
@@ -23,7 +32,7 @@ import shutil
 import subprocess
 import tempfile
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -112,17 +121,47 @@ class CacheEntry:
         return self.folder / name
 
 
-def _verify(folder: Path) -> CacheEntry | None:
+@contextlib.contextmanager
+def _build_lock(path: Path) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``path`` (created if missing; released on exit, also
+    by the kernel if the process dies)."""
+    with path.open("a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _move_into_place(tmp: Path, folder: Path, names: list[str]) -> None:
+    """Make the built folder ``tmp`` the entry ``folder``: one ``rename`` if there is none
+    yet; else each file renamed over its old version (the manifest, last in ``names``, after
+    the artifacts), so that no reader of the old entry ever finds a file missing."""
+    if not folder.exists():
+        os.rename(tmp, folder)
+        return
+    for name in names:
+        os.replace(tmp / name, folder / name)
+    for stale in folder.iterdir():
+        if stale.is_file() and stale.name not in names:
+            stale.unlink()
+
+
+def _verify(folder: Path, quiet: bool = False) -> CacheEntry | None:
+    """The entry in ``folder`` if its manifest lists every file with its hash (``quiet``:
+    no warning, for the first look of a process that will check again under the lock)."""
     try:
         manifest = json.loads((folder / MANIFEST).read_text())
         files = manifest["files"]
         for name, digest in files.items():
             if _sha256(folder / name) != digest:
+                if quiet:
+                    return None
                 log.warning("cache entry %s: %s does not match its manifest; rebuilding",
                             folder, name)
                 return None
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        if folder.exists():
+        if folder.exists() and not quiet:
             log.warning("cache entry %s is incomplete or unreadable (%s); rebuilding",
                         folder, exc)
         return None
@@ -155,23 +194,26 @@ def load_or_build(digest: str, build: Callable[[Path], dict[str, Any]],
     root = cache_root() / kind
     folder = root / digest
     if not force:
-        entry = _verify(folder)
+        entry = _verify(folder, quiet=True)
         if entry is not None:
             return entry, False
     root.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{digest}-", dir=root))
-    try:
-        meta = build(tmp)
-        files = {p.name: _sha256(p) for p in sorted(tmp.iterdir()) if p.is_file()}
-        manifest = {"digest": digest, "files": files, **meta}
-        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
-        if folder.exists():
-            shutil.rmtree(folder)
-        os.replace(tmp, folder)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
-    entry = _verify(folder)
+    with _build_lock(root / f".{digest}.lock"):
+        if not force:       # another process may have built it while this one waited
+            entry = _verify(folder)
+            if entry is not None:
+                return entry, False
+        tmp = Path(tempfile.mkdtemp(prefix=f".{digest}-", dir=root))
+        try:
+            meta = build(tmp)
+            files = {p.name: _sha256(p) for p in sorted(tmp.iterdir()) if p.is_file()}
+            manifest = {"digest": digest, "files": files, **meta}
+            (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
+            _move_into_place(tmp, folder, [*files, MANIFEST])
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+        entry = _verify(folder)
     if entry is None:
         raise RuntimeError(f"cache entry {folder} failed verification right after its build")
     return entry, True

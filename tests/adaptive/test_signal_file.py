@@ -97,3 +97,69 @@ def test_every_filter_stores_the_same_float64_samples(tmp_path, rng, compression
         assert f["signals/q"].compression == (None if compression == "none" else compression)
     with pytest.raises(ValueError, match=r"compression = 'zstd'; allowed: \['gzip', 'lzf'"):
         SignalWriter(tmp_path / "z.h5", ["q"], 1e-3, {}, compression="zstd")
+
+
+def _finished_file(tmp_path: Path, n: int = 25_000) -> Path:
+    path = tmp_path / "run.h5"
+    with SignalWriter(path, ["q"], 1e-3, {}, compression="none") as w:
+        w(0, {"q": np.ones((n, 2))})
+        w.close()
+    return path
+
+
+def test_truncated_file_is_refused_at_once_with_its_length(tmp_path) -> None:
+    # A finished file cut short (an interrupted copy): SWMR reading would retry its metadata
+    # forever; the superblock's recorded length tells it apart before any HDF5 call.
+    full = _finished_file(tmp_path)
+    size = full.stat().st_size
+    cut = tmp_path / "cut.h5"
+    cut.write_bytes(full.read_bytes()[:size // 2])
+    with pytest.raises(ValueError, match=rf"cut\.h5: truncated HDF5 file \({size // 2} of the "
+                                         rf"{size} bytes"):
+        read_signals(cut)
+    # a killed writer's file (still marked open for writing) cut short: the same refusal
+    code = f"""
+import os, signal
+import numpy as np
+from adaptive.signal_file import SignalWriter
+w = SignalWriter({str(tmp_path / 'killed.h5')!r}, ["q"], 1e-3, {{}}, rows=1000)
+for k in range(20):
+    w(1000 * k, {{"q": np.ones((1000, 2))}})
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+    import subprocess
+    import sys
+
+    subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[2],
+                   check=False)
+    killed = (tmp_path / "killed.h5").read_bytes()
+    (tmp_path / "killed_cut.h5").write_bytes(killed[:3000])
+    with pytest.raises(ValueError, match=r"killed_cut\.h5: truncated HDF5 file \(3000 of"):
+        read_signals(tmp_path / "killed_cut.h5")
+    assert read_signals(tmp_path / "killed.h5").t.size == 20_000   # the whole one still reads
+
+
+@pytest.mark.parametrize(("make", "message"), [
+    (lambda p: p.write_bytes(b""), r"bad\.h5: empty file \(0 bytes\), not a signal file"),
+    (lambda p: p.write_text("t_s,q\n0,1\n"), r"bad\.h5: not an HDF5 file \(no HDF5 signature"),
+    (lambda p: p.mkdir(), r"bad\.h5: is a folder, not a signal file"),
+])
+def test_files_that_are_no_hdf5_name_themselves(tmp_path, make, message) -> None:
+    make(tmp_path / "bad.h5")
+    with pytest.raises(ValueError, match=message):
+        read_signals(tmp_path / "bad.h5")
+
+
+def test_missing_file_says_no_such_file(tmp_path) -> None:
+    with pytest.raises(FileNotFoundError, match=r"^\S*gone\.h5: no such file$"):
+        read_signals(tmp_path / "gone.h5")
+
+
+def test_damaged_inside_is_an_unreadable_file_not_a_hang(tmp_path) -> None:
+    # Same length, its object headers overwritten: a plain HDF5 error naming the file.
+    full = _finished_file(tmp_path)
+    data = bytearray(full.read_bytes())
+    data[48:4096] = bytes(4096 - 48)
+    full.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match=r"run\.h5: unreadable HDF5 file"):
+        read_signals(full)
