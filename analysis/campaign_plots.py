@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
-__all__ = ["plot_mte_cdf", "plot_mte_against", "plot_heatmaps"]
+__all__ = ["plot_mte_cdf", "plot_mte_against", "plot_heatmaps", "MARK_STYLES"]
 
 _AXES = ("azimuth", "elevation")
 
@@ -55,8 +55,9 @@ def plot_mte_against(values: NDArray[np.generic], name: str,
                      mte: Mapping[str, NDArray[np.float64]], title: str = "") -> Figure:
     """MTE per run against one varied quantity, per controller, one panel per axis.
 
-    ``values`` are numbers or category names (e.g. scenarios: drawn at their index). Runs
-    that did not complete (``nan``) are marked at the bottom with ``x``.
+    ``values`` are numbers or category names (e.g. scenarios: drawn at their index); ``name``
+    is the axis label, with its unit. Runs that did not complete (``nan``) are marked at the
+    bottom with ``x``.
     """
     fig, axs = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
     numeric = values.dtype.kind in "fiu"
@@ -84,9 +85,20 @@ def plot_mte_against(values: NDArray[np.generic], name: str,
     return fig
 
 
+#: How a marked heat-map cell is drawn: face colour, hatch, text.
+MARK_STYLES: dict[str, tuple[str, str, str]] = {
+    "not run": ("white", "", "-"),
+    "failed": ("0.25", "xx", "E"),
+    "diverged": ("tab:red", "//", "D"),
+    "unstable": ("tab:red", "//", "U"),
+    "undefined": ("0.7", "..", "?"),
+}
+
+
 def plot_heatmaps(x: Sequence[float], y: Sequence[float], panels: Mapping[str, NDArray[np.float64]],
                   x_label: str, y_label: str, value_label: str, title: str = "",
-                  log: bool = False) -> Figure:
+                  log: bool = False, marks: Mapping[str, NDArray[np.str_]] | None = None
+                  ) -> Figure:
     """Heat maps of one quantity over a 2-D grid, one panel per entry of ``panels``.
 
     Parameters
@@ -94,14 +106,19 @@ def plot_heatmaps(x: Sequence[float], y: Sequence[float], panels: Mapping[str, N
     x, y : sequence of float
         Grid values of the columns and rows.
     panels : mapping of str to ndarray, shape (len(y), len(x))
-        The quantity per cell; ``nan`` cells (diverged, unstable) are hatched grey and marked
-        ``x``.
+        The quantity per cell (``nan`` where there is none).
     x_label, y_label, value_label : str
         Axis and colour-bar labels (with units).
     log : bool
         Logarithmic colour scale (MTE over decades).
+    marks : mapping of str to ndarray of str, optional
+        Per panel and cell why it has no value: a key of :data:`MARK_STYLES` (``not run``,
+        ``failed``, ``diverged``, ``unstable``, ``undefined``) or ``""``. Each kind is drawn
+        in its own colour, hatch and letter, named in the legend; a ``nan`` cell without a
+        mark is left blank.
     """
     from matplotlib.colors import LogNorm, Normalize
+    from matplotlib.patches import Patch, Rectangle
 
     n = len(panels)
     cols = min(n, 2)
@@ -114,13 +131,22 @@ def plot_heatmaps(x: Sequence[float], y: Sequence[float], panels: Mapping[str, N
         norm: Normalize = LogNorm(positive.min(), positive.max())
     else:
         norm = Normalize(*(finite.min(), finite.max()) if finite.size else (0.0, 1.0))
+    used: set[str] = set()
     for ax, (label, z) in zip(axs.ravel(), panels.items(), strict=False):
-        ax.set_facecolor("0.85")
         im = ax.imshow(np.ma.masked_invalid(z), origin="lower", norm=norm, aspect="auto",
                        cmap="viridis")
+        mark = (marks or {}).get(label, np.full(z.shape, ""))
         for (i, k), v in np.ndenumerate(z):
-            ax.text(k, i, "x" if not np.isfinite(v) else f"{v:.3g}", ha="center",
-                    va="center", fontsize=7, color="w" if np.isfinite(v) else "k")
+            kind = str(mark[i, k])
+            if kind:
+                face, hatch, text = MARK_STYLES[kind]
+                used.add(kind)
+                ax.add_patch(Rectangle((k - 0.5, i - 0.5), 1, 1, facecolor=face, hatch=hatch,
+                                       edgecolor="0.5", lw=0.5, label=f"_cell {kind}"))
+                ax.text(k, i, text, ha="center", va="center", fontsize=8,
+                        color="w" if face in ("0.25", "tab:red") else "k")
+            elif np.isfinite(v):
+                ax.text(k, i, f"{v:.3g}", ha="center", va="center", fontsize=7, color="w")
         ax.set_xticks(range(len(x)), [f"{v:g}" for v in x])
         ax.set_yticks(range(len(y)), [f"{v:g}" for v in y])
         ax.set_xlabel(x_label)
@@ -129,5 +155,10 @@ def plot_heatmaps(x: Sequence[float], y: Sequence[float], panels: Mapping[str, N
         fig.colorbar(im, ax=ax, label=value_label)
     for ax in axs.ravel()[n:]:
         ax.set_visible(False)
+    if used:
+        fig.legend(handles=[Patch(facecolor=MARK_STYLES[k][0], hatch=MARK_STYLES[k][1],
+                                  edgecolor="0.5", label=f"{MARK_STYLES[k][2]}: {k}")
+                            for k in MARK_STYLES if k in used],
+                   loc="outside lower center", ncols=len(used), fontsize=8)
     fig.suptitle(title)
     return fig

@@ -5,11 +5,13 @@ file and the field) names a base scenario, the controllers, and what varies::
 
     description = "..."
     scenario = "example1"          # base scenario: name or path (relative to this file)
-    controllers = ["adrc"]
+    controllers = ["adrc"]         # controllers, or the base scenario's [learning] roles
     runs = 200                     # run ids 0 .. runs-1
     seed = 2026                    # campaign seed
     tolerance_deg = [0.15, 0.15]   # MTE bound [azimuth, elevation] for the share within it
     duration_s = 10.0              # optional: replaces the scenario's duration
+    weights = "net.safetensors"    # optional: nn_adrc's net (default: the last gimbal train)
+    nets = { training = "a.safetensors" }   # optional: the roles' training scenarios' nets
 
     [vary.m_m]                     # one table per varied quantity; its name is its column
     target = "params.m_m"          # or a list of targets set to the same value
@@ -32,27 +34,44 @@ Targets (:data:`TARGET_KINDS`; values in the units of the tables they replace):
 ``params.<field>`` / ``params.<field>.<x|y|z>`` / ``params.<J_a|J_m>.<xx|yy|zz|xy|xz|yz>``
     Rigid-body parameters of the true plant (kg, mm, kg m^2); the controllers keep their
     nominal model, so this is model uncertainty.
+``plant.<params|hardware>`` / ``nominal.params``
+    The scenario's tables themselves: a grid or choice of table names or ``.toml`` paths
+    (relative to the campaign file).
 ``scale.<azimuth|elevation>``
     The Eq. 7 disturbance factors.
 ``motor.<azimuth|elevation>.<field>``
-    Motor constants (:class:`adaptive.motor.MotorParams`, SI). They shape the generated loop,
-    so each distinct value compiles (and caches) its own loop: grid or choice only.
+    Motor constants (:class:`adaptive.motor.MotorParams`, SI).
 ``encoder.noise_std_deg``
     Encoder noise standard deviation [deg].
+``timing.<mode|dt_s|delay_steps|substeps|scheme|ref_scheme>`` / ``duration``
+    The scenario's timing table and the run length [s] (each value checked like the
+    scenario's own).
+``reference.<key>`` / ``reference.<key>.<azimuth|elevation>``
+    Entries of the reference table (a two-axis entry as a whole or one axis of it).
 ``base_motion.<key>`` / ``sensors.noise_seed``
-    Entries of the scenario's tables: base-motion seed or intensity, a flight log's
-    ``start_s`` (a window of the log), the encoder-noise seed.
+    Entries of the base-motion table (any but ``kind``: seed, intensity, a flight log's
+    ``start_s`` window, ...), the encoder-noise seed.
 ``controller.<name>.<key>`` / ``controller.<name>.<axis>.<key>``
     Entries of a controller's configuration (``controllers.toml`` after the scenario's
     overrides), e.g. the ADRC's ``omega_o``, ``omega_c`` or ``b0``: inputs of the compiled
     loop (``p_ctrl``), so a gain sweep compiles once. The assisted controllers (NN-ADRC,
     CTM-ADRC) run the ``adrc`` table's gains, so ``controller.adrc.*`` changes them too.
 
+Targets that shape the generated loop (motors, timing, duration, tables, names) take a grid
+or a choice: each distinct value compiles (and caches) its own loop. Seeds and step counts
+take whole numbers.
+
 Run ``i`` takes grid point ``i mod G`` (``G`` the product of the grid sizes, the first grid
 varying slowest) and draws each distribution from its own generator seeded
 ``[seed, i, crc32(name)]``: a pure function of the campaign seed, the run index and the
 variable's name, so any run can be re-run alone by its id and adding a variable leaves the
 others' draws unchanged.
+
+The campaign's key (:attr:`Campaign.digest`, the results table's ``campaign_hash``) covers
+everything that changes a result: the file (not its run count or description), the
+scenarios, the contents of every parameter, hardware and base-motion file they or the
+targets name, ``controllers.toml``, the digests of the nets, and the code that computes a
+run (:data:`CODE_SOURCES`).
 """
 
 from __future__ import annotations
@@ -63,7 +82,7 @@ import json
 import math
 import zlib
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -71,18 +90,22 @@ import numpy as np
 
 from adaptive.controllers import CONTROLLERS
 from adaptive.hardware import TABLE_DIR as HARDWARE_TABLES
+from adaptive.loop import REF_SCHEMES, SCHEMES, TIMING_MODES
 from codegen import validation as check
+from codegen.params import TABLE_DIR as PARAM_TABLES
 from codegen.validation import ParameterError, read_table
 
-from .scenario import SCENARIO_DIR, Scenario, load_scenario
+from .scenario import SCENARIO_DIR, Scenario, check_duration, check_timing, load_scenario
 
-__all__ = ["Campaign", "Variable", "load_campaign", "discover_campaigns", "CAMPAIGN_DIR",
-           "TARGET_KINDS", "DISTRIBUTIONS", "MAX_RUNS"]
+__all__ = ["Campaign", "Variable", "load_campaign", "discover_campaigns", "code_sources",
+           "CAMPAIGN_DIR", "TARGET_KINDS", "DISTRIBUTIONS", "MAX_RUNS", "CONTROLLERS_TABLE"]
 
 CAMPAIGN_DIR = SCENARIO_DIR / "campaigns"
+#: The shipped controller defaults (part of the campaign key).
+CONTROLLERS_TABLE = HARDWARE_TABLES / "controllers.toml"
 #: The first part of a target and what it changes.
-TARGET_KINDS = ("scenario", "params", "scale", "motor", "encoder", "base_motion", "sensors",
-                "controller")
+TARGET_KINDS = ("scenario", "params", "plant", "nominal", "scale", "motor", "encoder",
+                "timing", "duration", "reference", "base_motion", "sensors", "controller")
 #: Distributions and their keys (besides ``target`` and ``how``): required, optional.
 DISTRIBUTIONS: dict[str, tuple[set[str], set[str]]] = {
     "uniform": ({"low", "high"}, set()),
@@ -95,6 +118,7 @@ HOWS = ("factor", "offset", "value")
 #: Largest run count of a campaign file.
 MAX_RUNS = 10_000_000
 _TOP = {"description", "scenario", "controllers", "runs", "seed", "tolerance_deg", "vary"}
+_TOP_OPTIONAL = {"duration_s", "weights", "nets"}
 _VECTORS = {"r_ab", "r_ma", "r_Ga", "r_Gm"}
 _TENSORS = {"J_a", "J_m"}
 _SCALARS = {"m_a", "m_m"}
@@ -103,8 +127,25 @@ _TENSOR_INDEX = {"xx": (0, 0), "yy": (1, 1), "zz": (2, 2), "xy": (0, 1), "xz": (
 _AXES = ("azimuth", "elevation")
 _MOTOR_FIELDS = ("resistance", "inductance", "k_t", "k_e", "v_max", "i_max",
                  "current_bandwidth")
+#: Timing entries: value type; all of them shape the compiled loop.
+_TIMING = {"mode": "string", "scheme": "string", "ref_scheme": "string", "dt_s": "number",
+           "delay_steps": "integer", "substeps": "integer"}
+_TIMING_CHOICES = {"mode": TIMING_MODES, "scheme": SCHEMES, "ref_scheme": REF_SCHEMES}
+#: Table targets: the scenario section and entry, and the folder of the shipped tables.
+_TABLES = {"plant.params": PARAM_TABLES, "plant.hardware": HARDWARE_TABLES,
+           "nominal.params": PARAM_TABLES}
 #: A truncated normal redraws at most this often before the draw is refused.
 _MAX_REDRAWS = 1000
+
+
+@dataclass(frozen=True)
+class _Target:
+    """What a target takes: ``number``, ``integer`` or ``string`` values, and whether only a
+    finite set (grid or choice) is allowed (it shapes the compiled loop)."""
+
+    text: str
+    value: str
+    finite: bool
 
 
 @dataclass(frozen=True)
@@ -122,16 +163,13 @@ class Variable:
     spec: dict[str, Any]
     """The distribution's keys (``low``, ``high``, ``mean``, ``std``, ``values``) or
     ``{"values": grid}``."""
+    numeric: bool = True
+    """Numbers (not names: scenarios, tables, timing modes)."""
 
     @property
     def values(self) -> tuple[Any, ...] | None:
         """The finite set of values (grid or choice), else ``None``."""
         return tuple(self.spec["values"]) if "values" in self.spec else None
-
-    @property
-    def numeric(self) -> bool:
-        """Numbers (not scenario names)."""
-        return self.targets != ("scenario",)
 
     def draw(self, seed: int, run_id: int) -> float | int | str:
         """This variable's draw for run ``run_id`` (distributions only)."""
@@ -167,6 +205,7 @@ class Campaign:
     base: str
     """Name of the base scenario (the ``scenario`` field)."""
     controllers: tuple[str, ...]
+    """Controllers or roles of the base scenario (``[learning]``)."""
     runs: int
     """Number of runs of the file (ids ``0 .. runs-1``)."""
     seed: int
@@ -175,6 +214,10 @@ class Campaign:
     variables: tuple[Variable, ...]
     digest: str
     """Hash of everything that fixes the runs' results (keys the results for resuming)."""
+    weights: Path | None = None
+    """The net of ``nn_adrc`` (resolved when the campaign runs it), else ``None``."""
+    nets: dict[str, Path] = field(default_factory=dict)
+    """The roles' nets: training-scenario name (or file) -> weights file, resolved once."""
 
     @property
     def grids(self) -> tuple[Variable, ...]:
@@ -209,6 +252,21 @@ def discover_campaigns() -> list[str]:
     return sorted(p.stem for p in CAMPAIGN_DIR.glob("*.toml"))
 
 
+def code_sources() -> tuple[Path, ...]:
+    """The source files whose code computes a campaign run (part of the campaign key): the
+    compiled loop's own key (:data:`adaptive.loop.LOOP_SOURCES`), the model generator, the
+    nets, the scenario set-up and the run, and the metrics."""
+    from adaptive import loop
+
+    root = SCENARIO_DIR.parent
+    files = {*loop.LOOP_SOURCES, *(root / "codegen").glob("*.py"),
+             *(root / "adaptive" / "nn").glob("*.py"), root / "analysis" / "streaming.py",
+             root / "analysis" / "metrics.py",
+             *(SCENARIO_DIR / f"{m}.py" for m in ("scenario", "signals", "runner", "schedule",
+                                                  "adaptation", "campaign_runs"))}
+    return tuple(sorted(Path(f).resolve() for f in files))
+
+
 def _resolve(name: str | Path) -> Path:
     path = Path(name)
     if path.suffix == ".toml" and path.is_file():
@@ -232,52 +290,129 @@ def _scenario(ref: Any, where: str, base_dir: Path, duration: float | None) -> S
     return sc
 
 
-def _check_target(target: Any, where: str, sc: Scenario, finite: bool) -> str:
-    """A target must name something the scenarios have (the message names the field)."""
+def _is_number(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def _entry_type(nominal: Any) -> str | None:
+    """The value type of a scenario table's entry: ``integer`` (whole numbers, e.g. seeds),
+    ``number`` (also a two-axis list of numbers), ``string``; ``None`` if it cannot vary."""
+    if isinstance(nominal, bool):
+        return None
+    if isinstance(nominal, int):
+        return "integer"
+    if isinstance(nominal, float) or (isinstance(nominal, list) and len(nominal) == 2
+                                      and all(_is_number(x) for x in nominal)):
+        return "number"
+    return "string" if isinstance(nominal, str) else None
+
+
+def _target(target: Any, where: str, sc: Scenario) -> _Target:
+    """What a target names in scenario ``sc`` (the message names the field if nothing)."""
     text = check.string(target, where)
     parts = text.split(".")
-    kind = parts[0]
+    kind, rest = parts[0], parts[1:]
     if kind not in TARGET_KINDS:
         raise ParameterError(f"{where} = {text!r}: unknown target kind {kind!r}; allowed: "
                              f"{list(TARGET_KINDS)}")
-    ok = False
-    if kind == "scenario":
-        ok = len(parts) == 1
-    elif kind == "params" and len(parts) in (2, 3):
-        f = parts[1]
-        ok = ((f in _SCALARS and len(parts) == 2)
-              or (f in _VECTORS and len(parts) == 3 and parts[2] in ("x", "y", "z"))
-              or (f in _TENSORS and len(parts) == 3 and parts[2] in _TENSOR_INDEX))
-    elif kind == "scale":
-        ok = len(parts) == 2 and parts[1] in _AXES
-    elif kind == "motor":
-        ok = len(parts) == 3 and parts[1] in _AXES and parts[2] in _MOTOR_FIELDS
-        if ok and not finite:
-            raise ParameterError(f"{where} = {text!r}: motor constants shape the compiled "
-                                 "loop (one compile per distinct value); use a grid or a "
-                                 "choice, not a continuous distribution")
-    elif kind == "encoder":
-        ok = parts[1:] == ["noise_std_deg"]
-    elif kind in ("base_motion", "sensors"):
-        section = sc.base_motion if kind == "base_motion" else sc.sensors
-        ok = len(parts) == 2 and parts[1] in section and parts[1] not in ("kind", "path")
-    elif kind == "controller" and len(parts) >= 3:
-        ok = parts[1] in CONTROLLERS      # e.g. the ADRC that an assisted controller runs
-        if ok:
-            from .runner import controller_table
+    found: _Target | None = None
+    if kind == "scenario" and not rest:
+        found = _Target(text, "string", True)
+    elif kind == "duration" and not rest:
+        found = _Target(text, "number", True)
+    elif kind in ("plant", "nominal") and text in _TABLES:
+        found = _Target(text, "string", True)
+    elif kind == "params" and len(rest) in (1, 2):
+        f = rest[0]
+        if ((f in _SCALARS and len(rest) == 1)
+                or (f in _VECTORS and rest[1:] in (["x"], ["y"], ["z"]))
+                or (f in _TENSORS and len(rest) == 2 and rest[1] in _TENSOR_INDEX)):
+            found = _Target(text, "number", False)
+    elif kind == "scale" and len(rest) == 1 and rest[0] in _AXES:
+        found = _Target(text, "number", False)
+    elif kind == "motor" and len(rest) == 2 and rest[0] in _AXES and rest[1] in _MOTOR_FIELDS:
+        found = _Target(text, "number", True)
+    elif kind == "encoder" and rest == ["noise_std_deg"]:
+        found = _Target(text, "number", False)
+    elif kind == "timing" and len(rest) == 1 and rest[0] in _TIMING:
+        found = _Target(text, _TIMING[rest[0]], True)
+    elif kind in ("base_motion", "sensors", "reference") and rest and rest[0] != "kind":
+        section = getattr(sc, kind)
+        nominal = section.get(rest[0])
+        value = _entry_type(nominal) if kind != "sensors" or rest[0] == "noise_seed" else None
+        if len(rest) == 2 and kind == "reference" and rest[1] in _AXES:
+            value = "number" if isinstance(nominal, list) and value == "number" else None
+        elif len(rest) != 1:
+            value = None
+        if value is not None:
+            found = _Target(text, value, value == "string")
+    elif kind == "controller" and len(rest) >= 2 and rest[0] in CONTROLLERS:
+        from .runner import controller_table  # e.g. the ADRC an assisted controller runs
 
-            entry: Any = controller_table(parts[1], sc)
-            for p in parts[2:]:
-                ok = ok and isinstance(entry, Mapping) and p in entry
-                entry = entry.get(p) if isinstance(entry, Mapping) else None
-            ok = ok and isinstance(entry, int | float) and not isinstance(entry, bool)
-    if not ok:
+        entry: Any = controller_table(rest[0], sc)
+        for p in rest[1:]:
+            entry = entry.get(p) if isinstance(entry, Mapping) else None
+        if _is_number(entry):
+            found = _Target(text, "number", False)
+    if found is None:
         raise ParameterError(f"{where} = {text!r}: no such quantity in scenario "
                              f"{sc.name!r} (see scenarios.campaign for the target forms)")
-    return text
+    return found
 
 
-def _variable(name: str, raw: Any, src: str, scenarios: dict[str, Scenario]) -> Variable:
+def _finite_values(raw: Any, where: str, value: str) -> list[Any]:
+    if not isinstance(raw, list) or not raw:
+        raise ParameterError(f"{where} = {raw!r} must be a non-empty list")
+    if value == "string":
+        values: list[Any] = [check.string(v, f"{where}[{i}]") for i, v in enumerate(raw)]
+    elif value == "integer":
+        values = [check.integer(v, f"{where}[{i}]", 0) for i, v in enumerate(raw)]
+    else:
+        values = [check.number(v, f"{where}[{i}]") for i, v in enumerate(raw)]
+    if len(set(values)) != len(values):
+        raise ParameterError(f"{where} = {values!r} repeats a value")
+    return values
+
+
+def _check_values(v: Variable, where: str, scenarios: Mapping[str, Scenario],
+                  base_dir: Path) -> Variable:
+    """Check a finite variable's values where the scenario would (timing, duration, table
+    names: the message names the campaign's field); table paths are made absolute."""
+    key = "grid" if v.kind == "grid" else "values"
+    values = list(v.spec["values"])
+    for t in v.targets:
+        kind, *rest = t.split(".")
+        for i, x in enumerate(values):
+            at = f"{where}.{key}[{i}]"
+            if t in _TABLES:
+                local = base_dir / x
+                ref = str(local.resolve()) if local.suffix == ".toml" and local.is_file() else x
+                what = "hardware table" if t == "plant.hardware" else "parameter table"
+                check.table_path(ref, _TABLES[t], what, where=at)
+                values[i] = ref
+            for sc in scenarios.values():
+                if kind == "timing":
+                    if rest[0] in _TIMING_CHOICES:
+                        check.choice(x, at, _TIMING_CHOICES[rest[0]])
+                    new = _changed(sc.timing[rest[0]], v.how, x)
+                    dt = check_timing({**sc.timing, rest[0]: new}, f"{at} (timing.{rest[0]})")
+                    check_duration(sc.duration, f"{at}: {sc.name}'s duration_s", dt, None)
+                elif kind == "duration":
+                    check_duration(_changed(sc.duration, v.how, x), at,
+                                   float(sc.timing["dt_s"]))
+    return Variable(v.name, v.targets, v.how, v.kind, {"values": values}, v.numeric)
+
+
+def _changed(nominal: Any, how: str, value: Any) -> Any:
+    """``value`` applied to ``nominal`` (``factor``, ``offset`` or ``value``); a two-axis list
+    has it applied to each entry."""
+    if isinstance(nominal, list):
+        return [_changed(x, how, value) for x in nominal]
+    return nominal * value if how == "factor" else nominal + value if how == "offset" else value
+
+
+def _variable(name: str, raw: Any, src: str, scenarios: dict[str, Scenario],
+              base_dir: Path) -> Variable:
     where = f"{src}: vary.{name}"
     if not isinstance(raw, Mapping):
         raise ParameterError(f"{where} must be a table")
@@ -293,34 +428,29 @@ def _variable(name: str, raw: Any, src: str, scenarios: dict[str, Scenario]) -> 
     if not targets_raw:
         raise ParameterError(f"{where}.target = [] names no quantity")
     finite = kind in ("grid", "choice")
-    targets = []
-    for t in targets_raw:
-        for sc in scenarios.values():
-            text = _check_target(t, f"{where}.target", sc, finite)
-        targets.append(text)
-    symbolic = {t.split(".")[0] for t in targets} & {"scenario"}
-    integral = {t for t in targets if t in ("sensors.noise_seed", "base_motion.seed")}
-    if symbolic and (len(targets) > 1 or how != "value" or not finite):
-        raise ParameterError(f"{where}: the scenario target takes a grid or choice of names, "
-                             "alone, with how = \"value\"")
-    if integral and (how != "value" or kind not in ("grid", "choice", "integers")):
-        raise ParameterError(f"{where}: seeds ({sorted(integral)}) take how = \"value\" and "
-                             "whole numbers (grid, choice or integers)")
+    targets = [[_target(t, f"{where}.target", sc) for sc in scenarios.values()][0]
+               for t in targets_raw]
+    value_types = {t.value for t in targets}
+    text = [t.text for t in targets]
+    if len(value_types) > 1:
+        raise ParameterError(f"{where}.target = {text}: mixes names and numbers "
+                             f"({sorted(value_types)}); one variable sets one kind of value")
+    value = value_types.pop()
+    if value == "string" and (how != "value" or not finite):
+        raise ParameterError(f"{where}: {text} take names: a grid or choice, with how = "
+                             "\"value\"")
+    if value == "integer" and (how != "value" or kind not in ("grid", "choice", "integers")):
+        raise ParameterError(f"{where}: {text} take how = \"value\" and whole numbers (grid, "
+                             "choice or integers)")
+    shaping = [t.text for t in targets if t.finite]
+    if shaping and not finite:
+        raise ParameterError(f"{where}.target = {shaping}: shapes the compiled loop (one "
+                             "compile per distinct value); use a grid or a choice, not a "
+                             "continuous distribution")
     spec: dict[str, Any] = {}
-    if kind in ("grid", "choice"):
+    if finite:
         key = "grid" if kind == "grid" else "values"
-        values = raw[key]
-        if not isinstance(values, list) or not values:
-            raise ParameterError(f"{where}.{key} = {values!r} must be a non-empty list")
-        if symbolic:
-            values = [check.string(v, f"{where}.{key}[{i}]") for i, v in enumerate(values)]
-        elif integral:
-            values = [check.integer(v, f"{where}.{key}[{i}]", 0) for i, v in enumerate(values)]
-        else:
-            values = [check.number(v, f"{where}.{key}[{i}]") for i, v in enumerate(values)]
-        if len(set(values)) != len(values):
-            raise ParameterError(f"{where}.{key} = {values!r} repeats a value")
-        spec["values"] = values
+        spec["values"] = _finite_values(raw[key], f"{where}.{key}", value)
     elif kind == "integers":
         first = check.integer(raw["low"], f"{where}.low", 0)
         spec = {"low": first, "high": check.integer(raw["high"], f"{where}.high", first)}
@@ -336,45 +466,142 @@ def _variable(name: str, raw: Any, src: str, scenarios: dict[str, Scenario]) -> 
             spec["low"] = check.number(raw["low"], f"{where}.low", hi=spec["mean"])
         if "high" in raw:
             spec["high"] = check.number(raw["high"], f"{where}.high", spec["mean"])
-    return Variable(name, tuple(targets), how, kind, spec)
+    var = Variable(name, tuple(text), how, kind, spec, value != "string")
+    return _check_values(var, where, scenarios, base_dir) if finite else var
 
 
-def _digest(raw: Mapping[str, Any], scenarios: Mapping[str, Scenario]) -> str:
-    """Hash of the file (not its run count or description), the scenarios' tables and the
-    controller defaults: what fixes each run's result."""
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _table_contents(scenarios: Mapping[str, Scenario], variables: tuple[Variable, ...]
+                    ) -> dict[str, Any]:
+    """Every table and data file the runs read, by reference, with its contents (a changed
+    user table changes the key even under the same name)."""
+    refs: dict[str, Path] = {}
+    for sc in scenarios.values():
+        plant = sc.plant
+        for ref in [plant["params"], *plant["params_overrides"], sc.nominal["params"],
+                    *sc.switch.get("params_overrides", [])]:
+            refs[f"params:{ref}"] = check.table_path(ref, PARAM_TABLES)
+        refs[f"hardware:{plant['hardware']}"] = check.table_path(plant["hardware"],
+                                                                 HARDWARE_TABLES,
+                                                                 "hardware table")
+        if "path" in sc.base_motion:
+            refs[f"base_motion:{sc.name}"] = sc.path.parent / sc.base_motion["path"]
+    for v in variables:
+        for t in v.targets:
+            if t in _TABLES:
+                for ref in v.spec["values"]:
+                    refs[f"{t}:{ref}"] = check.table_path(ref, _TABLES[t])
+            elif t == "base_motion.path":
+                for sc in scenarios.values():
+                    for ref in v.spec["values"]:
+                        refs[f"base_motion:{sc.name}:{ref}"] = sc.path.parent / ref
+    return {k: (read_table(p) if p.suffix == ".toml" else _sha256(p) if p.is_file()
+                else "missing") for k, p in sorted(refs.items())}
+
+
+def _digest(raw: Mapping[str, Any], scenarios: Mapping[str, Scenario],
+            variables: tuple[Variable, ...], nets: Mapping[str, Path]) -> str:
+    """The campaign key: the file (not its run count or description), the scenarios' tables,
+    the contents of the files they name, the controller defaults, the nets' digests and the
+    code that computes a run: what fixes each run's result."""
     content = {k: v for k, v in raw.items() if k not in ("runs", "description")}
     tables = {name: {k: getattr(sc, k) for k in sc.__dataclass_fields__
                      if k not in ("path", "description")}
               for name, sc in sorted(scenarios.items())}
-    controllers = read_table(HARDWARE_TABLES / "controllers.toml")
-    blob = json.dumps({"campaign": content, "scenarios": tables, "controllers": controllers},
+    code = hashlib.sha256()
+    for path in code_sources():
+        code.update(path.read_bytes())
+    blob = json.dumps({"campaign": content, "scenarios": tables,
+                       "files": _table_contents(scenarios, variables),
+                       "controllers": read_table(CONTROLLERS_TABLE),
+                       "nets": {k: _sha256(p) for k, p in sorted(nets.items())},
+                       "code": code.hexdigest()},
                       sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def load_campaign(name: str | Path) -> Campaign:
+def _weights_file(ref: Any, where: str, base_dir: Path) -> Path:
+    text = check.string(ref, where)
+    path = Path(text) if Path(text).is_absolute() else base_dir / text
+    if not path.is_file():
+        path = Path(text)
+    if not path.is_file():
+        raise ParameterError(f"{where} = {text!r}: no such weights file")
+    return path.resolve()
+
+
+def _nets(raw: Mapping[str, Any], src: str, base: Scenario, controllers: tuple[str, ...],
+          weights: Any, base_dir: Path) -> tuple[Path | None, dict[str, Path]]:
+    """The nets the controllers run: ``nn_adrc``'s (``weights``, else the last ``gimbal
+    train``) and each role's training scenarios' (``nets``, else trained or reused from the
+    cache, once, here)."""
+    from .adaptation import resolve_weights
+    from .training import default_weights
+
+    given = raw.get("nets", {})
+    if not isinstance(given, Mapping):
+        raise ParameterError(f"{src}: nets = {given!r} must be a table of training scenario "
+                             "-> .safetensors file")
+    files = {str(k): _weights_file(v, f"{src}: nets.{k}", base_dir) for k, v in given.items()}
+    needed: set[str] = set()
+    for c in controllers:
+        role = base.roles.get(c)
+        if role is not None:
+            needed |= {role["weights"], *([role["switch"]["weights"]] if "switch" in role
+                                          else [])}
+    unused = sorted(set(files) - needed)
+    if unused:
+        raise ParameterError(f"{src}: nets {unused} are used by no role of the controllers "
+                             f"{list(controllers)}")
+    nets = {ref: Path(resolve_weights(ref, files)).resolve() for ref in sorted(needed)}
+    if "nn_adrc" not in controllers:
+        if weights is not None:
+            raise ParameterError(f"{src}: weights is the net of nn_adrc, which the campaign "
+                                 f"does not run (controllers {list(controllers)})")
+        return None, nets
+    if weights is not None:
+        return weights, nets
+    try:
+        return default_weights().resolve(), nets
+    except FileNotFoundError as exc:
+        reason = str(exc).split(": run `gimbal train", 1)[0]
+        raise ParameterError(
+            f"{src}: controller nn_adrc needs a trained net ({reason}): run `gimbal train "
+            "--scenario training` first, or name a net with weights = "
+            "\"FILE.safetensors\" in the campaign file or `gimbal campaign --weights FILE`"
+        ) from None
+
+
+def load_campaign(name: str | Path, weights: str | Path | None = None) -> Campaign:
     """Load and validate a campaign by name (``robustness``) or path.
+
+    ``weights`` (``gimbal campaign --weights``) replaces the file's ``weights`` entry.
 
     Raises
     ------
     ParameterError
-        If the file is missing, a key is missing or unknown, a value is out of range, or a
-        target names nothing in the base scenario (the message names the file and field).
+        If the file is missing, a key is missing or unknown, a value is out of range, a
+        target names nothing in the base scenario, or a net the controllers need is missing
+        (the message names the file and field, or the option).
     """
     path = _resolve(name)
     raw = read_table(path)
     src = path.name
-    check.require_keys(raw, _TOP, src, optional={"duration_s"})
+    check.require_keys(raw, _TOP, src, optional=_TOP_OPTIONAL)
     description = check.string(raw["description"], f"{src}: description")
     duration = raw.get("duration_s")
+    base = _scenario(raw["scenario"], f"{src}: scenario", path.parent, duration)
     ctrls = raw["controllers"]
     if not isinstance(ctrls, list) or not ctrls:
         raise ParameterError(f"{src}: controllers = {ctrls!r} must be a non-empty list of names")
-    controllers = tuple(check.choice(c, f"{src}: controllers[{i}]", CONTROLLERS)
+    controllers = tuple(check.choice(c, f"{src}: controllers[{i}]",
+                                     [*CONTROLLERS, *base.roles])
                         for i, c in enumerate(ctrls))
     if len(set(controllers)) != len(controllers):
         raise ParameterError(f"{src}: controllers = {ctrls!r} repeats a name")
-    base = _scenario(raw["scenario"], f"{src}: scenario", path.parent, duration)
     scenarios = {str(raw["scenario"]): base}
     vary = raw["vary"]
     if not isinstance(vary, Mapping) or not vary:
@@ -386,7 +613,7 @@ def load_campaign(name: str | Path) -> Campaign:
                 key = "grid" if "grid" in table else "values"
                 scenarios[str(ref)] = _scenario(ref, f"{src}: vary.{name_}.{key}[{i}]",
                                                 path.parent, duration)
-    variables = tuple(_variable(n, t, src, scenarios) for n, t in vary.items())
+    variables = tuple(_variable(n, t, src, scenarios, path.parent) for n, t in vary.items())
     seen: dict[str, str] = {}
     for v in variables:
         for t in v.targets:
@@ -401,9 +628,14 @@ def load_campaign(name: str | Path) -> Campaign:
                              f"{grid} points (run i takes grid point i mod {grid})")
     tol = check.numbers(raw["tolerance_deg"], f"{src}: tolerance_deg", 2, _AXES, lo=0.0,
                         lo_open=True)
-    campaign = Campaign(
+    explicit = (_weights_file(str(weights), "--weights", Path.cwd()) if weights is not None else
+                _weights_file(raw["weights"], f"{src}: weights", path.parent)
+                if "weights" in raw else None)
+    net, nets = _nets(raw, src, base, controllers, explicit, path.parent)
+    digest = _digest(raw, scenarios, variables,
+                     {**nets, **({"nn_adrc": net} if net is not None else {})})
+    return Campaign(
         name=path.stem, path=path, description=description, scenarios=scenarios,
         base=str(raw["scenario"]), controllers=controllers, runs=runs,
         seed=check.integer(raw["seed"], f"{src}: seed", 0), tolerance_deg=(tol[0], tol[1]),
-        variables=variables, digest=_digest(raw, scenarios))
-    return campaign
+        variables=variables, digest=digest, weights=net, nets=nets)

@@ -22,6 +22,7 @@ missing, and a resumed call runs them.
 from __future__ import annotations
 
 import logging
+import re
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -36,12 +37,14 @@ from .campaign_results import RESULTS_FILE, ResultsTable
 from .campaign_runs import RunRecord, run_batch
 
 __all__ = ["run_campaign", "CampaignProgress", "CampaignOutcome", "local_client",
-           "DEFAULT_BATCH", "MAX_WORKERS"]
+           "check_scheduler", "parse_ids", "DEFAULT_BATCH", "MAX_WORKERS"]
 
 log = logging.getLogger(__name__)
 #: Runs per task: enough to amortise the task overhead, few enough to balance the workers.
 DEFAULT_BATCH = 4
 MAX_WORKERS = 1024
+_ADDRESS = re.compile(r"(?:(?:tcp|tls|ucx|ws|wss)://)?(?:\[[0-9A-Fa-f:.]+\]|[\w.-]+):\d{1,5}")
+_ID_RANGE = re.compile(r"(\d+)(?:-(\d+))?")
 
 
 @dataclass
@@ -90,6 +93,8 @@ class CampaignOutcome:
     """Ids of tasks that failed as a whole, with the message."""
     progress: CampaignProgress
     table: Path
+    notes: list[str] = field(default_factory=list)
+    """What was repaired when the table was opened (e.g. an incomplete journal line)."""
 
 
 @contextmanager
@@ -130,11 +135,65 @@ def _batches(ids: list[int], size: int) -> list[list[int]]:
     return [ids[k:k + size] for k in range(0, len(ids), size)]
 
 
-def run_campaign(campaign: Campaign, out: Path, *, runs: int | None = None, workers: int = 2,
+def check_scheduler(address: str) -> str:
+    """A Dask scheduler address: ``[tcp|tls|ucx|ws|wss]://HOST:PORT`` or ``HOST:PORT``.
+
+    Raises
+    ------
+    ParameterError
+        Naming ``--scheduler`` and the expected form.
+    """
+    if not _ADDRESS.fullmatch(address):
+        raise check.ParameterError(
+            f"--scheduler {address!r}: not a scheduler address; expected tcp://HOST:PORT "
+            "(e.g. tcp://10.0.0.5:8786, as `dask scheduler` prints it)")
+    return address
+
+
+def parse_ids(text: str, runs: int) -> list[int]:
+    """Run ids from ``--ids`` text such as ``3,7,10-12`` (sorted, each once), each in
+    ``[0, runs)``.
+
+    Raises
+    ------
+    ParameterError
+        Naming ``--ids``, the bad part and the campaign's run range.
+    """
+    ids: set[int] = set()
+    for part in text.split(","):
+        m = _ID_RANGE.fullmatch(part.strip())
+        if m is None:
+            raise check.ParameterError(f"--ids {text!r}: {part.strip()!r} is not a run id or "
+                                       "a range a-b (e.g. --ids 3,7,10-12)")
+        lo, hi = int(m[1]), int(m[2] if m[2] is not None else m[1])
+        if lo > hi or hi >= runs:
+            raise check.ParameterError(f"--ids {text!r}: {part.strip()!r} is outside the "
+                                       f"campaign's runs 0-{runs - 1}")
+        ids.update(range(lo, hi + 1))
+    return sorted(ids)
+
+
+def _preflight(campaign: Campaign) -> None:
+    """Build every controller on the nominal base scenario: a net that cannot be loaded or a
+    table that refuses the controller fails the campaign here, not in every run."""
+    from .runner import make_controller, setup_scenario
+
+    setup = setup_scenario(campaign.scenarios[campaign.base])
+    for name in campaign.controllers:
+        try:
+            make_controller(name, setup, campaign.weights, nets=campaign.nets)
+        except (ValueError, FileNotFoundError) as exc:
+            raise check.ParameterError(f"{campaign.path.name}: controller {name} cannot be "
+                                       f"built on the base scenario: {exc}") from None
+
+
+def run_campaign(campaign: Campaign, out: Path, *, runs: int | None = None,
+                 ids: list[int] | None = None, workers: int = 2,
                  scheduler: str | None = None, client: Any = None,
-                 batch_size: int = DEFAULT_BATCH,
+                 batch_size: int = DEFAULT_BATCH, retry_errors: bool = True,
                  progress: Callable[[CampaignProgress], None] | None = None) -> CampaignOutcome:
-    """Run the campaign's first ``runs`` ids (default: the file's count) into ``out``.
+    """Run the campaign's first ``runs`` ids (default: the file's count), or ``ids``, into
+    ``out``.
 
     Parameters
     ----------
@@ -144,6 +203,8 @@ def run_campaign(campaign: Campaign, out: Path, *, runs: int | None = None, work
         runs it already holds are skipped.
     runs : int, optional
         Run ids ``0 .. runs-1`` (default ``campaign.runs``).
+    ids : list of int, optional
+        These run ids instead (:func:`parse_ids`).
     workers : int
         Worker processes of the local cluster; 0 runs serially in this process.
     scheduler : str, optional
@@ -152,46 +213,59 @@ def run_campaign(campaign: Campaign, out: Path, *, runs: int | None = None, work
         An existing client to submit to (tests, notebooks); neither closed nor restarted.
     batch_size : int
         Runs per task.
+    retry_errors : bool
+        Run again the ids whose row is an ``error`` (default); ``False`` keeps those rows.
     progress : callable, optional
         Called with the :class:`CampaignProgress` after every task.
 
     Raises
     ------
     ParameterError
-        On a bad option (named) or a table of another campaign in ``out``.
+        On a bad option (named), a table of another campaign in ``out``, or a controller
+        that cannot be built on the base scenario (e.g. no trained net).
+    KeyboardInterrupt
+        After the rows recorded so far are compacted into the table (``outcome`` is then
+        lost; the table holds them).
     """
     n = check.integer(runs if runs is not None else campaign.runs, "--runs", 1,
                       10_000_000)
     check.integer(workers, "--workers", 0, MAX_WORKERS)
     check.integer(batch_size, "--batch-size", 1, 100_000)
+    if scheduler is not None:
+        check_scheduler(scheduler)
+    requested = list(range(n)) if ids is None else list(ids)
+    _preflight(campaign)
     Path(out).mkdir(parents=True, exist_ok=True)
-    table = ResultsTable(Path(out) / RESULTS_FILE, campaign)
-    ids = list(range(n))
-    skipped = [i for i in ids if i in table.done]
-    todo = [i for i in ids if i not in table.done]
-    state = CampaignProgress(total=n, skipped=len(skipped))
-    outcome = CampaignOutcome(ids, [], skipped, {}, state, table.path)
+    with ResultsTable(Path(out) / RESULTS_FILE, campaign) as table:
+        final = table.done if retry_errors else table.done | table.errors
+        skipped = [i for i in requested if i in final]
+        todo = [i for i in requested if i not in final]
+        state = CampaignProgress(total=len(requested), skipped=len(skipped))
+        outcome = CampaignOutcome(requested, [], skipped, {}, state, table.path, table.notes)
 
-    def record(records: list[RunRecord]) -> None:
-        written = table.append(records)
-        outcome.ran += [r.run_id for r in written]
-        state.done += len(written)
-        state.failed += sum(r.status != "ok" for r in written)
-        state.finished = time.perf_counter()
-        if progress is not None:
-            progress(state)
+        def record(records: list[RunRecord]) -> None:
+            written = table.append(records)
+            outcome.ran += [r.run_id for r in written]
+            state.done += len(written)
+            state.failed += sum(r.status != "ok" for r in written)
+            state.finished = time.perf_counter()
+            if progress is not None:
+                progress(state)
 
-    batches = _batches(todo, batch_size)
-    if not batches:
-        pass
-    elif client is None and scheduler is None and workers == 0:
-        for batch in batches:
-            record(run_batch(campaign, batch))
-    elif client is not None:
-        _distribute(client, campaign, batches, record, outcome)
-    else:
-        with _client(workers, scheduler) as new_client:
-            _distribute(new_client, campaign, batches, record, outcome)
+        batches = _batches(todo, batch_size)
+        try:
+            if not batches:
+                pass
+            elif client is None and scheduler is None and workers == 0:
+                for batch in batches:
+                    record(run_batch(campaign, batch))
+            elif client is not None:
+                _distribute(client, campaign, batches, record, outcome)
+            else:
+                with _client(workers, scheduler) as new_client:
+                    _distribute(new_client, campaign, batches, record, outcome)
+        finally:
+            table.compact()
     return outcome
 
 

@@ -5,7 +5,9 @@ Figures (PNG, in the output folder):
 * ``mte_cdf.png``: the MTE distribution of each controller per axis, with the tolerance;
 * ``mte_vs_<name>.png``: the MTE against each varied quantity;
 * for a campaign with two numeric grids (e.g. ``gain_sweep``): ``heatmap_mte_<controller>.png``
-  (median MTE per grid cell, one panel per axis and value of the other grids) and, where the
+  (median MTE per grid cell, one panel per axis and value of the other grids; cells whose
+  runs failed, diverged or were not run are marked each in its own way, named in the
+  legend) and, where the
   ADRC's gains are on the grid, ``heatmap_<margin>.png`` of the linear loop's phase margin,
   gain margin and delay margin (:func:`scenarios.campaign_results.grid_margins`), whose
   numbers also go to ``summary.json`` under ``margins``.
@@ -24,7 +26,7 @@ from numpy.typing import NDArray
 from .campaign import Campaign, Variable
 from .campaign_results import RESULTS_FILE, CampaignResults, grid_margins, read_results, summarize
 
-__all__ = ["write_report", "MARGIN_MAPS"]
+__all__ = ["write_report", "variable_label", "MARGIN_MAPS"]
 
 #: Margin heat maps: summary key, colour-bar label, factor from the summary's unit.
 MARGIN_MAPS = (("phase_margin_deg", "phase margin [deg]", 1.0),
@@ -41,48 +43,103 @@ def _heat_axes(campaign: Campaign) -> tuple[Variable, Variable, list[Variable]] 
     return x, y, [v for v in campaign.grids if v not in (x, y)]
 
 
+#: Units of controller-table entries (gains of the bandwidth form, the TD).
+_GAIN_UNITS = {"omega_o": "rad/s", "omega_c": "rad/s", "r": "rad/s^2", "h0": "s",
+               "delta": "rad", "b0": "1/(kg m^2)"}
+_MOTOR_UNITS = {"resistance": "Ohm", "inductance": "H", "k_t": "N m/A", "k_e": "V s/rad",
+                "v_max": "V", "i_max": "A", "current_bandwidth": "rad/s"}
+_SUFFIX_UNITS = {"_deg": "deg", "_s": "s", "_hz": "Hz", "_mm": "mm", "_deg_s2": "deg/s^2"}
+
+
+def _unit(target: str) -> str:
+    kind, *rest = target.split(".")
+    last = rest[-1] if rest else kind
+    if kind == "params":
+        return ("kg" if rest[0] in ("m_a", "m_m") else "kg m^2" if rest[0].startswith("J_")
+                else "mm")
+    if kind == "controller":
+        return _GAIN_UNITS.get(last, "")
+    if kind == "motor":
+        return _MOTOR_UNITS[last]
+    if kind == "duration":
+        return "s"
+    if kind in ("reference", "base_motion") and len(rest) == 2:
+        last = rest[0]
+    return next((u for suffix, u in sorted(_SUFFIX_UNITS.items(), key=lambda x: -len(x[0]))
+                 if last.endswith(suffix)), "")
+
+
+def variable_label(v: Variable) -> str:
+    """Axis label of a varied quantity with its unit: ``omega_o [rad/s]``, ``m_m [x
+    nominal]``; names and plain numbers (seeds, Eq. 7 factors) without one."""
+    if not v.numeric:
+        return v.name
+    unit = "x nominal" if v.how == "factor" else _unit(v.targets[0])
+    if v.how == "offset" and unit:
+        unit = f"+{unit}"
+    return f"{v.name} [{unit}]" if unit else v.name
+
+
 def _cells(campaign: Campaign, res: CampaignResults, rows: NDArray[np.intp], ctrl: str
-           ) -> dict[str, NDArray[np.float64]]:
-    """Median MTE per (y, x) cell, per axis and combination of the other grids."""
+           ) -> tuple[dict[str, NDArray[np.float64]], dict[str, NDArray[np.str_]]]:
+    """Median MTE per (y, x) cell, per axis and combination of the other grids, and each
+    cell's mark: ``failed`` (a run raised), ``diverged``, ``not run`` or ``""``."""
     axes = _heat_axes(campaign)
     assert axes is not None
     x, y, others = axes
     mte = res.metrics[ctrl]["mte_deg"][rows]
+    status = np.array([res.metrics[ctrl]["status"][i] for i in rows], dtype=object)
     vals = {v.name: res.values[v.name][rows] for v in campaign.grids}
-    panels = {}
+    panels, marks = {}, {}
+    shape = (len(y.spec["values"]), len(x.spec["values"]))
     for combo in itertools.product(*(o.spec["values"] for o in others)):
         sel = np.ones(rows.size, dtype=bool)
         for o, value in zip(others, combo, strict=True):
             sel &= vals[o.name] == value
         for j, axis in enumerate(_AXES):
-            z = np.full((len(y.spec["values"]), len(x.spec["values"])), np.nan)
+            z = np.full(shape, np.nan)
+            mark = np.full(shape, "", dtype=object)
             for (iy, vy), (ix, vx) in itertools.product(enumerate(y.spec["values"]),
                                                         enumerate(x.spec["values"])):
                 cell = sel & (vals[y.name] == vy) & (vals[x.name] == vx)
-                m = mte[cell, j]
-                if m.size and np.isfinite(m).all():
-                    z[iy, ix] = float(np.median(m))
+                outcomes = set(status[cell])
+                if not cell.any():
+                    mark[iy, ix] = "not run"
+                elif "error" in outcomes:
+                    mark[iy, ix] = "failed"
+                elif "diverged" in outcomes:
+                    mark[iy, ix] = "diverged"
+                else:
+                    z[iy, ix] = float(np.median(mte[cell, j]))
             label = ", ".join([*(f"{o.name} {c}" for o, c in zip(others, combo, strict=True)),
                                axis])
-            panels[label] = z
-    return panels
+            panels[label], marks[label] = z, mark.astype(str)
+    return panels, marks
 
 
 def _margin_panels(campaign: Campaign, margins: dict[str, Any], key: str, factor: float
-                   ) -> dict[str, NDArray[np.float64]]:
+                   ) -> tuple[dict[str, NDArray[np.float64]], dict[str, NDArray[np.str_]]]:
     axes = _heat_axes(campaign)
     assert axes is not None
     x, y, _ = axes
-    panels = {}
+    panels, marks = {}, {}
+    shape = (len(y.spec["values"]), len(x.spec["values"]))
     for axis in _AXES:
-        z = np.full((len(y.spec["values"]), len(x.spec["values"])), np.nan)
+        z = np.full(shape, np.nan)
+        mark = np.full(shape, "not run", dtype=object)
         for p in margins["points"]:
-            if axis not in p or not p[axis]["stable"] or p[axis][key] is None:
-                continue
-            z[y.spec["values"].index(p[y.name]), x.spec["values"].index(p[x.name])] = (
-                p[axis][key] * factor)
+            at = y.spec["values"].index(p[y.name]), x.spec["values"].index(p[x.name])
+            if axis not in p:
+                mark[at] = "failed"
+            elif not p[axis]["stable"]:
+                mark[at] = "unstable"
+            elif p[axis][key] is None:
+                mark[at] = "undefined"
+            else:
+                z[at], mark[at] = p[axis][key] * factor, ""
         panels[f"{axis} ({margins['mode']})"] = z
-    return panels
+        marks[f"{axis} ({margins['mode']})"] = mark.astype(str)
+    return panels, marks
 
 
 def write_report(campaign: Campaign, out: Path, ids: list[int]) -> dict[str, Any]:
@@ -99,26 +156,26 @@ def write_report(campaign: Campaign, out: Path, ids: list[int]) -> dict[str, Any
     mte = {c: res.metrics[c]["mte_deg"][rows] for c in campaign.controllers}
     figures = [(plot_mte_cdf(mte, campaign.tolerance_deg, len(ids), campaign.name), "mte_cdf")]
     for v in campaign.variables:
-        figures.append((plot_mte_against(res.values[v.name][rows], v.name, mte, campaign.name),
-                        f"mte_vs_{v.name}"))
+        figures.append((plot_mte_against(res.values[v.name][rows], variable_label(v), mte,
+                                         campaign.name), f"mte_vs_{v.name}"))
     axes = _heat_axes(campaign)
     if axes is not None:
         x, y, _ = axes
         for ctrl in campaign.controllers:
-            figures.append((plot_heatmaps(x.spec["values"], y.spec["values"],
-                                          _cells(campaign, res, rows, ctrl), x.name, y.name,
-                                          "median MTE [deg]", f"{campaign.name}: {ctrl} MTE "
-                                          "(x: diverged, failed or not run)", log=True),
-                            f"heatmap_mte_{ctrl}"))
+            panels, marks = _cells(campaign, res, rows, ctrl)
+            figures.append((plot_heatmaps(x.spec["values"], y.spec["values"], panels,
+                                          variable_label(x), variable_label(y),
+                                          "median MTE [deg]", f"{campaign.name}: {ctrl} MTE",
+                                          log=True, marks=marks), f"heatmap_mte_{ctrl}"))
         margins = grid_margins(campaign)
         if margins is not None:
             summary["margins"] = margins
             for key, label, factor in MARGIN_MAPS:
+                panels, marks = _margin_panels(campaign, margins, key, factor)
                 figures.append((plot_heatmaps(
-                    x.spec["values"], y.spec["values"],
-                    _margin_panels(campaign, margins, key, factor), x.name, y.name, label,
-                    f"{campaign.name}: linear ADRC loop, {label} (x: unstable)"),
-                    f"heatmap_{key}"))
+                    x.spec["values"], y.spec["values"], panels, variable_label(x),
+                    variable_label(y), label, f"{campaign.name}: linear ADRC loop, {label}",
+                    marks=marks), f"heatmap_{key}"))
     summary["figures"] = []
     for fig, stem in figures:
         fig.savefig(out / f"{stem}.png", dpi=100)

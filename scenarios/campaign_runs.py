@@ -34,9 +34,10 @@ from adaptive.controllers import Controller
 from adaptive.hardware import load_hardware
 from adaptive.loop import ClosedLoop
 from adaptive.plant import GimbalPlant
+from adaptive.results import AXES
 from analysis.streaming import MetricsAccumulator
 
-from .campaign import _TENSOR_INDEX, Campaign
+from .campaign import _TENSOR_INDEX, Campaign, Variable, _changed
 from .runner import (
     SEGMENT_STEPS,
     ScenarioSetup,
@@ -45,6 +46,7 @@ from .runner import (
     setup_scenario,
     simulate,
 )
+from .scenario import Scenario
 
 __all__ = ["RunRecord", "run_batch", "run_one", "prepare_run", "METRICS", "LOOP_CACHE_SIZE",
            "STATUSES"]
@@ -57,6 +59,8 @@ STATUSES = ("ok", "diverged", "error")
 LOOP_CACHE_SIZE = 8
 _LOOPS: dict[str, ClosedLoop] = {}
 _COMPONENT = {"x": 0, "y": 1, "z": 2}
+#: Targets that change a section of the scenario itself.
+_SECTION_KINDS = ("timing", "reference", "base_motion", "sensors", "plant", "nominal")
 
 
 @dataclass
@@ -74,14 +78,38 @@ class RunRecord:
     ``[azimuth, elevation]`` (``nan`` unless the run reached the end)."""
 
 
-def _apply(how: str, nominal: float, value: float) -> float:
-    return nominal * value if how == "factor" else nominal + value if how == "offset" else value
-
-
 def _set_path(table: dict[str, Any], path: list[str], value: Any) -> None:
     for key in path[:-1]:
         table = table.setdefault(key, {})
     table[path[-1]] = value
+
+
+def _scenario_of(campaign: Campaign, by_target: dict[str, tuple[Variable, Any]]) -> Scenario:
+    """The run's scenario: the chosen base with the scenario-level targets applied (timing,
+    duration, reference, base motion, sensors, tables)."""
+    name = by_target["scenario"][1] if "scenario" in by_target else campaign.base
+    sc = campaign.scenarios[name]
+    sections: dict[str, dict[str, Any]] = {}
+    duration = None
+    for target, (var, value) in by_target.items():
+        kind, *rest = target.split(".")
+        if kind == "duration":
+            duration = _changed(sc.duration, var.how, value)
+        elif kind in _SECTION_KINDS:
+            changes = sections.setdefault(kind, {})
+            current = changes.get(rest[0], getattr(sc, kind)[rest[0]])
+            if len(rest) == 2:                  # one axis of a two-axis entry
+                current = list(current)
+                j = AXES.index(rest[1])
+                current[j] = _changed(current[j], var.how, value)
+                changes[rest[0]] = current
+            else:
+                changes[rest[0]] = _changed(current, var.how, value)
+    if sections:
+        sc = sc.with_changes(**sections)
+    if duration is not None:
+        sc = sc.with_duration(duration, f"{campaign.path.name}: duration")
+    return sc
 
 
 def prepare_run(campaign: Campaign, values: dict[str, Any]
@@ -95,27 +123,22 @@ def prepare_run(campaign: Campaign, values: dict[str, Any]
         If a drawn value is refused by the tables it enters (named file and field).
     """
     by_target = {t: (v, values[v.name]) for v in campaign.variables for t in v.targets}
-    name = by_target["scenario"][1] if "scenario" in by_target else campaign.base
-    sc = campaign.scenarios[name]
+    sc = _scenario_of(campaign, by_target)
     sections: dict[str, dict[str, Any]] = {}
     scale = [float(s) for s in sc.plant["disturbance_scale"]]
     hardware: dict[str, Any] = {}
     params: dict[str, Any] = {}
     for target, (var, value) in by_target.items():
         kind, *rest = target.split(".")
-        if kind in ("base_motion", "sensors"):
-            nominal = getattr(sc, kind)[rest[0]]
-            new = value if var.how == "value" else _apply(var.how, nominal, value)
-            sections.setdefault(kind, {})[rest[0]] = new
-        elif kind == "scale":
-            j = 0 if rest[0] == "azimuth" else 1
-            scale[j] = _apply(var.how, scale[j], value)
+        if kind == "scale":
+            j = AXES.index(rest[0])
+            scale[j] = _changed(scale[j], var.how, value)
         elif kind == "controller":
-            nominal = controller_table(rest[0], sc)
+            nominal: Any = controller_table(rest[0], sc)
             for key in rest[1:]:
                 nominal = nominal[key]
             overrides = sections.setdefault("controller_overrides", {})
-            _set_path(overrides, rest, _apply(var.how, float(nominal), value))
+            _set_path(overrides, rest, _changed(float(nominal), var.how, value))
         elif kind in ("motor", "encoder", "params"):
             (hardware if kind != "params" else params)[target] = (var.how, value)
     sections.setdefault("plant", {})["disturbance_scale"] = scale
@@ -124,7 +147,8 @@ def prepare_run(campaign: Campaign, values: dict[str, Any]
         setup = _with_hardware(setup, hardware)
     if params:
         setup = _with_params(setup, params)
-    controllers = {c: make_controller(c, setup) for c in campaign.controllers}
+    controllers = {c: make_controller(c, setup, campaign.weights, nets=campaign.nets)
+                   for c in campaign.controllers}
     return setup, controllers
 
 
@@ -137,11 +161,11 @@ def _with_hardware(setup: ScenarioSetup, changes: dict[str, tuple[str, float]]
     for target, (how, value) in changes.items():
         kind, *rest = target.split(".")
         if kind == "motor":
-            motor = hw.motors[0 if rest[0] == "azimuth" else 1]
-            _set_path(overrides, ["motor", *rest], _apply(how, getattr(motor, rest[1]), value))
+            motor = hw.motors[AXES.index(rest[0])]
+            _set_path(overrides, ["motor", *rest], _changed(getattr(motor, rest[1]), how, value))
         else:
             nominal = math.degrees(hw.encoder.noise_std)
-            _set_path(overrides, ["encoder", "noise_std_deg"], _apply(how, nominal, value))
+            _set_path(overrides, ["encoder", "noise_std_deg"], _changed(nominal, how, value))
     hardware = load_hardware(setup.scenario.plant["hardware"], overrides=overrides)
     plant = GimbalPlant(setup.plant.model, setup.plant.params, hardware)
     return dataclasses.replace(setup, plant=plant, noise_std=float(hardware.encoder.noise_std))
@@ -154,15 +178,15 @@ def _with_params(setup: ScenarioSetup, changes: dict[str, tuple[str, float]]) ->
         _, fname, *comp = target.split(".")
         current = new.get(fname, np.array(getattr(p, fname), dtype=float, copy=True))
         if not comp:
-            new[fname] = _apply(how, float(current), value)
+            new[fname] = _changed(float(current), how, value)
             continue
         if fname.startswith("J_"):
             i, j = _TENSOR_INDEX[comp[0]]
-            current[i, j] = current[j, i] = _apply(how, current[i, j], value)
+            current[i, j] = current[j, i] = _changed(current[i, j], how, value)
         else:                                   # lengths: the file gives mm
             k = _COMPONENT[comp[0]]
             mm = value if how == "factor" else value * 1e-3
-            current[k] = _apply(how, current[k], mm)
+            current[k] = _changed(current[k], how, mm)
         new[fname] = current
     plant = GimbalPlant(setup.plant.model, p.replace(**new), setup.plant.hardware)
     return dataclasses.replace(setup, plant=plant)
@@ -210,36 +234,45 @@ def _metrics_of(setup: ScenarioSetup, status: str, message: str,
     return {"status": status, "message": message, **metrics}
 
 
-def _simulate_batch(items: list[tuple[ScenarioSetup, Controller]]) -> list[dict[str, Any]]:
-    """Metrics of each (set-up, controller) pair.
+def _error(exc: Exception) -> dict[str, Any]:
+    return {"status": "error", "message": f"{type(exc).__name__}: {exc}", **_nan_metrics()}
+
+
+def _simulate_batch(campaign: Campaign, items: list[tuple[ScenarioSetup, str, Controller]]
+                    ) -> list[dict[str, Any]]:
+    """Metrics of each (set-up, controller name, controller).
 
     Pairs that share a compiled loop and a run length go through one batched rollout
     (:meth:`adaptive.loop.ClosedLoop.run_batch`, the variants on this worker's threads);
-    runs longer than :data:`scenarios.runner.SEGMENT_STEPS` steps stream segment by segment
-    (:func:`scenarios.runner.simulate`) to keep memory bounded.
+    runs longer than :data:`scenarios.runner.SEGMENT_STEPS` steps, and runs with an input
+    schedule (a plant switch, a role's weights switch or online trainer:
+    :func:`scenarios.adaptation.make_schedule`), stream segment by segment
+    (:func:`scenarios.runner.simulate`), which keeps memory bounded.
     """
+    from .adaptation import make_schedule
+
     out: list[dict[str, Any] | None] = [None] * len(items)
     groups: dict[tuple[int, int], list[int]] = {}
-    for i, (setup, controller) in enumerate(items):
+    for i, (setup, name, controller) in enumerate(items):
         try:
             loop = _loop(setup, controller)
+            schedule = make_schedule(name, loop, setup, False, campaign.nets)
         except Exception as exc:   # recorded, never stops the campaign
-            out[i] = {"status": "error", "message": f"{type(exc).__name__}: {exc}",
-                      **_nan_metrics()}
+            out[i] = _error(exc)
             continue
-        if setup.n > SEGMENT_STEPS:
+        if setup.n > SEGMENT_STEPS or schedule is not None:
             acc = MetricsAccumulator(setup.loop_config.dt)
             try:
-                res = simulate(loop, setup, sink=acc, keep=False, p_ctrl=controller.params())
+                res = simulate(loop, setup, sink=acc, keep=False, p_ctrl=controller.params(),
+                               schedule=schedule)
                 out[i] = _metrics_of(setup, res.status, res.message, acc)
             except Exception as exc:
-                out[i] = {"status": "error", "message": f"{type(exc).__name__}: {exc}",
-                          **_nan_metrics()}
+                out[i] = _error(exc)
             continue
         groups.setdefault((id(loop), setup.n), []).append(i)
     for members in groups.values():
         setups = [items[i][0] for i in members]
-        loop = _loop(*items[members[0]])
+        loop = _loop(items[members[0]][0], items[members[0]][2])
         try:
             inputs = [s.inputs(0, s.n) for s in setups]
             runs = loop.run_batch(
@@ -249,11 +282,10 @@ def _simulate_batch(items: list[tuple[ScenarioSetup, Controller]]) -> list[dict[
                 np.stack([s.plant.p() for s in setups]),
                 np.stack([s.nominal.to_vector() for s in setups]),
                 np.stack([s.plant.k_dist() for s in setups]),
-                np.stack([items[i][1].params() for i in members]), workers=_threads())
+                np.stack([items[i][2].params() for i in members]), workers=_threads())
         except Exception as exc:
             for i in members:
-                out[i] = {"status": "error", "message": f"{type(exc).__name__}: {exc}",
-                          **_nan_metrics()}
+                out[i] = _error(exc)
             continue
         for i, s, run in zip(members, setups, runs, strict=True):
             acc = MetricsAccumulator(s.loop_config.dt)
@@ -272,7 +304,7 @@ def run_batch(campaign: Campaign, run_ids: list[int]) -> list[RunRecord]:
     """
     records: list[RunRecord] = []
     pending: list[RunRecord] = []
-    items: list[tuple[ScenarioSetup, Controller]] = []
+    items: list[tuple[ScenarioSetup, str, Controller]] = []
     for run_id in run_ids:
         values = campaign.draw(int(run_id))
         record = RunRecord(int(run_id), values, "ok")
@@ -285,8 +317,8 @@ def run_batch(campaign: Campaign, run_ids: list[int]) -> list[RunRecord]:
                                       **_nan_metrics()} for c in campaign.controllers}
             continue
         pending.append(record)
-        items += [(setup, controllers[c]) for c in campaign.controllers]
-    results = _simulate_batch(items)
+        items += [(setup, c, controllers[c]) for c in campaign.controllers]
+    results = _simulate_batch(campaign, items)
     n = len(campaign.controllers)
     for k, record in enumerate(pending):
         mine = results[k * n:(k + 1) * n]

@@ -354,7 +354,8 @@ def _fit(args: argparse.Namespace) -> int:
     check.number(args.ridge, "--ridge", 0.0)
     check.integer(args.every, "--every", 1, 1_000_000)
     args.outputs.file(Path(args.out), "--out")
-    fits = fit_eq7_file(args.log, ridge=args.ridge, every=args.every)
+    fits = fit_eq7_file(args.log, ridge=args.ridge, every=args.every,
+                        allow_incomplete=args.allow_incomplete)
     for axis, fit in fits.items():
         print(f"{axis:9s}: r2 = {fit.r2:.6f}, rms residual = {fit.rms_residual:.3g} N m, "
               f"rank {fit.rank}/37, scaled condition number {fit.condition_number:.3g}, "
@@ -417,21 +418,30 @@ def _campaign(args: argparse.Namespace) -> int:
 
     matplotlib.use("Agg")
     from .campaign import load_campaign
-    from .campaign_exec import CampaignProgress, run_campaign
+    from .campaign_exec import CampaignProgress, check_scheduler, parse_ids, run_campaign
     from .campaign_report import write_report
+    from .campaign_results import RESULTS_FILE, ResultsTable
 
     if not args.verbose:    # Dask's scheduler and nannies log every connection at INFO
         import distributed  # noqa: F401  (its import sets its loggers' levels)
 
         logging.getLogger("distributed").setLevel(logging.WARNING)
-    campaign = load_campaign(args.campaign)
+    if args.scheduler is not None:
+        check_scheduler(args.scheduler)
+    try:
+        campaign = load_campaign(args.campaign, weights=args.weights)
+    except KeyboardInterrupt:   # e.g. while a role's net is trained
+        print("gimbal campaign: interrupted before any run; nothing written", file=sys.stderr)
+        return 130
+    n = campaign.runs if args.runs is None else args.runs
+    ids = parse_ids(args.ids, n) if args.ids is not None else None
     out = args.outputs.folder(Path(args.out or f"runs/campaign_{campaign.name}"), "--out")
     _check_cache(args.outputs)
     where = (f"scheduler {args.scheduler}" if args.scheduler else
              "serial, in-process" if args.workers == 0 else
              f"local cluster of {args.workers} worker processes")
-    n = campaign.runs if args.runs is None else args.runs
-    print(f"gimbal campaign {campaign.name} (hash {campaign.digest}): {n} runs of "
+    what = f"{n} runs" if ids is None else f"{len(ids)} chosen runs"
+    print(f"gimbal campaign {campaign.name} (hash {campaign.digest}): {what} of "
           f"{', '.join(campaign.controllers)}, batches of {args.batch_size}, {where} -> {out}")
     tty = sys.stderr.isatty() and not args.quiet
     last = [0.0]
@@ -446,12 +456,23 @@ def _campaign(args: argparse.Namespace) -> int:
         sys.stderr.flush()
 
     try:
-        outcome = run_campaign(campaign, out, runs=args.runs, workers=args.workers,
+        outcome = run_campaign(campaign, out, runs=args.runs, ids=ids, workers=args.workers,
                                scheduler=args.scheduler, batch_size=args.batch_size,
-                               progress=progress)
-    finally:
+                               retry_errors=not args.keep_errors, progress=progress)
+    except KeyboardInterrupt:
         if tty:
             sys.stderr.write("\n")
+        requested = set(range(n) if ids is None else ids)
+        with ResultsTable(out / RESULTS_FILE, campaign) as table:
+            kept, left = len(table), len(requested - table.done)
+        print(f"gimbal campaign: interrupted; {out / RESULTS_FILE} keeps {kept} complete "
+              f"rows, {left} of the {len(requested)} requested runs are left: the same "
+              "command resumes", file=sys.stderr)
+        return 130
+    if tty:
+        sys.stderr.write("\n")
+    for note in outcome.notes:
+        print(f"  repaired: {note}", file=sys.stderr)
     summary = write_report(campaign, out, outcome.ids)
     print(f"  {outcome.progress.line()}; this call ran {len(outcome.ran)}, resumed "
           f"{len(outcome.skipped)}")
@@ -472,7 +493,12 @@ def _campaign(args: argparse.Namespace) -> int:
     if len(summary["failed"]) > 5:
         print(f"  ... {len(summary['failed']) - 5} more failed runs in summary.json")
     print(f"  wrote {out}/results.h5, summary.json, {len(summary['figures'])} figures")
-    return 3 if summary["missing"] else 0
+    if summary["missing"] or summary["errors"]:
+        print(f"gimbal campaign: {summary['errors']} runs raised an error and "
+              f"{len(summary['missing'])} are missing (diverged runs are results); the same "
+              "command retries them", file=sys.stderr)
+        return 3
+    return 0
 
 
 def _list(args: argparse.Namespace) -> int:
@@ -563,6 +589,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="use every N-th sample (default 1; e.g. 10 for an hour of a run)")
     fit.add_argument("--out", default="eq7_fit.toml", help="TOML file to write")
     fit.add_argument("--ridge", type=float, default=0.0, help="ridge regularisation (0: none)")
+    fit.add_argument("--allow-incomplete", action="store_true",
+                     help="fit the signal file of a run that did not finish (refused by "
+                          "default: its samples end early)")
     fit.set_defaults(func=_fit)
     ana = sub.add_parser("analyze", help="stability report of the ADRC tuning: linearised "
                          "ESO, loop margins, b/b0 interval, real closed-loop eigenvalues")
@@ -585,6 +614,11 @@ def build_parser() -> argparse.ArgumentParser:
     camp.add_argument("--scheduler", help="address of a running Dask scheduler "
                       "(tcp://host:8786) instead of a local cluster")
     camp.add_argument("--runs", type=int, help="run only the first N run ids")
+    camp.add_argument("--ids", help="run only these run ids, e.g. 3,7,10-12")
+    camp.add_argument("--weights", help="nn_adrc network file (default: the campaign file's "
+                      "weights, else the last `gimbal train`)")
+    camp.add_argument("--keep-errors", action="store_true",
+                      help="do not retry the runs whose row is an error (retried by default)")
     camp.add_argument("--batch-size", type=int, default=DEFAULT_BATCH,
                       help=f"runs per task (default {DEFAULT_BATCH})")
     camp.add_argument("--quiet", action="store_true", help="no progress lines")

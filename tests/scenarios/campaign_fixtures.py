@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 #: A small campaign of short runs: a gain grid, plant and disturbance draws, seeds, and a
-#: choice whose second value breaks the azimuth inertia's triangle inequality (error rows).
+#: choice whose last value breaks the azimuth inertia's triangle inequality (error rows).
 SMALL = """\
 description = "test campaign"
 scenario = "example1"
@@ -52,7 +52,7 @@ high = 1000
 target = "params.J_a.zz"
 how = "factor"
 distribution = "choice"
-values = [1.0, 0.9]
+values = [1.0, 1.01, 0.9]
 """
 
 

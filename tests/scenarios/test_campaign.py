@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import textwrap
+import zlib
 
 import h5py
 import numpy as np
@@ -21,30 +22,41 @@ from scenarios.campaign_runs import prepare_run, run_one
 from scenarios.scenario import load_scenario
 
 
-def test_draws_are_a_pure_function_of_seed_and_id(small, tmp_path):
-    again = load_campaign(write_campaign(tmp_path))
-    assert [small.draw(i) for i in range(8)] == [again.draw(i) for i in range(8)]
+def test_draws_follow_the_documented_generators(small, tmp_path):
+    """Each distribution draws from default_rng([seed, run id, crc32(name)]), the module
+    docstring's contract, derived here independently of Variable.draw."""
+    def rng(i, name):
+        return np.random.default_rng([11, i, zlib.crc32(name.encode())])
+
+    for i in range(8):
+        d = small.draw(i)
+        assert d["Gm_z_mm"] == rng(i, "Gm_z_mm").uniform(-2.0, 2.0)
+        assert d["eq7_az"] == pytest.approx(math.exp(rng(i, "eq7_az").uniform(
+            math.log(0.5), math.log(2.0))), rel=1e-15)
+        assert d["flight_seed"] == rng(i, "flight_seed").integers(0, 1000, endpoint=True)
+        assert d["Ja_zz"] == [1.0, 1.01, 0.9][rng(i, "Ja_zz").integers(3)]
+        g = rng(i, "m_m")
+        first = next(x for x in (g.normal(1.0, 0.05) for _ in range(100)) if 0.9 <= x <= 1.1)
+        assert d["m_m"] == first
     # the grid: run i takes point i mod 2
     assert [small.draw(i)["omega_o"] for i in range(4)] == [50.0, 80.0, 50.0, 80.0]
-    for i in range(50):
-        d = small.draw(i)
-        assert 0.9 <= d["m_m"] <= 1.1 and -2.0 <= d["Gm_z_mm"] <= 2.0
-        assert 0.5 <= d["eq7_az"] <= 2.0 and 0 <= d["flight_seed"] <= 1000
+    # two variables of the same distribution draw from their own streams
+    twin = load_campaign(write_campaign(tmp_path, SMALL + textwrap.dedent("""
+        [vary.Gm_x_mm]
+        target = "params.r_Gm.x"
+        how = "offset"
+        distribution = "uniform"
+        low = -2.0
+        high = 2.0
+        """), "twin"))
+    assert all(twin.draw(i)["Gm_x_mm"] != twin.draw(i)["Gm_z_mm"] for i in range(8))
     # adding a variable leaves the other draws unchanged; another seed changes them
-    extra = load_campaign(write_campaign(tmp_path, SMALL + textwrap.dedent("""
-        [vary.noise_seed]
-        target = "sensors.noise_seed"
-        how = "value"
-        distribution = "integers"
-        low = 0
-        high = 99
-        """), "extra"))
-    assert all({k: v for k, v in extra.draw(i).items() if k != "noise_seed"} == small.draw(i)
+    assert all({k: v for k, v in twin.draw(i).items() if k != "Gm_x_mm"} == small.draw(i)
                for i in range(8))
     other = load_campaign(write_campaign(tmp_path, SMALL.replace("seed = 11", "seed = 12"),
                                          "other"))
     assert other.draw(3)["m_m"] != small.draw(3)["m_m"]
-    assert other.digest != small.digest != extra.digest
+    assert other.digest != small.digest != twin.digest
     # the run count and the description do not change the hash (resume with --runs)
     more = load_campaign(write_campaign(tmp_path, SMALL.replace("runs = 8", "runs = 16")
                                         .replace("test campaign", "renamed"), "more"))
@@ -91,6 +103,7 @@ def test_serial_campaign_records_every_run_once(small, serial):
     for i in range(8):
         bad = small.draw(i)["Ja_zz"] == 0.9
         assert res.status[i] == ("error" if bad else "ok"), res.message[i]
+        assert res.metrics["adrc"]["status"][i] == res.status[i]
         mte = res.metrics["adrc"]["mte_deg"][i]
         if bad:
             assert "triangle inequality" in res.message[i] and np.isnan(mte).all()
@@ -142,13 +155,19 @@ def test_resume_after_interruption_runs_only_the_rest(small, serial, tmp_path):
         run_campaign(small, out, workers=0, batch_size=3, progress=interrupt)
     first = read_results(out / RESULTS_FILE)
     assert list(first.run_id) == [0, 1, 2]          # the interrupted table opens, 1 task kept
+    errors = [i for i in range(3) if first.status[i] == "error"]
+    assert errors and len(errors) < 3
     outcome = run_campaign(small, out, workers=0, batch_size=3)
-    assert outcome.skipped == [0, 1, 2] and sorted(outcome.ran) == [3, 4, 5, 6, 7]
+    # the ok rows are kept, the error rows are retried with the rest
+    assert outcome.skipped == [i for i in range(3) if i not in errors]
+    assert sorted(outcome.ran) == [*errors, 3, 4, 5, 6, 7]
     a, b = read_results(out / RESULTS_FILE), read_results(serial[0] / RESULTS_FILE)
     assert list(a.run_id) == list(range(8)) and a.status == b.status
     np.testing.assert_array_equal(a.metrics["adrc"]["mte_deg"], b.metrics["adrc"]["mte_deg"])
-    # nothing left: a third call runs nothing
-    assert run_campaign(small, out, workers=0).ran == []
+    # only the error rows left: they are retried, unless kept
+    assert sorted(run_campaign(small, out, workers=0).ran) == [
+        i for i in range(8) if b.status[i] == "error"]
+    assert run_campaign(small, out, workers=0, retry_errors=False).ran == []
 
 
 def test_a_table_of_another_campaign_is_refused(small, serial, tmp_path):
@@ -160,9 +179,23 @@ def test_a_table_of_another_campaign_is_refused(small, serial, tmp_path):
 
 
 def test_summary_of_requested_ids_reports_missing(small, serial):
+    """Ids 2..11 requested, 2..7 in the table: shares over the 10 requested runs."""
     res = read_results(serial[0] / RESULTS_FILE)
-    s = summarize(small, res, list(range(10)))
-    assert s["missing"] == [8, 9] and s["runs"] == 10
+    ids = list(range(2, 12))
+    s = summarize(small, res, ids)
+    assert s["missing"] == [8, 9, 10, 11] and s["runs"] == 10
+    ok = [i for i in range(2, 8) if res.status[i] == "ok"]
+    assert s["completed"] == len(ok) and s["errors"] == 6 - len(ok) and len(ok) >= 2
+    mte = res.metrics["adrc"]["mte_deg"]
+    for j, axis in enumerate(("azimuth", "elevation")):
+        a = s["controllers"]["adrc"]["mte_deg"][axis]
+        within = sum(mte[i, j] <= 0.2 for i in ok)
+        assert within >= 1
+        assert a["share_within_tolerance"] == pytest.approx(within / 10, abs=1e-12)
+        assert a["max"] == max(mte[i, j] for i in ok)
+    both = sum(bool((mte[i] <= 0.2).all()) for i in ok)
+    assert s["controllers"]["adrc"]["share_within_tolerance_both"] == pytest.approx(both / 10)
+    assert {f["run_id"] for f in s["failed"]} == set(range(2, 8)) - set(ok)
 
 
 def test_shipped_campaigns_load():
@@ -182,7 +215,8 @@ def test_shipped_campaigns_load():
     ('controllers = ["adrc"]', 'controllers = ["pid"]', "small.toml: controllers[0] = 'pid'"),
     ("duration_s = 0.5", "duration_s = 0.0003", "small.toml: duration_s = 0.0003 is not a whole number"),
     ('target = "params.m_m"', 'target = "params.m_x"', "small.toml: vary.m_m.target = 'params.m_x': no such quantity"),
-    ('target = "params.m_m"', 'target = "plant.m_m"', "vary.m_m.target = 'plant.m_m': unknown target kind 'plant'"),
+    ('target = "params.m_m"', 'target = "model.m_m"', "vary.m_m.target = 'model.m_m': unknown target kind 'model'"),
+    ('target = "params.m_m"', 'target = "plant.m_m"', "vary.m_m.target = 'plant.m_m': no such quantity in scenario 'example1'"),
     ('target = "base_motion.seed"', 'target = "base_motion.seeds"', "vary.flight_seed.target = 'base_motion.seeds': no such quantity"),
     ('"controller.adrc.azimuth.omega_o"', '"controller.adrc.azimuth.beta01"', "vary.omega_o.target = 'controller.adrc.azimuth.beta01': no such quantity"),
     ('how = "factor"\ndistribution = "normal"', 'how = "times"\ndistribution = "normal"', "small.toml: vary.m_m.how = 'times'; allowed"),
@@ -195,7 +229,23 @@ def test_shipped_campaigns_load():
     ("grid = [50.0, 80.0]", "grid = []", "small.toml: vary.omega_o.grid = [] must be a non-empty list"),
     ("low = 0\nhigh = 1000", "low = 0\nhigh = 1000.5", "small.toml: vary.flight_seed.high = 1000.5 must be a whole number"),
     ('target = "scale.azimuth"', 'target = "params.m_m"', "vary.eq7_az.target 'params.m_m' is already set by vary.m_m"),
-    ('target = "scale.azimuth"', 'target = "motor.azimuth.k_t"', "motor constants shape the compiled loop"),
+    ('target = "scale.azimuth"', 'target = "motor.azimuth.k_t"', "vary.eq7_az.target = ['motor.azimuth.k_t']: shapes the compiled loop"),
+    ('target = "scale.azimuth"', 'target = "timing.dt_s"', "vary.eq7_az.target = ['timing.dt_s']: shapes the compiled loop"),
+    ('target = "scale.azimuth"', 'target = "duration"', "vary.eq7_az.target = ['duration']: shapes the compiled loop"),
+    ('target = "scale.azimuth"', 'target = "reference.kind"', "vary.eq7_az.target = 'reference.kind': no such quantity"),
+    ('target = "scale.azimuth"', 'target = "reference.amplitude_deg.roll"', "vary.eq7_az.target = 'reference.amplitude_deg.roll': no such quantity"),
+    ('target = "scale.azimuth"', 'target = "timing.dt"', "vary.eq7_az.target = 'timing.dt': no such quantity"),
+    ('target = "base_motion.seed"', 'target = "base_motion.kind"', "vary.flight_seed.target = 'base_motion.kind': no such quantity"),
+    ('target = "base_motion.seed"', 'target = "timing.substeps"', "vary.flight_seed.target = ['timing.substeps']: shapes the compiled loop"),
+    ('target = "base_motion.seed"', 'target = ["base_motion.seed", "plant.hardware"]', "vary.flight_seed.target = ['base_motion.seed', 'plant.hardware']: mixes names and numbers"),
+    ("grid = [50.0, 80.0]", "grid = [50.0, 80.0]\n[vary.dt]\ntarget = \"timing.dt_s\"\nhow = \"value\"\ngrid = [0.001, 0.0015]", "small.toml: vary.dt.grid[1]: example1's duration_s = 0.5 is not a whole number of steps of timing.dt_s = 0.0015"),
+    ("grid = [50.0, 80.0]", "grid = [50.0, 80.0]\n[vary.dt]\ntarget = \"timing.dt_s\"\nhow = \"value\"\ngrid = [0.001, -1.0]", "small.toml: vary.dt.grid[1] (timing.dt_s): timing.dt_s = -1.0 out of range"),
+    ("grid = [50.0, 80.0]", "grid = [50.0, 80.0]\n[vary.mode]\ntarget = \"timing.mode\"\nhow = \"value\"\ngrid = [\"continuous\", \"sampled\"]", "small.toml: vary.mode.grid[1] = 'sampled'; allowed"),
+    ("grid = [50.0, 80.0]", "grid = [50.0, 80.0]\n[vary.T]\ntarget = \"duration\"\nhow = \"value\"\ngrid = [0.5, 0.0005]", "small.toml: vary.T.grid[1] = 0.0005 is not a whole number of steps"),
+    ("grid = [50.0, 80.0]", "grid = [50.0, 80.0]\n[vary.hw]\ntarget = \"plant.hardware\"\nhow = \"value\"\ngrid = [\"paper_hardware\", \"nope\"]", "small.toml: vary.hw.grid[1] = 'nope': no hardware table 'nope'"),
+    ("grid = [50.0, 80.0]", "grid = [50.0, 80.0]\n[vary.hw]\ntarget = \"plant.hardware\"\nhow = \"factor\"\ngrid = [\"paper_hardware\"]", "small.toml: vary.hw: ['plant.hardware'] take names: a grid or choice, with how = \"value\""),
+    ('how = "value"\ndistribution = "integers"', 'how = "factor"\ndistribution = "integers"', "vary.flight_seed: ['base_motion.seed'] take how = \"value\" and whole numbers"),
+    ('how = "factor"\ndistribution = "normal"', 'how = "factor"\nweights = 3\ndistribution = "normal"', "small.toml: unknown field(s) ['vary.m_m.weights']"),
 ])
 def test_bad_campaign_fields_are_refused_naming_file_and_field(tmp_path, old, new, message):
     assert old in SMALL, old
