@@ -59,3 +59,37 @@ def test_torque_difference_is_the_gain_times_the_two_ctms(controller, model, pap
     np.testing.assert_allclose(p_ctrl[-2:], GAINS)
     np.testing.assert_allclose(dtau, np.array(GAINS) * (t1 - t2), rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(tau, t1 + dtau, rtol=1e-10, atol=1e-14)
+
+
+def test_discrete_assist_reads_the_posterior_of_the_current_sample(model, paper, rng):
+    """Sampled, the second CTM sees the estimator's posterior at ``t_k`` (the fixed-gain step
+    ``x = F x_prev + K (y_k - (F x_prev)_0)`` per axis with this sample's encoder angle), not
+    the state stored from the previous sample."""
+    from codegen.validation import merge_tables
+
+    tables = read_table(TABLE_DIR / "controllers.toml")
+    table = {**tables["ctm_adrc"], "dtau_gain": GAINS,
+             "adrc": merge_tables(tables["adrc"], tables["adrc_discrete"])}
+    table.pop("base", None)
+    timing = LoopConfig(dt=1e-3, mode="discrete", delay_steps=1, substeps=0)
+    ctrl = CtmAdrcController(CtmAdrcConfig.from_dict(table, "test"), model, LIMITS, timing,
+                             load_hardware("paper_hardware").encoder)
+    n_c, n, est = len(ctrl.state_names), ctrl.estimator.n, ctrl.estimator
+    n_a = ctrl.n_adrc_states
+    xc_num = np.concatenate([rng.uniform(-0.1, 0.1, n_a), rng.uniform(-0.2, 0.2, n_c - n_a)])
+    y_num = rng.uniform(-0.1, 0.1, 2)
+    xc, y, p = ca.SX.sym("xc", n_c), ca.SX.sym("y", 2), ca.SX.sym("p", 27)
+    _, _, sig = ctrl.command(xc, ca.SX.zeros(12), p, ca.SX(ctrl.params()), y)
+    f = ca.Function("cmd", [xc, y, p], [sig["u"], sig["dtau_ctm"],
+                                        *(sig[k] for k in ("r_hat", "rd_hat", "rdd_hat"))])
+    nominal = paper.ideal()
+    u, dtau, *hat = (np.asarray(v).ravel() for v in f(xc_num, y_num, nominal.to_vector()))
+    post = np.empty((2, n))
+    for j in range(2):
+        prior = est.F @ xc_num[n_a + j * n:n_a + (j + 1) * n]
+        post[j] = prior + est.K * (y_num[j] - prior[0])
+    for k in range(3):
+        np.testing.assert_allclose(hat[k], post[:, k], rtol=1e-10, atol=1e-12)
+    t1 = model.inverse(xc_num[0:2], xc_num[2:4], u, np.zeros(12), nominal)[0]
+    t2 = model.inverse(post[:, 0], post[:, 1], post[:, 2], np.zeros(12), nominal)[0]
+    np.testing.assert_allclose(dtau, np.array(GAINS) * (t1 - t2), rtol=1e-10, atol=1e-14)
