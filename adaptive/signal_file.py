@@ -160,7 +160,9 @@ class SignalWriter:
         if self._file.id.valid:
             self._write()
             self._file.close()
-        with h5py.File(self.path, "r+", libver="latest") as f:
+        # without the file lock: a reader of the running file (SWMR, which holds a shared
+        # lock) must not make the run fail at its end
+        with h5py.File(self.path, "r+", libver="latest", locking=False) as f:
             f.attrs.update({"complete": bool(complete), "status": status, "message": message,
                             "samples": self.samples,
                             "events": json.dumps(events or [], default=str),

@@ -26,6 +26,19 @@ __all__ = ["main", "build_parser"]
 log = logging.getLogger("gimbal")
 #: Scaled condition number above which a fit's coefficients are reported as not identifiable.
 ILL_CONDITIONED = 1e6
+#: What a Ctrl-C leaves, per sub-command (a command may say more once it has started).
+_KEPT_ON_INTERRUPT = {
+    "regenerate": "the model cache is unchanged (an unfinished build is never used)",
+    "run": "nothing was written",
+    "train": "the cached nets are unchanged (an unfinished fit is not kept)",
+    "reproduce": "the runs finished so far are complete in their folders; a run that was "
+                 "going is marked interrupted in its run.json",
+    "fit-disturbance": "no table was written",
+    "analyze": "the report is incomplete: run it again",
+    "list": "nothing was written",
+}
+#: Nesting of :func:`main` (``gimbal reproduce`` calls it for each step).
+_DEPTH = 0
 
 
 class _Outputs:
@@ -174,18 +187,8 @@ def _run(args: argparse.Namespace) -> int:
 
     matplotlib.use("Agg")
 
-    from analysis.metrics import metrics_table
-
-    from .figures import FigureJob, draw_all
-    from .outputs import (
-        OutputOptions,
-        build_loops,
-        check_limits,
-        cpu_time_s,
-        estimate_run,
-        resources_summary,
-        run_to_files,
-    )
+    from .outputs import OutputOptions, build_loops, check_limits, cpu_time_s, estimate_run
+    from .run_status import STATUS_FILE, RunFolder
     from .runner import setup_scenario
     from .scenario import load_scenario
 
@@ -214,6 +217,34 @@ def _run(args: argparse.Namespace) -> int:
     estimate = estimate_run(setup, loops, options)
     check_limits(estimate, out, args.max_memory_gb, args.max_disk_gb)
     print(f"  estimate: {estimate.describe()}")
+    folder = RunFolder(out)
+    removed = folder.start(scenario.name, controllers, scenario.duration)
+    if removed:
+        print(f"  removed the previous run's {', '.join(p.name for p in removed)}")
+    args.kept = (f"{out / STATUS_FILE} marks the folder interrupted; each <controller>.h5 holds "
+                 "every sample computed before the stop (complete = False)")
+    try:
+        code = _run_outputs(args, scenario, setup, loops, options, out, estimate, progress,
+                            wall0, cpu0)
+    except KeyboardInterrupt:
+        folder.finish("interrupted", "Ctrl-C")
+        raise
+    except BaseException as exc:
+        folder.finish("failed", f"{type(exc).__name__}: {exc}")
+        raise
+    folder.finish("diverged" if code == 3 else "ok")
+    return code
+
+
+def _run_outputs(args: argparse.Namespace, scenario: Any, setup: Any, loops: dict[str, Any],
+                 options: Any, out: Path, estimate: Any, progress: _Progress, wall0: float,
+                 cpu0: float) -> int:
+    """The runs of ``gimbal run`` into ``out`` with their summary files and figures."""
+    from analysis.metrics import metrics_table
+
+    from .figures import FigureJob, draw_all
+    from .outputs import cpu_time_s, resources_summary, run_to_files
+
     runs = run_to_files(setup, loops, out, options, compiled=not args.python_loop,
                         progress=progress)
     per_controller: dict[str, Any] = {}
@@ -351,9 +382,18 @@ def _fit(args: argparse.Namespace) -> int:
     from analysis.disturbance_fit import fit_eq7_file, write_fit_table
     from codegen import validation as check
 
+    from .run_status import STATUS_FILE, read_status
+
     check.number(args.ridge, "--ridge", 0.0)
     check.integer(args.every, "--every", 1, 1_000_000)
     args.outputs.file(Path(args.out), "--out")
+    status = read_status(Path(args.log).parent)
+    if (status is not None and status.get("complete") is False and not args.allow_incomplete
+            and Path(args.log).suffix.lower() not in (".h5", ".hdf5")):
+        raise check.ParameterError(
+            f"{args.log}: its folder's {STATUS_FILE} says the run did not finish (status "
+            f"{status.get('status')!r}): its log ends early. Fit what it holds with "
+            "--allow-incomplete")
     fits = fit_eq7_file(args.log, ridge=args.ridge, every=args.every,
                         allow_incomplete=args.allow_incomplete)
     for axis, fit in fits.items():
@@ -637,15 +677,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     args.outputs = _Outputs()
+    args.kept = _KEPT_ON_INTERRUPT.get(args.command, "nothing was written")
+    global _DEPTH
+    _DEPTH += 1
     try:
         return int(args.func(args))
     except (ValueError, FileNotFoundError) as exc:   # includes WeightsFileError
         args.outputs.remove_empty()
         print(f"gimbal {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        args.outputs.remove_empty()
+        if _DEPTH > 1:          # a step of `gimbal reproduce`: the outer command says it
+            raise
+        print(f"gimbal {args.command}: interrupted (Ctrl-C); {args.kept}", file=sys.stderr)
+        return 130
     except BaseException:
         args.outputs.remove_empty()
         raise
+    finally:
+        _DEPTH -= 1
 
 
 if __name__ == "__main__":

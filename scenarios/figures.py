@@ -11,6 +11,7 @@ function of its data (tested byte for byte).
 from __future__ import annotations
 
 import multiprocessing
+import signal
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -67,13 +68,18 @@ def draw(job: FigureJob) -> Path:
     return job.path
 
 
+def _ignore_ctrl_c() -> None:
+    """The child leaves a Ctrl-C to its parent, which stops it (no second traceback)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def draw_all(jobs: Sequence[FigureJob], workers: int = 1) -> list[Path]:
     """Draw every job: all here (``workers = 1``), or every other one in a forked child
     (``workers = 2``; call it with no other threads running)."""
     if workers < 2 or len(jobs) < 2:
         return [draw(job) for job in jobs]
-    with ProcessPoolExecutor(max_workers=1,
-                             mp_context=multiprocessing.get_context("fork")) as pool:
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork"),
+                             initializer=_ignore_ctrl_c) as pool:
         theirs = [pool.submit(draw, job) for job in jobs[1::2]]
         mine = [draw(job) for job in jobs[0::2]]
         done = [f.result() for f in theirs]

@@ -163,3 +163,29 @@ def test_damaged_inside_is_an_unreadable_file_not_a_hang(tmp_path) -> None:
     full.write_bytes(bytes(data))
     with pytest.raises(ValueError, match=r"run\.h5: unreadable HDF5 file"):
         read_signals(full)
+
+
+def test_a_reader_of_the_running_file_does_not_fail_the_run(tmp_path) -> None:
+    # Another process reads the file while the run goes and still holds it open when the run
+    # ends: closing (which rewrites the outcome attributes) succeeds, and the file is complete.
+    import subprocess
+    import sys
+
+    path = tmp_path / "live.h5"
+    w = SignalWriter(path, ["q"], 1e-3, {}, rows=100)
+    w(0, {"q": np.full((500, 2), 2.0)})
+    reader = subprocess.Popen(
+        [sys.executable, "-c", "import sys\nfrom adaptive.signal_file import open_for_reading\n"
+         f"f = open_for_reading({str(path)!r})\nprint(f['t'].shape[0], flush=True)\n"
+         "sys.stdin.read()"],
+        cwd=Path(__file__).resolve().parents[2], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        text=True)
+    try:
+        assert reader.stdout is not None and reader.stdout.readline().strip() == "500"
+        w(500, {"q": np.full((200, 2), 3.0)})
+        w.close()
+    finally:
+        reader.communicate("")
+    got = read_signals(path)
+    assert got.meta["complete"] and got.t.size == 700
+    np.testing.assert_array_equal(got.signals["q"][499:501, 0], [2.0, 3.0])
