@@ -81,7 +81,7 @@ def test_cli_against_a_scheduler_and_workers_started_with_dask_commands(small, s
             c.wait_for_workers(2, timeout=120)
         out = tmp_path / "out"
         assert main(["campaign", str(small.path), "--scheduler", address, "--out", str(out),
-                     "--batch-size", "2", "--quiet"]) == 0
+                     "--batch-size", "2", "--quiet"]) == 3   # the small campaign's error rows
         printed = capsys.readouterr().out
         assert f"scheduler {address}" in printed and "this call ran 8, resumed 0" in printed
         assert_same_rows(read_results(out / RESULTS_FILE), serial_table)
