@@ -16,6 +16,16 @@ CONTINUOUS = LoopConfig(dt=1e-3, mode="continuous", delay_steps=1, substeps=0)
 GAINS = [0.3, 0.8]                     # different per axis
 
 
+@pytest.fixture(scope="module")
+def nominal(paper):
+    """A CTM model whose mass matrix and bias torques depend on the angles and rates (products
+    of inertia, CoG offsets), so that where the second CTM is evaluated shows."""
+    j_m = paper.J_m.copy()
+    j_m[0, 1] = j_m[1, 0] = -3e-4
+    j_m[1, 2] = j_m[2, 1] = 2e-4
+    return paper.replace(J_m=j_m, r_Gm=[0.003, -0.0445, -0.01], r_Ga=[0.0, -0.005, 0.05])
+
+
 @pytest.fixture(scope="module", params=[CtmAdrcController, IdealCtmAdrcController])
 def controller(request, model):
     table = {**read_table(TABLE_DIR / "controllers.toml")["ctm_adrc"], "dtau_gain": GAINS}
@@ -26,7 +36,7 @@ def controller(request, model):
                          load_hardware("paper_hardware").encoder)
 
 
-def test_torque_difference_is_the_gain_times_the_two_ctms(controller, model, paper, rng):
+def test_torque_difference_is_the_gain_times_the_two_ctms(controller, model, nominal, rng):
     """``dtau_j = g_j (T1 - T2)_j`` with ``T1`` the inverse dynamics at the TD's profile and the
     ADRC's command and ``T2`` at the plant's motion: the estimator's states (continuous mode),
     or the true motion for the ideal variant; the torque command is ``T1 + dtau``."""
@@ -44,7 +54,6 @@ def test_torque_difference_is_the_gain_times_the_two_ctms(controller, model, pap
     _, _, sig = controller.command(xc, base, p, ca.SX(p_ctrl), ca.SX.sym("y", 2), truth)
     f = ca.Function("cmd", [xc, base, p, *truth.values()],
                     [sig["u"], sig["dtau_ctm"], sig["tau_ctm"]])
-    nominal = paper.ideal()
     base_num = np.zeros(12)          # the shipped table does not feed the base to the CTM
     u, dtau, tau = (np.asarray(v).ravel() for v in f(xc_num, base_num, nominal.to_vector(),
                                                       *truth_num.values()))
@@ -56,12 +65,15 @@ def test_torque_difference_is_the_gain_times_the_two_ctms(controller, model, pap
     t1 = model.inverse(v1, v2, u, base_num, nominal)[0]
     t2 = model.inverse(r, rd, rdd, base_num, nominal)[0]
     assert np.all(np.abs(t1 - t2) > 1e-3)
+    # the model's M(q) and h(q, qd) matter here: the same acceleration at the TD's profile
+    at_profile = model.inverse(v1, v2, rdd, base_num, nominal)[0]
+    assert np.all(np.abs(at_profile - t2) > 1e-6)      # vs the 1e-10 relative tolerance
     np.testing.assert_allclose(p_ctrl[-2:], GAINS)
     np.testing.assert_allclose(dtau, np.array(GAINS) * (t1 - t2), rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(tau, t1 + dtau, rtol=1e-10, atol=1e-14)
 
 
-def test_discrete_assist_reads_the_posterior_of_the_current_sample(model, paper, rng):
+def test_discrete_assist_reads_the_posterior_of_the_current_sample(model, nominal, rng):
     """Sampled, the second CTM sees the estimator's posterior at ``t_k`` (the fixed-gain step
     ``x = F x_prev + K (y_k - (F x_prev)_0)`` per axis with this sample's encoder angle), not
     the state stored from the previous sample."""
@@ -82,7 +94,6 @@ def test_discrete_assist_reads_the_posterior_of_the_current_sample(model, paper,
     _, _, sig = ctrl.command(xc, ca.SX.zeros(12), p, ca.SX(ctrl.params()), y)
     f = ca.Function("cmd", [xc, y, p], [sig["u"], sig["dtau_ctm"],
                                         *(sig[k] for k in ("r_hat", "rd_hat", "rdd_hat"))])
-    nominal = paper.ideal()
     u, dtau, *hat = (np.asarray(v).ravel() for v in f(xc_num, y_num, nominal.to_vector()))
     post = np.empty((2, n))
     for j in range(2):
