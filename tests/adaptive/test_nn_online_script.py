@@ -67,7 +67,7 @@ def config(**changes: object) -> OnlineConfig:
                 prior_weight=1e-3, accept_margin=0.2, output_bound=5.0, timeout_s=600.0,
                 settle_s=0.0, seed=0, probation_s=0.5, rollback_margin=0.1, trainable="all",
                 detector=DetectorConfig(drift=0.5, threshold=16.0, calib_samples=50))
-    return OnlineConfig(**{**base, **changes})  # type: ignore[arg-type]
+    return OnlineConfig(**{**base, **changes})
 
 
 class Script:
@@ -79,11 +79,12 @@ class Script:
         self.T, self.err, self.nets = T, err, nets
         self.returns = list(returns)
         self.calls: list[tuple[np.ndarray, np.ndarray, str]] = []
+        self.encoder: Callable[[np.ndarray], np.ndarray] = lambda k: inputs(k)[:, 0:2]
 
     def name(self, model: MlpCompensator | None) -> str:
         return next(n for n, m in self.nets.items() if m is model)
 
-    def fit(self, X, Y, cfg, seed, callback, init):  # type: ignore[no-untyped-def]
+    def fit(self, X, Y, cfg, seed, callback, init):
         self.calls.append((X.copy(), Y.copy(), self.name(init)))
         return (self.nets[self.returns.pop(0)],
                 SimpleNamespace(train_loss=np.array([1.0, 0.5]), best_iteration=1))
@@ -93,7 +94,7 @@ class Script:
         X = inputs(k)
         du = trainer.model_.predict(X)
         err = np.broadcast_to(self.err[self.name(trainer.model_)], (m, 2))
-        return {"r_hat": X[:, 0:2], "rd_hat": X[:, 2:4], "rdd_hat": X[:, 4:6], "y": X[:, 0:2],
+        return {"r_hat": X[:, 0:2], "rd_hat": X[:, 2:4], "rdd_hat": X[:, 4:6], "y": self.encoder(k),
                 "ref": err.copy(), "q": np.zeros((m, 2)), "du_nn": du,
                 "u_applied": self.T(k) + noise(k) + X[:, 4:6] - du}
 
@@ -285,6 +286,30 @@ def test_one_alarm_triggers_one_update() -> None:
                     + [(k, 1, None, "N0") for k in steps((4000, 6001))])
     check_records(trainer, script, [{"trigger": "detector", "t_data_end_s": 4.0,
                                      "window_start_s": 3.24, "status": "rejected"}])
+
+
+def test_smoother_runs_over_the_window_and_its_start_up_margin() -> None:
+    nets = {"N0": net(1.0, -1.0), "M": net(1.0625, -1.0)}
+    script = Script(lambda k: np.tile([2.0, -1.0], (len(k), 1)), {"N0": (1e-3, 1e-3)}, nets,
+                    ["M"])
+    script.encoder = lambda k: 1e-6 * np.column_stack([k, 2 * k])     # encodes the step
+    seen: list[np.ndarray] = []
+
+    def smoother(y: np.ndarray) -> np.ndarray:
+        seen.append(y.copy())
+        return y - y[0]                      # depends on where its data starts
+
+    trainer = OnlineTrainer(config(period_s=2.5), DT, nets["N0"], smoother=smoother,
+                            fit=script.fit)
+    script.run(trainer, 2500)
+    # The update at 2500 learns from [500, 2500) (window 2 s); the smoother gets 0.5 s more
+    # before it (SMOOTHER_MARGIN_S), so it starts at step 0: rdd(k) = y(k) - y(0).
+    assert len(seen) == 1 and len(seen[0]) == 2500
+    np.testing.assert_array_equal(seen[0], script.encoder(np.arange(2500)))
+    k = np.arange(500, 2500, 10)[:160]
+    X, Y, _ = script.calls[0]
+    np.testing.assert_allclose(Y, np.array([2.0, -1.0]) + noise(k) - script.encoder(k),
+                               rtol=0, atol=1e-12)
 
 
 def test_samples_at_the_output_bound_count_both_signs() -> None:
