@@ -242,9 +242,15 @@ def test_weights_enter_the_runs_and_the_key(tmp_path):
         save_compensator(nets[-1], net, {})
     text = SMALL.replace('["adrc"]', '["nn_adrc"]').replace("runs = 8", "runs = 2")
     a = load_campaign(write_campaign(tmp_path, f'weights = "net0.safetensors"\n{text}'))
-    b = load_campaign(write_campaign(tmp_path, text), weights=nets[1])
+    b = load_campaign(write_campaign(tmp_path, text, "b"), weights=nets[1])
     assert a.weights == nets[0].resolve() and b.weights == nets[1].resolve()
     assert a.digest != b.digest
+    # the same file name with another net in it: another key
+    nets[0].write_bytes(nets[1].read_bytes())
+    again = load_campaign(a.path)
+    assert again.weights == a.weights and again.digest != a.digest
+    nets[0].write_bytes(b"")
+    save_compensator(nets[0], MlpCompensator(seed=0), {})
     _, ctrls = prepare_run(a, a.draw(3))
     np.testing.assert_array_equal(
         ctrls["nn_adrc"].params()[-MlpCompensator(seed=0).flat_parameters().size:],
