@@ -96,6 +96,10 @@ TRIANGLE_SLACK = 1e-3
 MAX_DISTANCE_M = 2.0
 #: A geometry whose largest offset is below this [m] was written in metres, not mm.
 MIN_SCALE_M = 1e-3
+#: A nonzero offset below :data:`MIN_SCALE_M` and shorter than this share of the largest is
+#: taken for one written in metres: such a vector is at most 1/1000 of the largest (a
+#: balanced CoG 0.2 mm off an axis of a 57.5 mm gimbal is 1/290 of it and passes).
+METRES_RATIO = 2e-3
 #: Allowed range of (radius of gyration) / (geometry scale) of each body [-]. The paper's
 #: bodies have 1.5 and 1.2; grams instead of kg give 1/32 of that, kg mm^2 instead of
 #: kg m^2 give 1000 times, metres written as mm 1000 times.
@@ -411,6 +415,13 @@ def _validate_scale(p: GimbalParams) -> None:
             " mm is not plausible: written in metres? (geometry is in mm)",
             p.allow_unusual_scale, f"geometry.{where}", getattr(p, where))
         return
+    for name, size in largest.items():     # one vector in metres among the others in mm
+        if 0.0 < size < MIN_SCALE_M and size < METRES_RATIO * scale:
+            _accept_or_raise(
+                f"{src}: geometry.{name} = {(getattr(p, name) * 1e3).tolist()} mm is "
+                f"{scale / size:.3g} times shorter than geometry.{where} ({scale * 1e3:.4g} mm)"
+                f" and below {MIN_SCALE_M * 1e3:g} mm: written in metres? (geometry is in mm)",
+                p.allow_unusual_scale, f"geometry.{name}", getattr(p, name))
     lo, hi = GYRATION_RATIO
     for body, m, J in (("azimuth", p.m_a, p.J_a), ("elevation", p.m_m, p.J_m)):
         trace = float(np.trace(J))
@@ -448,6 +459,11 @@ def _warn_once(warning: Warning, field: str, values: bytes) -> None:
     _WARNED.add(key)
     where = _field_location(_TABLE_FILES.get(), field)
     if where is not None:
+        if where[0].resolve().parent == TABLE_DIR:     # a shipped table that means it
+            kind, _, rest = str(warning).partition(" accepted because ")
+            flag, _, rest = rest.partition(": ")
+            warning = type(warning)(f"{kind} on purpose in the shipped {where[0].name} "
+                                    f"({flag}): {rest}")
         warnings.warn_explicit(warning, type(warning), str(where[0]), where[1], module=__name__)
         return
     level, frame = 1, cast(FrameType | None, sys._getframe(0))

@@ -42,6 +42,7 @@ if TYPE_CHECKING:           # torch: imported by the functions that train, load 
     from adaptive.nn.mlp import MlpCompensator
 
 __all__ = ["AdaptationMetrics", "adaptation_block", "make_schedule", "resolve_weights",
+           "never_acted",
            "load_role_net", "switched_plant", "RECOVERY_TOLERANCE", "RECOVERY_WINDOW_S",
            "TRAIN_SEED", "train_config"]
 
@@ -124,7 +125,9 @@ def make_schedule(name: str, loop: ClosedLoop, setup: Any, floor: bool,
     scenario = setup.scenario
     dt = setup.loop_config.dt
     changes: list[InputChange] = []
-    if scenario.switch:
+    # a change at or after the run's end is never applied (setup_scenario warns of it): its
+    # tables are not even loaded
+    if scenario.switch and int(round(scenario.switch["t_s"] / dt)) < setup.n:
         new = switched_plant(setup.plant, scenario.plant, scenario.switch)
         changes.append(InputChange(int(round(scenario.switch["t_s"] / dt)), "plant switch",
                                    p_true=new.p(), k_dist=new.k_dist()))
@@ -137,7 +140,7 @@ def make_schedule(name: str, loop: ClosedLoop, setup: Any, floor: bool,
             raise TypeError(f"role {name}: controller {ctrl.name} has no network")
         start = ctrl.n_adrc_params + 1
         theta_slice = slice(start, start + ctrl.layout.size)
-        if "switch" in role:
+        if "switch" in role and int(round(role["switch"]["t_s"] / dt)) < setup.n:
             net = load_role_net(resolve_weights(role["switch"]["weights"], nets), ctrl)
             changes.append(InputChange(int(round(role["switch"]["t_s"] / dt)), "weights switch",
                                        theta=net.flat_parameters()))
@@ -233,4 +236,16 @@ def adaptation_block(scenario: Any, acc: AdaptationMetrics, meta: Mapping[str, A
     for key in ("input_changes", "online"):
         if key in meta:
             out[key] = meta[key]
+    if "online" in meta:
+        out["online"] = {**meta["online"],
+                         "accepted_never_acted": len(never_acted(meta, scenario.duration))}
     return out
+
+
+def never_acted(meta: Mapping[str, Any], duration: float) -> list[dict[str, Any]]:
+    """The online trainer's accepted updates whose weights would act at or after the run's
+    end (``latency_steps`` reaching past it): they never acted."""
+    dt = float(meta["timing"]["dt_s"])
+    return [r for r in meta.get("online_updates", [])
+            if r["status"] == "accepted" and r["t_active_s"] is not None
+            and r["t_active_s"] > duration - 0.5 * dt]

@@ -12,6 +12,7 @@ import shutil
 import sys
 import tempfile
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,8 @@ _KEPT_ON_INTERRUPT = {
 }
 #: Nesting of :func:`main` (``gimbal reproduce`` calls it for each step).
 _DEPTH = 0
+#: How Python shows warnings (:func:`_show_warning` keeps it for the others).
+_SHOW_WARNING = warnings.showwarning
 
 
 class _Outputs:
@@ -172,13 +175,19 @@ def _learning_block(per_controller: dict[str, Any]) -> dict[str, Any]:
 
     block = learning_summary(per_controller)
     if block and len(per_controller) > 1:
+        def pct(v: float | None) -> str:
+            return "n/a" if v is None else f"{v:.1f} %"
+
         ceiling = block["ceiling_pct"]
-        print(f"  ceiling (ADRC - floor) / ADRC: az {ceiling['azimuth']:.1f} %, el "
-              f"{ceiling['elevation']:.1f} %")
+        print(f"  ceiling (ADRC - floor) / ADRC: az {pct(ceiling['azimuth'])}, el "
+              f"{pct(ceiling['elevation'])}")
         for name, dec in block["decrease_pct"].items():
             if name != "adrc":
-                print(f"  {name:14s} decrease vs adrc: az {dec['azimuth']:.1f} %, el "
-                      f"{dec['elevation']:.1f} %")
+                print(f"  {name:14s} decrease vs adrc: az {pct(dec['azimuth'])}, el "
+                      f"{pct(dec['elevation'])}")
+        if "undefined_axes" in block:
+            print(f"  no percentages on {', '.join(block['undefined_axes'])}: ADRC's MTE is 0 "
+                  "there (the run is too short for a comparison)")
     return block
 
 
@@ -203,6 +212,15 @@ def _run(args: argparse.Namespace) -> int:
         scenario = scenario.with_duration(args.duration, "--duration", args.max_duration)
     controllers = _controllers(args.controllers, list(scenario.controllers),
                                list(scenario.roles))
+    if args.weights is not None and "nn_adrc" not in controllers:
+        from codegen.validation import ParameterError
+
+        roles = [c for c in controllers if c in scenario.roles]
+        raise ParameterError(
+            f"--weights {args.weights}: no controller of this run loads it (controllers "
+            f"{', '.join(controllers)}); only nn_adrc takes --weights"
+            + (f", and roles ({', '.join(roles)}) load the nets {scenario.path.name}'s "
+               "[learning] table names" if roles else ""))
     options = OutputOptions(csv=args.csv, csv_every=args.csv_every,
                             mte_window_s=args.mte_window, floor_signals=args.floor_signals,
                             threads=False if args.one_thread else None,
@@ -303,6 +321,8 @@ def _adaptation_outputs(scenario: Any, runs: dict[str, Any], out: Path) -> None:
 
     from analysis.adaptation_report import plot_online
 
+    from .adaptation import never_acted
+
     switch_s = scenario.switch.get("t_s") if scenario.switch else None
     for name, run in runs.items():
         m = run.metrics
@@ -318,10 +338,18 @@ def _adaptation_outputs(scenario: Any, runs: dict[str, Any], out: Path) -> None:
         meta = run.result.meta
         if "online" in meta:
             o = meta["online"]
-            print(f"  {name:16s} online: {o['updates']} updates, {o['accepted']} accepted, "
-                  f"{o['rejected']} rejected, {o['failed']} failed, {o['late']} late; "
+            never = never_acted(meta, scenario.duration)
+            idle = (f" ({len(never)} never acted: the run ended first)" if never
+                    else "")
+            print(f"  {name:16s} online: {o['updates']} updates, {o['accepted']} accepted"
+                  f"{idle}, {o['rejected']} rejected, {o['failed']} failed, {o['late']} late; "
                   f"{o['detector_alarms']} alarms; compute {1e3 * (o['compute_s_mean'] or 0):.0f}"
                   f" ms mean, span/compute >= {o['span_over_compute_min'] or 0:.0f}x")
+            if never:
+                log.warning("%s: %d accepted update(s) would act at %s s, at or after the "
+                            "run's end (%g s): latency_s = %g s reaches past it", name,
+                            len(never), ", ".join(f"{r['t_active_s']:g}" for r in never),
+                            scenario.duration, o["latency_s"])
             fig = plot_online(meta["online_trace"], switch_s,
                               f"{scenario.name} {name}: NN residual and change detector")
             fig.savefig(out / f"{name}_online.png", dpi=110)
@@ -671,9 +699,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message: Warning | str, category: type[Warning], filename: str,
+                  lineno: int, file: Any = None, line: str | None = None) -> None:
+    """A table warning (non-physical inertia, unusual scale) as one line naming the table
+    and line; other warnings as Python shows them."""
+    from codegen.params import NonphysicalInertiaWarning, UnusualScaleWarning
+
+    if not issubclass(category, (NonphysicalInertiaWarning, UnusualScaleWarning)):
+        _SHOW_WARNING(message, category, filename, lineno, file, line)
+        return
+    if " on purpose in the shipped " in str(message):
+        print(f"note: {message}", file=sys.stderr if file is None else file)
+        return
+    where = f"{filename}:{lineno}: " if filename.endswith(".toml") else ""
+    print(f"warning: {where}{message}", file=sys.stderr if file is None else file)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``gimbal`` console command."""
     args = build_parser().parse_args(argv)
+    warnings.showwarning = _show_warning
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     args.outputs = _Outputs()

@@ -214,12 +214,25 @@ def setup_scenario(scenario: Scenario) -> ScenarioSetup:
     if base.n < n + 1:
         raise ParameterError(f"{src}: base motion covers {(base.n - 1) * dt:.3f} s, the "
                              f"scenario needs {scenario.duration:.3f} s")
+    for where, t_s in _switches(scenario):
+        if t_s >= duration:
+            log.warning("%s: %s = %g s lies beyond the run's %g s: it never happens in this "
+                        "run", src, where, t_s, duration)
     imu = None
     if "imu" in scenario.sensors:
         imu = ImuModel.from_dict(scenario.sensors["imu"], f"{src}: sensors.imu")
     return ScenarioSetup(scenario, plant, nominal, loop_config, n, reference, base,
                          float(hardware.encoder.noise_std), int(scenario.sensors["noise_seed"]),
                          imu)
+
+
+def _switches(scenario: Scenario) -> list[tuple[str, float]]:
+    """The scenario's timed changes: the plant switch and the roles' weight switches
+    (field, time [s])."""
+    out = [("switch.t_s", float(scenario.switch["t_s"]))] if scenario.switch else []
+    out += [(f"learning.{name}.switch.t_s", float(role["switch"]["t_s"]))
+            for name, role in scenario.roles.items() if "switch" in role]
+    return out
 
 
 def controller_table(name: str, scenario: Scenario) -> dict[str, Any]:
@@ -291,10 +304,40 @@ def make_controller(name: str, setup: ScenarioSetup, weights: str | Path | None 
         model, meta = load_compensator(path, expect_inputs=controller.input_names,
                                        expect_outputs=controller.output_names,
                                        expect_layout=controller.layout)
+        _check_base_feed(meta, controller, path, setup.scenario)
         controller.set_compensator(model, {**meta, "weights_file": str(path)})
         if role is not None and role["online"]:   # the trainer's nets act within its bound
             controller.output_bound = float(setup.scenario.online["output_bound"])
     return controller
+
+
+def _trained_feed(meta: Mapping[str, Any]) -> bool | None:
+    """Whether a net's training run fed the base motion to the CTM: its metadata's
+    ``feed_base_motion``, or (older files) that of the shipped training scenario it names;
+    None if unknown."""
+    if isinstance(meta.get("feed_base_motion"), bool):
+        return bool(meta["feed_base_motion"])
+    from .scenario import discover, load_scenario
+
+    name = meta.get("scenario")
+    if not isinstance(name, str) or name not in discover():
+        return None
+    return bool(controller_table("nn_adrc", load_scenario(name))["adrc"]["feed_base_motion"])
+
+
+def _check_base_feed(meta: Mapping[str, Any], controller: NnAdrcController, path: Path,
+                     scenario: Scenario) -> None:
+    """Warn when a net learnt with the base motion fed to the CTM runs without it, or the
+    other way round: the residual it compensates is not the one of this loop."""
+    trained = _trained_feed(meta)
+    feed = controller.config.feed_base_motion
+    if trained is None or trained == feed:
+        return
+    how = {True: "with the base motion fed to the CTM (an IMU)",
+           False: "without the base motion fed to the CTM"}
+    log.warning("%s: the net was trained %s (training scenario %s) but runs %s on %s: it "
+                "compensates a residual this loop does not have", path, how[trained],
+                meta.get("scenario", "?"), how[feed], scenario.path.name)
 
 
 class _Collector:

@@ -73,8 +73,8 @@ from codegen import validation as check
 from codegen.params import TABLE_DIR as PARAM_TABLES
 from codegen.validation import ParameterError, merge_tables, read_table
 
-__all__ = ["Scenario", "load_scenario", "discover", "check_timing", "check_duration",
-           "SCENARIO_DIR", "MAX_DURATION_S"]
+__all__ = ["Scenario", "load_scenario", "discover", "training_scenarios", "check_timing",
+           "check_duration", "SCENARIO_DIR", "MAX_DURATION_S"]
 
 SCENARIO_DIR = Path(__file__).resolve().parent
 #: Longest run accepted unless raised explicitly (``load_scenario(max_duration=...)``,
@@ -264,15 +264,22 @@ def load_scenario(name: str | Path, max_duration: float = MAX_DURATION_S) -> Sce
                     learning=dict(raw.get("learning", {})), online=dict(raw.get("online", {})))
 
 
+def training_scenarios() -> list[str]:
+    """The shipped training scenarios (``training*.toml``): the nets a role may name."""
+    return [name for name in discover() if name.startswith("training")]
+
+
 def _weights_ref(value: Any, where: str) -> str:
-    """A role's weights: a shipped training scenario's name or a ``.safetensors`` file."""
+    """A role's weights: a shipped training scenario's name or a ``.safetensors`` file
+    (checked when the scenario loads, before any run)."""
     ref = check.string(value, where)
     if ref.endswith(".safetensors"):
         if not Path(ref).is_file():
             raise ParameterError(f"{where} = {ref!r}: no such weights file")
-    elif ref not in discover():
-        raise ParameterError(f"{where} = {ref!r}: not a shipped training scenario "
-                             f"{discover()} nor a .safetensors file")
+    elif ref not in training_scenarios():
+        kind = "a scenario, but not a training scenario" if ref in discover() else "unknown"
+        raise ParameterError(f"{where} = {ref!r} ({kind}): name a shipped training scenario "
+                             f"{training_scenarios()} or a .safetensors file")
     return ref
 
 

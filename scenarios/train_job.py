@@ -127,15 +127,28 @@ def learning_summary(metrics: Mapping[str, Mapping[str, Any]], baseline: str = "
                      ) -> dict[str, Any]:
     """``decrease_pct`` (per controller and axis, % MTE decrease against ``baseline``),
     ``ceiling_pct`` ((MTE_baseline - floor) / MTE_baseline per axis, the most any
-    compensator can take off) and ``ceiling_reached`` (decrease / ceiling) for metrics.json."""
+    compensator can take off) and ``ceiling_reached`` (decrease / ceiling) for metrics.json.
+
+    On an axis where the baseline's MTE is 0 (a run of a step or two: the error starts at 0)
+    no percentage exists: those entries are None, and ``undefined_axes`` lists the axes."""
     if baseline not in metrics:
         return {}
-    base = metrics[baseline]
-    ceiling = {ax: 100.0 * (base["mte_deg"][ax] - base["floor_mte_deg"][ax])
-               / base["mte_deg"][ax] for ax in base["mte_deg"]}
-    decrease = {name: improvement_percent(base["mte_deg"], m["mte_deg"])
+    base = metrics[baseline]["mte_deg"]
+    floor = metrics[baseline]["floor_mte_deg"]
+    axes = list(base)
+    undefined = [ax for ax in axes if not base[ax] > 0.0]
+
+    def percent(ax: str, mte: float) -> float | None:
+        return None if ax in undefined else improvement_percent(base[ax], mte)
+
+    ceiling = {ax: percent(ax, floor[ax]) for ax in axes}
+    decrease = {name: {ax: percent(ax, m["mte_deg"][ax]) for ax in axes}
                 for name, m in metrics.items()}
-    reached = {name: {ax: d[ax] / ceiling[ax] if ceiling[ax] > 0 else float("nan")
-                      for ax in d} for name, d in decrease.items()}
-    return {"baseline": baseline, "decrease_pct": decrease, "ceiling_pct": ceiling,
-            "ceiling_reached": reached}
+    reached = {name: {ax: None if v is None or c is None else v / c if c > 0 else float("nan")
+                      for ax, v, c in ((ax, d[ax], ceiling[ax]) for ax in axes)}
+               for name, d in decrease.items()}
+    out = {"baseline": baseline, "decrease_pct": decrease, "ceiling_pct": ceiling,
+           "ceiling_reached": reached}
+    if undefined:
+        out["undefined_axes"] = undefined
+    return out

@@ -239,6 +239,8 @@ def train(data: TrainingSet, config: TrainingConfig, seed: int,
             "scenario_sha256": data.meta.get("scenario_sha256"),
             "noise_seed": data.meta.get("noise_seed"),
             "base_motion": data.meta.get("base_motion"), "seed": seed, "key": key,
+            "feed_base_motion": (data.meta.get("controller") or {}).get(
+                "adrc", {}).get("feed_base_motion"),
             "config": json.loads(json.dumps(asdict(config), default=str)),
             "training_time_s": elapsed, "iterations": int(len(report.train_loss) - 1),
             "best_iteration": int(best), "stop_reason": report.stop_reason,

@@ -113,6 +113,21 @@ def save_compensator(path: str | os.PathLike[str], model: MlpCompensator,
     return path
 
 
+#: Leading bytes of files given as weights by mistake, and what they are.
+_OTHER_FORMATS = ((b"PK\x03\x04", "a zip archive: a PyTorch .pt/.pth or a NumPy .npz file"),
+                  (b"\x93NUMPY", "a NumPy .npy file"),
+                  (b"\x80", "a Python pickle: a PyTorch file"),
+                  (b"\x89HDF\r\n\x1a\n", "an HDF5 file"))
+
+
+def _other_format(path: Path) -> str:
+    """What a file that fails to open as safetensors is, if its first bytes tell ("" if
+    not)."""
+    with path.open("rb") as fh:
+        head = fh.read(8)
+    return next((what for magic, what in _OTHER_FORMATS if head.startswith(magic)), "")
+
+
 def load_compensator(
     path: str | os.PathLike[str],
     expect_inputs: Sequence[str] | None = None,
@@ -157,6 +172,10 @@ def load_compensator(
             header = f.metadata() or {}
             tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (not a dict)
     except (SafetensorError, OSError) as exc:
+        other = _other_format(path)
+        if other:
+            raise fail(f"not a safetensors file (got {other}?); weights files are written "
+                       "by `gimbal train` (save_compensator)") from exc
         raise fail(f"not a readable safetensors file (truncated or corrupted?): {exc}") from exc
 
     if header.get("format") != FORMAT:

@@ -50,3 +50,38 @@ def test_valid_values_pass_through():
     check.require_keys({"a": 1}, {"a", "b"}, W, partial=True)
     check.require_keys({"a": 1}, {"a"}, W, optional={"b"})
 
+
+
+# -- one geometry vector in metres among the others in mm ------------------------------------
+def _geometry(**vectors: list[float]) -> dict:
+    return {"geometry": vectors}
+
+
+@pytest.mark.parametrize(("field", "vector", "times"), [
+    ("r_Gm", [0.0, -0.0445, 0.0], "1.29e+03"),           # 44.5 mm written as 0.0445
+    ("r_ab", [0.031625, 0.0, -0.0575], "1e+03"),         # the longest one, in metres
+    ("r_Ga", [0.0, 0.0, 0.02], "2.88e+03"),
+])
+def test_one_vector_in_metres_is_caught(field, vector, times) -> None:
+    from codegen import UnusualScaleWarning, load_params
+
+    largest = "r_ma" if field == "r_ab" else "r_ab"
+    with pytest.raises(ParameterError) as err:
+        load_params("paper", overrides=_geometry(**{field: vector}))
+    assert str(err.value) == (              # the numbers as written, in the table's mm
+        f"paper.toml + <overrides dict>: geometry.{field} = {vector} mm is {times} times shorter than "
+        f"geometry.{largest} (57.5 mm) and below 1 mm: written in metres? (geometry is in mm) "
+        "(set allow_unusual_scale = true to run it anyway)")
+    with pytest.warns(UnusualScaleWarning, match=rf"geometry\.{field} = "):
+        p = load_params("paper", overrides={**_geometry(**{field: vector}),
+                                            "allow_unusual_scale": True})
+    np.testing.assert_allclose(getattr(p, field), np.array(vector) * 1e-3, rtol=1e-15)
+
+
+@pytest.mark.parametrize("vector", [[0.0, -0.2, 0.0], [0.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+def test_small_but_plausible_offsets_pass(vector) -> None:
+    # a balanced CoG 0.2 mm off the axis (1/290 of the largest offset), on the axis, or 1 mm
+    from codegen import load_params
+
+    p = load_params("paper", overrides=_geometry(r_Gm=vector))
+    np.testing.assert_allclose(p.r_Gm, np.array(vector) * 1e-3, rtol=1e-15)
