@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import textwrap
@@ -196,6 +197,13 @@ def test_summary_of_requested_ids_reports_missing(small, serial):
     both = sum(bool((mte[i] <= 0.2).all()) for i in ok)
     assert s["controllers"]["adrc"]["share_within_tolerance_both"] == pytest.approx(both / 10)
     assert {f["run_id"] for f in s["failed"]} == set(range(2, 8)) - set(ok)
+    # tolerances that every run meets on azimuth and only the best run on elevation
+    tol = (max(mte[i, 0] for i in ok), min(mte[i, 1] for i in ok))
+    s = summarize(dataclasses.replace(small, tolerance_deg=tol), res, ids)
+    c = s["controllers"]["adrc"]
+    assert c["mte_deg"]["azimuth"]["share_within_tolerance"] == pytest.approx(len(ok) / 10)
+    assert c["mte_deg"]["elevation"]["share_within_tolerance"] == pytest.approx(1 / 10)
+    assert c["share_within_tolerance_both"] == pytest.approx(1 / 10)
 
 
 def test_shipped_campaigns_load():
