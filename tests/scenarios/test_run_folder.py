@@ -136,3 +136,13 @@ def test_fit_refuses_an_incomplete_signal_file_unless_allowed(tmp_path, capsys):
             "--allow-incomplete") in err
     assert main(["fit-disturbance", str(path), "--out", str(table), "--allow-incomplete"]) == 0
     assert "N = 3000" in capsys.readouterr().out
+
+
+def test_a_folder_without_run_json_loses_only_its_summary_files(tmp_path):
+    # a folder an older version wrote: its metrics.json and resources.json would pass for
+    # the new run's; its signals and a user's files stay until the run rewrites them
+    for name in ("metrics.json", "resources.json", "adrc.h5", "notes.txt"):
+        (tmp_path / name).write_text("old")
+    removed = RunFolder(tmp_path).start("example1", ["adrc"], 1.0)
+    assert sorted(p.name for p in removed) == ["metrics.json", "resources.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adrc.h5", "notes.txt", STATUS_FILE]

@@ -115,6 +115,12 @@ def test_a_switch_beyond_the_run_is_warned_about_and_its_tables_not_loaded(caplo
             "happens in this run") in caplog.text
     assert not [w for w in seen if issubclass(w.category, NonphysicalInertiaWarning)]
     caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="scenarios.runner"):   # at the last step:
+        setup = setup_scenario(load_scenario("example2_switch").with_duration(3.0, "--duration"))
+        loop = setup.loop(make_controller("adrc", setup))
+        assert make_schedule("adrc", loop, setup, floor=False) is None  # never applied either
+    assert "switch.t_s = 3 s lies beyond the run's 3 s" in caplog.text
+    caplog.clear()
     with caplog.at_level(logging.WARNING, logger="scenarios.runner"):
         setup_scenario(load_scenario("example2_switch").with_duration(3.001, "--duration"))
     assert "lies beyond" not in caplog.text
