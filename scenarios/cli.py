@@ -718,7 +718,7 @@ def _show_warning(message: Warning | str, category: type[Warning], filename: str
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``gimbal`` console command."""
     args = build_parser().parse_args(argv)
-    warnings.showwarning = _show_warning
+    shown_by, warnings.showwarning = warnings.showwarning, _show_warning
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     args.outputs = _Outputs()
@@ -742,6 +742,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise
     finally:
         _DEPTH -= 1
+        warnings.showwarning = shown_by     # a library caller's warnings are its own again
 
 
 if __name__ == "__main__":

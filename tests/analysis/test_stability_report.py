@@ -3,6 +3,8 @@ numbers checked against closed forms and against each other."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 
@@ -12,7 +14,6 @@ import pytest
 
 from adaptive.adrc_blocks import AdrcGains
 from analysis.linear_loop import axis_plant, linear_adrc_loop
-from codegen.params import NonphysicalInertiaWarning
 from scenarios.cli import main
 
 AXES = ("azimuth", "elevation")
@@ -23,10 +24,14 @@ FIGURES = ("eso_poles", "eso_bandwidth", "bode", "nyquist", "margins_gain", "mar
 @pytest.fixture(scope="module")
 def analysis_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("analysis")
-    # the comparison plant is Example 2's, whose inertia table is non-physical: said loudly
-    with pytest.warns(NonphysicalInertiaWarning, match="example2_distorted"):
+    # the comparison plant is Example 2's, whose inertia table is non-physical: said in one line
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
         code = main(["analyze", "--scenario", "example1", "--points", "2", "--out", str(out)])
     assert code == 0
+    notes = [line for line in err.getvalue().splitlines() if "INERTIA" in line]
+    assert len(notes) == 1 and notes[0].startswith(
+        "note: NON-PHYSICAL INERTIA on purpose in the shipped example2_distorted.toml"), notes
     return out
 
 
