@@ -65,6 +65,9 @@ SETTLE_S = 0.5
 #: Largest share of a drive's torque limit the training run may use (the issue's 80 %).
 TORQUE_FRACTION = 0.8
 WEIGHTS_FILE = "weights.safetensors"
+#: What a cached net holds (part of its key): a net cached before the input envelope was
+#: stored with the weights has another key and is trained again.
+NET_CONTENTS = ("weights", "normalisation", "input_envelope")
 
 
 def nn_cache_dir() -> Path:
@@ -207,7 +210,8 @@ class TrainedNet:
 
 
 def _key(data: TrainingSet, config: TrainingConfig, seed: int) -> str:
-    desc = {"data": data.content_hash, "config": asdict(config), "seed": seed}
+    desc = {"data": data.content_hash, "config": asdict(config), "seed": seed,
+            "contents": NET_CONTENTS}
     return hashlib.sha256(json.dumps(desc, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 

@@ -11,6 +11,10 @@ string entries:
 ``outputs``         JSON list of the output signal names
 ``theta_sha256``    SHA-256 of the flat vector ``theta`` (float64, little-endian)
 ``metadata``        JSON object of free metadata (training scenario, seed, data hash, losses)
+``input_envelope``  optional: JSON ``{"min": [...], "max": [...]}``, the smallest and largest
+                    value of each input in the training data (SI), which the runtime-assurance
+                    monitor checks the net's inputs against; files written before it was
+                    stored load without it
 
 Loading checks all of it and refuses, with :class:`WeightsFileError` naming the file and the
 problem, a file that is truncated or not safetensors, of another format or version, with a
@@ -102,6 +106,9 @@ def save_compensator(path: str | os.PathLike[str], model: MlpCompensator,
         "theta_sha256": theta_digest(theta),
         "metadata": meta_json,
     }
+    if model.input_envelope_ is not None:
+        header["input_envelope"] = json.dumps({"min": model.input_envelope_[0].tolist(),
+                                               "max": model.input_envelope_[1].tolist()})
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     save_file(tensors, str(tmp), metadata=header)
@@ -239,4 +246,10 @@ def load_compensator(
         raise fail(f"header entry 'metadata' must be a JSON object, got {parsed['metadata']!r}")
     model = MlpCompensator.from_flat(layout, theta, device=device,
                                      input_names=parsed["inputs"], output_names=parsed["outputs"])
+    if "input_envelope" in header:
+        try:
+            env = json.loads(header["input_envelope"])
+            model.set_input_envelope(env["min"], env["max"])
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+            raise fail(f"invalid input_envelope {header['input_envelope']}: {exc}") from exc
     return model, parsed["metadata"]

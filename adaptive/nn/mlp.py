@@ -134,6 +134,10 @@ class MlpCompensator(torch.nn.Module):
         The trainable weights, ``theta[layout.weights]``.
     x_mean_, x_std_, y_mean_, y_std_ : torch.Tensor (buffers)
         Input and output normalisation (SI units of each signal).
+    input_envelope_ : ndarray, shape (2, n_in), or None
+        Smallest and largest value of each input in the data the net was trained on (SI
+        units of each input; None if unknown), set by training and stored with the weights:
+        the runtime-assurance monitor treats inputs outside it as out of distribution.
     """
 
     x_mean_: torch.Tensor
@@ -168,6 +172,24 @@ class MlpCompensator(torch.nn.Module):
         self.register_buffer("x_std_", torch.ones(n_in, dtype=f64, device=device))
         self.register_buffer("y_mean_", torch.zeros(n_out, dtype=f64, device=device))
         self.register_buffer("y_std_", torch.ones(n_out, dtype=f64, device=device))
+        self.input_envelope_: NDArray[np.float64] | None = None
+
+    def set_input_envelope(self, lo: ArrayLike, hi: ArrayLike) -> None:
+        """Set :attr:`input_envelope_`: per-input minimum ``lo`` and maximum ``hi`` [SI].
+
+        Raises
+        ------
+        ValueError
+            Not ``n_in`` finite numbers each, or some ``lo > hi``.
+        """
+        env = np.array([np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)])
+        if env.shape != (2, self.layout.n_in) or not np.all(np.isfinite(env)):
+            raise ValueError(f"input envelope must be {self.layout.n_in} finite minima and "
+                             f"maxima, got {lo!r} and {hi!r}")
+        if np.any(env[0] > env[1]):
+            raise ValueError(f"input envelope has a minimum above its maximum for inputs "
+                             f"{np.array(self.input_names)[env[0] > env[1]].tolist()}")
+        self.input_envelope_ = env
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Raw inputs (..., n_in) [SI] -> raw outputs (..., n_out) [SI]."""

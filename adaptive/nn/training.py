@@ -137,7 +137,8 @@ def fit_compensator(
     Returns
     -------
     model : MlpCompensator
-        The trained network (weights of the best validation loss), float64, CPU.
+        The trained network (weights of the best validation loss), float64, CPU, with the
+        input envelope of ``X`` (all samples; with ``init``, joined with ``init``'s).
     report : TrainingReport
 
     Raises
@@ -191,6 +192,10 @@ def fit_compensator(
                                          input_names=init.input_names,
                                          output_names=init.output_names)
         constant = ()
+    lo, hi = Xa.min(axis=0), Xa.max(axis=0)
+    if init is not None and init.input_envelope_ is not None:   # a warm start widens it
+        lo, hi = np.minimum(lo, init.input_envelope_[0]), np.maximum(hi, init.input_envelope_[1])
+    model.set_input_envelope(lo, hi)
 
     def tensors(idx: NDArray[np.intp]) -> tuple[torch.Tensor, torch.Tensor]:
         with torch.no_grad():
