@@ -304,7 +304,8 @@ class ClosedLoop:
         """Controller states whose equations see neither the measurement nor other states.
 
         The largest set ``S`` with ``d xc[S]/dt`` a function of ``xc[S]``, the reference, the
-        base motion and the run constants only (structural dependence, fixed point).
+        base motion and the run constants only (structural dependence, fixed point); the
+        sampled states (held over the step, see :meth:`_sample`) are not among them.
         """
         s = self._symbols()
         n_c = len(self.controller.state_names)
@@ -312,7 +313,7 @@ class ClosedLoop:
         xp = ca.SX.sym("xp", self.plant.n_states)
         xc_dot, _, _ = self.controller.rhs(xc, y, s["ref0"], s["base0"], s["p_nom"], s["p_ctrl"],
                                            **self._truth(xp, s["base0"], s))
-        keep = set(range(n_c))
+        keep = set(range(n_c)) - set(getattr(self.controller, "sampled_states", ()))
         changed = True
         while changed:
             changed = False
@@ -348,6 +349,8 @@ class ClosedLoop:
         xp, xc = s["X"][:n_p], s["X"][n_p:n_p + n_c]
         y = plant.measure(xp, s["noise"][0:2])
         truth = self._truth(xp, s["base0"], s)
+        xc, sig_s = self._sample(xc, y, s, truth)
+        s = {**s, "X": ca.vertcat(xp, xc, s["X"][n_p + n_c:])}
         if self.config.mode == "continuous":
             _, tau, sig_c = ctrl.rhs(xc, y, s["ref0"], self._seen(s, "base0"), s["p_nom"],
                                      s["p_ctrl"], **truth)
@@ -361,8 +364,21 @@ class ClosedLoop:
             x_next = ca.vertcat(self._plant_step(s, xp, tau), xc_next, new_buf)
         _, sig_p = plant.rhs(xp, tau, s["base0"], s["p_true"], s["k_dist"])
         signals = {"ref": s["ref0"], "q": xp[0:2], "qd": xp[2:4], "y": y, "tau_cmd": tau,
-                   **sig_p, **sig_c}
+                   **sig_p, **sig_c, **sig_s}
         return x_next, ca.vertcat(*(signals[n] for n in self.signal_names))
+
+    def _sample(self, xc: ca.SX, y: ca.SX, s: dict[str, ca.SX], truth: dict[str, Any]
+                ) -> tuple[ca.SX, dict[str, ca.SX]]:
+        """The controller's sampled states (e.g. a runtime-assurance monitor) updated at the
+        step's start, with their signals; they are held over the step (their equations in
+        :meth:`~adaptive.controllers.base.Controller.rhs` are zero). Controllers without
+        ``sample`` have none."""
+        sample = getattr(self.controller, "sample", None)
+        if sample is None:
+            return xc, {}
+        xc_s, signals = sample(xc, y, s["ref0"], self._seen(s, "base0"), s["p_nom"],
+                               s["p_ctrl"], **truth)
+        return xc_s, signals
 
     @staticmethod
     def _at(s: dict[str, ca.SX], name: str, theta: float) -> ca.SX:

@@ -6,6 +6,7 @@ from .adrc import AdrcConfig, AdrcController
 from .assisted import AssistedAdrc, AssistedConfig
 from .base import Controller
 from .ctm_adrc import CtmAdrcConfig, CtmAdrcController, IdealCtmAdrcController
+from .monitor import AssistMonitor, MonitorConfig
 from .nn_adrc import NnAdrcConfig, NnAdrcController
 
 #: name -> (configuration class, controller class)
@@ -16,6 +17,6 @@ CONTROLLERS: dict[str, tuple[Any, Any]] = {
     "ctm_adrc_ideal": (CtmAdrcConfig, IdealCtmAdrcController),
 }
 
-__all__ = ["CONTROLLERS", "AdrcConfig", "AdrcController", "AssistedAdrc", "AssistedConfig",
-           "Controller", "CtmAdrcConfig", "CtmAdrcController", "IdealCtmAdrcController",
-           "NnAdrcConfig", "NnAdrcController"]
+__all__ = ["CONTROLLERS", "AdrcConfig", "AdrcController", "AssistMonitor", "AssistedAdrc",
+           "AssistedConfig", "Controller", "CtmAdrcConfig", "CtmAdrcController",
+           "IdealCtmAdrcController", "MonitorConfig", "NnAdrcConfig", "NnAdrcController"]

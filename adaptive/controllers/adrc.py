@@ -171,11 +171,9 @@ class AdrcController:
         saturates, both shares are scaled by the same factor ``lim / |tau|`` per axis, so the
         ESO never hears of a command of the opposite sign to the one the ADRC gave.
         """
-        gains = self.symbolic_gains(p_ctrl)
-        v1, v2, z1, z2, z3 = xc[0:2], xc[2:4], xc[4:6], xc[6:8], xc[8:10]
-        u = ca.vertcat(*(wsef(v1[j], v2[j], z1[j], z2[j], z3[j], gains[j])[1]
-                         for j in range(2)))
-        ctm_base = base if self.config.feed_base_motion else ca.SX.zeros(12)
+        v1, v2, z3 = xc[0:2], xc[2:4], xc[8:10]
+        u = self.acceleration_command(xc, p_ctrl)
+        ctm_base = self.ctm_base(base)
         du, dtau, extra = self.assist(u, xc, y, ctm_base, p_nom, p_ctrl, truth)
         tau, tau_sat, u_applied = ctm_with_saturation(
             self.mass_bias, v1, v2, u if du is None else u + du, ctm_base, p_nom,
@@ -190,6 +188,16 @@ class AdrcController:
         signals = {"u": u, "u_applied": u_eso, "z3": z3, "v1": v1, "v2": v2,
                    "tau_ctm": tau, **extra}
         return tau_sat, u_eso, signals
+
+    def acceleration_command(self, xc: ca.SX, p_ctrl: ca.SX) -> ca.SX:
+        """The WSEF's acceleration command ``u`` of both axes (Eq. 6) [rad/s^2]."""
+        gains = self.symbolic_gains(p_ctrl)
+        return ca.vertcat(*(wsef(xc[j], xc[2 + j], xc[4 + j], xc[6 + j], xc[8 + j],
+                                 gains[j])[1] for j in range(2)))
+
+    def ctm_base(self, base: ca.SX) -> ca.SX:
+        """The base motion the CTM sees (zero unless ``feed_base_motion``)."""
+        return base if self.config.feed_base_motion else ca.SX.zeros(12)
 
     def assist(self, u: ca.SX, xc: ca.SX, y: ca.SX | None, base: ca.SX, p_nom: ca.SX,
                p_ctrl: ca.SX, truth: Mapping[str, ca.SX] | None = None

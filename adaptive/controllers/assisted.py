@@ -10,6 +10,11 @@ are integrated with everything else and the assist reads its states; in ``discre
 the assist reads the posterior of the current sample, built from encoder samples up to
 ``t_k`` only: nothing in it depends on the torque being computed, so there is no algebraic
 loop (the acceleration it holds is that of the previous sample interval).
+
+The assist term passes the runtime-assurance monitor (:mod:`adaptive.controllers.monitor`)
+before it acts: the monitor's states follow the estimator's, its bounds end ``p_ctrl``, and
+the loop updates it once per step (:meth:`AssistedAdrc.sample`, before the step's
+evaluations). A variant gives its raw term through :meth:`AssistedAdrc.raw_assist`.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from ..estimator import EstimatorConfig, KinematicEstimator
 from ..hardware import EncoderParams
 from .adrc import AdrcConfig, AdrcController
 from .base import Timing
+from .monitor import MONITOR_SIGNALS, AssistMonitor, MonitorConfig
 
 __all__ = ["AssistedAdrc", "AssistedConfig", "ESTIMATE_SIGNALS"]
 
@@ -70,7 +76,7 @@ class AssistedConfig:
 
 
 class AssistedAdrc(AdrcController):
-    """ADRC + estimator; subclasses implement :meth:`assist` (the base adds nothing).
+    """ADRC + estimator + monitor; subclasses implement :meth:`raw_assist`.
 
     Parameters
     ----------
@@ -81,7 +87,17 @@ class AssistedAdrc(AdrcController):
     timing : Timing
     encoder : EncoderParams
         The encoders the estimator reads (its measurement noise, :mod:`adaptive.estimator`).
+
+    Notes
+    -----
+    ``p_ctrl = [ADRC gains (18), the variant's own (:meth:`own_params`), the monitor's]``;
+    state: the ADRC's, the estimator's, the monitor's (:attr:`sampled_states`).
     """
+
+    #: Name of the signal that reports the applied assist term (set by the variants).
+    term_signal = "assist"
+    #: The raw term is an acceleration added before the CTM (else a torque after it).
+    term_is_acceleration = False
 
     def __init__(self, config: AssistedConfig, model: GimbalModel,
                  torque_limit: NDArray[np.float64], timing: Timing,
@@ -94,6 +110,43 @@ class AssistedAdrc(AdrcController):
         self.n_adrc_params = len(self.param_names)
         self.state_names = self.state_names + self.estimator.state_names
         self.signal_names = self.signal_names + ESTIMATE_SIGNALS
+        self.monitor_config = MonitorConfig()
+        """The runtime-assurance bounds (written into ``p_ctrl`` by :meth:`params`; the
+        runner sets them from the scenario's ``[monitor]`` table)."""
+        self.monitor = AssistMonitor((), False, self.torque_limit, timing.dt)
+        self.sampled_states: tuple[int, ...] = ()
+
+    def _add_monitor(self, inputs: tuple[str, ...] = (), blend: bool = False) -> None:
+        """Append the monitor's states, signals and parameters (after the variant's own:
+        the variants call this at the end of their ``__init__``)."""
+        self.monitor = AssistMonitor(inputs, blend, self.torque_limit, self.timing.dt)
+        n = len(self.state_names)
+        self.sampled_states = tuple(range(n, n + len(self.monitor.state_names)))
+        self.n_monitor_param = len(self.param_names)
+        self.state_names = self.state_names + self.monitor.state_names
+        self.signal_names = self.signal_names + (self.term_signal, *MONITOR_SIGNALS)
+        self.param_names = self.param_names + self.monitor.param_names
+
+    def own_params(self) -> NDArray[np.float64]:
+        """The variant's entries of ``p_ctrl`` between the ADRC's and the monitor's."""
+        return np.zeros(0)
+
+    def envelope(self) -> NDArray[np.float64] | None:
+        """Minima and maxima of the checked inputs (None: no envelope check)."""
+        return None
+
+    def params(self) -> NDArray[np.float64]:
+        """ADRC gains, the variant's entries, the monitor's bounds."""
+        return np.concatenate([super().params(), self.own_params(),
+                               self.monitor.params(self.monitor_config, self.envelope())])
+
+    def monitor_params(self, p_ctrl: ca.SX) -> ca.SX:
+        """The monitor's part of ``p_ctrl``."""
+        return p_ctrl[self.n_monitor_param:]
+
+    def monitor_state(self, xc: ca.SX) -> ca.SX:
+        """The monitor's part of the controller state."""
+        return xc[self.sampled_states[0]:]
 
     @classmethod
     def build(cls, config: AssistedConfig, plant: Any, timing: Timing) -> AssistedAdrc:
@@ -113,12 +166,14 @@ class AssistedAdrc(AdrcController):
                       ) -> NDArray[np.float64]:
         """The ADRC's initial state; the estimator at the first measurement, at rest."""
         x = super().initial_state(y0, ref0)
-        x[self.n_adrc_states:] = self.estimator.initial_state(y0)
+        n_est = len(self.estimator.state_names)
+        x[self.n_adrc_states:self.n_adrc_states + n_est] = self.estimator.initial_state(y0)
+        x[self.n_adrc_states + n_est:] = self.monitor.initial_state()
         return x
 
     def estimates(self, xc: ca.SX, y: ca.SX | None) -> tuple[ca.SX, ca.SX, ca.SX]:
         """``(r, r_dot, r_ddot)`` of both axes as the assist sees them (module docstring)."""
-        xe = xc[self.n_adrc_states:]
+        xe = xc[self.n_adrc_states:self.n_adrc_states + len(self.estimator.state_names)]
         if self.timing.mode == "discrete":
             if y is None:
                 raise ValueError(f"{self.name}: the discrete estimator needs the measurement")
@@ -129,16 +184,59 @@ class AssistedAdrc(AdrcController):
         """:data:`ESTIMATE_SIGNALS` by name."""
         return dict(zip(ESTIMATE_SIGNALS, self.estimates(xc, y), strict=True))
 
+    def raw_assist(self, u: ca.SX, xc: ca.SX, y: ca.SX | None, base: ca.SX, p_nom: ca.SX,
+                   p_ctrl: ca.SX, truth: Mapping[str, ca.SX] | None = None
+                   ) -> tuple[ca.SX, ca.SX, ca.SX | None, dict[str, ca.SX]]:
+        """The variant's term before the monitor: ``(term, torque, inputs, signals)``.
+
+        ``term`` (shape (2,)) is an acceleration [rad/s^2] if :attr:`term_is_acceleration`,
+        else a torque [N m]; ``torque`` is the joint torque it stands for [N m] (what the
+        monitor bounds); ``inputs`` what a network reads (None without one). The base
+        class has no term (zero).
+        """
+        return ca.SX.zeros(2), ca.SX.zeros(2), None, self.estimate_signals(xc, y)
+
     def assist(self, u: ca.SX, xc: ca.SX, y: ca.SX | None, base: ca.SX, p_nom: ca.SX,
                p_ctrl: ca.SX, truth: Mapping[str, ca.SX] | None = None
                ) -> tuple[ca.SX | None, ca.SX | None, dict[str, ca.SX]]:
-        """No assist, only the estimates (subclasses add their term)."""
-        return None, None, self.estimate_signals(xc, y)
+        """The raw term through the monitor's gate (its authority in ``xc``)."""
+        term, _, _, signals = self.raw_assist(u, xc, y, base, p_nom, p_ctrl, truth)
+        applied = self.monitor.gate(self.monitor_state(xc), self.monitor_params(p_ctrl), term)
+        signals[self.term_signal] = applied
+        return (applied, None, signals) if self.term_is_acceleration else (None, applied,
+                                                                            signals)
+
+    def sample(self, xc: ca.SX, y: ca.SX, ref: ca.SX, base: ca.SX, p_nom: ca.SX,
+               p_ctrl: ca.SX, truth: Mapping[str, ca.SX] | None = None
+               ) -> tuple[ca.SX, dict[str, ca.SX]]:
+        """The monitor's decision at this sample: the controller state with the monitor's
+        part updated, and its signals (the loop calls this once per step, first)."""
+        p_mon = self.monitor_params(p_ctrl)
+        xm = self.monitor_state(xc)
+        if self.monitor.blend:
+            xm = self.monitor.blend_step(xm, self.weights_version(p_ctrl), p_mon)
+        head = xc[:self.sampled_states[0]]
+        xc1 = ca.vertcat(head, xm)
+        u = self.acceleration_command(xc1, p_ctrl)
+        _, torque, inputs, _ = self.raw_assist(u, xc1, y, self.ctm_base(base), p_nom, p_ctrl,
+                                               truth)
+        xm_next, signals = self.monitor.decide(xm, p_mon, ref - y, torque, inputs)
+        return ca.vertcat(head, xm_next), signals
+
+    def weights_version(self, p_ctrl: ca.SX) -> ca.SX:
+        """Version of the weights in ``p_ctrl`` (variants that blend weights)."""
+        raise NotImplementedError(f"{self.name} has no weights to blend")
 
     def extra_rhs(self, xc: ca.SX, y: ca.SX) -> ca.SX:
-        """Continuous mode: the estimator's Kalman-Bucy equations."""
-        return self.estimator.rhs(xc[self.n_adrc_states:], y)
+        """Continuous mode: the estimator's Kalman-Bucy equations; the monitor's states are
+        held over the step (:meth:`sample` updates them)."""
+        n_est = len(self.estimator.state_names)
+        xe = xc[self.n_adrc_states:self.n_adrc_states + n_est]
+        return ca.vertcat(self.estimator.rhs(xe, y), ca.SX.zeros(len(self.sampled_states)))
 
     def extra_update(self, xc: ca.SX, y: ca.SX) -> ca.SX:
-        """Discrete mode: the estimator's fixed-gain step."""
-        return self.estimator.update(xc[self.n_adrc_states:], y)
+        """Discrete mode: the estimator's fixed-gain step; the monitor's states as
+        :meth:`sample` left them."""
+        n_est = len(self.estimator.state_names)
+        xe = xc[self.n_adrc_states:self.n_adrc_states + n_est]
+        return ca.vertcat(self.estimator.update(xe, y), self.monitor_state(xc))

@@ -74,31 +74,32 @@ class CtmAdrcController(AssistedAdrc):
 
     Notes
     -----
-    ``p_ctrl = [ADRC gains (18), g_a, g_e]``.
+    ``p_ctrl = [ADRC gains (18), g_a, g_e, monitor bounds]``.
     """
 
     name = "ctm_adrc"
+    term_signal = "dtau_ctm"
 
     def __init__(self, config: CtmAdrcConfig, model: GimbalModel,
                  torque_limit: NDArray[np.float64], timing: Timing,
                  encoder: EncoderParams) -> None:
         super().__init__(config, model, torque_limit, timing, encoder)
-        self.signal_names = self.signal_names + ("dtau_ctm",)
         self.param_names = self.param_names + ("dtau_gain_a", "dtau_gain_e")
+        self._add_monitor()
 
-    def params(self) -> NDArray[np.float64]:
-        """ADRC gains, then the two ``dT`` gains."""
-        return np.concatenate([super().params(), self.assisted_config.extra["dtau_gain"]])
+    def own_params(self) -> NDArray[np.float64]:
+        """The two ``dT`` gains."""
+        return np.asarray(self.assisted_config.extra["dtau_gain"], dtype=float)
 
     def plant_motion(self, xc: ca.SX, y: ca.SX | None,
                      truth: Mapping[str, ca.SX] | None) -> tuple[ca.SX, ca.SX, ca.SX]:
         """``(r, r_dot, r_ddot)`` fed to the second CTM: the estimates."""
         return self.estimates(xc, y)
 
-    def assist(self, u: ca.SX, xc: ca.SX, y: ca.SX | None, base: ca.SX, p_nom: ca.SX,
-               p_ctrl: ca.SX, truth: Mapping[str, ca.SX] | None = None
-               ) -> tuple[ca.SX | None, ca.SX | None, dict[str, ca.SX]]:
-        """``dtau = g (T1 - T2)`` (module docstring)."""
+    def raw_assist(self, u: ca.SX, xc: ca.SX, y: ca.SX | None, base: ca.SX, p_nom: ca.SX,
+                   p_ctrl: ca.SX, truth: Mapping[str, ca.SX] | None = None
+                   ) -> tuple[ca.SX, ca.SX, ca.SX | None, dict[str, ca.SX]]:
+        """``dtau = g (T1 - T2)`` (module docstring), a torque already."""
         signals = self.estimate_signals(xc, y)
         v1, v2 = xc[0:2], xc[2:4]
         M1, h1 = self.mass_bias(v1, v2, base, p_nom)
@@ -106,8 +107,7 @@ class CtmAdrcController(AssistedAdrc):
         M2, h2 = self.mass_bias(r, rd, base, p_nom)
         gain = p_ctrl[self.n_adrc_params:self.n_adrc_params + 2]
         dtau = gain * ((M1 @ u - h1) - (M2 @ rdd - h2))
-        signals["dtau_ctm"] = dtau
-        return None, dtau, signals
+        return dtau, dtau, None, signals
 
 
 class IdealCtmAdrcController(CtmAdrcController):

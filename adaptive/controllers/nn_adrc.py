@@ -16,10 +16,16 @@ suite shows the difference on a short run).
 
 With no weights (:meth:`NnAdrcController.null_theta`) the network outputs exactly zero and
 the controller is the legacy ADRC with an estimator riding along: the training runs use it.
+
+The term passes the runtime-assurance monitor (:mod:`adaptive.controllers.monitor`), which
+checks the net's inputs against the envelope of its training data (stored with the weights)
+and blends new weights in: ``p_ctrl`` holds the previous weights beside the current ones and a
+version counter (:meth:`NnAdrcController.install_weights`).
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
@@ -38,6 +44,8 @@ if TYPE_CHECKING:                       # torch is imported only where a network
     from ..nn.mlp import MlpCompensator
 
 __all__ = ["NnAdrcConfig", "NnAdrcController"]
+
+log = logging.getLogger(__name__)
 
 _ESO_INPUTS = ("adrc", "total")
 
@@ -69,21 +77,29 @@ class NnAdrcController(AssistedAdrc):
 
     Notes
     -----
-    ``p_ctrl = [ADRC gains (18), eso_assist_share, theta (layout.size)]``. Inputs in
+    ``p_ctrl = [ADRC gains (18), eso_assist_share, theta (layout.size), theta_prev
+    (layout.size), weights_version, monitor bounds]``. Inputs in
     :data:`adaptive.nn.PAPER_INPUTS` order, outputs :data:`adaptive.nn.PAPER_OUTPUTS`.
     """
 
     name = "nn_adrc"
+    term_signal = "du_nn"
+    term_is_acceleration = True
 
     def __init__(self, config: NnAdrcConfig, model: GimbalModel,
                  torque_limit: NDArray[np.float64], timing: Timing, encoder: EncoderParams,
                  layout: MlpLayout | None = None) -> None:
         super().__init__(config, model, torque_limit, timing, encoder)
         self.layout = layout or MlpLayout()
-        self.signal_names = self.signal_names + ("du_nn",)
         self.param_names = self.param_names + ("eso_assist_share",) + tuple(
-            f"theta{k}" for k in range(self.layout.size))
+            f"theta{k}" for k in range(self.layout.size)) + tuple(
+            f"theta_prev{k}" for k in range(self.layout.size)) + ("weights_version",)
+        self.n_theta = self.n_adrc_params + 1
+        """Index of ``theta`` in ``p_ctrl`` (``theta_prev`` follows it, then the version)."""
+        self._add_monitor(PAPER_INPUTS, blend=True)
         self.theta_: NDArray[np.float64] = self.null_theta(self.layout)
+        self.envelope_: NDArray[np.float64] | None = None
+        """The net's input envelope (minima, maxima; None: unknown, no envelope check)."""
         self.weights_meta_: dict[str, Any] = {"weights": "none (zero compensator)"}
         self.output_bound: float | None = None
         """Clip of each compensating acceleration [rad/s^2] (None: unbounded); set before the
@@ -104,7 +120,11 @@ class NnAdrcController(AssistedAdrc):
             raise ValueError(f"{self.name}: network layout {compensator.layout} does not match "
                              f"the controller's {self.layout}")
         self.theta_ = np.asarray(compensator.flat_parameters(), dtype=float)
+        self.envelope_ = compensator.input_envelope_
         self.weights_meta_ = dict(metadata or {})
+        if self.envelope_ is None:
+            log.info("%s: the weights carry no input envelope; the monitor's envelope check "
+                     "is off", self.name)
 
     @property
     def input_names(self) -> tuple[str, ...]:
@@ -116,10 +136,31 @@ class NnAdrcController(AssistedAdrc):
         """What the network gives, in order."""
         return PAPER_OUTPUTS
 
-    def params(self) -> NDArray[np.float64]:
-        """ADRC gains, the ESO's share of the NN term (0 or 1), the network's parameters."""
+    def own_params(self) -> NDArray[np.float64]:
+        """The ESO's share of the NN term (0 or 1), the network's parameters (twice: no blend
+        in progress), weights version 0."""
         share = 1.0 if self.assisted_config.extra["eso_input"] == "total" else 0.0
-        return np.concatenate([super().params(), [share], self.theta_])
+        return np.concatenate([[share], self.theta_, self.theta_, [0.0]])
+
+    def envelope(self) -> NDArray[np.float64] | None:
+        """The net's input envelope (:attr:`envelope_`)."""
+        return self.envelope_
+
+    def install_weights(self, p_ctrl: NDArray[np.float64], theta: NDArray[np.float64]
+                        ) -> NDArray[np.float64]:
+        """``p_ctrl`` with new network parameters ``theta``, blended in by the monitor: the
+        acting ones become ``theta_prev`` and the version counts up. A new install during a
+        blend starts from the net being blended in."""
+        out = np.array(p_ctrl, dtype=float)
+        n, k = self.layout.size, self.n_theta
+        out[k + n:k + 2 * n] = out[k:k + n]
+        out[k:k + n] = theta
+        out[k + 2 * n] += 1.0
+        return out
+
+    def weights_version(self, p_ctrl: ca.SX) -> ca.SX:
+        """The ``weights_version`` entry of ``p_ctrl``."""
+        return p_ctrl[self.n_theta + 2 * self.layout.size]
 
     def eso_assist_share(self, p_ctrl: ca.SX) -> ca.SX:
         """``p_ctrl`` entry: 0 feeds the ESO the ADRC's part, 1 the whole command."""
@@ -130,16 +171,20 @@ class NnAdrcController(AssistedAdrc):
         return {**super().structure(), "layout": self.layout.to_dict(),
                 **({"output_bound": self.output_bound} if self.output_bound is not None else {})}
 
-    def assist(self, u: ca.SX, xc: ca.SX, y: ca.SX | None, base: ca.SX, p_nom: ca.SX,
-               p_ctrl: ca.SX, truth: Mapping[str, ca.SX] | None = None
-               ) -> tuple[ca.SX | None, ca.SX | None, dict[str, ca.SX]]:
-        """``du = MLP(r, r_dot, r_ddot; theta)`` with ``theta`` read from ``p_ctrl`` (clipped
-        to ``+-output_bound`` if set)."""
+    def raw_assist(self, u: ca.SX, xc: ca.SX, y: ca.SX | None, base: ca.SX, p_nom: ca.SX,
+                   p_ctrl: ca.SX, truth: Mapping[str, ca.SX] | None = None
+                   ) -> tuple[ca.SX, ca.SX, ca.SX | None, dict[str, ca.SX]]:
+        """``du = MLP(r, r_dot, r_ddot; theta)`` with ``theta`` read from ``p_ctrl``, blended
+        with ``theta_prev`` while new weights come in (clipped to ``+-output_bound`` if
+        set); its torque ``M(v1) du`` at the CTM's inertia."""
         signals = self.estimate_signals(xc, y)
         x = ca.vertcat(signals["r_hat"], signals["rd_hat"], signals["rdd_hat"])
-        theta = p_ctrl[self.n_adrc_params + 1:self.n_adrc_params + 1 + self.layout.size]
-        du = casadi_mlp(x, theta, self.layout)
+        n, k = self.layout.size, self.n_theta
+        new = casadi_mlp(x, p_ctrl[k:k + n], self.layout)
+        old = casadi_mlp(x, p_ctrl[k + n:k + 2 * n], self.layout)
+        b = self.monitor.blend_weight(self.monitor_state(xc))
+        du = ca.if_else(b >= 1, new, (1 - b) * old + b * new)
         if self.output_bound is not None:
             du = ca.fmin(ca.fmax(du, -self.output_bound), self.output_bound)
-        signals["du_nn"] = du
-        return du, None, signals
+        M, _ = self.mass_bias(xc[0:2], xc[2:4], base, p_nom)
+        return du, M @ du, x, signals

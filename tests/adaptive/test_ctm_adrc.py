@@ -44,6 +44,7 @@ def test_torque_difference_is_the_gain_times_the_two_ctms(controller, model, nom
     xc_num = np.concatenate([rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.5, 0.5, 2),
                              rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.5, 0.5, 2),
                              rng.uniform(-5.0, 5.0, 2), rng.uniform(-0.2, 0.2, n_c - 10)])
+    xc_num[list(controller.sampled_states)] = controller.monitor.armed_state()
     n = controller.estimator.n
     xe = xc_num[10:]
     truth_num = {"q": rng.uniform(-0.3, 0.3, 2), "qd": rng.uniform(-1, 1, 2),
@@ -68,7 +69,8 @@ def test_torque_difference_is_the_gain_times_the_two_ctms(controller, model, nom
     # the model's M(q) and h(q, qd) matter here: the same acceleration at the TD's profile
     at_profile = model.inverse(v1, v2, rdd, base_num, nominal)[0]
     assert np.all(np.abs(at_profile - t2) > 1e-6)      # vs the 1e-10 relative tolerance
-    np.testing.assert_allclose(p_ctrl[-2:], GAINS)
+    k = controller.param_names.index("dtau_gain_a")
+    np.testing.assert_allclose(p_ctrl[k:k + 2], GAINS)
     np.testing.assert_allclose(dtau, np.array(GAINS) * (t1 - t2), rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(tau, t1 + dtau, rtol=1e-10, atol=1e-14)
 
@@ -89,6 +91,7 @@ def test_discrete_assist_reads_the_posterior_of_the_current_sample(model, nomina
     n_c, n, est = len(ctrl.state_names), ctrl.estimator.n, ctrl.estimator
     n_a = ctrl.n_adrc_states
     xc_num = np.concatenate([rng.uniform(-0.1, 0.1, n_a), rng.uniform(-0.2, 0.2, n_c - n_a)])
+    xc_num[list(ctrl.sampled_states)] = ctrl.monitor.armed_state()
     y_num = rng.uniform(-0.1, 0.1, 2)
     xc, y, p = ca.SX.sym("xc", n_c), ca.SX.sym("y", 2), ca.SX.sym("p", 27)
     _, _, sig = ctrl.command(xc, ca.SX.zeros(12), p, ca.SX(ctrl.params()), y)

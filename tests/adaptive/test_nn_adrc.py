@@ -49,6 +49,7 @@ def test_compensating_acceleration_is_the_network_of_the_estimates(model, paper,
     ctrl.theta_ = theta
     n_c, n = len(ctrl.state_names), ctrl.estimator.n
     xc_num = np.concatenate([rng.uniform(-0.1, 0.1, 10), rng.uniform(-1.0, 1.0, n_c - 10)])
+    xc_num[list(ctrl.sampled_states)] = ctrl.monitor.armed_state()    # the assist acting
     xc, p = ca.SX.sym("xc", n_c), ca.SX.sym("p", 27)
     _, _, sig = ctrl.command(xc, ca.SX.zeros(12), p, ca.SX(ctrl.params()), ca.SX.sym("y", 2))
     f = ca.Function("cmd", [xc, p], [sig["du_nn"], sig["u"], sig["u_applied"], sig["tau_ctm"]])
@@ -78,6 +79,7 @@ def test_total_eso_input_tells_the_eso_the_whole_command(model, paper, rng):
     xc, p = ca.SX.sym("xc", n_c), ca.SX.sym("p", 27)
     _, _, sig = ctrl.command(xc, ca.SX.zeros(12), p, ca.SX(ctrl.params()), ca.SX.sym("y", 2))
     f = ca.Function("cmd", [xc, p], [sig["u"], sig["u_applied"]])
-    u, u_eso = (np.asarray(v).ravel() for v in f(rng.uniform(-0.1, 0.1, n_c),
-                                                  paper.ideal().to_vector()))
+    xc_num = rng.uniform(-0.1, 0.1, n_c)
+    xc_num[list(ctrl.sampled_states)] = ctrl.monitor.armed_state()
+    u, u_eso = (np.asarray(v).ravel() for v in f(xc_num, paper.ideal().to_vector()))
     np.testing.assert_allclose(u_eso, u + [2.0, -3.0], rtol=1e-10)

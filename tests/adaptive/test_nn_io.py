@@ -170,3 +170,27 @@ def test_non_finite_weights_are_not_saved(tmp_path, saved) -> None:
     with pytest.raises(ValueError, match=f"refusing to save non-finite weights to {dest}"):
         save_compensator(dest, model, META)
     assert not dest.exists() and not dest.with_name(dest.name + ".tmp").exists()
+
+
+def test_input_envelope_is_trained_saved_and_optional(tmp_path, saved, rng) -> None:
+    from adaptive.nn import TrainingConfig, fit_compensator
+    from adaptive.nn.lm import LmConfig
+
+    X = rng.uniform([-1, -2, -3, -4, -5, -6], [1, 2, 3, 4, 5, 6], (400, 6))
+    Y = np.column_stack([np.sin(X[:, 0]), X[:, 1] * X[:, 2]])
+    model, _ = fit_compensator(X, Y, TrainingConfig(stride=1, lm=LmConfig(max_iter=2)), 0)
+    np.testing.assert_array_equal(model.input_envelope_, [X.min(axis=0), X.max(axis=0)])
+    path = save_compensator(tmp_path / "env.safetensors", model, META)
+    loaded, _ = load_compensator(path)
+    np.testing.assert_array_equal(loaded.input_envelope_, model.input_envelope_)
+    # a warm start on narrower data keeps the start net's wider envelope
+    warm, _ = fit_compensator(X[:, :] * 0.5, Y, TrainingConfig(
+        stride=1, lm=LmConfig(max_iter=1, prior_weight=1.0)), 0, init=loaded)
+    np.testing.assert_array_equal(warm.input_envelope_, model.input_envelope_)
+    # a file written without an envelope loads without one; a damaged entry is refused
+    old, _ = load_compensator(saved[0])
+    assert old.input_envelope_ is None
+    bad = rewrite(path, tmp_path / "bad.safetensors",
+                  header={"input_envelope": json.dumps({"min": [0.0] * 6, "max": [-1.0] * 6})})
+    with pytest.raises(WeightsFileError, match="input_envelope.*minimum above its maximum"):
+        load_compensator(bad)

@@ -1,0 +1,307 @@
+"""Runtime assurance for the assisted controllers: an in-loop monitor of the assist term.
+
+The Simplex architecture (Seto, Krogh, Sha and Chutinan 1998; Sha 2001): a trusted controller,
+an advanced one and a decision module that hands control back to the trusted one. Here the
+trusted controller is the legacy ADRC and the advanced part is the assist term of NN-ADRC (the
+network's compensating acceleration) or of CTM-ADRC (the second CTM's torque difference). The
+monitor decides at every control step ``t_k``, inside the compiled loop, from what the
+controller itself sees (the encoder reading ``y``, the reference, the estimator's signals and
+its own command; never the simulator's true angle), and scales the assist term by its
+**authority** ``a_k`` in [0, 1] in the same step: ``a_k = 0`` leaves the legacy ADRC's command.
+
+Checks at each sample, in this order (the first failing one names the trip):
+
+``non_finite``
+    The raw assist term of either axis is NaN or infinite (it never reaches the torque: the
+    gate selects zero instead of multiplying, and every evaluation of the term, also at the
+    RK4 stages of the continuous mode, is guarded the same way).
+``error``
+    ``|ref - y| <= error_bound`` per axis [rad]: the measured tracking error.
+``size``
+    The assist term as a joint torque (NN-ADRC: ``M(v1) du``, the torque the CTM makes of
+    it; CTM-ADRC: ``dT`` itself) ``<= size_share`` of the drive's torque limit, per axis.
+``rate``
+    Its change since the previous sample ``<= rate_share_per_s * dt`` of the torque limit.
+``envelope``
+    (a network) Each input within the envelope of the training data, widened on both sides by
+    ``envelope_margin`` times its range (a weights file without an envelope: no check).
+
+State machine. The monitor starts **held off** (authority 0): the assist joins once every
+check has held for ``dwell_s`` (the estimator's start transient lies outside any training
+envelope). Armed, a failing check is a **trip**: the authority drops to 0 at that sample.
+Held off, the assist is armed again once every check has held for ``dwell_s``; the authority
+then ramps up to 1 over ``blend_s`` (no step in the command). After ``max_trips`` trips the
+assist stays off for the rest of the run. New network weights (a version counter in
+``p_ctrl``, :meth:`~adaptive.controllers.NnAdrcController.install_weights`) are blended in
+over ``blend_s``: the term is ``(1 - b) NN(theta_prev) + b NN(theta)`` with ``b`` ramping from
+0 to 1 in steps of ``dt / blend_s``, so the switch is continuous in time (each step changes
+the term by that share of the two nets' difference).
+
+All of it is CasADi over the controller state (the monitor's states are **sampled**: the loop
+updates them once per step with :meth:`decide`, before the step's evaluations, and holds
+them over the step, in both timing modes) and over ``p_ctrl`` (the bounds), so new bounds
+need no recompile. The per-sample record is three signals: ``rta_gate = [authority,
+blend]``, ``rta_trip = [code, value]`` (code 0, or 1 + the index in :attr:`AssistMonitor.checks`
+at a trip) and ``rta_bound = [bound of the trip, trips so far]``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from codegen import validation as check
+
+__all__ = ["AssistMonitor", "MonitorConfig", "MONITOR_SIGNALS"]
+
+#: Signals the monitor adds to the loop's output (each shape (2,)).
+MONITOR_SIGNALS = ("rta_gate", "rta_trip", "rta_bound")
+_AXES = ("azimuth", "elevation")
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    """Bounds and timing of the runtime-assurance monitor (the ``[monitor]`` table), in SI.
+
+    The defaults come from the legacy ADRC and the shipped nets on ``example1`` and
+    ``example1_imu`` in both timing modes (README, Runtime assurance).
+    """
+
+    enabled: bool = True
+    """Gate the assist (False: full authority throughout; non-finite terms still blocked)."""
+    error_bound: tuple[float, float] = (float(np.deg2rad(0.5)), float(np.deg2rad(0.5)))
+    """Largest measured tracking error ``|ref - y|`` per axis [rad] (file:
+    ``error_bound_deg``, default 0.5 deg: about twice the legacy ADRC's peak, 0.23 deg)."""
+    size_share: float = 0.4
+    """Largest assist torque as a share of each drive's torque limit (the shipped nets reach
+    0.21)."""
+    rate_share_per_s: float = 20.0
+    """Largest change of the assist torque [share of the torque limit per second]: 2 % per
+    1 ms step (the shipped nets change by at most 0.2 % per step once started)."""
+    envelope_margin: float = 0.25
+    """How far an input may leave its training envelope, as a share of its range."""
+    dwell_s: float = 0.1
+    """How long every check must hold before the assist is armed (again) [s]."""
+    blend_s: float = 0.05
+    """Ramp of the authority after arming and of new weights [s] (<= dt: one step)."""
+    max_trips: int = 3
+    """Trips after which the assist stays off for the rest of the run."""
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str) -> MonitorConfig:
+        """Read a ``[monitor]`` table (every key optional; the defaults above).
+
+        Raises
+        ------
+        ParameterError
+            An unknown key or a value out of range, naming ``source`` and the field.
+        """
+        default = cls()
+        keys = {"enabled", "error_bound_deg", "size_share", "rate_share_per_s",
+                "envelope_margin", "dwell_s", "blend_s", "max_trips"}
+        check.require_keys(d, set(), source, optional=keys)
+        error = (check.numbers(d["error_bound_deg"], f"{source}.error_bound_deg", 2, _AXES,
+                               lo=0.0, hi=90.0, lo_open=True, unit="deg")
+                 if "error_bound_deg" in d else np.rad2deg(default.error_bound))
+
+        def num(key: str, lo: float, hi: float, unit: str = "", lo_open: bool = False
+                ) -> float:
+            if key not in d:
+                return float(getattr(default, key))
+            return check.number(d[key], f"{source}.{key}", lo, hi, lo_open=lo_open, unit=unit)
+
+        return cls(
+            enabled=check.boolean(d.get("enabled", True), f"{source}.enabled"),
+            error_bound=(float(np.deg2rad(error[0])), float(np.deg2rad(error[1]))),
+            size_share=num("size_share", 0.0, 1.0, lo_open=True),
+            rate_share_per_s=num("rate_share_per_s", 0.0, 1e6, "1/s", lo_open=True),
+            envelope_margin=num("envelope_margin", 0.0, 10.0),
+            dwell_s=num("dwell_s", 0.0, 10.0, "s"),
+            blend_s=num("blend_s", 0.0, 10.0, "s"),
+            max_trips=check.integer(d.get("max_trips", default.max_trips),
+                                    f"{source}.max_trips", 1, 1_000_000))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``[monitor]`` table of this configuration (file units)."""
+        out = asdict(self)
+        out["error_bound_deg"] = [float(np.rad2deg(v)) for v in out.pop("error_bound")]
+        return out
+
+
+def _axis_of(name: str) -> str:
+    """The axis a network input belongs to (``r_a`` -> azimuth), or ``"-"``."""
+    return {"a": "azimuth", "e": "elevation"}.get(name.rsplit("_", 1)[-1], "-")
+
+
+class AssistMonitor:
+    """The monitor's states, parameters and CasADi update for one assisted controller.
+
+    Parameters
+    ----------
+    inputs : sequence of str
+        Names of the network's inputs whose envelope is checked (empty: no envelope check).
+    blend : bool
+        Blend new weights in (a network; adds the ``rta_blend`` and ``rta_version`` states).
+    torque_limit : ndarray, shape (2,)
+        The drives' torque limits [N m] (the size and rate bounds are shares of them).
+    dt : float
+        Control step [s].
+
+    Attributes
+    ----------
+    checks : tuple of dict
+        What each trip code names: ``{"cause", "axis"}`` (and ``"input"`` for the envelope).
+    """
+
+    def __init__(self, inputs: Sequence[str], blend: bool, torque_limit: NDArray[np.float64],
+                 dt: float) -> None:
+        self.inputs = tuple(inputs)
+        self.blend = blend
+        self.torque_limit = np.asarray(torque_limit, dtype=float)
+        self.dt = float(dt)
+        self.state_names: tuple[str, ...] = (
+            "rta_authority", "rta_armed", "rta_held_s", "rta_trips", "rta_prev_a",
+            "rta_prev_e", *(("rta_blend", "rta_version") if blend else ()))
+        self.param_names: tuple[str, ...] = (
+            "rta_enabled", "rta_error_a", "rta_error_e", "rta_size_a", "rta_size_e",
+            "rta_rate_a", "rta_rate_e", "rta_dwell_s", "rta_blend_s", "rta_max_trips",
+            *(f"rta_lo_{n}" for n in self.inputs), *(f"rta_hi_{n}" for n in self.inputs))
+        self.checks: tuple[dict[str, str], ...] = (
+            *({"cause": c, "axis": ax} for c in ("non_finite", "error", "size", "rate")
+              for ax in _AXES),
+            *({"cause": "envelope", "axis": _axis_of(n), "input": n} for n in self.inputs))
+
+    def params(self, config: MonitorConfig, envelope: NDArray[np.float64] | None
+               ) -> NDArray[np.float64]:
+        """The monitor's part of ``p_ctrl`` (:attr:`param_names` order).
+
+        ``envelope`` (shape (2, n_inputs): minima, maxima [SI]) is widened by
+        ``config.envelope_margin`` times its range; None disables the envelope check.
+        """
+        lim = self.torque_limit
+        n = len(self.inputs)
+        if envelope is None:
+            lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
+        else:
+            env = np.asarray(envelope, dtype=float)
+            if env.shape != (2, n):
+                raise ValueError(f"monitor: envelope must have shape (2, {n}), got {env.shape}")
+            pad = config.envelope_margin * (env[1] - env[0])
+            lo, hi = env[0] - pad, env[1] + pad
+        return np.concatenate([
+            [float(config.enabled)], config.error_bound, config.size_share * lim,
+            config.rate_share_per_s * lim, [config.dwell_s, config.blend_s,
+                                            float(config.max_trips)], lo, hi])
+
+    def initial_state(self) -> NDArray[np.float64]:
+        """Held off, nothing held yet, no trips; weights of version 0 fully in."""
+        x = np.zeros(len(self.state_names))
+        if self.blend:
+            x[6] = 1.0
+        return x
+
+    def armed_state(self) -> NDArray[np.float64]:
+        """Armed with full authority (for evaluating the controller's command directly)."""
+        x = self.initial_state()
+        x[0:2] = 1.0
+        return x
+
+    def blend_step(self, xm: ca.SX, version: ca.SX, p: ca.SX) -> ca.SX:
+        """The blend at this sample: one step ``dt / blend_s`` toward 1, from 0 when
+        ``version`` (of the weights in ``p_ctrl``) differs from the state's (the ``k``-th
+        sample of new weights has ``b = min(1, k dt / blend_s)``)."""
+        step = self.dt / ca.fmax(p[8], self.dt)
+        b = ca.fmin(1.0, ca.if_else(version == xm[7], xm[6], 0.0) + step)
+        return ca.vertcat(xm[:6], b, version)
+
+    def blend_weight(self, xm: ca.SX) -> ca.SX:
+        """Weight of the new net in the term (1 without blending)."""
+        return xm[6] if self.blend else ca.SX(1.0)
+
+    def gate(self, xm: ca.SX, p: ca.SX, term: ca.SX) -> ca.SX:
+        """The assist term as applied: ``authority * term``, or exactly 0 where the authority
+        is 0 or the term is not finite (a selection: NaN never reaches the result)."""
+        auth = ca.if_else(p[0], xm[0], 1.0)
+        return ca.vertcat(*(ca.if_else((auth > 0) * (ca.fabs(term[j]) < ca.inf),
+                                       auth * term[j], 0.0) for j in range(term.numel())))
+
+    def decide(self, xm: ca.SX, p: ca.SX, error: ca.SX, torque: ca.SX,
+               inputs: ca.SX | None) -> tuple[ca.SX, dict[str, ca.SX]]:
+        """One sample of the monitor: its next state and its record.
+
+        Parameters
+        ----------
+        xm : ca.SX
+            The monitor's state (:attr:`state_names`; the blend already stepped).
+        p : ca.SX
+            The monitor's part of ``p_ctrl`` (:attr:`param_names`).
+        error : ca.SX, shape (2,)
+            Measured tracking error ``ref - y`` [rad].
+        torque : ca.SX, shape (2,)
+            The raw (ungated) assist term as a joint torque [N m].
+        inputs : ca.SX or None
+            The network's inputs (:attr:`inputs` order) [SI].
+
+        Returns
+        -------
+        xm_next : ca.SX
+        signals : dict of str to ca.SX
+            :data:`MONITOR_SIGNALS`.
+        """
+        dt = self.dt
+        finite = [ca.fabs(torque[j]) < ca.inf for j in range(2)]
+        prev = xm[4:6]
+        rows: list[tuple[ca.SX, ca.SX, ca.SX]] = [(f, ca.SX(0), ca.SX(0)) for f in finite]
+        for values, bound in ((ca.fabs(error), p[1:3]), (ca.fabs(torque), p[3:5]),
+                              (ca.fabs(torque - prev), p[5:7] * dt)):
+            rows += [(values[j] <= bound[j], values[j], bound[j]) for j in range(2)]
+        n = len(self.inputs)
+        lo, hi = p[10:10 + n], p[10 + n:10 + 2 * n]
+        for i in range(n):
+            x = inputs[i] if inputs is not None else ca.SX(0)
+            rows.append(((x >= lo[i]) * (x <= hi[i]), x, ca.if_else(x < lo[i], lo[i], hi[i])))
+        ok = ca.SX(1)
+        code, value, bound = ca.SX(0), ca.SX(0), ca.SX(0)
+        for k, (passed, v, b) in enumerate(rows):
+            first = ok * (1 - passed)          # the first failing check
+            code += (k + 1) * first
+            value += ca.if_else(first, v, 0.0)
+            bound += ca.if_else(first, b, 0.0)
+            ok = ok * passed
+        enabled, armed_prev, trips_prev = p[0], xm[1], xm[3]
+        held = ca.if_else(ok, xm[2] + dt, 0.0)
+        trip = enabled * armed_prev * (1 - ok)
+        trips = trips_prev + trip
+        rearm = (1 - armed_prev) * ok * (held >= p[7] - 0.5 * dt) * (trips < p[9])
+        armed = armed_prev * ok + rearm
+        auth = armed * ca.fmin(1.0, xm[0] + dt / ca.fmax(p[8], dt))
+        new_prev = ca.vertcat(*(ca.if_else(finite[j], torque[j], prev[j]) for j in range(2)))
+        xm_next = ca.vertcat(auth, armed, held, trips, new_prev, xm[6:])
+        signals = {"rta_gate": ca.vertcat(ca.if_else(enabled, auth, 1.0),
+                                          self.blend_weight(xm)),
+                   "rta_trip": ca.vertcat(trip * code, trip * value),
+                   "rta_bound": ca.vertcat(trip * bound, trips)}
+        return xm_next, signals
+
+    def decode(self, signals: Mapping[str, NDArray[np.float64]], start: int, dt: float
+               ) -> list[dict[str, Any]]:
+        """The trips in a block of recorded signals (sample ``start`` first), as events
+        ``{"kind": "monitor_trip", "t", "axis", "cause", "value", "bound", "trip"}`` (SI:
+        s, rad, N m, the input's unit; ``input`` names the input of an envelope trip;
+        ``value`` and ``bound`` are None for a non-finite term; ``trip`` counts from 1)."""
+        trip, bound = signals["rta_trip"], signals["rta_bound"]
+        events = []
+        for k in np.flatnonzero(trip[:, 0] > 0.5):
+            what = self.checks[int(round(trip[k, 0])) - 1]
+            events.append({"kind": "monitor_trip", "t": float((start + k) * dt), **what,
+                           "value": None if what["cause"] == "non_finite" else
+                           float(trip[k, 1]),
+                           "bound": None if what["cause"] == "non_finite" else
+                           float(bound[k, 0]),
+                           "trip": int(round(bound[k, 1]))})
+        return events
