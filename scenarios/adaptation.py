@@ -133,13 +133,12 @@ def make_schedule(name: str, loop: ClosedLoop, setup: Any, floor: bool,
                                    p_true=new.p(), k_dist=new.k_dist()))
     role = scenario.roles.get(name)
     trainer = None
-    theta_slice = None
+    install = None
     ctrl = loop.controller
     if role is not None:
         if not isinstance(ctrl, NnAdrcController):
             raise TypeError(f"role {name}: controller {ctrl.name} has no network")
-        start = ctrl.n_adrc_params + 1
-        theta_slice = slice(start, start + ctrl.layout.size)
+        install = ctrl.install_weights
         if "switch" in role and int(round(role["switch"]["t_s"] / dt)) < setup.n:
             net = load_role_net(resolve_weights(role["switch"]["weights"], nets), ctrl)
             changes.append(InputChange(int(round(role["switch"]["t_s"] / dt)), "weights switch",
@@ -155,7 +154,7 @@ def make_schedule(name: str, loop: ClosedLoop, setup: Any, floor: bool,
                                     dt, initial, smoother=rts_smoother(est.F, est.K, est.C_rts))
     if not changes and trainer is None:
         return None
-    return InputSchedule(changes, trainer, theta_slice, floor=floor)
+    return InputSchedule(changes, trainer, install, floor=floor)
 
 
 class AdaptationMetrics:

@@ -56,7 +56,7 @@ from analysis.streaming import (
 )
 
 from .adaptation import AdaptationMetrics, adaptation_block, make_schedule
-from .runner import SEGMENT_STEPS, ScenarioSetup, make_controller, simulate
+from .runner import SEGMENT_STEPS, ScenarioSetup, make_controller, monitor_block, simulate
 
 __all__ = ["write_updates", "CSV_MODES", "FULL_CSV_MAX_S", "OutputOptions", "RunEstimate",
            "ResourceLimitError",
@@ -475,6 +475,7 @@ def run_to_files(setup: ScenarioSetup, loops: dict[str, ClosedLoop], out: Path,
         metrics: dict[str, Any] = acc.result()
         metrics["floor_mte_deg"] = floor_acc.result()["mte_deg"]
         metrics.update(adaptation_block(setup.scenario, adapt, result.meta))
+        metrics.update(monitor_block(loop.controller, result))
         metrics["status"] = result.status
         if result.message:
             metrics["message"] = result.message

@@ -26,7 +26,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from adaptive.base_motion import BaseMotion, BaseMotionStream, base_stream_from_config
-from adaptive.controllers import CONTROLLERS, Controller, NnAdrcController
+from adaptive.controllers import (
+    CONTROLLERS,
+    AssistedAdrc,
+    Controller,
+    MonitorConfig,
+    NnAdrcController,
+)
 from adaptive.hardware import TABLE_DIR as HARDWARE_TABLES
 from adaptive.hardware import load_hardware
 from adaptive.imu import ImuModel
@@ -43,7 +49,8 @@ from .signals import reference_from_config
 
 __all__ = ["ScenarioSetup", "ControllerRun", "setup_scenario", "make_controller",
            "controller_source",
-           "simulate", "run_scenario", "controller_table", "SEGMENT_STEPS", "NOISE_BLOCK",
+           "simulate", "run_scenario", "controller_table", "monitor_block", "SEGMENT_STEPS",
+           "NOISE_BLOCK",
            "DERIVED_FROM"]
 
 log = logging.getLogger(__name__)
@@ -295,6 +302,10 @@ def make_controller(name: str, setup: ScenarioSetup, weights: str | Path | None 
         raise
     except ValueError as exc:
         raise ParameterError(f"{source}: {exc}") from None
+    if isinstance(controller, AssistedAdrc):   # a zero net (training runs) needs no guard
+        controller.monitor_config = (
+            MonitorConfig(enabled=False) if untrained else MonitorConfig.from_dict(
+                setup.scenario.monitor, f"{setup.scenario.path.name}: monitor"))
     if isinstance(controller, NnAdrcController) and not untrained:
         from adaptive.nn import load_compensator  # torch: only where a network is loaded
 
@@ -429,6 +440,7 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
     trainer_sink = schedule.sink() if schedule is not None else None
     consumers = [c for c in (collector, sink, trainer_sink) if c is not None]
     x = loop.initial_state(setup.reference(np.zeros(1))[0])
+    monitor = loop.controller.monitor if isinstance(loop.controller, AssistedAdrc) else None
     out = None
     clock = {"inputs_s": 0.0, "rollout_s": 0.0, "sinks_s": 0.0}
     # an exception (a Ctrl-C) stops loop.run after it has passed its finished chunks on
@@ -457,6 +469,8 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
                     events.append({"kind": "end_stop", "axis": AXES[j],
                                    "t": float((start + k) * setup.loop_config.dt)})
                 contact_prev = contact[-1]
+            if monitor is not None and "rta_trip" in signals:
+                events.extend(monitor.decode(signals, start, setup.loop_config.dt))
             for consumer in consumers:
                 consumer(start, signals)
             clock["sinks_s"] += time.perf_counter() - t_block
@@ -517,8 +531,28 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
     t = np.arange(n_kept, dtype=np.float64) * setup.loop_config.dt
     result = SimResult(t, signals, meta, out.status, out.message, events)
     for event in events:
-        log.warning("end stop touched: %s at t = %.4f s", event["axis"], event["t"])
+        if event["kind"] == "end_stop":
+            log.warning("end stop touched: %s at t = %.4f s", event["axis"], event["t"])
+        else:
+            log.warning("monitor trip %d: %s %s at t = %.4f s (value %s, bound %s)",
+                        event["trip"], event["cause"], event["axis"], event["t"],
+                        event["value"], event["bound"])
     return result
+
+
+def monitor_block(controller: Controller, result: SimResult) -> dict[str, Any]:
+    """The runtime-assurance entries of a controller's ``metrics.json`` (empty for a
+    controller without a monitor): the bounds, every trip (time [s], axis, cause, value and
+    bound in SI) and when the assist was switched off for the run (``disabled_at_s``, None if
+    never)."""
+    if not isinstance(controller, AssistedAdrc):
+        return {}
+    cfg = controller.monitor_config
+    trips = [{k: v for k, v in e.items() if k != "kind"} for e in result.events
+             if e["kind"] == "monitor_trip"]
+    last = [e["t"] for e in trips if e["trip"] >= cfg.max_trips]
+    return {"monitor": {"config": cfg.to_dict(), "n_trips": len(trips), "trips": trips,
+                        "disabled_at_s": last[0] if cfg.enabled and last else None}}
 
 
 def run_scenario(scenario: Scenario, controllers: list[str] | None = None,
@@ -566,6 +600,7 @@ def run_scenario(scenario: Scenario, controllers: list[str] | None = None,
         else:
             floor = result
             metrics["floor_mte_deg"] = metrics["mte_deg"]
+        metrics.update(monitor_block(controller, result))
         metrics["status"] = result.status
         if result.message:
             metrics["message"] = result.message

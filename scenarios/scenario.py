@@ -55,6 +55,19 @@ Optional sections for adaptation (:mod:`scenarios.adaptation`)::
     switch = { t_s = 3.0, weights = "training_example2" }   # optional: offline net switch
 
     [online]                               # adaptive.nn.OnlineConfig fields, detector table
+
+Optional runtime assurance of the assisted controllers (every key optional; defaults in
+:class:`adaptive.controllers.monitor.MonitorConfig`)::
+
+    [monitor]
+    enabled = true
+    error_bound_deg = [0.5, 0.5]           # |ref - encoder| per axis [deg]
+    size_share = 0.4                       # assist torque / drive torque limit
+    rate_share_per_s = 20.0                # its change [torque limit per s]
+    envelope_margin = 0.25                 # net inputs beyond the training range [range]
+    dwell_s = 0.1                          # checks held before (re-)arming [s]
+    blend_s = 0.05                         # authority ramp and weight blend [s]
+    max_trips = 3                          # then the assist is off for the run
 """
 
 from __future__ import annotations
@@ -65,7 +78,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from adaptive.controllers import CONTROLLERS
+from adaptive.controllers import CONTROLLERS, MonitorConfig
 from adaptive.hardware import TABLE_DIR as HARDWARE_TABLES
 from adaptive.imu import ImuModel
 from adaptive.loop import REF_SCHEMES, SCHEMES, TIMING_LIMITS, TIMING_MODES
@@ -85,7 +98,7 @@ _TOP = {"description", "duration_s", "controllers", "plant", "nominal", "timing"
 #: Keys a section may leave out, with their defaults.
 _OPTIONAL = {"timing": {"scheme": "etdrk4", "ref_scheme": "flow"}}
 #: Top-level sections a scenario may leave out.
-_OPTIONAL_SECTIONS = {"controller_overrides", "switch", "learning", "online"}
+_OPTIONAL_SECTIONS = {"controller_overrides", "switch", "learning", "online", "monitor"}
 _ROLE_KEYS = {"controller", "weights", "online"}
 _SECTIONS = {
     "plant": {"params", "params_overrides", "hardware", "disturbance_scale"},
@@ -122,6 +135,9 @@ class Scenario:
     """``adapted_from_s`` and the NN-ADRC roles by name, or empty."""
     online: dict[str, Any] = field(default_factory=dict)
     """The online trainer's table (:class:`adaptive.nn.OnlineConfig`), or empty."""
+    monitor: dict[str, Any] = field(default_factory=dict)
+    """The runtime-assurance table (:class:`adaptive.controllers.MonitorConfig`), or empty
+    (the defaults)."""
 
     @property
     def roles(self) -> dict[str, dict[str, Any]]:
@@ -255,13 +271,18 @@ def load_scenario(name: str | Path, max_duration: float = MAX_DURATION_S) -> Sce
         raise ParameterError(f"{src}: controller_overrides = {overrides!r} must be a table")
     for ctrl in overrides:
         check.choice(ctrl, f"{src}: controller_overrides.{ctrl}", CONTROLLERS)
+    monitor = raw.get("monitor", {})
+    if not isinstance(monitor, Mapping):
+        raise ParameterError(f"{src}: monitor = {monitor!r} must be a table")
+    MonitorConfig.from_dict(monitor, f"{src}: monitor")
     return Scenario(name=path.stem, path=path, description=description,
                     duration=duration, controllers=tuple(ctrls),
                     plant=dict(raw["plant"]), nominal=dict(raw["nominal"]),
                     timing=dict(raw["timing"]), reference=dict(raw["reference"]),
                     base_motion=dict(raw["base_motion"]), sensors=dict(raw["sensors"]),
                     controller_overrides=dict(overrides), switch=dict(raw.get("switch", {})),
-                    learning=dict(raw.get("learning", {})), online=dict(raw.get("online", {})))
+                    learning=dict(raw.get("learning", {})), online=dict(raw.get("online", {})),
+                    monitor=dict(monitor))
 
 
 def training_scenarios() -> list[str]:

@@ -14,8 +14,9 @@ the change times. An :class:`InputSchedule` holds
   run stops at every chunk boundary, where the trainer decides, so that no activation is
   passed over.
 
-The network weights are the tail of NN-ADRC's ``p_ctrl``
-(:class:`adaptive.controllers.NnAdrcController`); the schedule writes them at ``theta_slice``.
+The network weights are part of NN-ADRC's ``p_ctrl``; the schedule writes them with the
+controller's :meth:`~adaptive.controllers.NnAdrcController.install_weights`, which keeps the
+acting ones beside them so that the monitor blends the new ones in.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ class InputChange:
     p_true: NDArray[np.float64] | None = None
     k_dist: NDArray[np.float64] | None = None
     theta: NDArray[np.float64] | None = None
-    """New network parameters (written into ``p_ctrl`` at the schedule's ``theta_slice``)."""
+    """New network parameters (written into ``p_ctrl`` by the schedule's ``install``)."""
 
 
 class InputSchedule:
@@ -55,8 +56,9 @@ class InputSchedule:
         Fixed changes (any order).
     trainer : OnlineTrainer, optional
         The online trainer; it also receives every chunk (:meth:`sink`).
-    theta_slice : slice, optional
-        Where the network parameters sit in ``p_ctrl`` (needed for weight changes).
+    install : callable, optional
+        ``install(p_ctrl, theta) -> p_ctrl`` with new network parameters (needed for weight
+        changes; :meth:`adaptive.controllers.NnAdrcController.install_weights`).
     floor : bool
         A floor run: ``k_dist`` changes are ignored (it stays zero) and no trainer runs.
 
@@ -67,13 +69,15 @@ class InputSchedule:
     """
 
     def __init__(self, changes: list[InputChange], trainer: OnlineTrainer | None = None,
-                 theta_slice: slice | None = None, floor: bool = False) -> None:
+                 install: Callable[[NDArray[np.float64], NDArray[np.float64]],
+                                   NDArray[np.float64]] | None = None,
+                 floor: bool = False) -> None:
         if any(c.theta is not None for c in changes) or trainer is not None:
-            if theta_slice is None:
-                raise ValueError("weight changes need theta_slice (the network's place in p_ctrl)")
+            if install is None:
+                raise ValueError("weight changes need install (how the weights enter p_ctrl)")
         self.changes = sorted(changes, key=lambda c: c.step)
         self.trainer = None if floor else trainer
-        self.theta_slice = theta_slice
+        self.install = install
         self.floor = floor
         self.applied: list[tuple[int, str]] = []
 
@@ -111,10 +115,8 @@ class InputSchedule:
 
     def _with_theta(self, p_ctrl: NDArray[np.float64], theta: NDArray[np.float64]
                     ) -> NDArray[np.float64]:
-        assert self.theta_slice is not None              # checked in __init__
-        out = np.array(p_ctrl, dtype=float)
-        out[self.theta_slice] = theta
-        return out
+        assert self.install is not None                  # checked in __init__
+        return self.install(p_ctrl, theta)
 
     def sink(self) -> Callable[[int, dict[str, NDArray[np.float64]]], None] | None:
         """The trainer as a chunk sink (None without one)."""
