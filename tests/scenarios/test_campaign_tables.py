@@ -252,9 +252,9 @@ def test_weights_enter_the_runs_and_the_key(tmp_path):
     nets[0].write_bytes(b"")
     save_compensator(nets[0], MlpCompensator(seed=0), {})
     _, ctrls = prepare_run(a, a.draw(3))
-    np.testing.assert_array_equal(
-        ctrls["nn_adrc"].params()[-MlpCompensator(seed=0).flat_parameters().size:],
-        MlpCompensator(seed=0).flat_parameters())
+    theta = MlpCompensator(seed=0).flat_parameters()
+    k = ctrls["nn_adrc"].param_names.index("theta0")
+    np.testing.assert_array_equal(ctrls["nn_adrc"].params()[k:k + theta.size], theta)
 
 
 def test_roles_run_with_their_nets(tmp_path):

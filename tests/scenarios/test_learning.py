@@ -130,10 +130,13 @@ def test_nn_adrc_beats_adrc_on_both_axes_without_recompiling(trained, example1):
     assert loop.digest() == loop0.digest()                # new weights, same compiled loop
     mte_adrc, mte_nn = _mte(null), _mte(result)
     assert np.all(mte_nn < 0.8 * mte_adrc), (mte_nn, mte_adrc)
-    # the network inside the compiled loop is torch's, to rounding
+    # the network inside the compiled loop is torch's, to rounding, times the runtime
+    # monitor's authority (0 during its start hold, then ramped to 1)
     X = np.hstack([result.signals[k] for k in ("r_hat", "rd_hat", "rdd_hat")])
-    np.testing.assert_allclose(result.signals["du_nn"], net.model.predict(X), rtol=1e-12,
-                               atol=1e-12)
+    authority = result.signals["rta_gate"][:, :1]
+    assert authority[0] == 0.0 and np.all(authority[200:] == 1.0)
+    np.testing.assert_allclose(result.signals["du_nn"], authority * net.model.predict(X),
+                               rtol=1e-12, atol=1e-12)
     # the ESO sees what the NN leaves (base motion, fit error): z3 below ADRC's estimate
     assert np.all(np.abs(result.signals["z3"]).mean(0) < 0.9 * np.abs(null.signals["z3"]).mean(0))
 
@@ -166,12 +169,14 @@ def test_discrete_ctm_adrc_gain_and_stability():
     ADRC exactly) and still beats the ADRC."""
     sc = dataclasses.replace(load_scenario("example1"), duration=2.0)
     setup = setup_scenario(sc.with_changes(timing={"mode": "discrete"}))
-    shipped, ctrl, _ = _run(setup, "ctm_adrc_ideal")
-    assert ctrl.params()[-2:].tolist() == [0.5, 0.5]
+    _, ctrl, _ = _run(setup, "ctm_adrc_ideal")
+    k = ctrl.param_names.index("dtau_gain_a")
+    assert ctrl.params()[k:k + 2].tolist() == [0.5, 0.5]
     p = ctrl.params()
-    runs = {0.5: shipped}
-    for g in (0.0, 1.0):
-        p[-2:] = g
+    p[ctrl.param_names.index("rta_enabled")] = 0.0     # the dT loop itself, unguarded
+    runs = {}
+    for g in (0.0, 0.5, 1.0):
+        p[k:k + 2] = g
         runs[g], _, _ = _run(setup, "ctm_adrc_ideal", p_ctrl=p.copy())
     np.testing.assert_array_equal(runs[0.0].signals["dtau_ctm"], 0.0)
 

@@ -51,7 +51,9 @@ def nets(net_file):
 def short(name: str, duration: float, **online: object):
     sc = load_scenario(name)
     table = {**sc.online, **TEST_ONLINE, **online}
-    return dataclasses.replace(sc, duration=duration, online=table)
+    # the trainer's own timing, without the monitor's start hold and weight blend
+    return dataclasses.replace(sc, duration=duration, online=table,
+                               monitor={"enabled": False, "blend_s": 0.0})
 
 
 def online_run(nets, duration=3.0, **online):
