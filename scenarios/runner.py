@@ -302,10 +302,12 @@ def make_controller(name: str, setup: ScenarioSetup, weights: str | Path | None 
         raise
     except ValueError as exc:
         raise ParameterError(f"{source}: {exc}") from None
-    if isinstance(controller, AssistedAdrc):   # a zero net (training runs) needs no guard
+    # a zero net (training runs) needs no guard; the monitor is asked for by a [monitor] table
+    if isinstance(controller, AssistedAdrc):
         controller.monitor_config = (
-            MonitorConfig(enabled=False) if untrained else MonitorConfig.from_dict(
-                setup.scenario.monitor, f"{setup.scenario.path.name}: monitor"))
+            MonitorConfig.off() if untrained or setup.scenario.monitor is None
+            else MonitorConfig.from_dict(setup.scenario.monitor,
+                                         f"{setup.scenario.path.name}: monitor"))
     if isinstance(controller, NnAdrcController) and not untrained:
         from adaptive.nn import load_compensator  # torch: only where a network is loaded
 

@@ -56,7 +56,8 @@ Optional sections for adaptation (:mod:`scenarios.adaptation`)::
 
     [online]                               # adaptive.nn.OnlineConfig fields, detector table
 
-Optional runtime assurance of the assisted controllers (every key optional; defaults in
+Optional runtime assurance of the assisted controllers: without the table they run
+unmonitored, as in the paper; with it (every key optional; defaults in
 :class:`adaptive.controllers.monitor.MonitorConfig`)::
 
     [monitor]
@@ -135,9 +136,9 @@ class Scenario:
     """``adapted_from_s`` and the NN-ADRC roles by name, or empty."""
     online: dict[str, Any] = field(default_factory=dict)
     """The online trainer's table (:class:`adaptive.nn.OnlineConfig`), or empty."""
-    monitor: dict[str, Any] = field(default_factory=dict)
-    """The runtime-assurance table (:class:`adaptive.controllers.MonitorConfig`), or empty
-    (the defaults)."""
+    monitor: dict[str, Any] | None = None
+    """The runtime-assurance table (:class:`adaptive.controllers.MonitorConfig`; an empty
+    table: its defaults), or None without one (no monitoring)."""
 
     @property
     def roles(self) -> dict[str, dict[str, Any]]:
@@ -271,10 +272,11 @@ def load_scenario(name: str | Path, max_duration: float = MAX_DURATION_S) -> Sce
         raise ParameterError(f"{src}: controller_overrides = {overrides!r} must be a table")
     for ctrl in overrides:
         check.choice(ctrl, f"{src}: controller_overrides.{ctrl}", CONTROLLERS)
-    monitor = raw.get("monitor", {})
-    if not isinstance(monitor, Mapping):
-        raise ParameterError(f"{src}: monitor = {monitor!r} must be a table")
-    MonitorConfig.from_dict(monitor, f"{src}: monitor")
+    monitor = raw.get("monitor")
+    if monitor is not None:
+        if not isinstance(monitor, Mapping):
+            raise ParameterError(f"{src}: monitor = {monitor!r} must be a table")
+        MonitorConfig.from_dict(monitor, f"{src}: monitor")
     return Scenario(name=path.stem, path=path, description=description,
                     duration=duration, controllers=tuple(ctrls),
                     plant=dict(raw["plant"]), nominal=dict(raw["nominal"]),
@@ -282,7 +284,7 @@ def load_scenario(name: str | Path, max_duration: float = MAX_DURATION_S) -> Sce
                     base_motion=dict(raw["base_motion"]), sensors=dict(raw["sensors"]),
                     controller_overrides=dict(overrides), switch=dict(raw.get("switch", {})),
                     learning=dict(raw.get("learning", {})), online=dict(raw.get("online", {})),
-                    monitor=dict(monitor))
+                    monitor=None if monitor is None else dict(monitor))
 
 
 def training_scenarios() -> list[str]:

@@ -110,9 +110,9 @@ class AssistedAdrc(AdrcController):
         self.n_adrc_params = len(self.param_names)
         self.state_names = self.state_names + self.estimator.state_names
         self.signal_names = self.signal_names + ESTIMATE_SIGNALS
-        self.monitor_config = MonitorConfig()
+        self.monitor_config = MonitorConfig.off()
         """The runtime-assurance bounds (written into ``p_ctrl`` by :meth:`params`; the
-        runner sets them from the scenario's ``[monitor]`` table)."""
+        runner sets them from the scenario's ``[monitor]`` table, off without one)."""
         self.monitor = AssistMonitor((), False, self.torque_limit, timing.dt)
         self.sampled_states: tuple[int, ...] = ()
 

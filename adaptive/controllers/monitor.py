@@ -93,6 +93,13 @@ class MonitorConfig:
     """Trips after which the assist stays off for the rest of the run."""
 
     @classmethod
+    def off(cls) -> MonitorConfig:
+        """No monitoring: the assist at full authority from the first sample and new weights
+        acting in one step, as in the paper (non-finite terms are still blocked). What a
+        scenario without a ``[monitor]`` table runs."""
+        return cls(enabled=False, blend_s=0.0)
+
+    @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str) -> MonitorConfig:
         """Read a ``[monitor]`` table (every key optional; the defaults above).
 
