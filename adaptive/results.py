@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["SimResult", "AXES", "csv_header", "CSV_FORMAT", "SIGNAL_UNITS"]
+__all__ = ["SimResult", "AXES", "csv_header", "CSV_FORMAT", "SIGNAL_UNITS", "TRUTH_SIGNALS"]
 
 AXES = ("azimuth", "elevation")
 #: Number format of every CSV value written by the toolkit.
@@ -37,6 +37,12 @@ SIGNAL_UNITS: dict[str, tuple[str, str]] = {
     "tau_ctm": ("N m", "CTM torque before saturation"),
     "tau_res": ("N m", "Eq. 7 residual: nominal CTM torque at the true motion - motor torque"),
 }
+#: Channels only a simulator has: the plant's state, accelerations, torques, currents, voltages
+#: and end-stop contacts (``adaptive.plant.PLANT_SIGNALS``), and the runner's ``tau_res``
+#: derived from them. Hardware measures the encoders ``y``, the IMU (inside the controller) and
+#: the controller's own signals; nothing that decides at run time may read these.
+TRUTH_SIGNALS = frozenset({"q", "qd", "qdd", "tau_motor", "tau_dist", "tau_stop", "current",
+                           "voltage", "contact", "tau_res"})
 #: Unit as written in a CSV column name (``rad/s^2`` -> ``rad_s2``, as in the flight logs).
 _CSV_UNIT = {"rad": "rad", "rad/s": "rad_s", "rad/s^2": "rad_s2", "N m": "Nm", "A": "A"}
 

@@ -77,7 +77,7 @@ def main() -> None:
                 Xc = _inputs(k)
                 du = trainer.model_.predict(Xc) if trainer.model_ is not None else 0 * Xc[:, :2]
                 sig = {"r_hat": Xc[:, 0:2], "rd_hat": Xc[:, 2:4], "rdd_hat": Xc[:, 4:6],
-                       "y": Xc[:, 0:2], "ref": Xc[:, 0:2], "q": Xc[:, 0:2], "du_nn": du,
+                       "y": Xc[:, 0:2], "ref": Xc[:, 0:2], "du_nn": du,
                        "u_applied": _truth(Xc, 2.0) + Xc[:, 4:6] - du
                        + rng.normal(0.0, 0.3, (CHUNK, 2))}
                 trainer(k0, sig)

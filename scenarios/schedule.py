@@ -54,7 +54,8 @@ class InputSchedule:
     changes : list of InputChange
         Fixed changes (any order).
     trainer : OnlineTrainer, optional
-        The online trainer; it also receives every chunk (:meth:`sink`).
+        The online trainer; it also receives the measured channels of every chunk
+        (:meth:`sink`).
     theta_slice : slice, optional
         Where the network parameters sit in ``p_ctrl`` (needed for weight changes).
     floor : bool
@@ -117,5 +118,14 @@ class InputSchedule:
         return out
 
     def sink(self) -> Callable[[int, dict[str, NDArray[np.float64]]], None] | None:
-        """The trainer as a chunk sink (None without one)."""
-        return self.trainer
+        """The trainer as a chunk sink that passes it the measured signals only
+        (:data:`adaptive.nn.TRAINER_SIGNALS`; no simulator truth), or None without one."""
+        trainer = self.trainer
+        if trainer is None:
+            return None
+        from adaptive.nn import TRAINER_SIGNALS
+
+        def measured(start: int, signals: dict[str, NDArray[np.float64]]) -> None:
+            trainer(start, {n: signals[n] for n in TRAINER_SIGNALS})
+
+        return measured

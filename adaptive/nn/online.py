@@ -35,9 +35,17 @@ Safety
     losses, or a compute time over ``timeout_s`` fail the update: recorded, the last good
     weights stay, and the control loop never stops. The held-out test is open loop; in
     closed loop new weights also change the motion they are judged on, so each accepted
-    update is on probation for ``probation_s`` after it acts: if the mean tracking error
-    ``|ref - q|`` over that span exceeds the span before by more than ``rollback_margin``, the
-    previous weights come back (after the same latency) and the rollback is recorded.
+    update is on probation for ``probation_s`` after it acts: if the mean measured tracking
+    error ``|ref - y|`` (``y`` the encoder reading the controller sees) over that span exceeds
+    the span before by more than ``rollback_margin``, the previous weights come back (after
+    the same latency) and the rollback is recorded.
+Measured signals only
+    Every decision reads what hardware has: the encoders, the controller's estimates and
+    commands (which carry the IMU where the CTM is fed the base), the reference
+    (:data:`TRAINER_SIGNALS`). A chunk holding a simulator-only channel
+    (:data:`adaptive.results.TRUTH_SIGNALS`: the plant's true angle, rate, acceleration,
+    torques, ``tau_res``) is refused; :meth:`scenarios.schedule.InputSchedule.sink` hands the
+    trainer the measured channels alone.
 Latency
     Weights computed from data up to step ``k`` take effect at step ``k + latency_steps``
     whatever the compute took, so reruns are bit-identical; the measured compute time is
@@ -61,6 +69,7 @@ import scipy.signal
 import torch
 from numpy.typing import NDArray
 
+from ..results import TRUTH_SIGNALS
 from .detector import ResidualDetector
 from .lm import LmConfig, LmResult, levenberg_marquardt
 from .mlp import MlpCompensator, MlpLayout, mlp_jacobian, mlp_normalised
@@ -71,9 +80,9 @@ __all__ = ["OnlineTrainer", "UpdateRecord", "TRAINER_SIGNALS", "fit_output_layer
            "rts_smoother"]
 
 log = logging.getLogger(__name__)
-#: Chunk signals the trainer reads (each (m, 2)): NN-ADRC's estimates, commands, encoders,
-#: reference and angles.
-TRAINER_SIGNALS = ("r_hat", "rd_hat", "rdd_hat", "u_applied", "du_nn", "y", "ref", "q")
+#: Chunk signals the trainer reads (each (m, 2)): NN-ADRC's estimates and commands, the
+#: encoders and the reference; nothing only a simulator has (module docstring).
+TRAINER_SIGNALS = ("r_hat", "rd_hat", "rdd_hat", "u_applied", "du_nn", "y", "ref")
 #: Encoder history kept before the window so the smoother's start-up transient is cut off [s].
 SMOOTHER_MARGIN_S = 0.5
 @dataclass(frozen=True)
@@ -309,7 +318,20 @@ class OnlineTrainer:
 
     # -- the sink ------------------------------------------------------------------------
     def __call__(self, start: int, signals: Mapping[str, NDArray[np.float64]]) -> None:
-        """Take one chunk (steps ``start ..``), run the detector, maybe start an update."""
+        """Take one chunk (steps ``start ..``), run the detector, maybe start an update.
+
+        Raises
+        ------
+        ValueError
+            If the chunk holds a simulator-only channel (:data:`~adaptive.results.TRUTH_SIGNALS`)
+            or lacks one of :data:`TRAINER_SIGNALS`.
+        """
+        truth = sorted(TRUTH_SIGNALS & set(signals))
+        missing = [n for n in TRAINER_SIGNALS if n not in signals]
+        if truth or missing:
+            raise ValueError(f"online trainer: a chunk must hold the measured signals "
+                             f"{list(TRAINER_SIGNALS)} only; simulator truth {truth}, "
+                             f"missing {missing}")
         m = signals["y"].shape[0]
         k = np.arange(start, start + m, dtype=np.int64)
         self._append(k, signals)
@@ -362,7 +384,7 @@ class OnlineTrainer:
         keep_from = k[-1] + 1 - int(round((self.config.window_s + SMOOTHER_MARGIN_S) / self.dt))
         names = TRAINER_SIGNALS
         new = {n: np.asarray(signals[n], dtype=float) for n in names}
-        new["err"] = np.abs(signals["ref"] - signals["q"])
+        new["err"] = np.abs(signals["ref"] - signals["y"])     # measured tracking error
         if not self._buf:
             self._buf = new
             self._buf_k = k

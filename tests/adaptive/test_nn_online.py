@@ -57,7 +57,7 @@ def chunk(trainer: OnlineTrainer, start: int, m: int, gain: float,
     rdd = X[:, 4:6]
     noise = np.random.default_rng(start).normal(0.0, 0.3, (m, 2))   # estimator noise
     return {"r_hat": X[:, 0:2], "rd_hat": X[:, 2:4], "rdd_hat": rdd, "y": X[:, 0:2],
-            "ref": X[:, 0:2] + err, "q": X[:, 0:2],
+            "ref": X[:, 0:2] + err,
             "du_nn": du, "u_applied": truth(X, gain) + rdd - du + noise}
 
 

@@ -94,8 +94,9 @@ class Script:
         X = inputs(k)
         du = trainer.model_.predict(X)
         err = np.broadcast_to(self.err[self.name(trainer.model_)], (m, 2))
-        return {"r_hat": X[:, 0:2], "rd_hat": X[:, 2:4], "rdd_hat": X[:, 4:6], "y": self.encoder(k),
-                "ref": err.copy(), "q": np.zeros((m, 2)), "du_nn": du,
+        y = self.encoder(k)
+        return {"r_hat": X[:, 0:2], "rd_hat": X[:, 2:4], "rdd_hat": X[:, 4:6], "y": y,
+                "ref": y + err, "du_nn": du,
                 "u_applied": self.T(k) + noise(k) + X[:, 4:6] - du}
 
     def run(self, trainer: OnlineTrainer, n_steps: int) -> list[tuple[int, int, int | None, str]]:
@@ -321,5 +322,5 @@ def test_samples_at_the_output_bound_count_both_signs() -> None:
     du[30:40, 0] = 4.9                   # inside
     zeros = np.zeros((m, 2))
     trainer(0, {"r_hat": zeros, "rd_hat": zeros, "rdd_hat": zeros, "y": zeros, "ref": zeros,
-                "q": zeros, "du_nn": du, "u_applied": noise(np.arange(m)) - du})
+                "du_nn": du, "u_applied": noise(np.arange(m)) - du})
     assert trainer.summary()["samples_at_output_bound"] == 7 + 13
