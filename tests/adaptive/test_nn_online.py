@@ -234,3 +234,23 @@ def test_update_that_worsens_tracking_in_closed_loop_is_rolled_back(net: MlpComp
         assert (round(r.t_active_s / DT), r.index) in trainer.activations
         assert round(r.t_active_s / DT) == round(r.t_data_end_s / DT) + 100
     assert trainer.pending is not None and trainer.pending[1] is net
+
+
+def test_trainer_inputs_hold_no_simulator_truth(net: MlpCompensator) -> None:
+    from adaptive.nn import TRAINER_SIGNALS
+    from adaptive.plant import PLANT_SIGNALS
+    from adaptive.results import TRUTH_SIGNALS
+
+    assert {"q", "qd", "tau_res", *PLANT_SIGNALS} <= TRUTH_SIGNALS
+    assert not set(TRAINER_SIGNALS) & TRUTH_SIGNALS
+    assert {"y", "ref", "u_applied", "du_nn", "rdd_hat"} <= set(TRAINER_SIGNALS)
+    trainer = OnlineTrainer(config(), DT, net)
+    good = chunk(trainer, 0, CHUNK, 1.0)
+    for name in ("q", "qd", "tau_res"):
+        with pytest.raises(ValueError, match=rf"simulator truth \['{name}'\]"):
+            trainer(0, {**good, name: np.zeros((CHUNK, 2))})
+    with pytest.raises(ValueError, match=r"missing \['y'\]"):
+        trainer(0, {k: v for k, v in good.items() if k != "y"})
+    assert not trainer._buf                     # a refused chunk leaves nothing behind
+    trainer(0, good)
+    assert trainer._buf_k.size == CHUNK

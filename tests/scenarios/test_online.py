@@ -15,14 +15,16 @@ import warnings
 import numpy as np
 import pytest
 
-from adaptive.nn import MlpCompensator, load_compensator, save_compensator
+from adaptive.nn import TRAINER_SIGNALS, MlpCompensator, load_compensator, save_compensator
 from adaptive.nn import online as online_mod
+from adaptive.results import TRUTH_SIGNALS
 from codegen.params import NonphysicalInertiaWarning
 from codegen.validation import ParameterError
 from scenarios import adaptation
 from scenarios.cli import main
 from scenarios.runner import run_scenario
 from scenarios.scenario import SCENARIO_DIR, load_scenario
+from scenarios.schedule import InputSchedule
 
 pytestmark = pytest.mark.filterwarnings("ignore::codegen.params.NonphysicalInertiaWarning")
 DT = 1e-3
@@ -45,7 +47,8 @@ def net_file(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def nets(net_file):
-    return {"training": net_file, "training_example2": net_file}
+    return {name: net_file for name in ("training", "training_example2", "training_imu",
+                                        "training_example2_imu")}
 
 
 def short(name: str, duration: float, **online: object):
@@ -54,10 +57,10 @@ def short(name: str, duration: float, **online: object):
     return dataclasses.replace(sc, duration=duration, online=table)
 
 
-def online_run(nets, duration=3.0, **online):
+def online_run(nets, duration=3.0, scenario="example2", **online):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", NonphysicalInertiaWarning)
-        return run_scenario(short("example2", duration, **online), ["nn_adrc_online"],
+        return run_scenario(short(scenario, duration, **online), ["nn_adrc_online"],
                             with_floor=False, nets=nets)["nn_adrc_online"]
 
 
@@ -207,3 +210,50 @@ def test_online_nets_act_within_their_output_bound(nets):
     du = run.result.signals["du_nn"]
     assert np.abs(du).max() <= 0.1 and np.isclose(np.abs(du).max(), 0.1)
     assert run.metrics["online"]["samples_at_output_bound"] == int(np.sum(np.abs(du) >= 0.1))
+
+
+def trainer_run(nets, monkeypatch, nan_truth: bool):
+    """The IMU-fed Example 2's online role; every simulator-only channel of the chunks handed
+    to the trainer replaced by NaN if ``nan_truth``. Returns the run, the trainer and the
+    truth channels that were handed over."""
+    original = InputSchedule.sink
+    seen: dict = {"truth": set()}
+
+    def sink(self):
+        inner = original(self)
+        seen["trainer"] = self.trainer
+
+        def handed(start, signals):
+            truth = TRUTH_SIGNALS & set(signals)
+            seen["truth"] |= truth
+            if nan_truth:           # a new dict: the other sinks keep the true values
+                signals = {k: np.full_like(v, np.nan) if k in truth else v
+                           for k, v in signals.items()}
+            inner(start, signals)
+
+        return handed if inner is not None else None
+
+    monkeypatch.setattr(InputSchedule, "sink", sink)
+    run = online_run(nets, scenario="example2_imu")
+    monkeypatch.setattr(InputSchedule, "sink", original)
+    return run, seen["trainer"], seen["truth"]
+
+
+def test_trainer_decides_the_same_with_every_truth_channel_nan(nets, monkeypatch):
+    run_t, trainer_t, handed = trainer_run(nets, monkeypatch, nan_truth=False)
+    run_n, trainer_n, _ = trainer_run(nets, monkeypatch, nan_truth=True)
+    # what the runner hands around holds the truth: the plant state, torques, tau_res
+    assert {"q", "qd", "qdd", "tau_motor", "tau_dist", "current", "tau_res"} <= handed
+    strip = ("compute_s", "late")
+    recs_t, recs_n = ([{k: v for k, v in r.items() if k not in strip} for r in tr.records_table()]
+                      for tr in (trainer_t, trainer_n))
+    assert any(r["status"] == "accepted" for r in recs_t), [r["reason"] for r in recs_t]
+    assert json.dumps(recs_n) == json.dumps(recs_t)
+    assert trainer_n.activations == trainer_t.activations
+    np.testing.assert_array_equal(trainer_n.theta_, trainer_t.theta_)
+    assert trainer_t.theta_.shape == (trainer_t.layout.size,) and np.all(np.isfinite(
+        trainer_n.theta_))
+    np.testing.assert_array_equal(run_n.result.signals["du_nn"], run_t.result.signals["du_nn"])
+    assert run_n.result.meta["input_changes"] == run_t.result.meta["input_changes"]
+    # the trainer's channels are real signals of the loop, none of them simulator truth
+    assert set(TRAINER_SIGNALS) <= set(run_t.result.signals) - TRUTH_SIGNALS
