@@ -141,10 +141,11 @@ def reproduce(out: Path, run: Callable[[list[str]], int], quiet: bool = False) -
     for i, (config, scenario, controllers) in enumerate(runs, start=2):
         print(f"[{i}/{n_steps}] {scenario} ({time.perf_counter() - t0:.0f} s so far)",
               flush=True)
-        argv = ["run", scenario, "--out", str(out / scenario), "--weights",
-                str(nets[config.example1_net])]
+        argv = ["run", scenario, "--out", str(out / scenario)]
         if controllers:
             argv += ["--controllers", ",".join(controllers)]
+        if "nn_adrc" in (controllers or load_scenario(scenario).controllers):
+            argv += ["--weights", str(nets[config.example1_net])]   # roles load their own
         if quiet:
             argv.append("--quiet")
         code = run(argv)

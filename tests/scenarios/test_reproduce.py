@@ -76,7 +76,10 @@ def test_both_configurations_run_with_their_own_nets(stand_ins, tmp_path, capsys
     assert set(resolved) == NETS and len(resolved) == len(NETS)  # each net resolved once
     for argv in calls:
         net = "training_imu" if argv[1].endswith("_imu") else "training"
-        assert argv[argv.index("--weights") + 1] == str(tmp_path / f"{net}.safetensors")
+        if argv[1].startswith("example1"):     # plain nn_adrc: the configuration's net
+            assert argv[argv.index("--weights") + 1] == str(tmp_path / f"{net}.safetensors")
+        else:                                  # roles only: they load their own nets
+            assert "--weights" not in argv
         assert argv[argv.index("--out") + 1] == str(tmp_path / "out" / argv[1])
         assert "--quiet" in argv
     assert calls[0][calls[0].index("--controllers") + 1] == "adrc,ctm_adrc,nn_adrc"
