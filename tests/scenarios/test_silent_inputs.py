@@ -203,7 +203,8 @@ def test_a_role_naming_no_training_scenario_fails_when_the_file_loads(tmp_path, 
         load_scenario(path)
     assert str(err.value) == (
         f"user.toml: learning.nn_adrc_old.weights = '{ref}' ({kind}): name a shipped training "
-        "scenario ['training', 'training_example2', 'training_imu'] or a .safetensors file")
+        "scenario ['training', 'training_example2', 'training_example2_imu', 'training_imu'] or a "
+        ".safetensors file")
 
 
 # -- Example 2's non-physical inertia: one line, once, when used -----------------------------------
