@@ -55,7 +55,8 @@ class InputSchedule:
     changes : list of InputChange
         Fixed changes (any order).
     trainer : OnlineTrainer, optional
-        The online trainer; it also receives every chunk (:meth:`sink`).
+        The online trainer; it also receives the measured channels of every chunk
+        (:meth:`sink`).
     install : callable, optional
         ``install(p_ctrl, theta) -> p_ctrl`` with new network parameters (needed for weight
         changes; :meth:`adaptive.controllers.NnAdrcController.install_weights`).
@@ -119,5 +120,14 @@ class InputSchedule:
         return self.install(p_ctrl, theta)
 
     def sink(self) -> Callable[[int, dict[str, NDArray[np.float64]]], None] | None:
-        """The trainer as a chunk sink (None without one)."""
-        return self.trainer
+        """The trainer as a chunk sink that passes it the measured signals only
+        (:data:`adaptive.nn.TRAINER_SIGNALS`; no simulator truth), or None without one."""
+        trainer = self.trainer
+        if trainer is None:
+            return None
+        from adaptive.nn import TRAINER_SIGNALS
+
+        def measured(start: int, signals: dict[str, NDArray[np.float64]]) -> None:
+            trainer(start, {n: signals[n] for n in TRAINER_SIGNALS})
+
+        return measured
