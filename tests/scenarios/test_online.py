@@ -28,8 +28,9 @@ from scenarios.schedule import InputSchedule
 
 pytestmark = pytest.mark.filterwarnings("ignore::codegen.params.NonphysicalInertiaWarning")
 DT = 1e-3
+# timeout_s: the one wall-clock decision, out of reach so no result depends on the machine's load
 TEST_ONLINE = {"window_s": 1.0, "min_window_s": 0.5, "period_s": 0.5, "latency_steps": 500,
-               "max_iter": 3, "trainable": "output_layer", "settle_s": 0.2,
+               "max_iter": 3, "trainable": "output_layer", "settle_s": 0.2, "timeout_s": 600.0,
                "detector": {"drift": 0.5, "threshold": 16.0, "calib_samples": 50}}
 
 
