@@ -130,12 +130,11 @@ def test_nn_adrc_beats_adrc_on_both_axes_without_recompiling(trained, example1):
     assert loop.digest() == loop0.digest()                # new weights, same compiled loop
     mte_adrc, mte_nn = _mte(null), _mte(result)
     assert np.all(mte_nn < 0.8 * mte_adrc), (mte_nn, mte_adrc)
-    # the network inside the compiled loop is torch's, to rounding, times the runtime
-    # monitor's authority (0 during its start hold, then ramped to 1)
+    # the network inside the compiled loop is torch's, to rounding: example1 has no [monitor]
+    # table, so the assist has full authority from the first sample
     X = np.hstack([result.signals[k] for k in ("r_hat", "rd_hat", "rdd_hat")])
-    authority = result.signals["rta_gate"][:, :1]
-    assert authority[0] == 0.0 and np.all(authority[200:] == 1.0)
-    np.testing.assert_allclose(result.signals["du_nn"], authority * net.model.predict(X),
+    np.testing.assert_array_equal(result.signals["rta_gate"], 1.0)
+    np.testing.assert_allclose(result.signals["du_nn"], net.model.predict(X),
                                rtol=1e-12, atol=1e-12)
     # the ESO sees what the NN leaves (base motion, fit error): z3 below ADRC's estimate
     assert np.all(np.abs(result.signals["z3"]).mean(0) < 0.9 * np.abs(null.signals["z3"]).mean(0))
