@@ -57,14 +57,15 @@ def test_failed_run_marks_its_folder_failed(tmp_path):
 
 
 def test_ctrl_c_ends_a_long_run_in_one_line_and_marks_the_folder(tmp_path):
-    # A real SIGINT to `gimbal run` on a 30 min run, sent once its signal file exists, into
+    # A real SIGINT to `gimbal run` on a one-hour run (the longest a scenario takes: several
+    # seconds of wall time on an idle machine), sent once its signal file exists, into
     # the folder of a finished run: exit 130, one line on stderr, no traceback; run.json says
     # interrupted; the partial .h5 holds its samples, marked incomplete; no old metrics.json.
     out = tmp_path / "long"
     assert main(["run", "example1", "--duration", "0.2", "--out", str(out), "--quiet"]) == 0
     assert (out / "metrics.json").is_file()
     proc = subprocess.Popen([sys.executable, "-m", "scenarios.cli", "run", "example1",
-                             "--duration", "1800", "--out", str(out), "--quiet"], cwd=REPO,
+                             "--duration", "3600", "--out", str(out), "--quiet"], cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
@@ -76,7 +77,7 @@ def test_ctrl_c_ends_a_long_run_in_one_line_and_marks_the_folder(tmp_path):
             if proc.poll() is not None:
                 break
             time.sleep(0.05)
-        time.sleep(0.5)                             # a few chunks into the run
+        time.sleep(0.2)                             # a few chunks into the run
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=120)
     finally:
@@ -90,11 +91,11 @@ def test_ctrl_c_ends_a_long_run_in_one_line_and_marks_the_folder(tmp_path):
     status = read_status(out)
     assert status is not None
     assert (status["status"], status["complete"], status["duration_s"]) == (
-        "interrupted", False, 1800.0)
+        "interrupted", False, 3600.0)
     assert "adrc.h5" in status["files"] and not (out / "metrics.json").exists()
     run = read_signals(out / "adrc.h5")
     assert not run.meta["complete"] and run.status == "interrupted"
-    assert 0 < run.t.size < 1_800_000 and "KeyboardInterrupt" in run.message
+    assert 0 < run.t.size < 3_600_000 and "KeyboardInterrupt" in run.message
 
 
 def test_fit_refuses_an_unfinished_run_unless_allowed(tmp_path, capsys):
