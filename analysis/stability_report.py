@@ -157,6 +157,15 @@ def _mode_setup(setup: ScenarioSetup, mode: str) -> ScenarioSetup:
                                loop_config=dataclasses.replace(setup.loop_config, mode=mode))
 
 
+def _with_b_ratio(res: LinearLoopResult, b0: float) -> LinearLoopResult:
+    """``res`` (the loop on the nominal plant, ``b = 1``) with its stable interval of plant-gain
+    factors expressed as ``b/b0`` (the same for the shipped ``b0 = 1``)."""
+    if res.b_ratio_stable is None or b0 == 1.0:
+        return res
+    lo, hi = res.b_ratio_stable
+    return dataclasses.replace(res, b_ratio_stable=(lo / b0, hi / b0))
+
+
 def analyse_stability(scenario: Scenario, comparison: Scenario, sweep_points: int = 9
                       ) -> StabilityReport:
     """Analyse a scenario's ADRC tuning (items 1-3 of the module docstring).
@@ -201,7 +210,8 @@ def analyse_stability(scenario: Scenario, comparison: Scenario, sweep_points: in
         mdt = dt if mode == "discrete" else None
         mdelay = delay if mode == "discrete" else 0
         eso[mode] = {ax: linearise_eso(g[j], dt=mdt) for j, ax in enumerate(AXES)}
-        loops[mode] = {ax: adrc_loop_from_gains(g[j], axis_plant(motors[j]), mdt, mdelay)
+        loops[mode] = {ax: _with_b_ratio(adrc_loop_from_gains(g[j], axis_plant(motors[j]), mdt,
+                                                              mdelay), g[j].b0)
                        for j, ax in enumerate(AXES)}
         gsw[mode] = {ax: gain_sweep(loops[mode][ax], GAIN_RATIOS) for ax in AXES}
         for key in ("omega_o", "omega_c"):

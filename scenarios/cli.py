@@ -36,6 +36,7 @@ _KEPT_ON_INTERRUPT = {
                  "going is marked interrupted in its run.json",
     "fit-disturbance": "no table was written",
     "analyze": "the report is incomplete: run it again",
+    "tune": "every finished trial is kept in the study: the same command resumes",
     "list": "nothing was written",
 }
 #: Nesting of :func:`main` (``gimbal reproduce`` calls it for each step).
@@ -210,6 +211,8 @@ def _run(args: argparse.Namespace) -> int:
         scenario = scenario.with_changes(timing=timing)
     if args.duration is not None:
         scenario = scenario.with_duration(args.duration, "--duration", args.max_duration)
+    if args.controllers_table is not None:
+        scenario = scenario.with_controllers_table(args.controllers_table, "--controllers-table")
     controllers = _controllers(args.controllers, list(scenario.controllers),
                                list(scenario.roles))
     if args.weights is not None and "nn_adrc" not in controllers:
@@ -449,6 +452,8 @@ def _analyze(args: argparse.Namespace) -> int:
 
     check.integer(args.points, "--points", 2, 1000)
     scenario = load_scenario(args.scenario)
+    if args.controllers_table is not None:
+        scenario = scenario.with_controllers_table(args.controllers_table, "--controllers-table")
     args.outputs.folder(Path(args.out), "--out")
     _check_cache(args.outputs)
     compare = args.compare or ("example1" if scenario.name == "example2" else "example2")
@@ -633,6 +638,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--max-disk-gb", type=float, default=5.0,
                      help="refuse a run estimated to write more (default 5)")
     run.add_argument("--weights", help="nn_adrc network file (default: the last `gimbal train`)")
+    run.add_argument("--controllers-table", metavar="FILE",
+                     help="controller configurations (the layout of adaptive/tables/"
+                          "controllers.toml, e.g. a `gimbal tune` result) instead of the "
+                          "shipped ones; the scenario's overrides still apply")
     run.set_defaults(func=_run)
     tr = sub.add_parser("train", help="train the NN compensator (data run + LM fit)")
     tr.add_argument("--scenario", default="training", help="training scenario (name or path)")
@@ -670,6 +679,9 @@ def build_parser() -> argparse.ArgumentParser:
     ana.add_argument("--points", type=int, default=9,
                      help="points of the omega_o and omega_c margin sweeps")
     ana.add_argument("--out", default="runs/analysis", help="output folder")
+    ana.add_argument("--controllers-table", metavar="FILE",
+                     help="analyse the ADRC gains of this controllers table (e.g. a `gimbal "
+                          "tune` result) instead of the shipped one")
     ana.set_defaults(func=_analyze)
     camp = sub.add_parser("campaign", help="Monte Carlo or grid campaign of runs on "
                           "dask.distributed (local cluster by default): results table, "

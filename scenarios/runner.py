@@ -33,7 +33,6 @@ from adaptive.controllers import (
     MonitorConfig,
     NnAdrcController,
 )
-from adaptive.hardware import TABLE_DIR as HARDWARE_TABLES
 from adaptive.hardware import load_hardware
 from adaptive.imu import ImuModel
 from adaptive.loop import ChunkSink, ClosedLoop, LoopConfig
@@ -245,9 +244,10 @@ def _switches(scenario: Scenario) -> list[tuple[str, float]]:
 def controller_table(name: str, scenario: Scenario) -> dict[str, Any]:
     """The controller's configuration: shipped defaults, their discrete-mode entries if the
     scenario runs discrete, then the scenario's own overrides."""
-    defaults = read_table(HARDWARE_TABLES / "controllers.toml")
+    defaults = read_table(scenario.controllers_table)
     if name not in defaults:
-        raise ParameterError(f"controllers.toml has no configuration for {name!r}")
+        raise ParameterError(f"{scenario.controllers_table.name} has no configuration for "
+                             f"{name!r}")
     table = defaults[name]
     if scenario.timing["mode"] == "discrete":
         table = merge_tables(table, defaults.get(f"{name}_discrete", {}))
@@ -261,9 +261,9 @@ def controller_table(name: str, scenario: Scenario) -> dict[str, Any]:
 def controller_source(name: str, scenario: Scenario) -> str:
     """Where a controller's configuration comes from, for error messages: the shipped table,
     its discrete-mode entries and the scenario's overrides, as far as they take part."""
-    parts = [f"controllers.toml [{name}]"]
+    parts = [f"{scenario.controllers_table.name} [{name}]"]
     if (scenario.timing["mode"] == "discrete"
-            and f"{name}_discrete" in read_table(HARDWARE_TABLES / "controllers.toml")):
+            and f"{name}_discrete" in read_table(scenario.controllers_table)):
         parts.append(f"[{name}_discrete]")
     if name in scenario.controller_overrides:
         parts.append(f"{scenario.path.name} [controller_overrides.{name}]")

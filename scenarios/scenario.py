@@ -88,9 +88,12 @@ from codegen.params import TABLE_DIR as PARAM_TABLES
 from codegen.validation import ParameterError, merge_tables, read_table
 
 __all__ = ["Scenario", "load_scenario", "discover", "training_scenarios", "check_timing",
-           "check_duration", "SCENARIO_DIR", "MAX_DURATION_S"]
+           "check_duration", "check_controllers_table", "SCENARIO_DIR", "MAX_DURATION_S",
+           "CONTROLLERS_TABLE"]
 
 SCENARIO_DIR = Path(__file__).resolve().parent
+#: The shipped controller configurations (``adaptive/tables/controllers.toml``).
+CONTROLLERS_TABLE = HARDWARE_TABLES / "controllers.toml"
 #: Longest run accepted unless raised explicitly (``load_scenario(max_duration=...)``,
 #: ``gimbal run --max-duration``) [s]: an hour at 1 ms is 3.6 million steps.
 MAX_DURATION_S = 3600.0
@@ -139,6 +142,9 @@ class Scenario:
     monitor: dict[str, Any] | None = None
     """The runtime-assurance table (:class:`adaptive.controllers.MonitorConfig`; an empty
     table: its defaults), or None without one (no monitoring)."""
+    controllers_table: Path = CONTROLLERS_TABLE
+    """The controller configurations the scenario's overrides apply to (the shipped
+    ``controllers.toml``, or a user's table: ``gimbal run --controllers-table``)."""
 
     @property
     def roles(self) -> dict[str, dict[str, Any]]:
@@ -152,6 +158,12 @@ class Scenario:
         value = check_duration(duration, where, float(self.timing["dt_s"]), max_duration)
         return dataclasses.replace(self, duration=value)
 
+    def with_controllers_table(self, path: str | Path, where: str) -> Scenario:
+        """A copy whose controllers come from the table ``path`` (checked by
+        :func:`check_controllers_table`; ``where`` names the option, e.g.
+        ``"--controllers-table"``)."""
+        return dataclasses.replace(self, controllers_table=check_controllers_table(path, where))
+
     def with_changes(self, **sections: Mapping[str, Any]) -> Scenario:
         """A copy with the given sections' entries replaced (e.g. ``timing={"mode": ...}``)."""
         data = {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -160,6 +172,29 @@ class Scenario:
                 raise ValueError(f"{self.path.name}: no section {key!r} to change")
             data[key] = merge_tables(data[key], value)
         return Scenario(**data)
+
+
+def check_controllers_table(path: str | Path, where: str) -> Path:
+    """A controllers table file (the layout of ``adaptive/tables/controllers.toml``): an
+    existing TOML file whose ``[adrc]`` table is present.
+
+    Raises
+    ------
+    ParameterError
+        Naming ``where`` and the file when it is missing, not TOML or has no ``[adrc]``.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ParameterError(f"{where} {path}: no such file (a controllers table in the layout "
+                             f"of {CONTROLLERS_TABLE.name})")
+    try:
+        raw = read_table(p)
+    except ParameterError as exc:
+        raise ParameterError(f"{where}: {exc}") from None
+    if not isinstance(raw.get("adrc"), Mapping):
+        raise ParameterError(f"{where} {path}: has no [adrc] table (found: "
+                             f"{sorted(k for k, v in raw.items() if isinstance(v, Mapping))})")
+    return p.resolve()
 
 
 def check_timing(timing: Mapping[str, Any], src: str) -> float:
