@@ -27,6 +27,7 @@ from .linear_loop import (
     LoopMargins,
     adrc_closed_loop,
     adrc_loop_from_gains,
+    adrc_loop_margins,
     axis_plant,
     gain_sweep,
     linear_adrc_loop,
@@ -36,6 +37,7 @@ from .linear_loop import (
 )
 from .metrics import improvement_percent, metrics_table, mte, tracking_metrics
 from .plots import plot_error, plot_torques, plot_tracking, plot_window_mte
+from .robustness import AxisRobustness, RobustnessLimits, axis_robustness, constraint_values
 from .stability_markdown import report_markdown
 from .stability_plots import (
     plot_eso_bandwidth,
@@ -56,6 +58,7 @@ from .stability_report import (
 from .streaming import Envelope, MetricsAccumulator, window_drift
 
 __all__ = [
+    "AxisRobustness",
     "Envelope",
     "Eq7Fit",
     "EsoLinearisation",
@@ -64,12 +67,16 @@ __all__ = [
     "LoopMargins",
     "MetricsAccumulator",
     "RealLoopPoint",
+    "RobustnessLimits",
     "StabilityReport",
     "adrc_closed_loop",
     "adrc_loop_from_gains",
+    "adrc_loop_margins",
     "analyse_stability",
+    "axis_robustness",
     "axis_mechanics",
     "axis_plant",
+    "constraint_values",
     "discrete_eso_gains",
     "eso_bandwidth_vs_amplitude",
     "fal_describing_gain",

@@ -45,6 +45,7 @@ __all__ = [
     "linear_adrc_loop",
     "adrc_closed_loop",
     "adrc_loop_from_gains",
+    "adrc_loop_margins",
     "axis_plant",
     "LoopMargins",
     "loop_margins",
@@ -273,6 +274,28 @@ def adrc_loop_from_gains(gains: AdrcGains, plant: ct.LTI, dt: float | None = Non
     """
     eso = linearise_eso(gains)
     return _analyse(eso.gains, gains.k1, gains.k2, gains.b0, plant, dt, delay_steps)
+
+
+def adrc_loop_margins(gains: AdrcGains, plant: ct.LTI, dt: float | None = None,
+                      delay_steps: int = 0) -> tuple[LoopMargins, ct.StateSpace]:
+    """The margins of :func:`adrc_loop_from_gains` without its other figures, and the closed
+    loop's response to measurement noise: the cheap path for many tunings
+    (:mod:`analysis.robustness`).
+
+    Returns
+    -------
+    LoopMargins
+        Of the loop broken at the plant input (``gain_interval`` is ``None`` when the loop is
+        unstable at the analysed plant).
+    ct.StateSpace
+        From a measurement noise ``n`` [rad] added to ``y`` to the command ``u`` [rad/s^2],
+        ``-C_y / (1 + C_y P)`` (discrete: sampled, with the delay).
+    """
+    eso = linearise_eso(gains)
+    ctrl, p, loop, _ = _interconnect(eso.gains, gains.k1, gains.k2, gains.b0, plant, dt,
+                                     delay_steps)
+    noise = ct.feedback(ct.ss(ctrl[0, 1]), p, sign=1)      # u = C[0, 1] (P u + n)
+    return loop_margins(loop), noise
 
 
 def linear_adrc_loop(omega_c: float, omega_o: float, b0: float, plant: ct.LTI,
