@@ -7,6 +7,7 @@ from .campaign_results import read_results
 from .outputs import OutputOptions, estimate_run, run_to_files
 from .runner import ControllerRun, ScenarioSetup, run_scenario, setup_scenario, simulate
 from .scenario import Scenario, discover, load_scenario
+from .tune import TuneSettings, run_tuning
 
 __all__ = [
     "Campaign",
@@ -14,6 +15,7 @@ __all__ = [
     "OutputOptions",
     "Scenario",
     "ScenarioSetup",
+    "TuneSettings",
     "discover",
     "discover_campaigns",
     "estimate_run",
@@ -23,6 +25,7 @@ __all__ = [
     "run_campaign",
     "run_scenario",
     "run_to_files",
+    "run_tuning",
     "setup_scenario",
     "simulate",
     "write_report",

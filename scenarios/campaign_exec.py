@@ -36,7 +36,7 @@ from .campaign import Campaign
 from .campaign_results import RESULTS_FILE, ResultsTable
 from .campaign_runs import RunRecord, run_batch
 
-__all__ = ["run_campaign", "CampaignProgress", "CampaignOutcome", "local_client",
+__all__ = ["run_campaign", "CampaignProgress", "CampaignOutcome", "local_client", "dask_client",
            "check_scheduler", "parse_ids", "DEFAULT_BATCH", "MAX_WORKERS"]
 
 log = logging.getLogger(__name__)
@@ -116,7 +116,16 @@ def local_client(workers: int) -> Iterator[Any]:
 
 
 @contextmanager
-def _client(workers: int, scheduler: str | None) -> Iterator[Any]:
+def dask_client(workers: int, scheduler: str | None) -> Iterator[Any]:
+    """A ``distributed.Client``: on a fresh local cluster of ``workers`` processes
+    (:func:`local_client`), or connected to the running scheduler at ``scheduler``; closed on
+    exit.
+
+    Raises
+    ------
+    ParameterError
+        Naming ``--scheduler`` if it cannot be reached.
+    """
     if scheduler is None:
         with local_client(workers) as client:
             yield client
@@ -262,7 +271,7 @@ def run_campaign(campaign: Campaign, out: Path, *, runs: int | None = None,
             elif client is not None:
                 _distribute(client, campaign, batches, record, outcome)
             else:
-                with _client(workers, scheduler) as new_client:
+                with dask_client(workers, scheduler) as new_client:
                     _distribute(new_client, campaign, batches, record, outcome)
         finally:
             table.compact()

@@ -48,8 +48,8 @@ from .runner import (
 )
 from .scenario import Scenario
 
-__all__ = ["RunRecord", "run_batch", "run_one", "prepare_run", "METRICS", "LOOP_CACHE_SIZE",
-           "STATUSES"]
+__all__ = ["RunRecord", "run_batch", "run_one", "prepare_run", "cached_loop", "METRICS",
+           "LOOP_CACHE_SIZE", "STATUSES"]
 
 #: Per-controller metrics of a run, each per axis (``analysis.metrics.tracking_metrics``).
 METRICS = ("mte_deg", "max_err_deg", "rms_err_deg", "peak_torque_Nm", "end_stop_contacts")
@@ -192,8 +192,10 @@ def _with_params(setup: ScenarioSetup, changes: dict[str, tuple[str, float]]) ->
     return dataclasses.replace(setup, plant=plant)
 
 
-def _loop(setup: ScenarioSetup, controller: Controller) -> ClosedLoop:
-    """A loop of this shape from the process's cache (built on first use)."""
+def cached_loop(setup: ScenarioSetup, controller: Controller) -> ClosedLoop:
+    """The closed loop of ``controller`` on ``setup`` from this process's cache (built on
+    first use; the key is what shapes the generated code, not the inputs ``p_true``,
+    ``k_dist``, ``p_ctrl``)."""
     plant = setup.plant
     hw = plant.hardware
     key = json.dumps({"motors": [asdict(m) for m in hw.motors], "end_stop": asdict(hw.end_stop),
@@ -255,7 +257,7 @@ def _simulate_batch(campaign: Campaign, items: list[tuple[ScenarioSetup, str, Co
     groups: dict[tuple[int, int], list[int]] = {}
     for i, (setup, name, controller) in enumerate(items):
         try:
-            loop = _loop(setup, controller)
+            loop = cached_loop(setup, controller)
             schedule = make_schedule(name, loop, setup, False, campaign.nets)
         except Exception as exc:   # recorded, never stops the campaign
             out[i] = _error(exc)
@@ -272,7 +274,7 @@ def _simulate_batch(campaign: Campaign, items: list[tuple[ScenarioSetup, str, Co
         groups.setdefault((id(loop), setup.n), []).append(i)
     for members in groups.values():
         setups = [items[i][0] for i in members]
-        loop = _loop(items[members[0]][0], items[members[0]][2])
+        loop = cached_loop(items[members[0]][0], items[members[0]][2])
         try:
             inputs = [s.inputs(0, s.n) for s in setups]
             runs = loop.run_batch(

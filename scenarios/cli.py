@@ -574,6 +574,99 @@ def _campaign(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tune(args: argparse.Namespace) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from analysis.robustness import RobustnessLimits
+    from codegen import validation as check
+
+    from .campaign_exec import check_scheduler
+    from .scenario import load_scenario
+    from .tune import STUDY_FILE, TuneProgress, TuneSettings, run_tuning
+    from .tune_outputs import write_outputs
+
+    if not args.verbose:
+        import distributed  # noqa: F401  (its import sets its loggers' levels)
+
+        logging.getLogger("distributed").setLevel(logging.WARNING)
+    if args.controller != "adrc":
+        raise check.ParameterError(f"--controller {args.controller!r}: gimbal tune tunes the "
+                                   "ADRC's gains (the assisted controllers run them); allowed: "
+                                   "['adrc']")
+    if args.scheduler is not None:
+        check_scheduler(args.scheduler)
+    b_lo, b_hi = _pair(args.b_ratio, "--b-ratio")
+    limits = RobustnessLimits(
+        phase_margin_deg=check.number(args.phase_margin, "--phase-margin", 0.0, 90.0,
+                                      hi_open=True, unit="deg"),
+        gain_margin_db=check.number(args.gain_margin, "--gain-margin", 0.0, 60.0, unit="dB"),
+        delay_margin_samples=check.number(args.delay_margin, "--delay-margin", 0.0, 1000.0,
+                                          unit="samples"),
+        b_ratio_range=(check.number(b_lo, "--b-ratio (low end)", 0.0, 1.0, lo_open=True),
+                       check.number(b_hi, "--b-ratio (high end)", 1.0, 1000.0)),
+        torque_noise_share=check.number(args.torque_noise, "--torque-noise", 0.0, 100.0,
+                                        lo_open=True, unit="%") / 100.0,
+        torque_limit_share=check.number(args.torque_limit_time, "--torque-limit-time", 0.0,
+                                        100.0, unit="%") / 100.0)
+    scenario = load_scenario(args.scenario)
+    if args.mode:
+        scenario = scenario.with_changes(timing={"mode": args.mode})
+    if args.duration is not None:
+        scenario = scenario.with_duration(args.duration, "--duration")
+    if args.controllers_table is not None:
+        scenario = scenario.with_controllers_table(args.controllers_table, "--controllers-table")
+    settings = TuneSettings(scenario, trials=args.trials, seed=args.seed, sampler=args.sampler,
+                            batch_size=args.batch_size, draws=args.draws,
+                            example2_plant=not args.no_example2, td=args.tune_td, limits=limits)
+    out = args.outputs.folder(Path(args.out), "--out")
+    _check_cache(args.outputs)
+    where = (f"scheduler {args.scheduler}" if args.scheduler else
+             "in-process" if args.workers == 0 else f"{args.workers} local Dask workers")
+    print(f"gimbal tune {scenario.name} ({scenario.timing['mode']}, {scenario.duration:g} s): "
+          f"{args.trials} trials, sampler {args.sampler}, seed {args.seed}, {where} -> {out}")
+    args.kept = (f"every finished trial is kept in {out / STUDY_FILE}: the same command "
+                 "resumes")
+    t0 = time.perf_counter()
+
+    def progress(state: TuneProgress) -> None:
+        if not args.quiet:
+            print(f"  {state.line()} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr,
+                  flush=True)
+
+    study = run_tuning(settings, out, workers=args.workers, scheduler=args.scheduler,
+                       progress=progress)
+    data = write_outputs(settings, study, out)
+    chosen, legacy = data["chosen"], data["legacy"]
+    for label, d in (("chosen", chosen), ("scenario's tuning", legacy)):
+        if d is None:
+            continue
+        r = d["result"]
+        nominal = r["mte_by_condition_deg"]["nominal"]
+        print(f"  {label} (trial {d['number']}, {'feasible' if r['feasible'] else 'infeasible'}"
+              f"): " + ", ".join(f"{k} = {v:.4g}" for k, v in d["params"].items()))
+        print(f"    MTE objective {r['mte_deg']:.4f} deg, largest Ms {r['ms']:.2f}; "
+              f"{scenario.name} MTE az / el {nominal[0]:.4f} / {nominal[1]:.4f} deg, floor "
+              f"{d['floor_mte_deg'][0]:.4f} / {d['floor_mte_deg'][1]:.4f} deg")
+    print(f"  {data['trials_complete']} trials, {data['feasible']} feasible, Pareto front "
+          f"{len(data['pareto'])}; {time.perf_counter() - t0:.0f} s")
+    print(f"  wrote {out}/controllers.toml, tune.json, pareto.png, pareto.csv, report.md")
+    return 0
+
+
+def _pair(text: str, option: str) -> tuple[float, float]:
+    """``"LO,HI"`` as two floats (errors name ``option``)."""
+    from codegen.validation import ParameterError
+
+    parts = text.split(",")
+    try:
+        lo, hi = (float(p) for p in parts)
+    except ValueError:
+        raise ParameterError(f"{option} {text!r}: expected two numbers LO,HI (e.g. 0.5,2)"
+                             ) from None
+    return lo, hi
+
+
 def _list(args: argparse.Namespace) -> int:
     from adaptive.controllers import CONTROLLERS
 
@@ -703,6 +796,48 @@ def build_parser() -> argparse.ArgumentParser:
                       help=f"runs per task (default {DEFAULT_BATCH})")
     camp.add_argument("--quiet", action="store_true", help="no progress lines")
     camp.set_defaults(func=_campaign)
+    tune = sub.add_parser("tune", help="tune the ADRC bandwidths for the least MTE over a set "
+                          "of conditions under robustness constraints; resumes into the same "
+                          "--out")
+    tune.add_argument("scenario", help="scenario name (see `gimbal list`) or .toml path")
+    tune.add_argument("--controller", default="adrc", help="controller to tune (adrc)")
+    tune.add_argument("--trials", type=int, default=200, help="complete trials (default 200)")
+    tune.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
+    tune.add_argument("--sampler", default="tpe",
+                      choices=["tpe", "tpe-mo", "gp", "nsga2", "cmaes", "random"],
+                      help="optimiser (default tpe: see the README's Tuning section)")
+    tune.add_argument("--batch-size", type=int, default=8,
+                      help="trials evaluated together (default 8)")
+    tune.add_argument("--workers", type=int, default=0,
+                      help="local Dask worker processes (default 0: in this process)")
+    tune.add_argument("--scheduler", help="address of a running Dask scheduler "
+                      "(tcp://host:8786) instead")
+    tune.add_argument("--mode", choices=["continuous", "discrete"],
+                      help="timing mode of the simulations (default: the scenario's)")
+    tune.add_argument("--duration", type=float, help="override the duration [s]")
+    tune.add_argument("--draws", type=int, default=3,
+                      help="uncertainty draws of the robustness campaign among the conditions "
+                      "(default 3)")
+    tune.add_argument("--no-example2", action="store_true",
+                      help="leave Example 2's plant out of the conditions")
+    tune.add_argument("--tune-td", action="store_true", help="also tune the TD's r and h0")
+    tune.add_argument("--controllers-table", metavar="FILE",
+                      help="start from this controllers table instead of the shipped one")
+    tune.add_argument("--phase-margin", type=float, default=30.0,
+                      help="least phase margin [deg] (default 30)")
+    tune.add_argument("--gain-margin", type=float, default=6.0,
+                      help="least lower and upper gain margin [dB] (default 6)")
+    tune.add_argument("--delay-margin", type=float, default=2.0,
+                      help="least delay margin [samples] (default 2)")
+    tune.add_argument("--b-ratio", default="0.5,2",
+                      help="b/b0 range the stable interval must contain (default 0.5,2)")
+    tune.add_argument("--torque-noise", type=float, default=1.0,
+                      help="largest RMS torque from encoder noise [%% of the limit] (default 1)")
+    tune.add_argument("--torque-limit-time", type=float, default=1.0,
+                      help="largest time at the torque limit [%% of the run] (default 1)")
+    tune.add_argument("--out", required=True, help="output folder (holds the study)")
+    tune.add_argument("--quiet", action="store_true", help="no progress lines")
+    tune.set_defaults(func=_tune)
     lst = sub.add_parser("list", help="list the shipped scenarios, campaigns and controllers")
     lst.set_defaults(func=_list)
     for command in sub.choices.values():  # -v after the sub-command too: `gimbal run x -v`

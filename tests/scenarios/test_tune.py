@@ -1,0 +1,233 @@
+"""gimbal tune: the optimiser on an analytic problem, constraints, resume, outputs, the CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from adaptive.results import AXES
+from scenarios.cli import main
+from scenarios.scenario import load_scenario
+from scenarios.tune import TuneSettings, completed_trials, load_study, run_tuning
+from scenarios.tune_outputs import choose, controllers_table, pareto_front, toml_text
+from scenarios.tuning import MODES, SearchSpace, TrialResult, constraint_names
+
+REPO = Path(__file__).resolve().parents[2]
+#: The analytic problem's unconstrained optimum and the constraint's bound.
+OPTIMUM = {"omega_o": 300.0, "omega_c": 80.0, "b0": 1.2}
+OMEGA_O_MAX = 200.0       # omega_o_azimuth above it is infeasible
+
+
+def _span(name: str) -> float:
+    lo, hi = getattr(SearchSpace(), name)
+    return math.log(hi / lo)
+
+
+def analytic(params_list: list[dict[str, float]]) -> list[TrialResult]:
+    """MTE = 0.01 + the sum of squared log-distances to OPTIMUM, each over its search range's
+    log-width; omega_o_azimuth <= 200 is required, so the constrained optimum has
+    omega_o_azimuth = 200 and the rest at OPTIMUM."""
+    out = []
+    for p in params_list:
+        f = 0.01 + sum((math.log(p[f"{k}_{ax}"] / v) / _span(k)) ** 2
+                       for k, v in OPTIMUM.items() for ax in AXES)
+        cons = dict.fromkeys(constraint_names(), -1.0)
+        cons["continuous.azimuth.delay_margin"] = (p["omega_o_azimuth"] - OMEGA_O_MAX) / 100
+        out.append(TrialResult(f, 1.0 + 1.0 / p["omega_c_azimuth"], cons,
+                               {"nominal": [f, f]}, [0.0, 0.0], {}, True))
+    return out
+
+
+def _settings(**kw) -> TuneSettings:
+    sc = load_scenario("example1").with_duration(kw.pop("duration", 0.5), "test")
+    return TuneSettings(sc, **{"draws": 0, "example2_plant": False, **kw})
+
+
+def test_tpe_finds_the_constrained_optimum_of_an_analytic_problem(tmp_path) -> None:
+    study = run_tuning(_settings(trials=1, seed=3, batch_size=8), tmp_path, evaluate=analytic)
+    # the unconstrained optimum, infeasible and better than anything feasible, is a trial
+    study.enqueue_trial({f"{k}_{ax}": v for k, v in OPTIMUM.items() for ax in AXES})
+    study = run_tuning(_settings(trials=160, seed=3, batch_size=8), tmp_path,
+                       evaluate=analytic)
+    trials = completed_trials(study)
+    assert trials[1].user_attrs["result"]["mte_deg"] == pytest.approx(0.01)
+    assert not trials[1].user_attrs["result"]["feasible"]
+    best = choose(trials)
+    assert best.params["omega_o_azimuth"] <= OMEGA_O_MAX          # never an infeasible one
+    # the constrained optimum: omega_o_azimuth on its bound, the others at OPTIMUM
+    assert best.params["omega_o_azimuth"] == pytest.approx(OMEGA_O_MAX, rel=0.1)
+    for key, value in OPTIMUM.items():
+        if key != "omega_o":
+            for ax in AXES:
+                assert best.params[f"{key}_{ax}"] == pytest.approx(value, rel=0.25), key
+    floor = 0.01 + (math.log(OMEGA_O_MAX / OPTIMUM["omega_o"]) / _span("omega_o")) ** 2
+    # 0.0208; TPE reaches 0.053 in 160 trials (CMA-ES 0.030, random search 0.18)
+    assert floor <= best.user_attrs["result"]["mte_deg"] < floor + 0.035
+    # random search with the same budget does worse (the sampler learns)
+    rnd = run_tuning(_settings(trials=160, seed=3, batch_size=8, sampler="random"),
+                     tmp_path / "random", evaluate=analytic)
+    assert choose(completed_trials(rnd)).user_attrs["result"]["mte_deg"] > \
+        3 * best.user_attrs["result"]["mte_deg"]
+
+
+def test_choice_and_front_skip_infeasible_trials() -> None:
+    class T:
+        def __init__(self, n, mte, ms, feasible):
+            self.number, self.params = n, {}
+            self.user_attrs = {"result": {"mte_deg": mte, "ms": ms, "feasible": feasible,
+                                          "simulated": True}}
+
+    trials = [T(0, 0.01, 1.5, False), T(1, 0.05, 2.0, True), T(2, 0.08, 1.4, True),
+              T(3, 0.06, 2.1, True), T(4, 0.02, 1.3, False)]
+    assert choose(trials).number == 1
+    assert [t.number for t in pareto_front(trials)] == [2, 1]
+    assert choose(trials[:1]) is None
+
+
+def test_an_interrupted_batch_is_asked_again_and_the_tuning_ends_as_an_uninterrupted_one(
+        tmp_path) -> None:
+    import optuna
+
+    settings = _settings(trials=24, seed=5, batch_size=4)
+    whole = completed_trials(run_tuning(settings, tmp_path / "whole", evaluate=analytic))
+    part = _settings(trials=8, seed=5, batch_size=4)
+    study = run_tuning(part, tmp_path / "part", evaluate=analytic)
+    dists = completed_trials(study)[1].distributions
+    study.ask(dists)                                     # a batch that never finished
+    study.ask(dists)
+    resumed = run_tuning(settings, tmp_path / "part", evaluate=analytic)
+    states = [t.state for t in resumed.get_trials(deepcopy=False)]
+    assert states.count(optuna.trial.TrialState.FAIL) == 2
+    again = completed_trials(resumed)
+    assert [t.params for t in again] == [t.params for t in whole]
+    assert [t.values for t in again] == [t.values for t in whole]
+
+
+def test_a_study_of_other_settings_is_refused(tmp_path) -> None:
+    run_tuning(_settings(trials=2, seed=1, batch_size=2), tmp_path, evaluate=analytic)
+    with pytest.raises(ValueError, match=r"other settings \(seed differ\)"):
+        run_tuning(_settings(trials=2, seed=2, batch_size=2), tmp_path, evaluate=analytic)
+
+
+def _tune_cmd(out: Path, *extra: str, trials: int = 6) -> list[str]:
+    return ["tune", "example1", "--trials", str(trials), "--batch-size", "3", "--duration",
+            "0.3", "--draws", "1", "--phase-margin", "25", "--seed", "4", "--out", str(out),
+            "--quiet", *extra]
+
+
+def test_tune_writes_a_table_that_analyze_accepts_and_that_meets_the_limits(
+        tmp_path, capsys) -> None:
+    out = tmp_path / "tune"
+    assert main(_tune_cmd(out)) == 0
+    data = json.loads((out / "tune.json").read_text())
+    assert data["trials_complete"] == 6 and data["conditions"] == ["nominal", "draw0",
+                                                                   "example2_plant"]
+    chosen = data["chosen"]
+    assert chosen["result"]["feasible"]
+    # the first trial is the scenario's tuning, measured on the same conditions
+    assert data["legacy"]["number"] == 0 and data["legacy"]["params"]["omega_o_azimuth"] == 50
+    # the same command again gives the same numbers
+    assert main(_tune_cmd(tmp_path / "again")) == 0
+    again = json.loads((tmp_path / "again" / "tune.json").read_text())
+    assert again["trials"] == data["trials"]
+    for name in ("controllers.toml", "pareto.png", "pareto.csv", "report.md"):
+        assert (out / name).stat().st_size > 0
+    assert "Chosen tuning" in (out / "report.md").read_text()
+    ana = tmp_path / "analysis"
+    assert main(["analyze", "--controllers-table", str(out / "controllers.toml"), "--points",
+                 "2", "--out", str(ana)]) == 0
+    report = json.loads((ana / "analysis.json").read_text())
+    for mode in MODES:
+        for ax in AXES:
+            lp = report["axes"][ax]["loop_by_mode"][mode]
+            mine = chosen["result"]["robustness"][mode][ax]
+            assert lp["phase_margin_deg"] == pytest.approx(mine["phase_margin_deg"], rel=1e-9)
+            assert lp["phase_margin_deg"] >= 25.0
+            assert min(lp["gain_margins_db"]) >= 6.0
+            assert lp["delay_margin_s"] >= 2 * 1e-3
+            lo, hi = lp["b_ratio_stable"]
+            assert lo <= 0.5 and hi >= 2.0
+            assert lp["b_ratio_stable"] == pytest.approx(mine["b_ratio_stable"], rel=1e-6)
+    # gimbal run with the table runs the tuned gains
+    run = tmp_path / "run"
+    assert main(["run", "example1", "--controllers-table", str(out / "controllers.toml"),
+                 "--duration", "0.3", "--out", str(run), "--quiet", "--csv", "none"]) == 0
+    mte = json.loads((run / "metrics.json").read_text())["controllers"]["adrc"]["mte_deg"]
+    nominal = chosen["result"]["mte_by_condition_deg"]["nominal"]
+    assert [mte["azimuth"], mte["elevation"]] == pytest.approx(nominal, rel=1e-9)
+
+
+def test_the_written_table_holds_the_chosen_gains(tmp_path) -> None:
+    settings = _settings(trials=1)
+    params = {"omega_o_azimuth": 120.0, "omega_c_azimuth": 60.0, "b0_azimuth": 1.1,
+              "omega_o_elevation": 90.0, "omega_c_elevation": 70.0, "b0_elevation": 0.9}
+    path = tmp_path / "c.toml"
+    path.write_text(toml_text(controllers_table(settings, params), "header"))
+    sc = settings.scenario.with_controllers_table(path, "--controllers-table")
+    from scenarios.runner import make_controller, setup_scenario
+
+    ctrl = make_controller("adrc", setup_scenario(sc))
+    az, el = ctrl.gains
+    assert az.k1 == pytest.approx(60.0**2) and az.beta01 == pytest.approx(3 * 120.0)
+    assert el.b0 == pytest.approx(0.9) and el.k2 == pytest.approx(2 * 70.0)
+    assert make_controller("nn_adrc", setup_scenario(sc), untrained=True).gains[0].b0 == \
+        pytest.approx(1.1)      # the assisted controllers run the tuned ADRC
+    disc = make_controller("adrc", setup_scenario(sc.with_changes(timing={"mode": "discrete"})))
+    assert disc.gains[0].h0 == 1e-3 and disc.gains[0].k1 == pytest.approx(3600.0)
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--trials", "0"], "--trials = 0 out of range [1, 100000]"),
+    (["--b-ratio", "0.5"], "--b-ratio '0.5': expected two numbers LO,HI (e.g. 0.5,2)"),
+    (["--b-ratio", "0.5,0.9"], "--b-ratio (high end) = 0.9 out of range [1, 1000]"),
+    (["--phase-margin", "90"], "--phase-margin = 90.0 out of range [0, 90) deg"),
+    (["--controller", "nn_adrc"], "--controller 'nn_adrc': gimbal tune tunes the ADRC's gains"),
+    (["--controllers-table", "missing.toml"], "--controllers-table missing.toml: no such file"),
+    (["--draws", "-1"], "--draws = -1 out of range [0, 1000]"),
+])
+def test_bad_options_are_refused_naming_the_option(tmp_path, capsys, args, message) -> None:
+    assert main(["tune", "example1", "--out", str(tmp_path / "t"), *args]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "t").exists()
+
+
+def _without_numbers(data: dict) -> list:
+    """The trials in order without their numbers (a resumed study numbers its re-asked
+    trials after the failed ones)."""
+    return [{k: v for k, v in t.items() if k != "number"} for t in data["trials"]]
+
+
+def test_a_killed_tuning_resumes_to_the_uninterrupted_result(tmp_path) -> None:
+    """A real interruption: the command is killed (SIGKILL) once trials are stored."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    small = ("--draws", "0", "--no-example2", "--batch-size", "2")
+    cmd = [sys.executable, "-m", "scenarios.cli",
+           *_tune_cmd(tmp_path / "killed", *small, trials=8)]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    journal = tmp_path / "killed" / "study.journal"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None:
+        if journal.is_file() and len(completed_trials(load_study(journal.parent))) >= 3:
+            break
+        time.sleep(0.1)
+    assert proc.poll() is None, "the tuning ended before it could be killed"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    kept = len(completed_trials(load_study(journal.parent)))
+    assert 3 <= kept < 8
+    assert subprocess.run(cmd, env=env, capture_output=True).returncode == 0
+    assert main(_tune_cmd(tmp_path / "whole", *small, trials=8)) == 0
+    a = json.loads((tmp_path / "killed" / "tune.json").read_text())
+    b = json.loads((tmp_path / "whole" / "tune.json").read_text())
+    assert a["trials_complete"] == b["trials_complete"] == 8
+    assert _without_numbers(a) == _without_numbers(b)
+    assert a["chosen"]["params"] == b["chosen"]["params"]
+    assert a["chosen"]["result"] == b["chosen"]["result"]
