@@ -128,6 +128,9 @@ def plot_pareto(trials: list[Any], chosen: Any | None, legacy: Any | None,
                      (chosen, {"color": "C3", "marker": "*", "label": "chosen"})):
         if t is not None and _result(t)["simulated"]:
             ax.scatter([_result(t)["ms"]], [_result(t)["mte_deg"]], s=90, zorder=5, **style)
+    ms = [_result(t)["ms"] for t in sim]
+    if ms and max(ms) > 4.0:                    # far outliers: keep the front readable
+        ax.set_xlim(min(ms) - 0.1, 4.0)
     ax.set_yscale("log")
     ax.set_xlabel("robustness: largest Ms over axes and modes [-]")
     ax.set_ylabel("MTE over the conditions [deg]")
