@@ -231,3 +231,12 @@ def test_a_killed_tuning_resumes_to_the_uninterrupted_result(tmp_path) -> None:
     assert _without_numbers(a) == _without_numbers(b)
     assert a["chosen"]["params"] == b["chosen"]["params"]
     assert a["chosen"]["result"] == b["chosen"]["result"]
+
+
+def test_a_tuning_on_dask_workers_equals_the_in_process_one(tmp_path) -> None:
+    small = ("--draws", "0", "--no-example2")
+    assert main(_tune_cmd(tmp_path / "serial", *small)) == 0
+    assert main(_tune_cmd(tmp_path / "dask", *small, "--workers", "2")) == 0
+    a = json.loads((tmp_path / "serial" / "tune.json").read_text())
+    b = json.loads((tmp_path / "dask" / "tune.json").read_text())
+    assert a["trials"] == b["trials"]          # exactly: the same code on the same inputs
