@@ -5,13 +5,13 @@ trial's result is one appended record, so a process killed at any moment leaves 
 finished trial readable). Trials are asked and told in batches of ``batch_size``: a batch is
 evaluated at once (its trials stacked in the batched rollouts, or split over Dask workers)
 and each trial is told as a whole. A stopped tuning resumes with the same command: the trials
-that were running are marked failed and asked again, and the tuning runs until ``trials``
-trials are complete.
+that were running (asked but not told) are evaluated and told first, and the tuning runs
+until ``trials`` trials are complete.
 
 Reproducibility: the sampler of each batch is seeded by ``[seed, completed trials]``, so what
-it proposes is a pure function of the seed and the finished trials; a resumed tuning asks the
-interrupted batch's trials again with the same history and seed, and ends with the same
-trials as an uninterrupted one (tested). The first trial is the scenario's own tuning (the
+it proposes is a pure function of the seed and the finished trials; a resumed tuning finishes
+the interrupted batch's trials with the parameters they were asked with, and ends with the
+same trials as an uninterrupted one (tested). The first trial is the scenario's own tuning (the
 legacy ADRC), so the baseline is measured on the same conditions.
 
 Samplers (:data:`SAMPLERS`; chosen by measurement, see the README's "Tuning"): ``tpe``
@@ -309,16 +309,23 @@ def run_tuning(settings: TuneSettings, out: Path, *, workers: int = 0,
     problem = settings.problem()
     Path(out).mkdir(parents=True, exist_ok=True)
     study = _open(settings, Path(out), scenario_params(problem, settings.td))
-    stale = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))
-    for t in stale:        # a batch that was stopped: its trials are asked again
-        study.tell(t.number, state=optuna.trial.TrialState.FAIL)
-    if stale:
-        log.info("marked %d interrupted trials failed", len(stale))
+    # A batch that was stopped, before or while its trials were told: its trials that are
+    # still running were asked with the history the uninterrupted tuning had, so they are
+    # evaluated (a pure function of their parameters) and told now, as it would have.
+    stale = [optuna.trial.Trial(study, t._trial_id) for t in study.get_trials(
+        deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))]
     dists = _distributions(settings)
     state = TuneProgress(settings.trials, len(completed_trials(study)))
-    _summarise(study, state)
     distributed = workers > 0 or scheduler is not None
     with (dask_client(workers, scheduler) if distributed else nullcontext()) as client:
+        if stale:
+            log.info("finishing %d interrupted trials", len(stale))
+            params = [t.params for t in stale]
+            results = (evaluate(params) if evaluate is not None else
+                       _evaluate(problem, params, client, workers))
+            _tell(study, settings, stale, results)
+            state.done = len(completed_trials(study))
+        _summarise(study, state)
         while True:
             done = len(completed_trials(study))
             if done >= settings.trials:
@@ -330,16 +337,21 @@ def run_tuning(settings: TuneSettings, out: Path, *, workers: int = 0,
             params = [t.params for t in batch]
             results = (evaluate(params) if evaluate is not None else
                        _evaluate(problem, params, client, workers))
-            for t, r in zip(batch, results, strict=True):
-                t.set_user_attr("result", r.to_dict())
-                for key, value in sampler_constraints(r).items():
-                    t.set_constraint(key, value)
-                study.tell(t, _values(settings, r))
+            _tell(study, settings, batch, results)
             state.done += len(batch)
             _summarise(study, state)
             if progress is not None:
                 progress(state)
     return study
+
+
+def _tell(study: Any, settings: TuneSettings, trials: list[Any], results: list[Any]) -> None:
+    """Store each trial's result, constraints and objective values in the study."""
+    for t, r in zip(trials, results, strict=True):
+        t.set_user_attr("result", r.to_dict())
+        for key, value in sampler_constraints(r).items():
+            t.set_constraint(key, value)
+        study.tell(t, _values(settings, r))
 
 
 def _summarise(study: Any, state: TuneProgress) -> None:

@@ -92,20 +92,25 @@ def test_choice_and_front_skip_infeasible_trials() -> None:
     assert choose(trials[:1]) is None
 
 
-def test_an_interrupted_batch_is_asked_again_and_the_tuning_ends_as_an_uninterrupted_one(
+def test_an_interrupted_batch_is_finished_and_the_tuning_ends_as_an_uninterrupted_one(
         tmp_path) -> None:
     import optuna
 
     settings = _settings(trials=24, seed=5, batch_size=4)
     whole = completed_trials(run_tuning(settings, tmp_path / "whole", evaluate=analytic))
-    part = _settings(trials=8, seed=5, batch_size=4)
-    study = run_tuning(part, tmp_path / "part", evaluate=analytic)
-    dists = completed_trials(study)[1].distributions
-    study.ask(dists)                                     # a batch that never finished
-    study.ask(dists)
+    calls = []
+
+    def stopped_in_the_third_batch(params):
+        calls.append(len(params))
+        if len(calls) == 3:                              # Ctrl-C while the batch evaluates
+            raise KeyboardInterrupt
+        return analytic(params)
+
+    with pytest.raises(KeyboardInterrupt):
+        run_tuning(settings, tmp_path / "part", evaluate=stopped_in_the_third_batch)
     resumed = run_tuning(settings, tmp_path / "part", evaluate=analytic)
     states = [t.state for t in resumed.get_trials(deepcopy=False)]
-    assert states.count(optuna.trial.TrialState.FAIL) == 2
+    assert states == [optuna.trial.TrialState.COMPLETE] * 24   # the 4 asked ones finished
     again = completed_trials(resumed)
     assert [t.params for t in again] == [t.params for t in whole]
     assert [t.values for t in again] == [t.values for t in whole]
