@@ -228,8 +228,8 @@ def _report(settings: TuneSettings, data: dict[str, Any], out: Path) -> None:
     sc = settings.scenario
     lines = [f"# gimbal tune: {sc.name} ({sc.timing['mode']} timing, {sc.duration:g} s)", "",
              f"Sampler `{settings.sampler}`, seed {settings.seed}: "
-             f"{data['trials_complete']} trials complete ({data['trials_failed']} interrupted "
-             f"and asked again), {data['feasible']} feasible. Conditions: "
+             f"{data['trials_complete']} trials complete ({data['trials_failed']} failed), "
+             f"{data['feasible']} feasible. Conditions: "
              f"{', '.join(data['conditions'])}. Tuned: per axis omega_o, omega_c, b0"
              + (" and the TD's r, h0" if settings.td else "") + ".", "",
              "Limits (both axes, both timing modes): "
