@@ -5,12 +5,14 @@ trial's result is one appended record, so a process killed at any moment leaves 
 finished trial readable). Trials are asked and told in batches of ``batch_size``: a batch is
 evaluated at once (its trials stacked in the batched rollouts, or split over Dask workers)
 and each trial is told as a whole. A stopped tuning resumes with the same command: the trials
-that were running (asked but not told) are evaluated and told first, and the tuning runs
-until ``trials`` trials are complete.
+of a fully asked batch that were running (asked but not told) are evaluated and told first;
+a batch stopped while its trials were asked is failed and asked again; the tuning runs until
+``trials`` trials are complete.
 
 Reproducibility: the sampler of each batch is seeded by ``[seed, completed trials]``, so what
 it proposes is a pure function of the seed and the finished trials; a resumed tuning finishes
-the interrupted batch's trials with the parameters they were asked with, and ends with the
+the interrupted batch's trials with the parameters they were asked with (or asks the batch
+again from the same seed and history, if it stopped while asking), and ends with the
 same trials as an uninterrupted one (tested). The first trial is the scenario's own tuning (the
 legacy ADRC), so the baseline is measured on the same conditions.
 
@@ -68,6 +70,7 @@ DEFAULT_BATCH = 8
 #: CMA-ES's penalty [deg] per unit of violated constraint (the constraints are relative).
 PENALTY = 1.0
 _STUDY = "gimbal-tune"
+_ASKED = "asked"          # study attribute: the trial numbers of the last fully asked batch
 
 
 @dataclass(frozen=True)
@@ -309,11 +312,20 @@ def run_tuning(settings: TuneSettings, out: Path, *, workers: int = 0,
     problem = settings.problem()
     Path(out).mkdir(parents=True, exist_ok=True)
     study = _open(settings, Path(out), scenario_params(problem, settings.td))
-    # A batch that was stopped, before or while its trials were told: its trials that are
-    # still running were asked with the history the uninterrupted tuning had, so they are
-    # evaluated (a pure function of their parameters) and told now, as it would have.
-    stale = [optuna.trial.Trial(study, t._trial_id) for t in study.get_trials(
-        deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))]
+    # A batch stopped before or while its trials were told: if all of it was asked, its
+    # running trials were asked with the history the uninterrupted tuning had, so they are
+    # evaluated (a pure function of their parameters) and told now, as it would have. A batch
+    # stopped while it was asked is failed and asked again from the same seed and history
+    # (the samplers ignore failed trials).
+    asked = set(study.user_attrs.get(_ASKED, []))
+    stale = []
+    for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+        if t.number in asked:
+            stale.append(optuna.trial.Trial(study, t._trial_id))
+            continue
+        study.tell(t.number, state=optuna.trial.TrialState.FAIL)
+        if "fixed_params" in t.system_attrs:           # the enqueued first trial
+            study.enqueue_trial(t.system_attrs["fixed_params"])
     dists = _distributions(settings)
     state = TuneProgress(settings.trials, len(completed_trials(study)))
     distributed = workers > 0 or scheduler is not None
@@ -334,6 +346,7 @@ def run_tuning(settings: TuneSettings, out: Path, *, workers: int = 0,
                                      zlib.crc32(f"{settings.seed}:{done}".encode()), settings)
             batch = [study.ask(dists) for _ in range(min(settings.batch_size,
                                                          settings.trials - done))]
+            study.set_user_attr(_ASKED, [t.number for t in batch])
             params = [t.params for t in batch]
             results = (evaluate(params) if evaluate is not None else
                        _evaluate(problem, params, client, workers))
@@ -347,10 +360,17 @@ def run_tuning(settings: TuneSettings, out: Path, *, workers: int = 0,
 
 def _tell(study: Any, settings: TuneSettings, trials: list[Any], results: list[Any]) -> None:
     """Store each trial's result, constraints and objective values in the study."""
+    import warnings
+
     for t, r in zip(trials, results, strict=True):
         t.set_user_attr("result", r.to_dict())
-        for key, value in sampler_constraints(r).items():
-            t.set_constraint(key, value)
+        with warnings.catch_warnings():
+            # A trial stopped while it was told may have its constraints stored already;
+            # optuna keeps them (the same values: a trial's result is a function of its
+            # parameters).
+            warnings.filterwarnings("ignore", "The constraint value is ignored")
+            for key, value in sampler_constraints(r).items():
+                t.set_constraint(key, value)
         study.tell(t, _values(settings, r))
 
 

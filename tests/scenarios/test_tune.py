@@ -116,6 +116,69 @@ def test_an_interrupted_batch_is_finished_and_the_tuning_ends_as_an_uninterrupte
     assert [t.values for t in again] == [t.values for t in whole]
 
 
+class _Stopped(BaseException):
+    """What a kill looks like to the study: the process ends between two journal records."""
+
+
+def _stop(monkeypatch, where: str) -> None:
+    """Make a tuning stop at a given point of its third batch (batch size 4), or of its first
+    ask (the enqueued trial)."""
+    import optuna
+
+    study_cls = optuna.study.Study
+    ask, tell, set_attr = study_cls.ask, study_cls.tell, study_cls.set_user_attr
+    calls = {"ask": 0, "tell": 0, "attr": 0}
+
+    def stopping_ask(self, fixed_distributions=None):
+        calls["ask"] += 1
+        target = {"first ask, one parameter": 1, "ask, no parameter": 10,
+                  "ask, one parameter": 10}.get(where)
+        if calls["ask"] == target:
+            keep = 0 if where == "ask, no parameter" else 1
+            ask(self, dict(list(fixed_distributions.items())[:keep]))
+            raise _Stopped
+        return ask(self, fixed_distributions)
+
+    def stopping_tell(self, *a, **kw):
+        calls["tell"] += 1
+        if where == "between two tells" and calls["tell"] == 10:
+            raise _Stopped
+        return tell(self, *a, **kw)
+
+    def stopping_set_attr(self, key, value):
+        if key == "asked":
+            calls["attr"] += 1
+            if where == "asked, not recorded" and calls["attr"] == 3:
+                raise _Stopped
+        return set_attr(self, key, value)
+
+    monkeypatch.setattr(study_cls, "ask", stopping_ask)
+    monkeypatch.setattr(study_cls, "tell", stopping_tell)
+    monkeypatch.setattr(study_cls, "set_user_attr", stopping_set_attr)
+
+
+@pytest.mark.parametrize("where", ["first ask, one parameter", "ask, no parameter",
+                                   "ask, one parameter", "asked, not recorded",
+                                   "between two tells"])
+def test_a_tuning_stopped_at_any_point_of_a_batch_resumes_to_the_uninterrupted_result(
+        tmp_path, monkeypatch, where) -> None:
+    import optuna
+
+    settings = _settings(trials=16, seed=5, batch_size=4)
+    whole = completed_trials(run_tuning(settings, tmp_path / "whole", evaluate=analytic))
+    with monkeypatch.context() as m:
+        _stop(m, where)
+        with pytest.raises(_Stopped):
+            run_tuning(settings, tmp_path / "part", evaluate=analytic)
+    resumed = run_tuning(settings, tmp_path / "part", evaluate=analytic)
+    states = [t.state for t in resumed.get_trials(deepcopy=False)]
+    assert states.count(optuna.trial.TrialState.COMPLETE) == 16
+    assert optuna.trial.TrialState.RUNNING not in states
+    again = completed_trials(resumed)
+    assert [t.params for t in again] == [t.params for t in whole]
+    assert [t.values for t in again] == [t.values for t in whole]
+
+
 def test_a_study_of_other_settings_is_refused(tmp_path) -> None:
     run_tuning(_settings(trials=2, seed=1, batch_size=2), tmp_path, evaluate=analytic)
     with pytest.raises(ValueError, match=r"other settings \(seed differ\)"):
