@@ -133,12 +133,12 @@ def make_schedule(name: str, loop: ClosedLoop, setup: Any, floor: bool,
                                    p_true=new.p(), k_dist=new.k_dist()))
     role = scenario.roles.get(name)
     trainer = None
-    install = None
+    install = restore = None
     ctrl = loop.controller
     if role is not None:
         if not isinstance(ctrl, NnAdrcController):
             raise TypeError(f"role {name}: controller {ctrl.name} has no network")
-        install = ctrl.install_weights
+        install, restore = ctrl.install_weights, ctrl.restore_weights
         if "switch" in role and int(round(role["switch"]["t_s"] / dt)) < setup.n:
             net = load_role_net(resolve_weights(role["switch"]["weights"], nets), ctrl)
             changes.append(InputChange(int(round(role["switch"]["t_s"] / dt)), "weights switch",
@@ -149,12 +149,18 @@ def make_schedule(name: str, loop: ClosedLoop, setup: Any, floor: bool,
 
             initial = load_role_net(resolve_weights(role["weights"], nets), ctrl)
             est = ctrl.estimator
-            trainer = OnlineTrainer(OnlineConfig.from_dict(scenario.online,
-                                                           f"{scenario.path.name}: online"),
-                                    dt, initial, smoother=rts_smoother(est.F, est.K, est.C_rts))
+            config = OnlineConfig.from_dict(scenario.online, f"{scenario.path.name}: online")
+            replay = None
+            if config.replay_s > 0:
+                from adaptive.controllers.replay import ClosedLoopReplay
+
+                replay = ClosedLoopReplay(ctrl, setup.nominal.to_vector(), ctrl.params())
+            trainer = OnlineTrainer(config, dt, initial,
+                                    smoother=rts_smoother(est.F, est.K, est.C_rts),
+                                    replay=replay)
     if not changes and trainer is None:
         return None
-    return InputSchedule(changes, trainer, install, floor=floor)
+    return InputSchedule(changes, trainer, install, floor=floor, restore=restore)
 
 
 class AdaptationMetrics:

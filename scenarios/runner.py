@@ -439,8 +439,9 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
     collector = _Collector() if keep else None
     events: list[dict[str, Any]] = []
     contact_prev = np.zeros(len(AXES), dtype=bool)
-    trainer_sink = schedule.sink() if schedule is not None else None
-    consumers = [c for c in (collector, sink, trainer_sink) if c is not None]
+    # the schedule's own sink (the trainer, the rollback watch) reads the unfiltered channels
+    schedule_sink = schedule.sink() if schedule is not None else None
+    consumers = [c for c in (collector, sink) if c is not None]
     x = loop.initial_state(setup.reference(np.zeros(1))[0])
     monitor = loop.controller.monitor if isinstance(loop.controller, AssistedAdrc) else None
     out = None
@@ -456,6 +457,7 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
                   base: NDArray[np.float64] = base) -> None:
             nonlocal contact_prev
             t_block = time.perf_counter()
+            every = signals
             if channels is not None:
                 signals = {k: signals[k] for k in channels}
             if derived:
@@ -475,6 +477,8 @@ def simulate(loop: ClosedLoop, setup: ScenarioSetup, floor: bool = False,
                 events.extend(monitor.decode(signals, start, setup.loop_config.dt))
             for consumer in consumers:
                 consumer(start, signals)
+            if schedule_sink is not None:
+                schedule_sink(start, {**every, **signals})
             clock["sinks_s"] += time.perf_counter() - t_block
 
         def seg_progress(done: int, total: int, k0: int = k0) -> None:

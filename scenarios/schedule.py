@@ -16,7 +16,11 @@ the change times. An :class:`InputSchedule` holds
 
 The network weights are part of NN-ADRC's ``p_ctrl``; the schedule writes them with the
 controller's :meth:`~adaptive.controllers.NnAdrcController.install_weights`, which keeps the
-acting ones beside them so that the monitor blends the new ones in.
+acting ones beside them so that the monitor blends the new ones in. When the monitor rolls new
+weights back in the loop (a trip soon after they arrived: ``rta_gate``'s blend drops to 0),
+the schedule sees it in the chunk's signals, records it, tells the trainer, and restores the
+previous weights in ``p_ctrl`` at the next piece
+(:meth:`~adaptive.controllers.NnAdrcController.restore_weights`), before any new install.
 """
 
 from __future__ import annotations
@@ -58,8 +62,12 @@ class InputSchedule:
         The online trainer; it also receives the measured channels of every chunk
         (:meth:`sink`).
     install : callable, optional
-        ``install(p_ctrl, theta) -> p_ctrl`` with new network parameters (needed for weight
-        changes; :meth:`adaptive.controllers.NnAdrcController.install_weights`).
+        ``install(p_ctrl, theta, revertible) -> p_ctrl`` with new network parameters (needed
+        for weight changes; :meth:`adaptive.controllers.NnAdrcController.install_weights`).
+    restore : callable, optional
+        ``restore(p_ctrl) -> p_ctrl`` after an in-loop rollback
+        (:meth:`adaptive.controllers.NnAdrcController.restore_weights`; needed with
+        ``install``).
     floor : bool
         A floor run: ``k_dist`` changes are ignored (it stays zero) and no trainer runs.
 
@@ -70,17 +78,23 @@ class InputSchedule:
     """
 
     def __init__(self, changes: list[InputChange], trainer: OnlineTrainer | None = None,
-                 install: Callable[[NDArray[np.float64], NDArray[np.float64]],
+                 install: Callable[[NDArray[np.float64], NDArray[np.float64], bool],
                                    NDArray[np.float64]] | None = None,
-                 floor: bool = False) -> None:
+                 floor: bool = False,
+                 restore: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None
+                 ) -> None:
         if any(c.theta is not None for c in changes) or trainer is not None:
-            if install is None:
-                raise ValueError("weight changes need install (how the weights enter p_ctrl)")
+            if install is None or restore is None:
+                raise ValueError("weight changes need install and restore (how the weights "
+                                 "enter p_ctrl)")
         self.changes = sorted(changes, key=lambda c: c.step)
         self.trainer = None if floor else trainer
         self.install = install
+        self.restore = restore
         self.floor = floor
         self.applied: list[tuple[int, str]] = []
+        self._blend_last = 1.0
+        self._restore_due = False
 
     def horizon(self, k: int, chunk: int, end: int) -> int:
         """The end of the next piece of run from step ``k``: the next change, or the next chunk
@@ -97,6 +111,10 @@ class InputSchedule:
               p_ctrl: NDArray[np.float64]
               ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """The inputs in effect from step ``k`` on, given those before it."""
+        if self._restore_due:
+            assert self.restore is not None                  # a rollback needs weights
+            p_ctrl = self.restore(p_ctrl)
+            self._restore_due = False
         for c in self.changes:
             if c.step != k:
                 continue
@@ -110,24 +128,47 @@ class InputSchedule:
         if self.trainer is not None:
             theta = self.trainer.activate(k)
             if theta is not None:
-                p_ctrl = self._with_theta(p_ctrl, theta)
+                p_ctrl = self._with_theta(p_ctrl, theta,
+                                          revertible=not self.trainer.activating_rollback)
                 self.applied.append((k, f"online update {self.trainer.records[-1].index}"))
         return p_true, k_dist, p_ctrl
 
-    def _with_theta(self, p_ctrl: NDArray[np.float64], theta: NDArray[np.float64]
-                    ) -> NDArray[np.float64]:
+    def _with_theta(self, p_ctrl: NDArray[np.float64], theta: NDArray[np.float64],
+                    revertible: bool = True) -> NDArray[np.float64]:
         assert self.install is not None                  # checked in __init__
-        return self.install(p_ctrl, theta)
+        return self.install(p_ctrl, theta, revertible)
+
+    def watch(self, start: int, signals: dict[str, NDArray[np.float64]]) -> None:
+        """Look for an in-loop rollback in a chunk (``rta_gate``'s blend dropping to 0)."""
+        gate = signals.get("rta_gate")
+        if gate is None or self.install is None or len(gate) == 0:
+            return
+        blend = gate[:, 1]
+        before = np.concatenate([[self._blend_last], blend[:-1]])
+        hits = np.flatnonzero((blend == 0.0) & (before > 0.0))
+        self._blend_last = float(blend[-1])
+        if hits.size:
+            k = start + int(hits[0])
+            self.applied.append((k, "rollback (monitor trip)"))
+            self._restore_due = True
+            if self.trainer is not None:
+                self.trainer.rolled_back(k)
 
     def sink(self) -> Callable[[int, dict[str, NDArray[np.float64]]], None] | None:
-        """The trainer as a chunk sink that passes it the measured signals only
-        (:data:`adaptive.nn.TRAINER_SIGNALS`; no simulator truth), or None without one."""
+        """The schedule's chunk sink: the rollback watch (:meth:`watch`) and the trainer, which
+        is passed the measured signals only (:data:`adaptive.nn.TRAINER_SIGNALS`; no
+        simulator truth); None if neither has anything to do."""
         trainer = self.trainer
-        if trainer is None:
+        if trainer is None and self.install is None:
             return None
-        from adaptive.nn import TRAINER_SIGNALS
+        names: tuple[str, ...] = ()
+        if trainer is not None:
+            from adaptive.nn import TRAINER_SIGNALS
+            names = TRAINER_SIGNALS
 
         def measured(start: int, signals: dict[str, NDArray[np.float64]]) -> None:
-            trainer(start, {n: signals[n] for n in TRAINER_SIGNALS})
+            self.watch(start, signals)
+            if trainer is not None:
+                trainer(start, {n: signals[n] for n in names})
 
         return measured

@@ -104,6 +104,8 @@ class AssistedAdrc(AdrcController):
                  encoder: EncoderParams) -> None:
         super().__init__(config.adrc, model, torque_limit, timing)
         self.assisted_config = config
+        self.model = model
+        self.encoder = encoder
         self.estimator = KinematicEstimator(EstimatorConfig.from_encoder(
             encoder, timing.dt, config.estimator_model, config.estimator_bandwidth_hz))
         self.n_adrc_states = len(self.state_names)

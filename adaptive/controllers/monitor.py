@@ -37,12 +37,19 @@ over ``blend_s``: the term is ``(1 - b) NN(theta_prev) + b NN(theta)`` with ``b`
 0 to 1 in steps of ``dt / blend_s``, so the switch is continuous in time (each step changes
 the term by that share of the two nets' difference).
 
+**Rollback.** A trip within ``rollback_s`` of new weights arriving rolls them back in the
+same sample: ``b`` drops to 0 and stays there, so once the assist is armed again it is the
+previous net's (``b = 0`` happens only so: a new version starts at ``b = dt / blend_s``). The
+online trainer reads it from ``rta_gate`` and restores the previous weights in ``p_ctrl``
+(:meth:`~adaptive.controllers.NnAdrcController.restore_weights`).
+
 All of it is CasADi over the controller state (the monitor's states are **sampled**: the loop
 updates them once per step with :meth:`decide`, before the step's evaluations, and holds
 them over the step, in both timing modes) and over ``p_ctrl`` (the bounds), so new bounds
 need no recompile. The per-sample record is three signals: ``rta_gate = [authority,
-blend]``, ``rta_trip = [code, value]`` (code 0, or 1 + the index in :attr:`AssistMonitor.checks`
-at a trip) and ``rta_bound = [bound of the trip, trips so far]``.
+blend]`` (after the sample's decision), ``rta_trip = [code, value]`` (code 0, or 1 + the
+index in :attr:`AssistMonitor.checks` at a trip) and ``rta_bound = [bound of the trip,
+trips so far]``.
 """
 
 from __future__ import annotations
@@ -62,6 +69,8 @@ __all__ = ["AssistMonitor", "MonitorConfig", "MONITOR_SIGNALS"]
 #: Signals the monitor adds to the loop's output (each shape (2,)).
 MONITOR_SIGNALS = ("rta_gate", "rta_trip", "rta_bound")
 _AXES = ("azimuth", "elevation")
+#: Age of the weights a run starts with [s]: never new (finite, as every loop state).
+_OLD_S = 1e9
 
 
 @dataclass(frozen=True)
@@ -91,6 +100,8 @@ class MonitorConfig:
     """Ramp of the authority after arming and of new weights [s] (<= dt: one step)."""
     max_trips: int = 3
     """Trips after which the assist stays off for the rest of the run."""
+    rollback_s: float = 1.0
+    """A trip within this time of new weights arriving rolls them back (0: never) [s]."""
 
     @classmethod
     def off(cls) -> MonitorConfig:
@@ -110,7 +121,7 @@ class MonitorConfig:
         """
         default = cls()
         keys = {"enabled", "error_bound_deg", "size_share", "rate_share_per_s",
-                "envelope_margin", "dwell_s", "blend_s", "max_trips"}
+                "envelope_margin", "dwell_s", "blend_s", "max_trips", "rollback_s"}
         check.require_keys(d, set(), source, optional=keys)
         error = (check.numbers(d["error_bound_deg"], f"{source}.error_bound_deg", 2, _AXES,
                                lo=0.0, hi=90.0, lo_open=True, unit="deg")
@@ -130,6 +141,7 @@ class MonitorConfig:
             envelope_margin=num("envelope_margin", 0.0, 10.0),
             dwell_s=num("dwell_s", 0.0, 10.0, "s"),
             blend_s=num("blend_s", 0.0, 10.0, "s"),
+            rollback_s=num("rollback_s", 0.0, 600.0, "s"),
             max_trips=check.integer(d.get("max_trips", default.max_trips),
                                     f"{source}.max_trips", 1, 1_000_000))
 
@@ -173,10 +185,11 @@ class AssistMonitor:
         self.dt = float(dt)
         self.state_names: tuple[str, ...] = (
             "rta_authority", "rta_armed", "rta_held_s", "rta_trips", "rta_prev_a",
-            "rta_prev_e", *(("rta_blend", "rta_version") if blend else ()))
+            "rta_prev_e", *(("rta_blend", "rta_version", "rta_age_s") if blend else ()))
         self.param_names: tuple[str, ...] = (
             "rta_enabled", "rta_error_a", "rta_error_e", "rta_size_a", "rta_size_e",
             "rta_rate_a", "rta_rate_e", "rta_dwell_s", "rta_blend_s", "rta_max_trips",
+            "rta_rollback_s",
             *(f"rta_lo_{n}" for n in self.inputs), *(f"rta_hi_{n}" for n in self.inputs))
         self.checks: tuple[dict[str, str], ...] = (
             *({"cause": c, "axis": ax} for c in ("non_finite", "error", "size", "rate")
@@ -203,13 +216,14 @@ class AssistMonitor:
         return np.concatenate([
             [float(config.enabled)], config.error_bound, config.size_share * lim,
             config.rate_share_per_s * lim, [config.dwell_s, config.blend_s,
-                                            float(config.max_trips)], lo, hi])
+                                            float(config.max_trips), config.rollback_s], lo, hi])
 
     def initial_state(self) -> NDArray[np.float64]:
-        """Held off, nothing held yet, no trips; weights of version 0 fully in."""
+        """Held off, nothing held yet, no trips; weights of version 0 fully in (and not
+        new: no rollback to an earlier net)."""
         x = np.zeros(len(self.state_names))
         if self.blend:
-            x[6] = 1.0
+            x[6], x[8] = 1.0, _OLD_S
         return x
 
     def armed_state(self) -> NDArray[np.float64]:
@@ -221,10 +235,14 @@ class AssistMonitor:
     def blend_step(self, xm: ca.SX, version: ca.SX, p: ca.SX) -> ca.SX:
         """The blend at this sample: one step ``dt / blend_s`` toward 1, from 0 when
         ``version`` (of the weights in ``p_ctrl``) differs from the state's (the ``k``-th
-        sample of new weights has ``b = min(1, k dt / blend_s)``)."""
+        sample of new weights has ``b = min(1, k dt / blend_s)``); a rolled-back blend
+        (``b = 0``) stays 0 until the next version. The weights' age counts from 0."""
         step = self.dt / ca.fmax(p[8], self.dt)
-        b = ca.fmin(1.0, ca.if_else(version == xm[7], xm[6], 0.0) + step)
-        return ca.vertcat(xm[:6], b, version)
+        new = version != xm[7]
+        b = ca.if_else(new, ca.fmin(1.0, step),
+                       ca.if_else(xm[6] == 0, 0.0, ca.fmin(1.0, xm[6] + step)))
+        age = ca.if_else(new, 0.0, xm[8] + self.dt)
+        return ca.vertcat(xm[:6], b, version, age)
 
     def blend_weight(self, xm: ca.SX) -> ca.SX:
         """Weight of the new net in the term (1 without blending)."""
@@ -268,7 +286,7 @@ class AssistMonitor:
                               (ca.fabs(torque - prev), p[5:7] * dt)):
             rows += [(values[j] <= bound[j], values[j], bound[j]) for j in range(2)]
         n = len(self.inputs)
-        lo, hi = p[10:10 + n], p[10 + n:10 + 2 * n]
+        lo, hi = p[11:11 + n], p[11 + n:11 + 2 * n]
         for i in range(n):
             x = inputs[i] if inputs is not None else ca.SX(0)
             rows.append(((x >= lo[i]) * (x <= hi[i]), x, ca.if_else(x < lo[i], lo[i], hi[i])))
@@ -288,9 +306,13 @@ class AssistMonitor:
         armed = armed_prev * ok + rearm
         auth = armed * ca.fmin(1.0, xm[0] + dt / ca.fmax(p[8], dt))
         new_prev = ca.vertcat(*(ca.if_else(finite[j], torque[j], prev[j]) for j in range(2)))
-        xm_next = ca.vertcat(auth, armed, held, trips, new_prev, xm[6:])
+        tail = xm[6:]
+        if self.blend:          # a trip while the weights are new rolls them back
+            rollback = trip * (xm[8] < p[10] - 0.5 * dt)
+            tail = ca.vertcat(ca.if_else(rollback, 0.0, xm[6]), xm[7:])
+        xm_next = ca.vertcat(auth, armed, held, trips, new_prev, tail)
         signals = {"rta_gate": ca.vertcat(ca.if_else(enabled, auth, 1.0),
-                                          self.blend_weight(xm)),
+                                          self.blend_weight(xm_next)),
                    "rta_trip": ca.vertcat(trip * code, trip * value),
                    "rta_bound": ca.vertcat(trip * bound, trips)}
         return xm_next, signals

@@ -146,16 +146,29 @@ class NnAdrcController(AssistedAdrc):
         """The net's input envelope (:attr:`envelope_`)."""
         return self.envelope_
 
-    def install_weights(self, p_ctrl: NDArray[np.float64], theta: NDArray[np.float64]
-                        ) -> NDArray[np.float64]:
+    def install_weights(self, p_ctrl: NDArray[np.float64], theta: NDArray[np.float64],
+                        revertible: bool = True) -> NDArray[np.float64]:
         """``p_ctrl`` with new network parameters ``theta``, blended in by the monitor: the
         acting ones become ``theta_prev`` and the version counts up. A new install during a
-        blend starts from the net being blended in."""
+        blend starts from the net being blended in. ``revertible = False`` (weights that
+        come back after a rollback) keeps the monitor from rolling them back to
+        ``theta_prev`` (its ``rollback_s`` is 0 until the next install)."""
         out = np.array(p_ctrl, dtype=float)
         n, k = self.layout.size, self.n_theta
         out[k + n:k + 2 * n] = out[k:k + n]
         out[k:k + n] = theta
         out[k + 2 * n] += 1.0
+        out[self.n_monitor_param + self.monitor.param_names.index("rta_rollback_s")] = (
+            self.monitor_config.rollback_s if revertible else 0.0)
+        return out
+
+    def restore_weights(self, p_ctrl: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``p_ctrl`` after the monitor rolled new weights back: ``theta`` becomes
+        ``theta_prev`` (the net acting since the rollback), the version unchanged, so that the
+        next :meth:`install_weights` blends in from it."""
+        out = np.array(p_ctrl, dtype=float)
+        n, k = self.layout.size, self.n_theta
+        out[k:k + n] = out[k + n:k + 2 * n]
         return out
 
     def weights_version(self, p_ctrl: ca.SX) -> ca.SX:

@@ -31,14 +31,19 @@ Safety
     The newest ``holdout_fraction`` of the window is held out: the update is accepted only if
     its error there is below ``(1 - accept_margin)`` times the running net's, and if its output
     over the window stays within ``output_bound`` (the controller also clips the net's output
-    to the bound). Otherwise the last good weights stay. An exception, non-finite weights or
-    losses, or a compute time over ``timeout_s`` fail the update: recorded, the last good
+    to the bound), and, with ``replay_s > 0``, if its predicted closed-loop tracking error
+    (:class:`~adaptive.controllers.replay.ClosedLoopReplay`: the newest ``replay_s`` of the
+    window replayed through the controller and its nominal model, the unmodelled acceleration
+    taken from the data) is not above the running net's by more than ``replay_margin``, mean
+    or peak, on either axis. Otherwise the last good weights stay. An exception, non-finite
+    weights or losses, or a compute time over ``timeout_s`` fail the update: recorded, the last good
     weights stay, and the control loop never stops. The held-out test is open loop; in
     closed loop new weights also change the motion they are judged on, so each accepted
     update is on probation for ``probation_s`` after it acts: if the mean measured tracking
     error ``|ref - y|`` (``y`` the encoder reading the controller sees) over that span exceeds
     the span before by more than ``rollback_margin``, the previous weights come back (after
-    the same latency) and the rollback is recorded.
+    the same latency) and the rollback is recorded. A runtime-assurance monitor trip soon after
+    new weights act rolls them back in the loop at once (:meth:`OnlineTrainer.rolled_back`).
 Measured signals only
     Every decision reads what hardware has: the encoders, the controller's estimates and
     commands (which carry the IMU where the CTM is fed the base), the reference
@@ -115,6 +120,11 @@ class UpdateRecord:
     """Measured wall time of the update [s] (a record, never used for decisions)."""
     late: bool
     """``compute_s`` exceeded the latency budget."""
+    replay_ratio: float = np.nan
+    """The candidate's worst predicted tracking error (mean or peak, either axis) over the
+    running net's in the closed-loop replay (NaN: not replayed)."""
+    replay_s: float = 0.0
+    """Wall time of the replay [s] (part of ``compute_s``)."""
 
 
 class _Timeout(Exception):
@@ -244,6 +254,8 @@ class OnlineTrainer:
     fit : callable, optional
         The fitting function (default :func:`~adaptive.nn.training.fit_compensator`; the tests
         pass one that raises).
+    replay : ClosedLoopReplay, optional
+        The closed-loop check of candidates (needed when ``config.replay_s > 0``).
 
     Attributes
     ----------
@@ -257,8 +269,12 @@ class OnlineTrainer:
     def __init__(self, config: OnlineConfig, dt: float, initial: MlpCompensator | None,
                  smoother: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
                  layout: MlpLayout | None = None,
-                 fit: Callable[..., tuple[MlpCompensator, Any]] | None = None) -> None:
+                 fit: Callable[..., tuple[MlpCompensator, Any]] | None = None,
+                 replay: Any = None) -> None:
+        if config.replay_s > 0 and replay is None:
+            raise ValueError("OnlineConfig.replay_s > 0 needs a replay (ClosedLoopReplay)")
         self.config = config
+        self.replay = replay if config.replay_s > 0 else None
         self.dt = float(dt)
         self.layout = initial.layout if initial is not None else (layout or MlpLayout())
         self.model_ = initial
@@ -315,6 +331,36 @@ class OnlineTrainer:
         self.detector.restart(k)
         self._alarm = self._alarm_open = False     # those alarms were about the previous net
         return self.theta_
+
+    def rolled_back(self, k: int) -> None:
+        """The monitor rolled the newest weights back at step ``k``, in the loop (a trip soon
+        after they acted): the previous net runs from ``k`` on. Recorded as a rollback that
+        acted at once; its probation ends; the detector restarts on the previous net."""
+        if not self.activations:
+            return                               # not weights of this trainer's
+        index = self.activations[-1][1]
+        self.records.append(UpdateRecord(
+            index=len(self.records), trigger=f"monitor trip after update {index}",
+            t_data_end_s=k * self.dt, t_active_s=k * self.dt, window_start_s=k * self.dt,
+            n_train=0, n_holdout=0, iterations=0, train_loss_start=np.nan,
+            train_loss_end=np.nan, holdout_loss_old=np.nan, holdout_loss_new=np.nan,
+            max_abs_output=np.nan, status="rolled back",
+            reason="the runtime-assurance monitor tripped; the previous weights act at once",
+            compute_s=0.0, late=False))
+        log.warning("online update %d rolled back by the monitor at t = %.3f s", index,
+                    k * self.dt)
+        self.model_ = self._prev
+        self.theta_ = self._theta(self._prev)
+        self._probation = None
+        self.detector.restart(k)
+        self._alarm = self._alarm_open = False
+        self._last_decision = k
+
+    @property
+    def activating_rollback(self) -> bool:
+        """The latest activation returns earlier weights (a probation's rollback): they are
+        not new weights the monitor may roll back to the ones they replace."""
+        return bool(self.records) and self.records[-1].status == "rolled back"
 
     # -- the sink ------------------------------------------------------------------------
     def __call__(self, start: int, signals: Mapping[str, NDArray[np.float64]]) -> None:
@@ -413,13 +459,31 @@ class OnlineTrainer:
         self._update(kd, k0, trigger)
 
     # -- one update ----------------------------------------------------------------------
-    def _data(self, k0: int, kd: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        b, kb = self._buf, self._buf_k
+    def _targets(self) -> NDArray[np.float64]:
+        """``Delta r_ddot = u_applied + du_nn - r_ddot`` at every buffered step."""
+        b = self._buf
         rdd = self.smoother(b["y"]) if self.smoother is not None else b["rdd_hat"]
+        return np.asarray(b["u_applied"] + b["du_nn"] - rdd, dtype=float)
+
+    def _data(self, k0: int, kd: int, target: NDArray[np.float64]
+              ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        b, kb = self._buf, self._buf_k
         sel = (kb >= k0) & (kb < kd) & (kb % self._dec_stride == 0)
         X = np.hstack([b["r_hat"], b["rd_hat"], b["rdd_hat"]])[sel]
-        Y = (b["u_applied"] + b["du_nn"] - rdd)[sel]
-        return X, Y
+        return X, target[sel]
+
+    def _replay(self, kd: int, new: MlpCompensator, target: NDArray[np.float64]) -> float:
+        """The candidate's worst predicted tracking error ratio over the newest ``replay_s``
+        (after the replay's warm-up) of the data up to ``kd``."""
+        replay = self.replay
+        assert replay is not None                  # _update asks only with a replay
+        kb = self._buf_k
+        n = int(round(self.config.replay_s / self.dt)) + replay.warmup
+        sel = (kb >= kd - n) & (kb < kd)
+        b = self._buf
+        pred = replay.predict(self.theta_, new.flat_parameters(), b["ref"][sel],
+                                   b["y"][sel], -target[sel])
+        return pred.worst_ratio()
 
     def _loss(self, model: MlpCompensator | None, X: NDArray[np.float64],
               Y: NDArray[np.float64], scale: NDArray[np.float64]) -> float:
@@ -435,8 +499,10 @@ class OnlineTrainer:
                                 "holdout_loss_old": np.nan, "holdout_loss_new": np.nan,
                                 "max_abs_output": np.nan}
         new: MlpCompensator | None = None
+        replay_ratio, replay_s = np.nan, 0.0
         try:
-            X, Y = self._data(k0, kd)
+            target = self._targets()
+            X, Y = self._data(k0, kd, target)
             n_hold = max(1, int(round(cfg.holdout_fraction * len(X))))
             Xt, Yt, Xh, Yh = X[:-n_hold], Y[:-n_hold], X[-n_hold:], Y[-n_hold:]
             info.update(n_train=len(Xt), n_holdout=len(Xh))
@@ -469,6 +535,17 @@ class OnlineTrainer:
                 status, reason = "rejected", "held-out error not lowered"
             else:
                 status, reason = "accepted", "held-out error lowered"
+                if self.replay is not None:
+                    t_replay = time.perf_counter()
+                    replay_ratio = self._replay(kd, new, target)
+                    replay_s = time.perf_counter() - t_replay
+                    if not replay_ratio <= 1 + cfg.replay_margin:      # NaN too
+                        status, reason = "rejected", (
+                            f"closed-loop replay: predicted tracking error "
+                            f"{100 * (replay_ratio - 1):+.0f} % (the margin "
+                            f"{100 * cfg.replay_margin:g} %)")
+                    else:
+                        reason += f"; closed-loop replay {100 * (replay_ratio - 1):+.0f} %"
         except _Timeout as exc:
             status, reason = "failed", str(exc)
         except Exception as exc:                  # a trainer failure never stops the loop
@@ -479,7 +556,8 @@ class OnlineTrainer:
         rec = UpdateRecord(index=index, trigger=trigger, t_data_end_s=kd * self.dt,
                            t_active_s=k_active * self.dt if status == "accepted" else None,
                            window_start_s=k0 * self.dt, status=status, reason=reason,
-                           compute_s=compute, late=late, **info)
+                           compute_s=compute, late=late, replay_ratio=replay_ratio,
+                           replay_s=replay_s, **info)
         self.records.append(rec)
         if status == "failed":
             log.warning("online update %d at t = %.3f s failed (%s); the last good weights "

@@ -30,6 +30,10 @@ _FIELDS: dict[str, tuple[float, float | None, str]] = {
     "settle_s": (0.0, 3600.0, "s"), "seed": (0, 2**31 - 1, "int"),
     "probation_s": (0.0, 600.0, "s"), "rollback_margin": (0.0, 10.0, ""),
 }
+#: Optional fields (a table may leave them out): name -> (lo, hi, unit).
+_OPTIONAL: dict[str, tuple[float, float, str]] = {
+    "replay_s": (0.0, 600.0, "s"), "replay_margin": (0.0, 10.0, ""),
+}
 
 
 @dataclass(frozen=True)
@@ -71,6 +75,13 @@ class OnlineConfig:
     before; worse by more than ``rollback_margin`` rolls back (0: no probation) [s]."""
     rollback_margin: float = 0.1
     """Relative increase of the mean tracking error that rolls an update back."""
+    replay_s: float = 0.0
+    """Span of the closed-loop replay of each candidate that passes the held-out test: the
+    newest ``replay_s`` of the window after a 0.2 s warm-up
+    (:class:`~adaptive.controllers.replay.ClosedLoopReplay`; 0: no replay) [s]."""
+    replay_margin: float = 0.0
+    """A candidate whose predicted mean or peak tracking error, on either axis, exceeds the
+    running net's by more than this share is rejected."""
     trainable: str = "all"
     """Weights an update changes: ``"all"`` or ``"output_layer"`` (the last layer only, on the
     running net's hidden features: a small, well-conditioned least-squares problem)."""
@@ -79,13 +90,14 @@ class OnlineConfig:
 
     def __post_init__(self) -> None:
         check.choice(self.trainable, "OnlineConfig.trainable", TRAINABLE)
-        for name, (lo, hi, unit) in _FIELDS.items():
+        for name, (lo, hi, unit) in {**_FIELDS, **_OPTIONAL}.items():
             where = f"OnlineConfig.{name}"
             if unit == "int":
                 check.integer(getattr(self, name), where, int(lo), None if hi is None else int(hi))
             else:
                 check.number(getattr(self, name), where, lo, hi, unit=unit)
-        for short, long in (("min_window_s", "window_s"), ("probation_s", "window_s")):
+        for short, long in (("min_window_s", "window_s"), ("probation_s", "window_s"),
+                            ("replay_s", "window_s")):
             if getattr(self, short) > getattr(self, long):
                 raise check.ParameterError(f"OnlineConfig.{short} = {getattr(self, short)} "
                                            f"must not exceed {long} = {getattr(self, long)}")
@@ -94,7 +106,8 @@ class OnlineConfig:
     def from_dict(cls, d: Mapping[str, Any], source: str) -> OnlineConfig:
         """Read a table with every field of this class and ``detector = {drift, threshold,
         calib_samples}``; errors name ``source`` and the field with its allowed range."""
-        check.require_keys(d, {*_FIELDS, "trainable", "detector"}, source)
+        check.require_keys(d, {*_FIELDS, "trainable", "detector"}, source,
+                           optional=set(_OPTIONAL))
         check.require_keys(d["detector"], {"drift", "threshold", "calib_samples"}, source,
                            section="detector")
         values: dict[str, Any] = {}
@@ -105,6 +118,9 @@ class OnlineConfig:
                                              None if hi is None else int(hi))
             else:
                 values[name] = check.number(d[name], where, lo, hi, unit=unit)
+        for name, (lo, hi, unit) in _OPTIONAL.items():
+            if name in d:
+                values[name] = check.number(d[name], f"{source}: {name}", lo, hi, unit=unit)
         values["trainable"] = check.choice(d["trainable"], f"{source}: trainable", TRAINABLE)
         det = d["detector"]
         values["detector"] = DetectorConfig(
@@ -113,8 +129,8 @@ class OnlineConfig:
                                    lo_open=True),
             calib_samples=check.integer(det["calib_samples"],
                                         f"{source}: detector.calib_samples", 10))
-        for short in ("min_window_s", "probation_s"):
-            if values[short] > values["window_s"]:
+        for short in ("min_window_s", "probation_s", "replay_s"):
+            if values.get(short, 0.0) > values["window_s"]:
                 raise check.ParameterError(f"{source}: {short} = {values[short]} must not "
                                            f"exceed window_s = {values['window_s']}")
         return cls(**values)

@@ -324,3 +324,62 @@ def test_samples_at_the_output_bound_count_both_signs() -> None:
     trainer(0, {"r_hat": zeros, "rd_hat": zeros, "rdd_hat": zeros, "y": zeros, "ref": zeros,
                 "du_nn": du, "u_applied": noise(np.arange(m)) - du})
     assert trainer.summary()["samples_at_output_bound"] == 7 + 13
+
+
+def test_a_monitor_rollback_acts_at_once_and_ends_the_probation() -> None:
+    def T(k: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.full(len(k), 2.0), np.full(len(k), -1.0)])
+
+    nets = {"N0": net(1.0, -1.0), "B": net(2.0, -1.0), "M": net(1.0625, -1.0)}
+    # B's tracking error would pass its probation: only the monitor rolls it back
+    err = {"N0": (1e-3, 1e-3), "B": (0.9e-3, 0.9e-3)}
+    script = Script(T, err, nets, ["B", "M"])
+    trainer = OnlineTrainer(config(period_s=1.0, probation_s=1.0), DT, nets["N0"],
+                            fit=script.fit)
+    k, seen = 0, []
+    while k < 3000:
+        end = min((k // CHUNK + 1) * CHUNK, trainer.next_activation(k) or 10**9)
+        if k <= 1400 < end:
+            trainer.rolled_back(1400)        # the schedule saw rta_gate's blend drop at 1400
+        trainer(k, script.chunk(trainer, k, end - k))
+        k = end
+        trainer.activate(k)
+        seen.append((k, len(trainer.records), script.name(trainer.model_)))
+    # 1000: update 0 accepted, B acts at 1200 (on probation until 2200); at 1400 the monitor
+    # rolls it back: N0 runs from 1400 with no activation of its own (the loop already runs
+    # it), the probation is over, and the schedule counts from that decision: the next
+    # update at 2500 (kd - 1400 >= 1000), on [500, 2500) with N0 as the running net.
+    assert seen == [(500, 0, "N0"), (1000, 1, "N0"), (1200, 1, "B"), (1500, 2, "N0"),
+                    (2000, 2, "N0"), (2500, 3, "N0"), (3000, 3, "N0")]
+    assert trainer.activations == [(1200, 0)]
+    assert [c[2] for c in script.calls] == ["N0", "N0"]
+    check_records(trainer, script, [
+        {"index": 0, "status": "accepted", "t_active_s": 1.2},
+        {"index": 1, "trigger": "monitor trip after update 0", "status": "rolled back",
+         "t_active_s": 1.4, "t_data_end_s": 1.4, "reason": "monitor tripped"},
+        {"index": 2, "status": "rejected", "t_data_end_s": 2.5, "window_start_s": 0.5},
+    ])
+
+
+def test_a_probation_rollback_is_installed_as_not_revertible() -> None:
+    from scenarios.schedule import InputSchedule
+
+    def T(k: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.full(len(k), 2.0), np.full(len(k), -1.0)])
+
+    nets = {"N0": net(1.0, -1.0), "B": net(2.0, -1.0)}
+    err = {"N0": (1e-3, 1e-3), "B": (1.5e-3, 0.5e-3)}           # rolled back at 2500
+    script = Script(T, err, nets, ["B"])
+    trainer = OnlineTrainer(config(period_s=1.0, probation_s=1.0), DT, nets["N0"],
+                            fit=script.fit)
+    installs: list[tuple[int, bool]] = []
+    sched = InputSchedule([], trainer, install=lambda p, th, rev: installs.append(
+        (k, rev)) or p, restore=lambda p: p)
+    k = 0
+    while k < 3000:
+        end = sched.horizon(k, CHUNK, 3000)
+        trainer(k, script.chunk(trainer, k, end - k))
+        k = end
+        sched.apply(k, np.zeros(1), np.zeros(1), np.zeros(1))
+    # B acts at 1200 (revertible by the monitor); N0 returns at 2700 and is not
+    assert installs == [(1200, True), (2700, False)]

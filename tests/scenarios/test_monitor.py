@@ -75,7 +75,8 @@ def run(setup, net, monitor=None, factor=1.0, installs=(), controller="nn_adrc",
     schedule = None
     if installs:
         schedule = InputSchedule([InputChange(k, "test", theta=th) for k, th in installs],
-                                 install=ctrl.install_weights)
+                                 install=ctrl.install_weights,
+                                 restore=ctrl.restore_weights)
     result = simulate(setup.loop(ctrl), setup, schedule=schedule, compiled=compiled)
     assert result.status == "ok"
     return result, ctrl
@@ -171,7 +172,7 @@ def test_nan_weights_never_reach_the_torque(net, short):
 def test_rate_jump_trips_rearms_after_the_dwell_and_blending_does_not_trip(net, short):
     ctrl = make_controller("nn_adrc", short, weights=net)
     negated = scaled(ctrl.theta_, ctrl.layout, -1.0)
-    wide = {"error_bound_deg": [2.0, 2.0]}              # the rate check alone
+    wide = {"error_bound_deg": [2.0, 2.0], "rollback_s": 0.0}   # the rate check alone
     jump, _ = run(short, net, {**wide, "blend_s": 0.0}, installs=[(SWITCH, negated)])
     event, k = first_trip(jump)
     assert (k, event["cause"]) == (SWITCH, "rate")
@@ -192,10 +193,83 @@ def test_rate_jump_trips_rearms_after_the_dwell_and_blending_does_not_trip(net, 
                                np.arange(1, 51) / 50, rtol=1e-9)
 
 
+def _net_output(theta, layout, s, k):
+    """The net of parameters ``theta`` on the recorded inputs of samples ``k`` (numpy)."""
+    from adaptive.nn.mlp import MlpCompensator
+
+    model = MlpCompensator.from_flat(layout, theta)
+    x = np.hstack([s["r_hat"], s["rd_hat"], s["rdd_hat"]])[k]
+    return model.predict(x)
+
+
+#: The error check alone, which the net doubled crosses 20-40 ms after it acts (its peak
+#: error 0.32 / 0.33 deg against the net's own 0.13 / 0.05 deg).
+ERROR_ONLY = {"error_bound_deg": [0.2, 0.2], "size_share": 1.0, "rate_share_per_s": 1e6,
+              "envelope_margin": 10.0}
+
+
+def test_a_trip_soon_after_new_weights_rolls_them_back_in_that_sample(net, short):
+    ctrl = make_controller("nn_adrc", short, weights=net)
+    good = ctrl.theta_
+    bad = scaled(good, ctrl.layout, 2.0)
+    result, _ = run(short, net, {**ERROR_ONLY, "blend_s": 0.0}, installs=[(SWITCH, bad)])
+    event, k = first_trip(result)
+    assert SWITCH < k < SWITCH + 1000                       # within rollback_s = 1 s
+    s = result.signals
+    blend = s["rta_gate"][:, 1]
+    np.testing.assert_array_equal(blend[SWITCH:k], 1.0)     # the new net acted (blend_s = 0)
+    np.testing.assert_array_equal(blend[k:], 0.0)           # rolled back at the trip, for good
+    # once armed again, the term is the previous net's on the inputs it sees
+    after = k + np.flatnonzero(s["rta_gate"][k:, 0] == 1.0)
+    assert after.size > 100
+    np.testing.assert_allclose(s["du_nn"][after], _net_output(good, ctrl.layout, s, after),
+                               rtol=1e-9, atol=1e-12)
+    before = np.arange(SWITCH, k)
+    np.testing.assert_allclose(s["du_nn"][before], _net_output(bad, ctrl.layout, s, before),
+                               rtol=1e-9, atol=1e-12)
+
+
+def test_a_later_install_blends_in_from_the_net_acting_after_a_rollback(net, short):
+    ctrl = make_controller("nn_adrc", short, weights=net)
+    good = ctrl.theta_
+    bad, half = scaled(good, ctrl.layout, 2.0), scaled(good, ctrl.layout, 0.5)
+    second = 900
+    result, _ = run(short, net, {**ERROR_ONLY, "rollback_s": 0.2},
+                    installs=[(SWITCH, bad), (second, half)])
+    _, k = first_trip(result)
+    assert k < second
+    s = result.signals
+    b = s["rta_gate"][second:second + 10, 1]
+    np.testing.assert_allclose(b, np.arange(1, 11) / 50, rtol=1e-9)
+    idx = np.arange(second, second + 10)
+    want = ((1 - b)[:, None] * _net_output(good, ctrl.layout, s, idx)
+            + b[:, None] * _net_output(half, ctrl.layout, s, idx))
+    auth = s["rta_gate"][idx, 0][:, None]
+    np.testing.assert_allclose(s["du_nn"][idx], auth * want, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("case", ["late trip", "not revertible"])
+def test_no_rollback_after_rollback_s_or_for_weights_that_came_back(net, short, case):
+    ctrl = make_controller("nn_adrc", short, weights=net)
+    bad = scaled(ctrl.theta_, ctrl.layout, 2.0)
+    cfg = {**ERROR_ONLY, "blend_s": 0.0,
+           "rollback_s": 0.01 if case == "late trip" else 1.0}
+    ctrl.monitor_config = MonitorConfig.from_dict(cfg, "test")
+    schedule = InputSchedule([InputChange(SWITCH, "test", theta=bad)],
+                             install=lambda p, th, rev: ctrl.install_weights(
+                                 p, th, rev and case != "not revertible"),
+                             restore=ctrl.restore_weights)
+    result = simulate(short.loop(ctrl), short, schedule=schedule)
+    _, k = first_trip(result)
+    assert k > SWITCH + 10
+    np.testing.assert_array_equal(result.signals["rta_gate"][SWITCH:, 1], 1.0)
+    assert not any("rollback" in what for _, what in schedule.applied)
+
+
 def test_repeated_trips_disable_the_assist_for_the_run(net, short):
     ctrl = make_controller("nn_adrc", short, weights=net)
     negated = scaled(ctrl.theta_, ctrl.layout, -1.0)
-    result, ctrl = run(short, net, {"blend_s": 0.0, "max_trips": 2,
+    result, ctrl = run(short, net, {"blend_s": 0.0, "max_trips": 2, "rollback_s": 0.0,
                                     "error_bound_deg": [2.0, 2.0]},
                        installs=[(300, negated), (SWITCH, ctrl.theta_)])
     assert [int(round(e["t"] / DT)) for e in trips(result)] == [300, SWITCH]
