@@ -383,3 +383,59 @@ def test_a_probation_rollback_is_installed_as_not_revertible() -> None:
         sched.apply(k, np.zeros(1), np.zeros(1), np.zeros(1))
     # B acts at 1200 (revertible by the monitor); N0 returns at 2700 and is not
     assert installs == [(1200, True), (2700, False)]
+
+
+class Replay:
+    """A closed-loop replay that predicts a given ratio per candidate and records its data."""
+
+    warmup = 100
+
+    def __init__(self, ratios: list[float]) -> None:
+        self.ratios = list(ratios)
+        self.calls: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def predict(self, theta_old, theta_new, ref, y, unmodelled):
+        self.calls.append((ref, y, unmodelled))
+        r = self.ratios.pop(0)
+        one = np.ones(2)
+        return SimpleNamespace(worst_ratio=lambda: r, mte_old=one, mte_new=r * one,
+                               peak_old=one, peak_new=r * one)
+
+
+def test_the_closed_loop_replay_decides_after_the_held_out_test() -> None:
+    def T(k: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.full(len(k), 2.0), np.full(len(k), -1.0)])
+
+    nets = {"N0": net(1.0, -1.0), "B": net(2.0, -1.0), "M": net(1.0625, -1.0)}
+    err = {"N0": (1e-3, 1e-3), "B": (0.9e-3, 0.9e-3)}
+    script = Script(T, err, nets, ["B", "M", "B"])
+    # candidate 0 predicted 10 % worse (rejected, margin 5 %), candidate 1 (M) fails the
+    # held-out test and is not replayed, candidate 2 predicted 4 % worse: accepted
+    replay = Replay([1.10, 1.04])
+    trainer = OnlineTrainer(config(period_s=1.0, probation_s=0.0, replay_s=0.4,
+                                   replay_margin=0.05), DT, nets["N0"], fit=script.fit,
+                            replay=replay)
+    script.run(trainer, 3500)
+    check_records(trainer, script, [
+        {"index": 0, "status": "rejected", "replay_ratio": 1.10,
+         "reason": "closed-loop replay: predicted tracking error +10 % (the margin 5 %)"},
+        {"index": 1, "status": "rejected", "reason": "held-out error not lowered"},
+        {"index": 2, "status": "accepted", "replay_ratio": 1.04, "t_active_s": 3.2,
+         "reason": "closed-loop replay +4 %"},
+    ])
+    assert np.isnan(trainer.records[1].replay_ratio)
+    # each replay is of the newest replay_s plus the warm-up before the decision: the
+    # reference, the encoders and the unmodelled acceleration -(u_applied + du_nn - rdd)
+    assert len(replay.calls) == 2
+    k = np.arange(3000 - 500, 3000)
+    ref, y, f = replay.calls[1]
+    np.testing.assert_array_equal(y, script.encoder(k))
+    np.testing.assert_allclose(ref - y, np.broadcast_to(err["N0"], (500, 2)))
+    np.testing.assert_allclose(f, -(T(k) + noise(k)), rtol=0, atol=1e-12)
+
+
+def test_a_replay_is_needed_and_fits_the_window() -> None:
+    with pytest.raises(ValueError, match="replay_s > 0 needs a replay"):
+        OnlineTrainer(config(replay_s=0.5), DT, net(1.0, -1.0))
+    with pytest.raises(ValueError, match="replay_s = 3.0 must not exceed window_s = 2.0"):
+        config(replay_s=3.0)
