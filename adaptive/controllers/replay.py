@@ -21,23 +21,34 @@ ESO, runs the running net for ``warmup_s`` (the start transient) and then forks:
 net, and the candidate installed as the loop would install it (blended in over the monitor's
 ``blend_s``, in one step without), over the rest of the window. Their mean and peak
 ``|ref - q|`` are the prediction. One step is a CasADi function of the controller's own
-``sample`` and ``update``; a replay of ``n`` steps is its ``mapaccum`` (CasADi's virtual
-machine, no code generation).
+``sample`` and ``update``, compiled to C once per controller structure (cached under the
+cache root, ``replay/``, keyed by a hash of the serialised function; without a C compiler
+CasADi's virtual machine evaluates it); a replay of ``n`` steps is its ``mapaccum``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from codegen import cache
+
+from ..rollout import CompiledRollout, RunStatus, driver_source, rollout_sizes, split_constant_parts
 from .nn_adrc import NnAdrcController
 
 __all__ = ["ClosedLoopReplay", "ReplayPrediction"]
+
+#: Flags of the replay step's C (it runs a few thousand steps per update: no -march, so that
+#: a cache entry is portable between machines).
+REPLAY_CFLAGS = ("-O2", "-fPIC", "-shared")
 
 
 @dataclass(frozen=True)
@@ -47,6 +58,26 @@ class _Sampled:
     dt: float
     mode: str = "discrete"
     delay_steps: int = 0
+
+
+def _python_rollout(step: ca.Function) -> Callable[..., RunStatus]:
+    """What :class:`~adaptive.rollout.CompiledRollout` does, by calling ``step`` per step."""
+
+    def run(n: int, x: NDArray[np.float64], ref: NDArray[np.float64], base: NDArray[np.float64],
+            noise: NDArray[np.float64], consts: list[NDArray[np.float64]],
+            out: NDArray[np.float64]) -> RunStatus:
+        for k in range(n):
+            x_next, e = step(x, ref[k], ref[k + 1], base[k], base[k + 1], noise[k], *consts)
+            out[k] = np.asarray(e).ravel()
+            x_next = np.asarray(x_next).ravel()
+            if not np.all(np.isfinite(out[k])):
+                return RunStatus(k, 1)
+            x[:] = x_next
+            if not np.all(np.isfinite(x_next)):
+                return RunStatus(k + 1, 2)
+        return RunStatus(n, 0)
+
+    return run
 
 
 @dataclass(frozen=True)
@@ -101,18 +132,22 @@ class ClosedLoopReplay:
         self.p_nom = np.asarray(p_nom, dtype=float)
         p[twin.n_monitor_param + twin.monitor.param_names.index("rta_enabled")] = 0.0
         self._p_ctrl = p
-        self._step = self._build_step()
-        self._rollouts: dict[int, ca.Function] = {}
+        self._rollout = self._compiled(self._build_step())
 
     def _build_step(self) -> ca.Function:
+        """One replay step with the compiled rollout's inputs
+        (:data:`adaptive.rollout.STEP_INPUTS`): the reference in ``ref0``, the unmodelled
+        acceleration in ``base0``, then the run constants ``p_ctrl`` and ``p_nom``; its
+        output ``ref - q``."""
         c = self.controller
         nx = len(c.state_names)
         X = ca.SX.sym("X", nx + 4)
-        u = ca.SX.sym("u", 4)                       # ref (2), unmodelled acceleration f (2)
+        ref, ref1 = ca.SX.sym("ref0", 2), ca.SX.sym("ref1", 2)
+        f, f1 = ca.SX.sym("base0", 2), ca.SX.sym("base1", 2)
+        noise = ca.SX.sym("noise", 1)
         p_ctrl = ca.SX.sym("p_ctrl", len(self._p_ctrl))
         p_nom = ca.SX.sym("p_nom", len(self.p_nom))
         xc, q, qd = X[:nx], X[nx:nx + 2], X[nx + 2:]
-        ref, f = u[0:2], u[2:4]
         base = ca.SX.zeros(12)
         xc1, _ = c.sample(xc, q, ref, base, p_nom, p_ctrl)
         xc2, tau, _ = c.update(xc1, q, ref, base, p_nom, p_ctrl)
@@ -120,12 +155,26 @@ class ClosedLoopReplay:
         qdd = ca.solve(M, tau + h) + f
         dt = self.dt
         X2 = ca.vertcat(xc2, q + dt * qd + 0.5 * dt**2 * qdd, qd + dt * qdd)
-        return ca.Function("replay_step", [X, u, p_ctrl, p_nom], [X2, ref - q])
+        return ca.Function("loop_step", [X, ref, ref1, f, f1, noise, p_ctrl, p_nom],
+                           [X2, ref - q], {"cse": True})
 
-    def _rollout(self, n: int) -> ca.Function:
-        if n not in self._rollouts:                   # a window length recurs: keep it
-            self._rollouts[n] = self._step.mapaccum("replay", n)
-        return self._rollouts[n]
+    @staticmethod
+    def _compiled(step: ca.Function) -> Callable[..., RunStatus]:
+        """A rollout of ``step``: :class:`~adaptive.rollout.CompiledRollout` over its C from
+        the cache (built on first use), or a Python loop over ``step`` without a compiler."""
+        digest = hashlib.sha256((step.serialize() + repr(REPLAY_CFLAGS)).encode()).hexdigest()
+        consts, core = split_constant_parts(step)
+
+        def build(folder: Path) -> dict[str, Any]:
+            meta = cache.compile_c([consts, core], folder, "replay", REPLAY_CFLAGS,
+                                   extra_source=driver_source(core, consts))
+            return {**meta, "sizes": rollout_sizes(consts, core)}
+
+        entry, _ = cache.load_or_build(digest[:32], build, kind="replay")
+        if entry.manifest.get("compiled"):
+            return CompiledRollout(entry.path("replay.so"), entry.manifest["sizes"],
+                                   np.full(2, np.inf))
+        return _python_rollout(step)
 
     def _p(self, theta: NDArray[np.float64], prev: NDArray[np.float64] | None = None
            ) -> NDArray[np.float64]:
@@ -140,11 +189,18 @@ class ClosedLoopReplay:
             p[k + 2 * n] += 1.0                     # a new version: the blend starts
         return p
 
-    def _run(self, X0: Any, u: NDArray[np.float64], p_ctrl: NDArray[np.float64]
-             ) -> tuple[Any, NDArray[np.float64]]:
-        n = u.shape[0]
-        X, e = self._rollout(n)(X0, u.T, p_ctrl, self.p_nom)
-        return X[:, -1], np.asarray(e).T
+    def _run(self, X0: NDArray[np.float64], u: NDArray[np.float64],
+             p_ctrl: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``len(u)`` steps from ``X0``: the state after them and ``ref - q`` per step
+        (infinite from a step whose output or state is not finite on)."""
+        n = len(u)
+        x = np.array(X0, dtype=float)
+        rows = np.vstack([u, u[-1:]])                  # the rollout reads row k + 1 too
+        ref, f = np.ascontiguousarray(rows[:, 0:2]), np.ascontiguousarray(rows[:, 2:4])
+        out = np.full((n, 2), np.inf)
+        status = self._rollout(n, x, ref, f, np.zeros((n, 1)), [p_ctrl, self.p_nom], out)
+        out[status.kept:] = np.inf
+        return x, out
 
     def predict(self, theta_old: NDArray[np.float64], theta_new: NDArray[np.float64],
                 ref: NDArray[np.float64], y: NDArray[np.float64],
@@ -179,8 +235,5 @@ class ClosedLoopReplay:
         _, e_old = self._run(Xf, u[self.warmup:], running)
         _, e_new = self._run(Xf, u[self.warmup:], self._p(theta_new, theta_old))
         a_old, a_new = np.abs(e_old), np.abs(e_new)
-        bad = ~np.isfinite(a_new)
-        if bad.any():                       # a candidate that diverges in the replay
-            a_new[bad] = np.inf
         return ReplayPrediction(a_old.mean(axis=0), a_new.mean(axis=0), a_old.max(axis=0),
                                 a_new.max(axis=0))

@@ -95,3 +95,16 @@ def test_the_replay_predicts_a_candidate_installed_at_the_fork(setup, running, f
     actual = np.abs(s_bad["ref"] - s_bad["q"])[fork:K1]
     np.testing.assert_allclose(pred.mte_new, actual.mean(axis=0), rtol=0.1)
     assert pred.worst_ratio() > 1.05                    # a worse net: the trainer rejects it
+
+
+def test_the_compiled_replay_equals_its_python_loop(setup, running):
+    from adaptive.controllers import replay as replay_mod
+
+    net, ctrl, s = running
+    compiled = ClosedLoopReplay(ctrl, setup.nominal.to_vector(), ctrl.params())
+    other = _net(net.layout, 2, 4.0).flat_parameters()
+    a = compiled.predict(ctrl.theta_, other, *_window(s))
+    compiled._rollout = replay_mod._python_rollout(compiled._build_step())
+    b = compiled.predict(ctrl.theta_, other, *_window(s))
+    for name in ("mte_old", "mte_new", "peak_old", "peak_new"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-10)
