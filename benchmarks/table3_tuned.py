@@ -1,13 +1,19 @@
-"""Table III against a tuned baseline: Example 1 (base not fed), both timing modes.
+"""Table III against a tuned baseline: Examples 1 and 2, both timing modes, IMU-fed and not.
 
-For the shipped ADRC, a tuned one (``--tuned DIR/controllers.toml`` of ``gimbal tune``) and
-that tuning mistuned (observers at half their bandwidth, ``b0`` doubled), each with its own
-net (``gimbal train``'s recipe on the ``training`` scenario run with that table, continuous
-mode), prints the MTE of ``adrc``, ``nn_adrc`` and ``ctm_adrc`` and the ADRC's floor, and
-writes them to ``--json``. The cache's ``nn/latest.json`` (``gimbal run``'s default net) is
-left as it was.
+For each ADRC table -- ``legacy`` (the shipped one), ``tuned`` (``--tuned``, the
+``controllers.toml`` of ``gimbal tune``) and ``mistuned`` (the tuned one with every observer
+at half its bandwidth and ``b0`` doubled) -- and each case (example, configuration of
+``gimbal reproduce``: IMU-fed or base not fed, timing mode), the ADRC's own net is trained on
+the example's training scenario run with that table in that mode
+(:func:`scenarios.adaptation.train_scenario_net`: ``gimbal train``'s settings, cached), and the
+case's scenario runs ``adrc`` (with its floor), ``nn_adrc`` with that net, ``ctm_adrc`` and, on
+Example 2, the ``nn_adrc_old`` role (the Example-1 net of the same table and mode, as Table IV
+runs it). The training scenarios are the ones ``gimbal reproduce`` and the scenarios' roles
+name: the configuration's Example-1 net, and the net Example 2's offline switch goes to.
+Prints one line per case and table and writes everything to ``--json``.
 
-    python benchmarks/table3_tuned.py --tuned runs/tune_example1/controllers.toml
+    python benchmarks/table3_tuned.py --tuned runs/tune_example1/controllers.toml \\
+        --json runs/table3_tuned.json
 """
 
 from __future__ import annotations
@@ -15,14 +21,22 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
+import time
 from pathlib import Path
+from typing import Any
 
-from adaptive.nn import LmConfig, TrainingConfig
 from codegen.validation import read_table
 from scenarios import load_scenario
-from scenarios.runner import run_scenario
-from scenarios.training import collect_training_set, nn_cache_dir, train
+from scenarios.adaptation import train_scenario_net
+from scenarios.reproduce import CONFIGURATIONS, Configuration
+from scenarios.runner import run_scenario, setup_scenario
 from scenarios.tune_outputs import toml_text
+
+EXAMPLES = ("example1", "example2")
+MODES = ("continuous", "discrete")
+TABLES = ("legacy", "tuned", "mistuned")
+#: Controllers run besides ``adrc`` (whose floor is the case's floor).
+ASSISTED = ("nn_adrc", "ctm_adrc")
 
 
 def mistuned(table: Path, folder: Path) -> Path:
@@ -36,41 +50,74 @@ def mistuned(table: Path, folder: Path) -> Path:
     return path
 
 
+def own_net(example: str, config: Configuration) -> str:
+    """The training scenario of the net trained on ``example``'s plant in ``config``: the
+    configuration's Example-1 net, or the net Example 2's offline-switch role goes to."""
+    if example == "example1":
+        return config.example1_net
+    roles = load_scenario(f"{example}{config.suffix}").roles
+    return next(r["switch"]["weights"] for r in roles.values() if "switch" in r)
+
+
+def run_case(example: str, config: Configuration, mode: str, table: Path,
+             nets: dict[str, Path]) -> dict[str, Any]:
+    """MTE and floor of the case's controllers; ``nets`` maps training scenarios to this
+    table's and mode's nets (the roles' too)."""
+    sc = load_scenario(f"{example}{config.suffix}").with_controllers_table(
+        table, "--tuned").with_changes(timing={"mode": mode})
+    setup = setup_scenario(sc)
+    roles = [r for r in sc.roles if sc.roles[r]["weights"] in nets and "switch" not in
+             sc.roles[r] and not sc.roles[r]["online"]]
+    runs = run_scenario(sc, ["adrc"], setup=setup)
+    runs.update(run_scenario(sc, [*ASSISTED, *roles], setup=setup, with_floor=False,
+                             weights=nets[own_net(example, config)], nets=nets))
+    row: dict[str, Any] = {c: r.metrics["mte_deg"] for c, r in runs.items()}
+    row["floor"] = runs["adrc"].metrics["floor_mte_deg"]
+    row["status"] = {c: r.metrics["status"] for c, r in runs.items()}
+    return row
+
+
 def main() -> None:
-    """Train the three nets, run the rows, print and write them."""
-    ap = argparse.ArgumentParser(description=__doc__)
+    """Train the nets each case needs, run the cases, print and write them."""
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tuned", required=True, help="controllers.toml of a gimbal tune")
+    ap.add_argument("--examples", default=",".join(EXAMPLES))
+    ap.add_argument("--configs", default=",".join(c.suffix or "base" for c in CONFIGURATIONS),
+                    help="configurations by suffix (_imu) or base (not fed)")
+    ap.add_argument("--modes", default=",".join(MODES))
+    ap.add_argument("--tables", default=",".join(TABLES))
     ap.add_argument("--json", help="write the numbers to this file")
     args = ap.parse_args()
-    latest = nn_cache_dir() / "latest.json"
-    saved = latest.read_text() if latest.is_file() else None
-    out: dict[str, dict] = {}
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            tables = {"shipped": load_scenario("example1").controllers_table,
-                      "tuned": Path(args.tuned), "mistuned": mistuned(Path(args.tuned),
-                                                                      Path(tmp))}
-            for label, table in tables.items():
-                sc = load_scenario("training").with_controllers_table(table, "--tuned")
-                data, _ = collect_training_set(sc)
-                net = train(data, TrainingConfig(stride=10, lm=LmConfig(max_iter=200)), 0)
-                out[label] = {"weights": str(net.weights)}
-                for mode in ("continuous", "discrete"):
-                    ex = load_scenario("example1").with_controllers_table(
-                        table, "--tuned").with_changes(timing={"mode": mode})
-                    runs = run_scenario(ex, ["adrc", "nn_adrc", "ctm_adrc"],
-                                        weights=net.weights)
-                    row = {c: r.metrics["mte_deg"] for c, r in runs.items()}
-                    row["floor"] = runs["adrc"].metrics["floor_mte_deg"]
-                    out[label][mode] = row
-                    print(label, mode, " ".join(
-                        f"{c} {v['azimuth']:.4f}/{v['elevation']:.4f}" for c, v in row.items()),
-                        flush=True)
-    finally:
-        if saved is not None:
-            latest.write_text(saved)
-    if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=1))
+    by_name = {c.suffix or "base": c for c in CONFIGURATIONS}
+    configs = [by_name[c] for c in args.configs.split(",")]
+    examples, modes = args.examples.split(","), args.modes.split(",")
+    t0 = time.perf_counter()
+    out: dict[str, Any] = {"tuned": args.tuned, "cases": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = {"legacy": load_scenario("example1").controllers_table,
+                 "tuned": Path(args.tuned), "mistuned": mistuned(Path(args.tuned), Path(tmp))}
+        for label in args.tables.split(","):
+            for config in configs:
+                for mode in modes:
+                    # the Example-1 net first: Example 2's nn_adrc_old role runs it too
+                    names = list(dict.fromkeys(own_net(e, config)
+                                               for e in ("example1", *examples)))
+                    nets = {n: train_scenario_net(load_scenario(n).with_controllers_table(
+                        paths[label], "--tuned").with_changes(timing={"mode": mode}))
+                        for n in names}
+                    for example in examples:
+                        row = run_case(example, config, mode, paths[label], nets)
+                        case = {"example": example, "config": config.suffix or "base",
+                                "mode": mode, "table": label, "row": row,
+                                "nets": {k: str(v) for k, v in nets.items()}}
+                        out["cases"].append(case)
+                        print(f"{example}{config.suffix} {mode} {label}: " + " ".join(
+                            f"{c} {v['azimuth']:.4f}/{v['elevation']:.4f}"
+                            for c, v in row.items() if c != "status")
+                            + f" ({time.perf_counter() - t0:.0f} s)", flush=True)
+                        if args.json:     # written as it goes: a stopped run keeps its cases
+                            Path(args.json).write_text(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":

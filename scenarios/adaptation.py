@@ -41,7 +41,10 @@ if TYPE_CHECKING:           # torch: imported by the functions that train, load 
     from adaptive.nn import TrainingConfig
     from adaptive.nn.mlp import MlpCompensator
 
+    from .scenario import Scenario
+
 __all__ = ["AdaptationMetrics", "adaptation_block", "make_schedule", "resolve_weights",
+           "train_scenario_net",
            "never_acted",
            "load_role_net", "switched_plant", "RECOVERY_TOLERANCE", "RECOVERY_WINDOW_S",
            "TRAIN_SEED", "train_config"]
@@ -62,20 +65,30 @@ def train_config() -> TrainingConfig:
     return TrainingConfig(stride=10, lm=LmConfig(max_iter=200))
 
 
-@functools.lru_cache(maxsize=8)
-def _trained(name: str, file_sha: str) -> Path:
-    from .scenario import load_scenario
+def train_scenario_net(scenario: Scenario) -> Path:
+    """The net of the training ``scenario`` as given (its controllers table and timing
+    included): trained on its run with ``gimbal train``'s settings and seed, or the valid
+    cached net of the same data reused. ``nn/latest.json`` (``gimbal run``'s default net) is
+    left as it was: a role's or a benchmark's net is not the user's last ``gimbal train``."""
     from .training import collect_training_set, nn_cache_dir, train
 
-    log.info("training set from %s (%s)", name, file_sha[:12])
-    data, _ = collect_training_set(load_scenario(name))
+    data, _ = collect_training_set(scenario)
     pointer = nn_cache_dir() / "latest.json"
     before = pointer.read_bytes() if pointer.is_file() else None
     net = train(data, train_config(), TRAIN_SEED)
-    if before is not None:          # a role's net is not "the last gimbal train" of the user
+    if before is not None:
         pointer.write_bytes(before)
-    log.info("%s net %s: %s", name, "reused" if net.reused else "trained", net.weights)
+    log.info("%s net %s: %s", scenario.name, "reused" if net.reused else "trained",
+             net.weights)
     return net.weights
+
+
+@functools.lru_cache(maxsize=8)
+def _trained(name: str, file_sha: str) -> Path:
+    from .scenario import load_scenario
+
+    log.info("training set from %s (%s)", name, file_sha[:12])
+    return train_scenario_net(load_scenario(name))
 
 
 def resolve_weights(ref: str, nets: Mapping[str, str | Path] | None = None) -> Path:

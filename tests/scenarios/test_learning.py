@@ -13,12 +13,15 @@ import numpy as np
 import pytest
 
 from adaptive.controllers import NnAdrcController
-from adaptive.nn import LmConfig, TrainingConfig
+from adaptive.nn import LmConfig, TrainingConfig, load_compensator
+from codegen.validation import read_table
 from scenarios import load_scenario
 from scenarios import training as training_mod
+from scenarios.adaptation import train_scenario_net
 from scenarios.cli import main
 from scenarios.runner import make_controller, run_scenario, setup_scenario, simulate
 from scenarios.training import TrainingSet, collect_training_set, default_weights, train
+from scenarios.tune_outputs import toml_text
 
 SHORT = 3.0          # [s] of Example 1 (a whole number of 500-step chunks)
 
@@ -113,6 +116,32 @@ def test_cached_net_is_reused_and_default_weights(trained, nn_dir):
         default_weights()
     train(data, config, seed=0)                       # reused; writes the pointer again
     assert default_weights() == net.weights
+
+
+def test_train_scenario_net_uses_the_scenario_as_given_and_keeps_latest(nn_dir, tmp_path):
+    """The training run takes the scenario's controllers table and timing; gimbal train's
+    settings and seed; the same call reuses the cached net; nn/latest.json is untouched."""
+    short = dataclasses.replace(load_scenario("training"), duration=2.0)
+    raw = read_table(short.controllers_table)
+    raw["adrc"]["azimuth"] = {**raw["adrc"]["azimuth"], "omega_o": 100.0, "b0": 2.0}
+    table = tmp_path / "controllers.toml"
+    table.write_text(toml_text(raw, "azimuth observer at 100 rad/s, b0 = 2"))
+    pointer = nn_dir / "latest.json"
+    pointer.write_text('{"weights": "the user\'s last gimbal train"}')
+    other = short.with_controllers_table(table, "test").with_changes(
+        timing={"mode": "discrete"})
+    shipped, net = train_scenario_net(short), train_scenario_net(other)
+    assert pointer.read_text() == '{"weights": "the user\'s last gimbal train"}'
+    assert net != shipped
+    stamp = net.stat().st_mtime_ns
+    assert train_scenario_net(other) == net and net.stat().st_mtime_ns == stamp   # reused
+    _, meta = load_compensator(net)
+    assert meta["seed"] == 0 and meta["config"]["stride"] == 10
+    assert meta["config"]["lm"]["max_iter"] == 200
+    data = TrainingSet.load(net.parent / "training_set.npz")
+    az = data.meta["controller"]["adrc"]["azimuth"]
+    assert az["beta01"] == pytest.approx(3 * 100.0) and az["b0"] == pytest.approx(2.0)
+    assert data.meta["timing"]["mode"] == "discrete"
 
 
 def test_untrained_nn_adrc_is_the_adrc(example1):
