@@ -4,13 +4,13 @@ For each ADRC table -- ``legacy`` (the shipped one), ``tuned`` (``--tuned``, the
 ``controllers.toml`` of ``gimbal tune``) and ``mistuned`` (the tuned one with every observer
 at half its bandwidth and ``b0`` doubled) -- and each case (example, configuration of
 ``gimbal reproduce``: IMU-fed or base not fed, timing mode), the ADRC's own net is trained on
-the example's training scenario run with that table in that mode
-(:func:`scenarios.adaptation.train_scenario_net`: ``gimbal train``'s settings, cached), and the
-case's scenario runs ``adrc`` (with its floor), ``nn_adrc`` with that net, ``ctm_adrc`` and, on
-Example 2, the ``nn_adrc_old`` role (the Example-1 net of the same table and mode, as Table IV
-runs it). The training scenarios are the ones ``gimbal reproduce`` and the scenarios' roles
-name: the configuration's Example-1 net, and the net Example 2's offline switch goes to.
-Prints one line per case and table and writes everything to ``--json``.
+the example's training scenario run with that table in the case's mode (``--net-mode`` for
+another; :func:`scenarios.adaptation.train_scenario_net`: ``gimbal train``'s settings,
+cached), and the case's scenario runs ``adrc`` (with its floor), ``nn_adrc`` with that net,
+``ctm_adrc`` and, on Example 2, the ``nn_adrc_old`` role (the Example-1 net of the same table
+and mode, as Table IV runs it). The training scenarios are the ones ``gimbal reproduce`` and
+the scenarios' roles name: the configuration's Example-1 net, and the net Example 2's offline
+switch goes to. Prints one line per case and table and writes everything to ``--json``.
 
     python benchmarks/table3_tuned.py --tuned runs/tune_example1/controllers.toml \\
         --json runs/table3_tuned.json
@@ -87,6 +87,8 @@ def main() -> None:
                     help="configurations by suffix (_imu) or base (not fed)")
     ap.add_argument("--modes", default=",".join(MODES))
     ap.add_argument("--tables", default=",".join(TABLES))
+    ap.add_argument("--net-mode", choices=["run", *MODES], default="run",
+                    help="timing mode of the nets' training runs (default: the case's)")
     ap.add_argument("--json", help="write the numbers to this file")
     args = ap.parse_args()
     by_name = {c.suffix or "base": c for c in CONFIGURATIONS}
@@ -104,12 +106,14 @@ def main() -> None:
                     names = list(dict.fromkeys(own_net(e, config)
                                                for e in ("example1", *examples)))
                     nets = {n: train_scenario_net(load_scenario(n).with_controllers_table(
-                        paths[label], "--tuned").with_changes(timing={"mode": mode}))
+                        paths[label], "--tuned").with_changes(timing={
+                            "mode": mode if args.net_mode == "run" else args.net_mode}))
                         for n in names}
                     for example in examples:
                         row = run_case(example, config, mode, paths[label], nets)
                         case = {"example": example, "config": config.suffix or "base",
                                 "mode": mode, "table": label, "row": row,
+                                "net_mode": mode if args.net_mode == "run" else args.net_mode,
                                 "nets": {k: str(v) for k, v in nets.items()}}
                         out["cases"].append(case)
                         print(f"{example}{config.suffix} {mode} {label}: " + " ".join(
