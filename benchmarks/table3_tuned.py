@@ -10,7 +10,10 @@ cached), and the case's scenario runs ``adrc`` (with its floor), ``nn_adrc`` wit
 ``ctm_adrc`` and, on Example 2, the ``nn_adrc_old`` role (the Example-1 net of the same table
 and mode, as Table IV runs it). The training scenarios are the ones ``gimbal reproduce`` and
 the scenarios' roles name: the configuration's Example-1 net, and the net Example 2's offline
-switch goes to. Prints one line per case and table and writes everything to ``--json``.
+switch goes to. A training run its checks refuse (a drive above its share of the torque
+limit, ...) is printed and recorded under the case's ``refused``, and the controllers that
+need that net are left out. Prints one line per case and table and writes everything to
+``--json``.
 
     python benchmarks/table3_tuned.py --tuned runs/tune_example1/controllers.toml \\
         --json runs/table3_tuned.json
@@ -25,7 +28,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from codegen.validation import read_table
+from codegen.validation import ParameterError, read_table
 from scenarios import load_scenario
 from scenarios.adaptation import train_scenario_net
 from scenarios.reproduce import CONFIGURATIONS, Configuration
@@ -59,18 +62,37 @@ def own_net(example: str, config: Configuration) -> str:
     return next(r["switch"]["weights"] for r in roles.values() if "switch" in r)
 
 
+def train_nets(table: Path, config: Configuration, mode: str, examples: list[str]
+               ) -> tuple[dict[str, Path], dict[str, str]]:
+    """The nets of ``table`` in ``mode`` for ``examples`` (and the Example-1 net, which
+    Example 2's ``nn_adrc_old`` role runs), by training scenario, and the training runs
+    refused (a drive above its share of the torque limit, ...) with their messages."""
+    nets, refused = {}, {}
+    for name in dict.fromkeys(own_net(e, config) for e in ("example1", *examples)):
+        try:
+            nets[name] = train_scenario_net(load_scenario(name).with_controllers_table(
+                table, "--tuned").with_changes(timing={"mode": mode}))
+        except ParameterError as exc:
+            refused[name] = str(exc)
+            print(f"no {name} net: {exc}", flush=True)
+    return nets, refused
+
+
 def run_case(example: str, config: Configuration, mode: str, table: Path,
              nets: dict[str, Path]) -> dict[str, Any]:
     """MTE and floor of the case's controllers; ``nets`` maps training scenarios to this
-    table's and mode's nets (the roles' too)."""
+    table's and mode's nets (the roles' too); a controller whose net is missing is left
+    out."""
     sc = load_scenario(f"{example}{config.suffix}").with_controllers_table(
         table, "--tuned").with_changes(timing={"mode": mode})
     setup = setup_scenario(sc)
+    own = nets.get(own_net(example, config))
+    assisted = [c for c in ASSISTED if own is not None or c != "nn_adrc"]
     roles = [r for r in sc.roles if sc.roles[r]["weights"] in nets and "switch" not in
              sc.roles[r] and not sc.roles[r]["online"]]
     runs = run_scenario(sc, ["adrc"], setup=setup)
-    runs.update(run_scenario(sc, [*ASSISTED, *roles], setup=setup, with_floor=False,
-                             weights=nets[own_net(example, config)], nets=nets))
+    runs.update(run_scenario(sc, [*assisted, *roles], setup=setup, with_floor=False,
+                             weights=own, nets=nets))
     row: dict[str, Any] = {c: r.metrics["mte_deg"] for c, r in runs.items()}
     row["floor"] = runs["adrc"].metrics["floor_mte_deg"]
     row["status"] = {c: r.metrics["status"] for c, r in runs.items()}
@@ -102,18 +124,13 @@ def main() -> None:
         for label in args.tables.split(","):
             for config in configs:
                 for mode in modes:
-                    # the Example-1 net first: Example 2's nn_adrc_old role runs it too
-                    names = list(dict.fromkeys(own_net(e, config)
-                                               for e in ("example1", *examples)))
-                    nets = {n: train_scenario_net(load_scenario(n).with_controllers_table(
-                        paths[label], "--tuned").with_changes(timing={
-                            "mode": mode if args.net_mode == "run" else args.net_mode}))
-                        for n in names}
+                    net_mode = mode if args.net_mode == "run" else args.net_mode
+                    nets, refused = train_nets(paths[label], config, net_mode, examples)
                     for example in examples:
                         row = run_case(example, config, mode, paths[label], nets)
                         case = {"example": example, "config": config.suffix or "base",
                                 "mode": mode, "table": label, "row": row,
-                                "net_mode": mode if args.net_mode == "run" else args.net_mode,
+                                "net_mode": net_mode, "refused": refused,
                                 "nets": {k: str(v) for k, v in nets.items()}}
                         out["cases"].append(case)
                         print(f"{example}{config.suffix} {mode} {label}: " + " ".join(
