@@ -215,7 +215,7 @@ def test_online_nets_act_within_their_output_bound(nets):
     assert run.metrics["online"]["samples_at_output_bound"] == int(np.sum(np.abs(du) >= 0.1))
 
 
-def trainer_run(nets, monkeypatch, nan_truth: bool):
+def trainer_run(nets, monkeypatch, nan_truth: bool, replay_s: float):
     """The IMU-fed Example 2's online role; every simulator-only channel of the chunks handed
     to the trainer replaced by NaN if ``nan_truth``. Returns the run, the trainer and the
     truth channels that were handed over."""
@@ -237,20 +237,24 @@ def trainer_run(nets, monkeypatch, nan_truth: bool):
         return handed if inner is not None else None
 
     monkeypatch.setattr(InputSchedule, "sink", sink)
-    run = online_run(nets, scenario="example2_imu")
+    run = online_run(nets, scenario="example2_imu", replay_s=replay_s)
     monkeypatch.setattr(InputSchedule, "sink", original)
     return run, seen["trainer"], seen["truth"]
 
 
-def test_trainer_decides_the_same_with_every_truth_channel_nan(nets, monkeypatch):
-    run_t, trainer_t, handed = trainer_run(nets, monkeypatch, nan_truth=False)
-    run_n, trainer_n, _ = trainer_run(nets, monkeypatch, nan_truth=True)
+@pytest.mark.parametrize("replay_s", [0.0, 1.0])
+def test_trainer_decides_the_same_with_every_truth_channel_nan(nets, monkeypatch, replay_s):
+    run_t, trainer_t, handed = trainer_run(nets, monkeypatch, False, replay_s)
+    run_n, trainer_n, _ = trainer_run(nets, monkeypatch, True, replay_s)
     # what the runner hands around holds the truth: the plant state, torques, tau_res
     assert {"q", "qd", "qdd", "tau_motor", "tau_dist", "current", "tau_res"} <= handed
-    strip = ("compute_s", "late")
+    strip = ("compute_s", "late", "replay_s")
     recs_t, recs_n = ([{k: v for k, v in r.items() if k not in strip} for r in tr.records_table()]
                       for tr in (trainer_t, trainer_n))
-    assert any(r["status"] == "accepted" for r in recs_t), [r["reason"] for r in recs_t]
+    if replay_s:            # the closed-loop replay decided (on measured data only)
+        assert any(np.isfinite(r["replay_ratio"]) for r in recs_t), recs_t
+    else:
+        assert any(r["status"] == "accepted" for r in recs_t), [r["reason"] for r in recs_t]
     assert json.dumps(recs_n) == json.dumps(recs_t)
     assert trainer_n.activations == trainer_t.activations
     np.testing.assert_array_equal(trainer_n.theta_, trainer_t.theta_)

@@ -178,8 +178,13 @@ def test_imu_scenarios_are_their_base_scenarios_with_the_imu_fed_to_every_ctm(na
     assert imu.sensors["imu"] == {**ref.sensors["imu"], "seed": imu.sensors["imu"]["seed"]}
     assert imu.controller_overrides == {"adrc": {"feed_base_motion": True}}
     for field in ("duration", "controllers", "plant", "nominal", "timing", "reference",
-                  "base_motion", "switch", "online"):
+                  "base_motion", "switch"):
         assert getattr(imu, field) == getattr(plain, field), field
+    # the IMU-fed trainer also replays its candidates in closed loop (README: biased where
+    # the base is not fed)
+    replay = {"replay_s", "replay_margin"}
+    assert {k: v for k, v in imu.online.items() if k not in replay} == plain.online
+    assert not replay & set(plain.online) and (not imu.online or replay <= set(imu.online))
     assert imu.sensors["noise_seed"] == plain.sensors["noise_seed"]
     for ctrl in imu.controllers:
         base = imu.roles[ctrl]["controller"] if ctrl in imu.roles else ctrl
