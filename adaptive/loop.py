@@ -10,7 +10,10 @@ of the step (linearly interpolated inside it); ``noise`` the encoder noise of th
 IMU, ``base_noise = True``, also the IMU's error of the 12 base signals the controller sees);
 and the true-plant parameters, the controller's nominal parameters, the Eq. 7 coefficients and the
 controller parameter vector (gains, network weights) as inputs, so that none of them needs a
-recompile. Two timing modes:
+recompile. A loop built with ``hold_encoder`` (a stuck-encoder fault, :mod:`scenarios.faults`)
+has two more noise columns, a hold flag per axis, and keeps the last encoder reading in its
+state: where a flag is set the controller reads that value instead of the encoder's (a loop
+without it is the same code as before). Two timing modes:
 
 ``continuous``
     The controller's differential equations (Eq. 2, Eq. 4) are integrated with the plant and
@@ -252,19 +255,25 @@ class ClosedLoop:
         The controller sees the base motion through an IMU: ``noise`` then has 14 columns,
         the encoders' 2 and the IMU's error of the 12 base signals
         (:func:`adaptive.imu.ImuModel.error`), added to what the controller is given.
+    hold_encoder : bool, optional
+        ``noise`` ends with a hold flag per axis (1: the encoder is stuck, the controller
+        reads the last reading before the flag was set; 0: the encoder), and the loop state
+        ends with the last reading (:attr:`n_x` counts it).
     """
 
     def __init__(self, plant: GimbalPlant, controller: Controller, config: LoopConfig,
-                 base_noise: bool = False) -> None:
+                 base_noise: bool = False, hold_encoder: bool = False) -> None:
         self.base_noise = base_noise
-        self.n_noise = 14 if base_noise else 2
+        self.hold_encoder = hold_encoder
+        self.n_noise = (14 if base_noise else 2) + (2 if hold_encoder else 0)
         self.plant = plant
         self.controller = controller
         self.config = config
         etd = config.scheme == "etdrk4"
         self.n_sub = config.substeps or (1 if etd else plant.substeps(config.dt))
         self.delay = config.delay_steps if config.mode == "discrete" else 0
-        self.n_x = plant.n_states + len(controller.state_names) + 2 * self.delay
+        self.n_x = (plant.n_states + len(controller.state_names) + 2 * self.delay
+                    + (2 if hold_encoder else 0))
         s = self._symbols()
         _, sig_p = plant.rhs(s["X"][:plant.n_states], ca.SX.sym("tau", 2), s["base0"],
                              s["p_true"], s["k_dist"])
@@ -347,7 +356,7 @@ class ClosedLoop:
         plant, ctrl = self.plant, self.controller
         n_p, n_c = plant.n_states, len(ctrl.state_names)
         xp, xc = s["X"][:n_p], s["X"][n_p:n_p + n_c]
-        y = plant.measure(xp, s["noise"][0:2])
+        y = self._reading(s, xp)
         truth = self._truth(xp, s["base0"], s)
         xc, sig_s = self._sample(xc, y, s, truth)
         s = {**s, "X": ca.vertcat(xp, xc, s["X"][n_p + n_c:])}
@@ -358,14 +367,25 @@ class ClosedLoop:
         else:
             xc_next, tau_now, sig_c = ctrl.update(xc, y, s["ref0"], self._seen(s, "base0"),
                                                   s["p_nom"], s["p_ctrl"], **truth)
-            buf = s["X"][n_p + n_c:]
+            buf = s["X"][n_p + n_c:n_p + n_c + 2 * self.delay]
             tau = buf[0:2] if self.delay else tau_now
             new_buf = ca.vertcat(buf[2:], tau_now) if self.delay else ca.SX(0, 1)
             x_next = ca.vertcat(self._plant_step(s, xp, tau), xc_next, new_buf)
+        if self.hold_encoder:          # the reading held over this step is the next "last"
+            x_next = ca.vertcat(x_next[:self.n_x - 2], y)
         _, sig_p = plant.rhs(xp, tau, s["base0"], s["p_true"], s["k_dist"])
         signals = {"ref": s["ref0"], "q": xp[0:2], "qd": xp[2:4], "y": y, "tau_cmd": tau,
                    **sig_p, **sig_c, **sig_s}
         return x_next, ca.vertcat(*(signals[n] for n in self.signal_names))
+
+    def _reading(self, s: dict[str, ca.SX], xp: ca.SX) -> ca.SX:
+        """What the controller reads from the encoders: their measurement, or with
+        ``hold_encoder`` the held last reading on the axes whose hold flag is set."""
+        y = self.plant.measure(xp, s["noise"][0:2])
+        if not self.hold_encoder:
+            return y
+        flags, held = s["noise"][self.n_noise - 2:], s["X"][self.n_x - 2:]
+        return ca.vertcat(*(ca.if_else(flags[j] > 0.5, held[j], y[j]) for j in range(2)))
 
     def _sample(self, xc: ca.SX, y: ca.SX, s: dict[str, ca.SX], truth: dict[str, Any]
                 ) -> tuple[ca.SX, dict[str, ca.SX]]:
@@ -421,7 +441,7 @@ class ClosedLoop:
                   ) -> tuple[ca.SX, ca.SX, ca.SX]:
         """Continuous mode: ``(xp_dot, xc_dot, tau)`` of plant and controller at ``theta``."""
         plant, ctrl = self.plant, self.controller
-        y = plant.measure(xp, s["noise"][0:2])
+        y = self._reading(s, xp)
         base = self._at(s, "base", th)
         xc_dot, tau, _ = ctrl.rhs(xc, y, self._at(s, "ref", th), self._seen(s, base),
                                   s["p_nom"], s["p_ctrl"], **self._truth(xp, base, s))
@@ -471,7 +491,7 @@ class ClosedLoop:
         """Continuous mode: plant and controller equations over one step (``grid``: the
         reference-driven states on the half-step grid, :meth:`_reference_grid`)."""
         n_p, n_c, dt = self.plant.n_states, len(self.controller.state_names), self.config.dt
-        x = s["X"]
+        x = s["X"][:n_p + n_c] if self.hold_encoder else s["X"]
         if self.config.scheme == "rk4":
             return rk4(lambda z, th: ca.vertcat(*self._full_rhs(s, z[:n_p], z[n_p:], th)[:2]),
                        x, self.n_sub, h=dt)
@@ -521,7 +541,8 @@ class ClosedLoop:
         """Plant at rest (at ``q0``), controller initialised from the first measurement."""
         xp = self.plant.initial_state(q0)
         xc = self.controller.initial_state(xp[:2], np.asarray(ref0, dtype=float))
-        return np.concatenate([xp, xc, np.zeros(2 * self.delay)])
+        held = xp[:2] if self.hold_encoder else np.zeros(0)
+        return np.concatenate([xp, xc, np.zeros(2 * self.delay), held])
 
     # -- compiled rollout --------------------------------------------------------------------
     def digest(self, pattern: Pattern | None = None) -> str:
@@ -540,6 +561,7 @@ class ClosedLoop:
                 "controller": self.controller.name, "ctrl": self.controller.structure(),
                 "loop": timing, "n_sub": self.n_sub, "n_ref_sub": self.n_ref_sub,
                 "torque_limit": self.plant.torque_limits.tolist(), "base_noise": self.base_noise,
+                **({"hold_encoder": True} if self.hold_encoder else {}),
                 "zeros": None if pattern is None else [
                     np.packbits(np.array(m, dtype=bool)).tobytes().hex() for m in pattern],
                 "compiler": cache.compiler_identity(LOOP_CFLAGS)}

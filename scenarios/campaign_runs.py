@@ -203,7 +203,8 @@ def cached_loop(setup: ScenarioSetup, controller: Controller) -> ClosedLoop:
                       "for": plant.params.for_limits.tolist(), "controller": controller.name,
                       "structure": controller.structure(),
                       "torque_limit": plant.torque_limits.tolist(),
-                      "loop": asdict(setup.loop_config), "imu": setup.imu is not None},
+                      "loop": asdict(setup.loop_config), "imu": setup.imu is not None,
+                      "hold_encoder": setup.hold_encoder},
                      sort_keys=True, default=str)
     if key not in _LOOPS:
         while len(_LOOPS) >= LOOP_CACHE_SIZE:

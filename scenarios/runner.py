@@ -42,6 +42,7 @@ from analysis.streaming import MetricsAccumulator, fan_out
 from codegen import GimbalParams, build_model, load_params
 from codegen.validation import ParameterError, merge_tables, read_table
 
+from .faults import SensorFaults
 from .scenario import Scenario, check_duration, check_timing
 from .schedule import InputSchedule
 from .signals import reference_from_config
@@ -96,16 +97,24 @@ class ScenarioSetup:
     """Seed of the encoder noise (see :data:`NOISE_BLOCK`)."""
     imu: ImuModel | None = None
     """The IMU through which the controllers see the base, if the scenario has one."""
+    faults: SensorFaults | None = None
+    """The scenario's sensor faults (``[faults]``), if any."""
+
+    @property
+    def hold_encoder(self) -> bool:
+        """A stuck-encoder fault: the loop takes hold flags (:mod:`scenarios.faults`)."""
+        return self.faults is not None and self.faults.hold_encoder
 
     @property
     def n_noise(self) -> int:
-        """Noise columns per step: the encoders' 2, with an IMU also its 12 base errors."""
-        return 2 if self.imu is None else 14
+        """Noise columns per step: the encoders' 2, with an IMU also its 12 base errors, with
+        a stuck-encoder fault the 2 hold flags."""
+        return (2 if self.imu is None else 14) + (2 if self.hold_encoder else 0)
 
     def loop(self, controller: Controller) -> ClosedLoop:
         """The closed loop of ``controller`` on this scenario's plant, timing and sensors."""
         return ClosedLoop(self.plant, controller, self.loop_config,
-                          base_noise=self.imu is not None)
+                          base_noise=self.imu is not None, hold_encoder=self.hold_encoder)
 
     @functools.cached_property
     def imu_error(self) -> NDArray[np.float64]:
@@ -117,9 +126,15 @@ class ScenarioSetup:
 
     def noise_window(self, k0: int, k1: int) -> NDArray[np.float64]:
         """Encoder noise of steps ``k0 .. k1-1``, shape (k1 - k0, 2) [rad]; with an IMU
-        followed by its base errors (:attr:`imu_error`), shape (k1 - k0, 14)."""
+        followed by its base errors (:attr:`imu_error`), shape (k1 - k0, 14); with sensor
+        faults, those applied (:meth:`scenarios.faults.SensorFaults.apply`, the hold flags
+        last)."""
         enc = self._encoder_noise(k0, k1)
-        return enc if self.imu is None else np.hstack([enc, self.imu_error[k0:k1]])
+        imu = None if self.imu is None else self.imu_error[k0:k1]
+        if self.faults is not None:
+            base = None if imu is None else self.base_stream.window(k0, k1)
+            return self.faults.apply(k0, enc, imu, base)
+        return enc if imu is None else np.hstack([enc, imu])
 
     def _encoder_noise(self, k0: int, k1: int) -> NDArray[np.float64]:
         if self.noise_std == 0.0:
@@ -227,9 +242,10 @@ def setup_scenario(scenario: Scenario) -> ScenarioSetup:
     imu = None
     if "imu" in scenario.sensors:
         imu = ImuModel.from_dict(scenario.sensors["imu"], f"{src}: sensors.imu")
+    faults = SensorFaults.from_dict(scenario.faults, src, dt, duration, imu is not None)
     return ScenarioSetup(scenario, plant, nominal, loop_config, n, reference, base,
                          float(hardware.encoder.noise_std), int(scenario.sensors["noise_seed"]),
-                         imu)
+                         imu, faults)
 
 
 def _switches(scenario: Scenario) -> list[tuple[str, float]]:

@@ -69,6 +69,12 @@ unmonitored, as in the paper; with it (every key optional; defaults in
     dwell_s = 0.1                          # checks held before (re-)arming [s]
     blend_s = 0.05                         # authority ramp and weight blend [s]
     max_trips = 3                          # then the assist is off for the run
+
+Optional sensor faults (:mod:`scenarios.faults`: a stuck encoder, an encoder spike, IMU
+dropout, bias step and gyro scale error)::
+
+    [faults]
+    encoder_stuck = { t_s = 2.0, duration_s = 0.05, axis = "azimuth" }
 """
 
 from __future__ import annotations
@@ -102,7 +108,8 @@ _TOP = {"description", "duration_s", "controllers", "plant", "nominal", "timing"
 #: Keys a section may leave out, with their defaults.
 _OPTIONAL = {"timing": {"scheme": "etdrk4", "ref_scheme": "flow"}}
 #: Top-level sections a scenario may leave out.
-_OPTIONAL_SECTIONS = {"controller_overrides", "switch", "learning", "online", "monitor"}
+_OPTIONAL_SECTIONS = {"controller_overrides", "switch", "learning", "online", "monitor",
+                      "faults"}
 _ROLE_KEYS = {"controller", "weights", "online"}
 _SECTIONS = {
     "plant": {"params", "params_overrides", "hardware", "disturbance_scale"},
@@ -139,6 +146,8 @@ class Scenario:
     """``adapted_from_s`` and the NN-ADRC roles by name, or empty."""
     online: dict[str, Any] = field(default_factory=dict)
     """The online trainer's table (:class:`adaptive.nn.OnlineConfig`), or empty."""
+    faults: dict[str, Any] = field(default_factory=dict)
+    """The sensor faults (:mod:`scenarios.faults`), or empty."""
     monitor: dict[str, Any] | None = None
     """The runtime-assurance table (:class:`adaptive.controllers.MonitorConfig`; an empty
     table: its defaults), or None without one (no monitoring)."""
@@ -312,6 +321,10 @@ def load_scenario(name: str | Path, max_duration: float = MAX_DURATION_S) -> Sce
         if not isinstance(monitor, Mapping):
             raise ParameterError(f"{src}: monitor = {monitor!r} must be a table")
         MonitorConfig.from_dict(monitor, f"{src}: monitor")
+    faults = raw.get("faults", {})
+    from .faults import SensorFaults
+
+    SensorFaults.from_dict(faults, src, dt, duration, "imu" in raw["sensors"])
     return Scenario(name=path.stem, path=path, description=description,
                     duration=duration, controllers=tuple(ctrls),
                     plant=dict(raw["plant"]), nominal=dict(raw["nominal"]),
@@ -319,7 +332,7 @@ def load_scenario(name: str | Path, max_duration: float = MAX_DURATION_S) -> Sce
                     base_motion=dict(raw["base_motion"]), sensors=dict(raw["sensors"]),
                     controller_overrides=dict(overrides), switch=dict(raw.get("switch", {})),
                     learning=dict(raw.get("learning", {})), online=dict(raw.get("online", {})),
-                    monitor=None if monitor is None else dict(monitor))
+                    faults=dict(faults), monitor=None if monitor is None else dict(monitor))
 
 
 def training_scenarios() -> list[str]:

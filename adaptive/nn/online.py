@@ -244,6 +244,10 @@ class OnlineTrainer:
     fit : callable, optional
         The fitting function (default :func:`~adaptive.nn.training.fit_compensator`; the tests
         pass one that raises).
+    inject : callable, optional
+        Fault injection only (the ``faults`` campaign): ``inject(candidate, index) -> net``
+        replaces each fitted candidate, which is then accepted without its tests (status
+        ``accepted``, reason ``fault injection: ...``); the probation still judges it.
 
     Attributes
     ----------
@@ -257,7 +261,8 @@ class OnlineTrainer:
     def __init__(self, config: OnlineConfig, dt: float, initial: MlpCompensator | None,
                  smoother: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
                  layout: MlpLayout | None = None,
-                 fit: Callable[..., tuple[MlpCompensator, Any]] | None = None) -> None:
+                 fit: Callable[..., tuple[MlpCompensator, Any]] | None = None,
+                 inject: Callable[[MlpCompensator, int], MlpCompensator] | None = None) -> None:
         self.config = config
         self.dt = float(dt)
         self.layout = initial.layout if initial is not None else (layout or MlpLayout())
@@ -266,6 +271,7 @@ class OnlineTrainer:
         self.smoother = smoother
         self.fit = fit or (fit_compensator if config.trainable == "all" else fit_output_layer)
         self.records: list[UpdateRecord] = []
+        self.inject = inject
         self.detector = ResidualDetector(config.detector)
         self.pending: tuple[int, MlpCompensator | None] | None = None
         self._probation: tuple[int, MlpCompensator | None, NDArray[np.float64], int] | None = None
@@ -453,6 +459,8 @@ class OnlineTrainer:
                                 hidden=self.layout.hidden,
                                 lm=LmConfig(max_iter=cfg.max_iter, mu=cfg.mu, prior_weight=prior))
             new, report = self.fit(Xt, Yt, tc, cfg.seed + index, watchdog, old)
+            if self.inject is not None:
+                new = self.inject(new, index)
             theta = new.flat_parameters()
             info.update(iterations=int(len(report.train_loss) - 1),
                         train_loss_start=float(report.train_loss[0]),
@@ -460,7 +468,9 @@ class OnlineTrainer:
                         holdout_loss_old=self._loss(old, Xh, Yh, scale),
                         holdout_loss_new=self._loss(new, Xh, Yh, scale),
                         max_abs_output=float(np.max(np.abs(new.predict(X)))))
-            if not (np.all(np.isfinite(theta)) and np.isfinite(info["holdout_loss_new"])):
+            if self.inject is not None:
+                status, reason = "accepted", "fault injection: candidate replaced, tests skipped"
+            elif not (np.all(np.isfinite(theta)) and np.isfinite(info["holdout_loss_new"])):
                 status, reason = "failed", "non-finite weights or held-out loss"
             elif info["max_abs_output"] > cfg.output_bound:
                 status, reason = "rejected", (f"output {info['max_abs_output']:.4g} rad/s^2 "
