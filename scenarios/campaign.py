@@ -12,6 +12,9 @@ file and the field) names a base scenario, the controllers, and what varies::
     duration_s = 10.0              # optional: replaces the scenario's duration
     weights = "net.safetensors"    # optional: nn_adrc's net (default: the last gimbal train)
     nets = { training = "a.safetensors" }   # optional: the roles' training scenarios' nets
+    scenario_nets = { example1 = ["training", "training_example2"] }   # optional: nn_adrc's
+                                   # net per base scenario: [its own, the other plant's]
+    monitor = { error_bound_deg = [0.5, 0.5] }   # optional: every run's [monitor] table
 
     [vary.m_m]                     # one table per varied quantity; its name is its column
     target = "params.m_m"          # or a list of targets set to the same value
@@ -31,6 +34,9 @@ Targets (:data:`TARGET_KINDS`; values in the units of the tables they replace):
 
 ``scenario``
     The base scenario itself (grid or choice of scenario names).
+``variant``
+    A grid of the file's ``[variants.<name>]`` (faults, harmful nets, online injection,
+    switches; :mod:`scenarios.campaign_variants`), each run on each of its scenarios.
 ``params.<field>`` / ``params.<field>.<x|y|z>`` / ``params.<J_a|J_m>.<xx|yy|zz|xy|xz|yz>``
     Rigid-body parameters of the true plant (kg, mm, kg m^2); the controllers keep their
     nominal model, so this is model uncertainty.
@@ -88,13 +94,14 @@ from typing import Any
 
 import numpy as np
 
-from adaptive.controllers import CONTROLLERS
+from adaptive.controllers import CONTROLLERS, MonitorConfig
 from adaptive.hardware import TABLE_DIR as HARDWARE_TABLES
 from adaptive.loop import REF_SCHEMES, SCHEMES, TIMING_MODES
 from codegen import validation as check
 from codegen.params import TABLE_DIR as PARAM_TABLES
 from codegen.validation import ParameterError, read_table
 
+from .campaign_variants import CASE_SEP, Variant, load_variants, split_case
 from .scenario import SCENARIO_DIR, Scenario, check_duration, check_timing, load_scenario
 
 __all__ = ["Campaign", "Variable", "load_campaign", "discover_campaigns", "code_sources",
@@ -104,7 +111,7 @@ CAMPAIGN_DIR = SCENARIO_DIR / "campaigns"
 #: The shipped controller defaults (part of the campaign key).
 CONTROLLERS_TABLE = HARDWARE_TABLES / "controllers.toml"
 #: The first part of a target and what it changes.
-TARGET_KINDS = ("scenario", "params", "plant", "nominal", "scale", "motor", "encoder",
+TARGET_KINDS = ("scenario", "variant", "params", "plant", "nominal", "scale", "motor", "encoder",
                 "timing", "duration", "reference", "base_motion", "sensors", "controller")
 #: Distributions and their keys (besides ``target`` and ``how``): required, optional.
 DISTRIBUTIONS: dict[str, tuple[set[str], set[str]]] = {
@@ -118,7 +125,7 @@ HOWS = ("factor", "offset", "value")
 #: Largest run count of a campaign file.
 MAX_RUNS = 10_000_000
 _TOP = {"description", "scenario", "controllers", "runs", "seed", "tolerance_deg", "vary"}
-_TOP_OPTIONAL = {"duration_s", "weights", "nets"}
+_TOP_OPTIONAL = {"duration_s", "weights", "nets", "scenario_nets", "monitor", "variants"}
 _VECTORS = {"r_ab", "r_ma", "r_Ga", "r_Gm"}
 _TENSORS = {"J_a", "J_m"}
 _SCALARS = {"m_a", "m_m"}
@@ -218,6 +225,12 @@ class Campaign:
     """The net of ``nn_adrc`` (resolved when the campaign runs it), else ``None``."""
     nets: dict[str, Path] = field(default_factory=dict)
     """The roles' nets: training-scenario name (or file) -> weights file, resolved once."""
+    variants: dict[str, Variant] = field(default_factory=dict)
+    """The ``[variants.<name>]`` tables (:mod:`scenarios.campaign_variants`)."""
+    monitor: dict[str, Any] | None = None
+    """Every run's ``[monitor]`` table (a variant's replaces it), or None: the scenarios'."""
+    scenario_nets: dict[str, tuple[Path, Path]] = field(default_factory=dict)
+    """``nn_adrc``'s nets per base scenario: its own and the other plant's weights file."""
 
     @property
     def grids(self) -> tuple[Variable, ...]:
@@ -262,8 +275,10 @@ def code_sources() -> tuple[Path, ...]:
     files = {*loop.LOOP_SOURCES, *(root / "codegen").glob("*.py"),
              *(root / "adaptive" / "nn").glob("*.py"), root / "analysis" / "streaming.py",
              root / "analysis" / "metrics.py",
+             root / "analysis" / "fault_metrics.py",
              *(SCENARIO_DIR / f"{m}.py" for m in ("scenario", "signals", "runner", "schedule",
-                                                  "adaptation", "campaign_runs"))}
+                                                  "adaptation", "campaign_runs", "faults",
+                                                  "fault_nets", "campaign_variants"))}
     return tuple(sorted(Path(f).resolve() for f in files))
 
 
@@ -316,7 +331,7 @@ def _target(target: Any, where: str, sc: Scenario) -> _Target:
         raise ParameterError(f"{where} = {text!r}: unknown target kind {kind!r}; allowed: "
                              f"{list(TARGET_KINDS)}")
     found: _Target | None = None
-    if kind == "scenario" and not rest:
+    if kind in ("scenario", "variant") and not rest:
         found = _Target(text, "string", True)
     elif kind == "duration" and not rest:
         found = _Target(text, "number", True)
@@ -375,11 +390,20 @@ def _finite_values(raw: Any, where: str, value: str) -> list[Any]:
 
 
 def _check_values(v: Variable, where: str, scenarios: Mapping[str, Scenario],
-                  base_dir: Path) -> Variable:
+                  base_dir: Path, variants: Mapping[str, Variant]) -> Variable:
     """Check a finite variable's values where the scenario would (timing, duration, table
-    names: the message names the campaign's field); table paths are made absolute."""
+    names: the message names the campaign's field); table paths are made absolute; variant
+    names become their cases (``<variant>@<scenario>``)."""
     key = "grid" if v.kind == "grid" else "values"
     values = list(v.spec["values"])
+    if "variant" in v.targets:
+        if v.kind != "grid" or len(v.targets) != 1:
+            raise ParameterError(f"{where}: target \"variant\" takes a grid of variant names "
+                                 "and no other target")
+        for i, x in enumerate(values):
+            check.choice(x, f"{where}.grid[{i}]", list(variants))
+        values = [f"{x}{CASE_SEP}{sc}" for x in values for sc in variants[x].scenarios]
+        scenarios = {sc: scenarios[sc] for sc in {split_case(c)[1] for c in values}}
     for t in v.targets:
         kind, *rest = t.split(".")
         for i, x in enumerate(values):
@@ -412,7 +436,7 @@ def _changed(nominal: Any, how: str, value: Any) -> Any:
 
 
 def _variable(name: str, raw: Any, src: str, scenarios: dict[str, Scenario],
-              base_dir: Path) -> Variable:
+              base_dir: Path, variants: Mapping[str, Variant]) -> Variable:
     where = f"{src}: vary.{name}"
     if not isinstance(raw, Mapping):
         raise ParameterError(f"{where} must be a table")
@@ -467,7 +491,7 @@ def _variable(name: str, raw: Any, src: str, scenarios: dict[str, Scenario],
         if "high" in raw:
             spec["high"] = check.number(raw["high"], f"{where}.high", spec["mean"])
     var = Variable(name, tuple(text), how, kind, spec, value != "string")
-    return _check_values(var, where, scenarios, base_dir) if finite else var
+    return _check_values(var, where, scenarios, base_dir, variants) if finite else var
 
 
 def _sha256(path: Path) -> str:
@@ -534,10 +558,11 @@ def _weights_file(ref: Any, where: str, base_dir: Path) -> Path:
 
 
 def _nets(raw: Mapping[str, Any], src: str, base: Scenario, controllers: tuple[str, ...],
-          weights: Any, base_dir: Path) -> tuple[Path | None, dict[str, Path]]:
+          weights: Any, base_dir: Path, scenario_nets: Mapping[str, list[str]]
+          ) -> tuple[Path | None, dict[str, Path]]:
     """The nets the controllers run: ``nn_adrc``'s (``weights``, else the last ``gimbal
-    train``) and each role's training scenarios' (``nets``, else trained or reused from the
-    cache, once, here)."""
+    train``; none with ``scenario_nets``), each role's training scenarios' and those
+    ``scenario_nets`` names (``nets``, else trained or reused from the cache, once, here)."""
     from .adaptation import resolve_weights
     from .training import default_weights
 
@@ -546,7 +571,7 @@ def _nets(raw: Mapping[str, Any], src: str, base: Scenario, controllers: tuple[s
         raise ParameterError(f"{src}: nets = {given!r} must be a table of training scenario "
                              "-> .safetensors file")
     files = {str(k): _weights_file(v, f"{src}: nets.{k}", base_dir) for k, v in given.items()}
-    needed: set[str] = set()
+    needed: set[str] = {ref for pair in scenario_nets.values() for ref in pair}
     for c in controllers:
         role = base.roles.get(c)
         if role is not None:
@@ -557,7 +582,7 @@ def _nets(raw: Mapping[str, Any], src: str, base: Scenario, controllers: tuple[s
         raise ParameterError(f"{src}: nets {unused} are used by no role of the controllers "
                              f"{list(controllers)}")
     nets = {ref: Path(resolve_weights(ref, files)).resolve() for ref in sorted(needed)}
-    if "nn_adrc" not in controllers:
+    if "nn_adrc" not in controllers or scenario_nets:
         if weights is not None:
             raise ParameterError(f"{src}: weights is the net of nn_adrc, which the campaign "
                                  f"does not run (controllers {list(controllers)})")
@@ -603,6 +628,22 @@ def load_campaign(name: str | Path, weights: str | Path | None = None) -> Campai
     if len(set(controllers)) != len(controllers):
         raise ParameterError(f"{src}: controllers = {ctrls!r} repeats a name")
     scenarios = {str(raw["scenario"]): base}
+    variants: dict[str, Variant] = {}
+    if "variants" in raw:
+        for name_, table in (raw["variants"].items() if isinstance(raw["variants"], Mapping)
+                             else []):
+            refs = table.get("scenarios", []) if isinstance(table, Mapping) else []
+            for i, ref in enumerate(refs if isinstance(refs, list) else []):
+                if str(ref) not in scenarios:
+                    scenarios[str(ref)] = _scenario(
+                        ref, f"{src}: variants.{name_}.scenarios[{i}]", path.parent, duration)
+        variants = load_variants(raw["variants"], src, scenarios, controllers)
+    monitor = raw.get("monitor")
+    if monitor is not None:
+        if not isinstance(monitor, Mapping):
+            raise ParameterError(f"{src}: monitor = {monitor!r} must be a table")
+        MonitorConfig.from_dict(monitor, f"{src}: monitor")
+    scenario_nets = _scenario_nets(raw.get("scenario_nets", {}), src, controllers, variants)
     vary = raw["vary"]
     if not isinstance(vary, Mapping) or not vary:
         raise ParameterError(f"{src}: vary must hold at least one [vary.<name>] table")
@@ -613,7 +654,12 @@ def load_campaign(name: str | Path, weights: str | Path | None = None) -> Campai
                 key = "grid" if "grid" in table else "values"
                 scenarios[str(ref)] = _scenario(ref, f"{src}: vary.{name_}.{key}[{i}]",
                                                 path.parent, duration)
-    variables = tuple(_variable(n, t, src, scenarios, path.parent) for n, t in vary.items())
+    variables = tuple(_variable(n, t, src, scenarios, path.parent, variants)
+                      for n, t in vary.items())
+    targets = {t for v in variables for t in v.targets}
+    if {"variant", "scenario"} <= targets:
+        raise ParameterError(f"{src}: vary sets both the scenario and a variant, which names "
+                             "its own scenarios; vary one of them")
     seen: dict[str, str] = {}
     for v in variables:
         for t in v.targets:
@@ -631,11 +677,39 @@ def load_campaign(name: str | Path, weights: str | Path | None = None) -> Campai
     explicit = (_weights_file(str(weights), "--weights", Path.cwd()) if weights is not None else
                 _weights_file(raw["weights"], f"{src}: weights", path.parent)
                 if "weights" in raw else None)
-    net, nets = _nets(raw, src, base, controllers, explicit, path.parent)
+    net, nets = _nets(raw, src, base, controllers, explicit, path.parent, scenario_nets)
     digest = _digest(raw, scenarios, variables,
                      {**nets, **({"nn_adrc": net} if net is not None else {})})
     return Campaign(
         name=path.stem, path=path, description=description, scenarios=scenarios,
         base=str(raw["scenario"]), controllers=controllers, runs=runs,
         seed=check.integer(raw["seed"], f"{src}: seed", 0), tolerance_deg=(tol[0], tol[1]),
-        variables=variables, digest=digest, weights=net, nets=nets)
+        variables=variables, digest=digest, weights=net, nets=nets, variants=variants,
+        monitor=None if monitor is None else dict(monitor),
+        scenario_nets={k: (nets[a], nets[b]) for k, (a, b) in scenario_nets.items()})
+
+
+def _scenario_nets(raw: Any, src: str, controllers: tuple[str, ...],
+                   variants: Mapping[str, Variant]) -> dict[str, list[str]]:
+    """The ``scenario_nets`` table: base scenario -> [its own net, the other plant's], each a
+    training scenario or a ``.safetensors`` file; every scenario of a variant needs one when
+    ``nn_adrc`` runs, and a variant's ``other_plant`` net needs it anyway."""
+    from .scenario import _weights_ref
+
+    if not isinstance(raw, Mapping):
+        raise ParameterError(f"{src}: scenario_nets = {raw!r} must be a table of scenario -> "
+                             "[own net, other plant's net]")
+    out: dict[str, list[str]] = {}
+    for name, pair in raw.items():
+        where = f"{src}: scenario_nets.{name}"
+        if not isinstance(pair, list) or len(pair) != 2:
+            raise ParameterError(f"{where} = {pair!r} must be [own net, other plant's net] "
+                                 "(training scenarios or .safetensors files)")
+        out[str(name)] = [_weights_ref(ref, f"{where}[{i}]") for i, ref in enumerate(pair)]
+    if "nn_adrc" in controllers and variants:
+        for v in variants.values():
+            missing = [sc for sc in v.scenarios if sc not in out]
+            if missing:
+                raise ParameterError(f"{src}: variants.{v.name} runs nn_adrc on {missing}, "
+                                     "which scenario_nets does not name")
+    return out

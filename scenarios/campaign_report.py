@@ -10,7 +10,10 @@ Figures (PNG, in the output folder):
   legend) and, where the
   ADRC's gains are on the grid, ``heatmap_<margin>.png`` of the linear loop's phase margin,
   gain margin and delay margin (:func:`scenarios.campaign_results.grid_margins`), whose
-  numbers also go to ``summary.json`` under ``margins``.
+  numbers also go to ``summary.json`` under ``margins``;
+* for a campaign of variants with the ADRC (e.g. ``faults``), no figure but the ratios of
+  each controller to the ADRC under each fault in ``summary.json`` under ``fault_ratios``
+  (:func:`scenarios.fault_report.fault_ratios`).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from numpy.typing import NDArray
 
 from .campaign import Campaign, Variable
 from .campaign_results import RESULTS_FILE, CampaignResults, grid_margins, read_results, summarize
+from .fault_report import fault_ratios
 
 __all__ = ["write_report", "variable_label", "MARGIN_MAPS"]
 
@@ -176,6 +180,9 @@ def write_report(campaign: Campaign, out: Path, ids: list[int]) -> dict[str, Any
                     x.spec["values"], y.spec["values"], panels, variable_label(x),
                     variable_label(y), label, f"{campaign.name}: linear ADRC loop, {label}",
                     marks=marks), f"heatmap_{key}"))
+    faults = fault_ratios(campaign, res, rows)
+    if faults is not None:
+        summary["fault_ratios"] = faults
     summary["figures"] = []
     for fig, stem in figures:
         fig.savefig(out / f"{stem}.png", dpi=100)

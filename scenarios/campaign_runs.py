@@ -30,14 +30,16 @@ from typing import Any
 
 import numpy as np
 
-from adaptive.controllers import Controller
+from adaptive.controllers import Controller, NnAdrcController
 from adaptive.hardware import load_hardware
 from adaptive.loop import ClosedLoop
 from adaptive.plant import GimbalPlant
 from adaptive.results import AXES
-from analysis.streaming import MetricsAccumulator
+from analysis.fault_metrics import FAULT_METRICS, FaultMetrics
+from analysis.streaming import MetricsAccumulator, fan_out
 
 from .campaign import _TENSOR_INDEX, Campaign, Variable, _changed
+from .campaign_variants import Variant, split_case
 from .runner import (
     SEGMENT_STEPS,
     ScenarioSetup,
@@ -47,12 +49,17 @@ from .runner import (
     simulate,
 )
 from .scenario import Scenario
+from .schedule import InputSchedule
 
 __all__ = ["RunRecord", "run_batch", "run_one", "prepare_run", "cached_loop", "METRICS",
            "LOOP_CACHE_SIZE", "STATUSES"]
 
-#: Per-controller metrics of a run, each per axis (``analysis.metrics.tracking_metrics``).
-METRICS = ("mte_deg", "max_err_deg", "rms_err_deg", "peak_torque_Nm", "end_stop_contacts")
+#: Per-controller metrics of a run, each a pair: per axis (``analysis.metrics.tracking_metrics``),
+#: then the peak errors and the monitor's trips (:data:`analysis.fault_metrics.FAULT_METRICS`).
+METRICS = ("mte_deg", "max_err_deg", "rms_err_deg", "peak_torque_Nm", "end_stop_contacts",
+           *FAULT_METRICS)
+#: Per-axis metrics of :class:`analysis.streaming.MetricsAccumulator`.
+_TRACKING = METRICS[:5]
 #: Run outcomes: reached the end, stopped by the divergence check, raised.
 STATUSES = ("ok", "diverged", "error")
 #: Closed loops kept per worker process.
@@ -85,9 +92,14 @@ def _set_path(table: dict[str, Any], path: list[str], value: Any) -> None:
 
 
 def _scenario_of(campaign: Campaign, by_target: dict[str, tuple[Variable, Any]]) -> Scenario:
-    """The run's scenario: the chosen base with the scenario-level targets applied (timing,
-    duration, reference, base motion, sensors, tables)."""
+    """The run's scenario: the chosen base (or the variant's) with the scenario-level targets
+    applied (timing, duration, reference, base motion, sensors, tables), then the variant's
+    faults, switch and monitor (or the campaign's monitor)."""
     name = by_target["scenario"][1] if "scenario" in by_target else campaign.base
+    variant = None
+    if "variant" in by_target:
+        vname, name = split_case(by_target["variant"][1])
+        variant = campaign.variants[vname]
     sc = campaign.scenarios[name]
     sections: dict[str, dict[str, Any]] = {}
     duration = None
@@ -109,7 +121,66 @@ def _scenario_of(campaign: Campaign, by_target: dict[str, tuple[Variable, Any]])
         sc = sc.with_changes(**sections)
     if duration is not None:
         sc = sc.with_duration(duration, f"{campaign.path.name}: duration")
+    if variant is not None:
+        return variant.scenario(sc, campaign.monitor)
+    if campaign.monitor is not None:
+        return dataclasses.replace(sc, monitor=dict(campaign.monitor))
     return sc
+
+
+def _variant(campaign: Campaign, values: dict[str, Any]) -> Variant | None:
+    """The run's variant, if the campaign varies them."""
+    case = next((values[v.name] for v in campaign.variables if "variant" in v.targets), None)
+    return None if case is None else campaign.variants[split_case(case)[0]]
+
+
+def _nn_adrc(setup: ScenarioSetup, campaign: Campaign, variant: Variant | None
+             ) -> Controller:
+    """``nn_adrc`` with the scenario's net of ``scenario_nets`` (the other plant's for an
+    ``other_plant`` variant), made harmful by the variant's ``net``; with an online variant
+    the net is clipped at the trainer's output bound."""
+    from .adaptation import load_role_net
+    from .fault_nets import harmful_net
+
+    own, other = campaign.scenario_nets[setup.scenario.name]
+    spec = variant.net if variant is not None else None
+    path = other if spec is not None and spec["kind"] == "other_plant" else own
+    controller = make_controller("nn_adrc", setup, path)
+    assert isinstance(controller, NnAdrcController)
+    if spec is not None and spec["kind"] != "other_plant":
+        net = harmful_net(load_role_net(path, controller), spec)
+        controller.set_compensator(net, {**controller.weights_meta_, "harm": spec})
+    if variant is not None and variant.inject is not None:
+        controller.output_bound = float(setup.scenario.online["output_bound"])
+    return controller
+
+
+def _online_schedule(campaign: Campaign, setup: ScenarioSetup, loop: ClosedLoop,
+                     variant: Variant, base: InputSchedule | None) -> InputSchedule:
+    """The online variant's schedule: the scenario's trainer from ``nn_adrc``'s net, every
+    candidate replaced by the injected net and accepted untested, beside ``base``'s fixed
+    changes."""
+    from adaptive.nn import OnlineConfig, OnlineTrainer
+    from adaptive.nn.online import rts_smoother
+
+    from .adaptation import load_role_net
+    from .fault_nets import harmful_net
+
+    ctrl = loop.controller
+    assert isinstance(ctrl, NnAdrcController) and variant.inject is not None
+    own, other = campaign.scenario_nets[setup.scenario.name]
+    start = load_role_net(own, ctrl)
+    spec = variant.inject
+    injected = (load_role_net(other, ctrl) if spec["kind"] == "other_plant"
+                else harmful_net(start, spec))
+    est = ctrl.estimator
+    sc = setup.scenario
+    trainer = OnlineTrainer(OnlineConfig.from_dict(sc.online, f"{sc.path.name}: online"),
+                            setup.loop_config.dt, start,
+                            smoother=rts_smoother(est.F, est.K, est.C_rts),
+                            inject=lambda candidate, index: injected)
+    return InputSchedule(base.changes if base is not None else [], trainer,
+                         ctrl.install_weights)
 
 
 def prepare_run(campaign: Campaign, values: dict[str, Any]
@@ -147,7 +218,10 @@ def prepare_run(campaign: Campaign, values: dict[str, Any]
         setup = _with_hardware(setup, hardware)
     if params:
         setup = _with_params(setup, params)
-    controllers = {c: make_controller(c, setup, campaign.weights, nets=campaign.nets)
+    variant = _variant(campaign, values)
+    controllers = {c: _nn_adrc(setup, campaign, variant) if c == "nn_adrc" and
+                   campaign.scenario_nets else
+                   make_controller(c, setup, campaign.weights, nets=campaign.nets)
                    for c in campaign.controllers}
     return setup, controllers
 
@@ -229,11 +303,13 @@ def _threads() -> int | None:
 
 
 def _metrics_of(setup: ScenarioSetup, status: str, message: str,
-                acc: MetricsAccumulator) -> dict[str, Any]:
+                acc: MetricsAccumulator, faults: FaultMetrics, fault_s: float
+                ) -> dict[str, Any]:
     metrics = _nan_metrics()
     if status == "ok":
         m = acc.result()
-        metrics = {k: [float(m[k]["azimuth"]), float(m[k]["elevation"])] for k in METRICS}
+        metrics = {k: [float(m[k]["azimuth"]), float(m[k]["elevation"])] for k in _TRACKING}
+        metrics.update(faults.result(fault_s))
     return {"status": status, "message": message, **metrics}
 
 
@@ -241,7 +317,8 @@ def _error(exc: Exception) -> dict[str, Any]:
     return {"status": "error", "message": f"{type(exc).__name__}: {exc}", **_nan_metrics()}
 
 
-def _simulate_batch(campaign: Campaign, items: list[tuple[ScenarioSetup, str, Controller]]
+def _simulate_batch(campaign: Campaign,
+                    items: list[tuple[ScenarioSetup, str, Controller, Variant | None]]
                     ) -> list[dict[str, Any]]:
     """Metrics of each (set-up, controller name, controller).
 
@@ -256,26 +333,37 @@ def _simulate_batch(campaign: Campaign, items: list[tuple[ScenarioSetup, str, Co
 
     out: list[dict[str, Any] | None] = [None] * len(items)
     groups: dict[tuple[int, int], list[int]] = {}
-    for i, (setup, name, controller) in enumerate(items):
+    fault_s: list[float] = []
+    # the loops stay referenced here: a loop evicted from the cache and collected could
+    # otherwise pass its id on to another loop of this batch
+    loops: dict[int, ClosedLoop] = {}
+    for i, (setup, name, controller, variant) in enumerate(items):
+        fault_s.append(variant.fault_time(setup.scenario) if variant is not None else 0.0)
         try:
-            loop = cached_loop(setup, controller)
+            loop = loops[i] = cached_loop(setup, controller)
             schedule = make_schedule(name, loop, setup, False, campaign.nets)
+            if name == "nn_adrc" and variant is not None and variant.inject is not None:
+                schedule = _online_schedule(campaign, setup, loop, variant, schedule)
         except Exception as exc:   # recorded, never stops the campaign
             out[i] = _error(exc)
             continue
         if setup.n > SEGMENT_STEPS or schedule is not None:
-            acc = MetricsAccumulator(setup.loop_config.dt)
+            acc, faults = MetricsAccumulator(setup.loop_config.dt), FaultMetrics(
+                setup.loop_config.dt)
             try:
-                res = simulate(loop, setup, sink=acc, keep=False, p_ctrl=controller.params(),
-                               schedule=schedule)
-                out[i] = _metrics_of(setup, res.status, res.message, acc)
+                res = simulate(loop, setup, sink=fan_out(acc, faults), keep=False,
+                               p_ctrl=controller.params(), schedule=schedule)
+                if schedule is not None and schedule.trainer is not None and fault_s[i] == 0:
+                    acts = schedule.trainer.activations   # the injection acts from the first
+                    fault_s[i] = acts[0][0] * setup.loop_config.dt if acts else math.inf
+                out[i] = _metrics_of(setup, res.status, res.message, acc, faults, fault_s[i])
             except Exception as exc:
                 out[i] = _error(exc)
             continue
         groups.setdefault((id(loop), setup.n), []).append(i)
     for members in groups.values():
         setups = [items[i][0] for i in members]
-        loop = cached_loop(items[members[0]][0], items[members[0]][2])
+        loop = loops[members[0]]
         try:
             inputs = [s.inputs(0, s.n) for s in setups]
             runs = loop.run_batch(
@@ -291,10 +379,11 @@ def _simulate_batch(campaign: Campaign, items: list[tuple[ScenarioSetup, str, Co
                 out[i] = _error(exc)
             continue
         for i, s, run in zip(members, setups, runs, strict=True):
-            acc = MetricsAccumulator(s.loop_config.dt)
+            acc, faults = MetricsAccumulator(s.loop_config.dt), FaultMetrics(s.loop_config.dt)
             if run.n_samples:
                 acc(0, run.signals)
-            out[i] = _metrics_of(s, run.status, run.message, acc)
+                faults(0, run.signals)
+            out[i] = _metrics_of(s, run.status, run.message, acc, faults, fault_s[i])
     return [o for o in out if o is not None]  # every index was filled
 
 
@@ -307,7 +396,7 @@ def run_batch(campaign: Campaign, run_ids: list[int]) -> list[RunRecord]:
     """
     records: list[RunRecord] = []
     pending: list[RunRecord] = []
-    items: list[tuple[ScenarioSetup, str, Controller]] = []
+    items: list[tuple[ScenarioSetup, str, Controller, Variant | None]] = []
     for run_id in run_ids:
         values = campaign.draw(int(run_id))
         record = RunRecord(int(run_id), values, "ok")
@@ -320,7 +409,8 @@ def run_batch(campaign: Campaign, run_ids: list[int]) -> list[RunRecord]:
                                       **_nan_metrics()} for c in campaign.controllers}
             continue
         pending.append(record)
-        items += [(setup, c, controllers[c]) for c in campaign.controllers]
+        variant = _variant(campaign, values)
+        items += [(setup, c, controllers[c], variant) for c in campaign.controllers]
     results = _simulate_batch(campaign, items)
     n = len(campaign.controllers)
     for k, record in enumerate(pending):

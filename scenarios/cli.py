@@ -561,6 +561,10 @@ def _campaign(args: argparse.Namespace) -> int:
                   f"{100 * a['share_within_tolerance']:.1f} %")
         print(f"  {ctrl:10s} both axes within tolerance: "
               f"{100 * c['share_within_tolerance_both']:.1f} %")
+    if "fault_ratios" in summary:
+        from .fault_report import fault_lines
+
+        print("\n".join(fault_lines(summary["fault_ratios"])))
     for f in summary["failed"][:5]:
         print(f"  run {f['run_id']} {f['status']}: {f['message']}")
     if len(summary["failed"]) > 5:

@@ -156,7 +156,8 @@ class SensorFaults:
         if self.spike is not None:
             window, size = self.spike
             rows = (k >= window.start) & (k < window.stop)
-            enc[np.ix_(rows, window.axes)] += size
+            for j in window.axes:
+                enc[rows, j] += size
         parts = [enc]
         if imu is not None:
             assert base is not None
@@ -174,7 +175,8 @@ class SensorFaults:
         if self.stuck is not None:
             flags = np.zeros((m, 2))
             rows = (k >= self.stuck.start) & (k < self.stuck.stop)
-            flags[np.ix_(rows, self.stuck.axes)] = 1.0
+            for j in self.stuck.axes:
+                flags[rows, j] = 1.0
             parts.append(flags)
         return np.hstack(parts)
 
