@@ -113,12 +113,14 @@ class SensorFaults:
             if needs_imu and not imu:
                 raise ParameterError(f"{where}: an IMU fault needs [sensors] imu (the "
                                      "scenario's controllers do not read an IMU)")
-            start = _step(entry["t_s"], f"{where}.t_s", dt, 0.0, duration)
+            start = _step(entry["t_s"], f"{where}.t_s", dt, duration)
             stop = n
             if "duration_s" in entry:
-                length = _step(entry["duration_s"], f"{where}.duration_s", dt, 0.0,
-                               duration - start * dt, lo_open=True)
-                stop = start + length
+                stop = start + _step(entry["duration_s"], f"{where}.duration_s", dt, None)
+                if stop > n:
+                    raise ParameterError(
+                        f"{where}.duration_s = {entry['duration_s']!r} runs past the end of "
+                        f"the run: t_s + duration_s must be <= duration_s = {duration:g} s")
             axes = (_AXES[check.choice(entry["axis"], f"{where}.axis", list(_AXES))]
                     if "axis" in entry else (0, 1))
             window = _Window(start, stop, axes)
@@ -181,10 +183,11 @@ class SensorFaults:
         return np.hstack(parts)
 
 
-def _step(value: Any, where: str, dt: float, lo: float, hi: float, lo_open: bool = False
-          ) -> int:
-    """A time [s] in ``[lo, hi)`` (``(lo, hi]`` for a length) as a whole number of steps."""
-    t = check.number(value, where, lo, hi, lo_open=lo_open, hi_open=not lo_open, unit="s")
+def _step(value: Any, where: str, dt: float, before: float | None) -> int:
+    """A time [s] in ``[0, before)`` (``before`` None: a length, ``> 0``) as a whole number
+    of steps ``dt``."""
+    t = (check.number(value, where, 0.0, before, hi_open=True, unit="s") if before is not None
+         else check.number(value, where, 0.0, lo_open=True, unit="s"))
     steps = t / dt
     if abs(steps - round(steps)) > 1e-9 * max(steps, 1.0):
         raise ParameterError(f"{where} = {value!r} is not a whole number of steps of "
