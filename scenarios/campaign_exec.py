@@ -188,9 +188,13 @@ def _preflight(campaign: Campaign) -> None:
     from .runner import make_controller, setup_scenario
 
     setup = setup_scenario(campaign.scenarios[campaign.base])
+    # with scenario_nets, nn_adrc's net is a scenario's own (the base's, else the first)
+    own = next(iter(campaign.scenario_nets.values()), (campaign.weights,))[0]
+    weights = campaign.scenario_nets.get(campaign.base, (own,))[0]
     for name in campaign.controllers:
         try:
-            make_controller(name, setup, campaign.weights, nets=campaign.nets)
+            make_controller(name, setup, weights if name == "nn_adrc" else campaign.weights,
+                            nets=campaign.nets)
         except (ValueError, FileNotFoundError) as exc:
             raise check.ParameterError(f"{campaign.path.name}: controller {name} cannot be "
                                        f"built on the base scenario: {exc}") from None

@@ -70,7 +70,7 @@ def fault_ratios(campaign: Campaign, res: CampaignResults, rows: NDArray[np.intp
                          else float(np.max(m[metric][r] / adrc[metric][r])))
                     if x > ratios[key]:
                         ratios[key], at[key] = x, case
-                t_first, n_trips = m["monitor_trips"][r]
+                n_trips, t_first = m["monitor_trips"][r]
                 if np.isfinite(t_first):
                     first = max(first, float(t_first))
                 if np.isfinite(n_trips):
@@ -99,7 +99,8 @@ def _fmt(x: float | None) -> str:
 def fault_lines(block: dict[str, Any]) -> list[str]:
     """The ratios as printed lines (one per variant and controller, then the worst)."""
     lines = [f"  {'fault':22s} {'controller':10s} peak(meas) peak(true)   MTE  "
-             "first trip [ms]  trips (ratios to the ADRC; worst over runs and axes)"]
+             "first trip [ms]  trips  worst peak(meas) in (ratios to the ADRC; worst over "
+             "runs and axes; trip times and counts: the largest over runs)"]
     for name, block_v in block["variants"].items():
         for ctrl, e in block_v.items():
             first = e["first_trip_after_fault_s_max"]
@@ -107,7 +108,7 @@ def fault_lines(block: dict[str, Any]) -> list[str]:
             lines.append(f"{flag}{name:22s} {ctrl:10s}      {_fmt(e['peak_meas'])}      "
                          f"{_fmt(e['peak_true'])} {_fmt(e['mte'])}  "
                          f"{'-' if first is None else f'{1e3 * first:.0f}':>15s}  "
-                         f"{e['trips_max']:5d}")
+                         f"{e['trips_max']:5d}  {e['worst_run'].get('peak_meas', '-')}")
     for key, w in block["worst"].items():
         lines.append(f"  worst {key} ratio {_fmt(w['ratio'])}: {w['controller']} under "
                      f"{w['variant']} ({w['run']}); limit {block['limit']:g}")
