@@ -19,7 +19,7 @@ from scenarios import training
 from scenarios.campaign import load_campaign
 from scenarios.campaign_exec import check_scheduler, parse_ids, run_campaign
 from scenarios.campaign_results import JOURNAL_FILE, RESULTS_FILE, ResultsTable, read_results
-from scenarios.campaign_runs import RunRecord, prepare_run
+from scenarios.campaign_runs import METRICS, RunRecord, prepare_run
 
 REPO_SCENARIOS = campaign_module.SCENARIO_DIR
 
@@ -95,8 +95,7 @@ def test_a_table_of_a_changed_hardware_table_is_refused(tmp_path, monkeypatch):
 
 def _record(campaign, run_id, status="ok", mte=(0.1, 0.2)):
     values = campaign.draw(run_id)
-    metrics = {m: [float("nan"), float("nan")] for m in
-               ("mte_deg", "max_err_deg", "rms_err_deg", "peak_torque_Nm", "end_stop_contacts")}
+    metrics = {m: [float("nan"), float("nan")] for m in METRICS}
     metrics["mte_deg"] = list(mte)
     return RunRecord(run_id, values, status, "" if status == "ok" else "boom",
                      {c: {"status": status, "message": "", **metrics}
