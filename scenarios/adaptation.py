@@ -21,7 +21,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import logging
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -38,16 +38,15 @@ from codegen import load_params
 from .schedule import InputChange, InputSchedule
 
 if TYPE_CHECKING:           # torch: imported by the functions that train, load or adapt a net
-    from adaptive.nn import TrainingConfig
+    from adaptive.nn import OnlineTrainer, TrainingConfig
     from adaptive.nn.mlp import MlpCompensator
 
     from .scenario import Scenario
 
-__all__ = ["AdaptationMetrics", "adaptation_block", "make_schedule", "resolve_weights",
-           "train_scenario_net",
-           "never_acted",
-           "load_role_net", "switched_plant", "RECOVERY_TOLERANCE", "RECOVERY_WINDOW_S",
-           "TRAIN_SEED", "train_config"]
+__all__ = ["AdaptationMetrics", "RECOVERY_TOLERANCE", "RECOVERY_WINDOW_S", "TRAIN_SEED",
+           "adaptation_block", "load_role_net", "make_schedule", "never_acted",
+           "online_trainer", "resolve_weights", "switched_plant", "train_config",
+           "train_scenario_net"]
 
 log = logging.getLogger(__name__)
 #: Recovery: the sliding-window MTE within this factor of its pre-switch value.
@@ -131,6 +130,29 @@ def switched_plant(plant: GimbalPlant, plant_table: Mapping[str, Any],
     return GimbalPlant(plant.model, params, hardware, quantize=plant.quantize)
 
 
+def online_trainer(ctrl: NnAdrcController, setup: Any, initial: MlpCompensator,
+                   inject: Callable[[MlpCompensator, int], MlpCompensator] | None = None
+                   ) -> OnlineTrainer:
+    """The scenario's online trainer (its ``[online]`` table) for NN-ADRC ``ctrl`` from the
+    net ``initial``: the estimator's smoother for its targets and, with ``replay_s > 0``,
+    the closed-loop replay of its candidates on the scenario's nominal model; ``inject``
+    as :class:`~adaptive.nn.OnlineTrainer`'s (fault injection)."""
+    from adaptive.nn import OnlineConfig, OnlineTrainer
+    from adaptive.nn.online import rts_smoother
+
+    scenario = setup.scenario
+    config = OnlineConfig.from_dict(scenario.online, f"{scenario.path.name}: online")
+    replay = None
+    if config.replay_s > 0:
+        from adaptive.controllers.replay import ClosedLoopReplay
+
+        replay = ClosedLoopReplay(ctrl, setup.nominal.to_vector(), ctrl.params())
+    est = ctrl.estimator
+    return OnlineTrainer(config, setup.loop_config.dt, initial,
+                         smoother=rts_smoother(est.F, est.K, est.C_rts), replay=replay,
+                         inject=inject)
+
+
 def make_schedule(name: str, loop: ClosedLoop, setup: Any, floor: bool,
                   nets: Mapping[str, str | Path] | None = None) -> InputSchedule | None:
     """The input schedule of controller (or role) ``name`` on the scenario of ``setup``
@@ -157,20 +179,8 @@ def make_schedule(name: str, loop: ClosedLoop, setup: Any, floor: bool,
             changes.append(InputChange(int(round(role["switch"]["t_s"] / dt)), "weights switch",
                                        theta=net.flat_parameters()))
         if role["online"] and not floor:
-            from adaptive.nn import OnlineConfig, OnlineTrainer
-            from adaptive.nn.online import rts_smoother
-
             initial = load_role_net(resolve_weights(role["weights"], nets), ctrl)
-            est = ctrl.estimator
-            config = OnlineConfig.from_dict(scenario.online, f"{scenario.path.name}: online")
-            replay = None
-            if config.replay_s > 0:
-                from adaptive.controllers.replay import ClosedLoopReplay
-
-                replay = ClosedLoopReplay(ctrl, setup.nominal.to_vector(), ctrl.params())
-            trainer = OnlineTrainer(config, dt, initial,
-                                    smoother=rts_smoother(est.F, est.K, est.C_rts),
-                                    replay=replay)
+            trainer = online_trainer(ctrl, setup, initial)
     if not changes and trainer is None:
         return None
     return InputSchedule(changes, trainer, install, floor=floor, restore=restore)
