@@ -28,7 +28,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 from codegen import validation as check
 
@@ -363,6 +362,8 @@ def filtered_derivative(x: NDArray[np.float64], dt: float, cutoff_hz: float
     if not 0 < cutoff_hz < 0.5 / dt:
         raise ValueError(f"filtered_derivative: cutoff_hz={cutoff_hz} must lie in (0, {0.5 / dt})"
                          f" Hz for dt={dt} s")
+    from scipy import signal  # imported here: scipy.signal costs a second at start-up
+
     sos = signal.butter(_FILTER_ORDER, cutoff_hz, fs=1.0 / dt, output="sos")
     short = 3 * (2 * len(sos) + 1)  # scipy's own minimum padding
     if x.shape[0] <= short:

@@ -34,19 +34,18 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
-import control as ct
 import numpy as np
-import scipy.linalg
-from filterpy.common import Q_continuous_white_noise
-from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
 from codegen.validation import require_keys
 
 from .hardware import EncoderParams
+
+if TYPE_CHECKING:
+    from filterpy.kalman import KalmanFilter
 
 __all__ = ["ESTIMATOR_MODELS", "EstimatorConfig", "KinematicEstimator", "filterpy_filter"]
 
@@ -134,6 +133,11 @@ def filterpy_filter(config: EstimatorConfig, x0: NDArray[np.float64] | None = No
     steady-state prior and the gain is constant from the first step: the compiled fixed-gain
     filter's. :attr:`KinematicEstimator.P_prior` holds the prior.
     """
+    # imported here: filterpy and scipy.linalg cost a second that reading a scenario need not pay
+    import scipy.linalg
+    from filterpy.common import Q_continuous_white_noise
+    from filterpy.kalman import KalmanFilter
+
     n = config.n
     A, _, C = _chain(n)
     kf = KalmanFilter(dim_x=n, dim_z=1)
@@ -171,6 +175,8 @@ class KinematicEstimator:
     """
 
     def __init__(self, config: EstimatorConfig) -> None:
+        import control as ct  # imported here: python-control (and matplotlib) cost a second
+
         self.config = config
         n = config.n
         kf = filterpy_filter(config)

@@ -25,7 +25,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 from codegen.validation import require_keys
 
@@ -75,6 +74,8 @@ class ImuModel:
         if self.bandwidth_hz >= 0.5 / dt:
             raise ValueError(f"IMU bandwidth_hz = {self.bandwidth_hz:g} is not below the "
                              f"Nyquist frequency {0.5 / dt:g} Hz")
+        from scipy import signal  # imported here: scipy.signal costs a second at start-up
+
         rng = np.random.default_rng(self.seed)
         n = base.shape[0]
         a = math.exp(-2 * math.pi * self.bandwidth_hz * dt)

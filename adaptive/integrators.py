@@ -33,7 +33,6 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 from numpy.typing import NDArray
 
 __all__ = ["StiffBlock", "rk4", "etdrk4", "phi_functions"]
@@ -59,6 +58,8 @@ def phi_functions(z: NDArray[np.float64]) -> list[NDArray[np.float64]]:
     Read off the first block row of the exponential of the augmented matrix
     ``[[Z, I, 0, 0], [0, 0, I, 0], [0, 0, 0, I], [0, 0, 0, 0]]`` (exact for singular ``Z``).
     """
+    import scipy.linalg  # imported here: a quarter second that reading a scenario need not pay
+
     n = z.shape[0]
     aug = np.zeros((4 * n, 4 * n))
     aug[:n, :n] = z

@@ -19,8 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from .campaign_exec import DEFAULT_BATCH
-from .scenario import MAX_DURATION_S
+from .defaults import CAMPAIGN_BATCH, MAX_DURATION_S
 
 __all__ = ["main", "build_parser"]
 
@@ -792,8 +791,8 @@ def build_parser() -> argparse.ArgumentParser:
                       "weights, else the last `gimbal train`)")
     camp.add_argument("--keep-errors", action="store_true",
                       help="do not retry the runs whose row is an error (retried by default)")
-    camp.add_argument("--batch-size", type=int, default=DEFAULT_BATCH,
-                      help=f"runs per task (default {DEFAULT_BATCH})")
+    camp.add_argument("--batch-size", type=int, default=CAMPAIGN_BATCH,
+                      help=f"runs per task (default {CAMPAIGN_BATCH})")
     camp.add_argument("--quiet", action="store_true", help="no progress lines")
     camp.set_defaults(func=_campaign)
     tune = sub.add_parser("tune", help="tune the ADRC bandwidths for the least MTE over a set "

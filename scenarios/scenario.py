@@ -87,6 +87,8 @@ from codegen import validation as check
 from codegen.params import TABLE_DIR as PARAM_TABLES
 from codegen.validation import ParameterError, merge_tables, read_table
 
+from .defaults import MAX_DURATION_S
+
 __all__ = ["Scenario", "load_scenario", "discover", "training_scenarios", "check_timing",
            "check_duration", "check_controllers_table", "SCENARIO_DIR", "MAX_DURATION_S",
            "CONTROLLERS_TABLE"]
@@ -94,9 +96,6 @@ __all__ = ["Scenario", "load_scenario", "discover", "training_scenarios", "check
 SCENARIO_DIR = Path(__file__).resolve().parent
 #: The shipped controller configurations (``adaptive/tables/controllers.toml``).
 CONTROLLERS_TABLE = HARDWARE_TABLES / "controllers.toml"
-#: Longest run accepted unless raised explicitly (``load_scenario(max_duration=...)``,
-#: ``gimbal run --max-duration``) [s]: an hour at 1 ms is 3.6 million steps.
-MAX_DURATION_S = 3600.0
 _TOP = {"description", "duration_s", "controllers", "plant", "nominal", "timing", "reference",
         "base_motion", "sensors", "controller_overrides"}
 #: Keys a section may leave out, with their defaults.

@@ -45,3 +45,35 @@ def test_lazy_nn_names_still_resolve() -> None:
                           "assert 'fit_compensator' in dir(nn)\n"
                           "assert all(hasattr(nn, k) for k in nn.__all__)")
     assert "torch" in mods
+
+
+def test_cli_imports_none_of_the_heavy_stacks() -> None:
+    # `gimbal --help` pays only for what building the parser needs
+    mods = _modules_after("import scenarios.cli\nscenarios.cli.build_parser()")
+    assert "scenarios.cli" in mods
+    heavy = {"control", "torch", "dask", "distributed", "optuna", "matplotlib", "sympy",
+             "scipy.signal", "casadi", "h5py"}
+    assert heavy.isdisjoint(mods), sorted(heavy & mods)
+
+
+def test_lazy_package_names_resolve_to_their_modules() -> None:
+    # every public name of a lazy package is its submodule's object, and dir() lists it
+    code = ("import importlib\n"
+            "for pkg in ('codegen', 'adaptive', 'analysis', 'scenarios'):\n"
+            "    p = importlib.import_module(pkg)\n"
+            "    assert set(p.__all__) <= set(dir(p)), pkg\n"
+            "    for name in p.__all__:\n"
+            "        value = getattr(p, name)\n"
+            "        mod = getattr(value, '__module__', None)\n"
+            "        assert mod is None or mod.startswith(pkg) or not callable(value), name\n"
+            "from adaptive import ClosedLoop\n"
+            "from adaptive.loop import ClosedLoop as direct\n"
+            "assert ClosedLoop is direct\n"
+            "try:\n"
+            "    from scenarios import no_such_name\n"
+            "except ImportError as exc:\n"
+            "    assert 'no_such_name' in str(exc)\n"
+            "else:\n"
+            "    raise AssertionError('no ImportError')\n")
+    mods = _modules_after(code)
+    assert "scenarios.tune" in mods and "analysis.stability_report" in mods
