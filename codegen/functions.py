@@ -22,10 +22,7 @@ import sympy as sp
 from .eom import EOM
 from .to_casadi import sympy_to_sx
 
-__all__ = ["build_functions", "FUNCTION_NAMES"]
-
-#: The functions :func:`build_functions` returns, by name.
-FUNCTION_NAMES = ("matrices", "mass_bias", "forward", "inverse", "forward_qdd", "inverse_tau")
+__all__ = ["build_functions"]
 
 
 def _check_structure(eom: EOM) -> None:

@@ -18,16 +18,13 @@ from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
-import sympy as sp
 from numpy.typing import ArrayLike, NDArray
 
 from . import cache
 from .batch import BatchFunction, batch_source
-from .eom import BASE_NAMES, REACTION_NAMES, derive_eom
-from .functions import FUNCTION_NAMES, build_functions
 from .params import GimbalParams, as_vector
 
-__all__ = ["GimbalModel", "build_model", "Backend", "CompilerMissingWarning"]
+__all__ = ["GimbalModel", "build_model", "Backend", "CompilerMissingWarning", "FUNCTION_NAMES"]
 
 log = logging.getLogger(__name__)
 Backend = Literal["auto", "compiled", "serialized", "memory"]
@@ -40,6 +37,8 @@ LIB_STEM = "gimbal_model"
 SO_FILE = f"{LIB_STEM}.so"
 #: gcc flags of the fast path. -O2 compiles the ~600-instruction functions in a few seconds.
 CFLAGS = ("-O2", "-fPIC", "-shared")
+#: The functions of the model (:func:`codegen.functions.build_functions` builds them), by name.
+FUNCTION_NAMES = ("matrices", "mass_bias", "forward", "inverse", "forward_qdd", "inverse_tau")
 
 
 class CompilerMissingWarning(UserWarning):
@@ -48,6 +47,10 @@ class CompilerMissingWarning(UserWarning):
 
 def _write_matrices_markdown(eom: Any, path: Path) -> dict[str, int]:
     """Write F, R, D, G of Eq. 1 entry by entry in LaTeX; return their sympy op counts."""
+    import sympy as sp  # the derivation's imports (a second) only when the model is built
+
+    from .eom import BASE_NAMES, REACTION_NAMES
+
     lines = [
         "# Eq. 1 of the two-axis gimbal, as derived",
         "",
@@ -73,6 +76,9 @@ def _write_matrices_markdown(eom: Any, path: Path) -> dict[str, int]:
 
 def _build_entry(folder: Path) -> dict[str, Any]:
     """Derive, translate, serialize and compile the model into ``folder``."""
+    from .eom import derive_eom
+    from .functions import build_functions
+
     eom = derive_eom()
     t0 = time.perf_counter()
     funcs = build_functions(eom)
@@ -96,7 +102,7 @@ class GimbalModel:
     Parameters
     ----------
     functions : dict of str to casadi.Function
-        The functions of :data:`codegen.functions.FUNCTION_NAMES`.
+        The functions of :data:`FUNCTION_NAMES`.
     symbolic : dict of str to casadi.Function
         Their SX versions (for composing into larger CasADi graphs).
     backend : str
@@ -311,6 +317,9 @@ def build_model(backend: Backend = "auto", force: bool = False) -> GimbalModel:
     if backend not in ("auto", "compiled", "serialized", "memory"):
         raise ValueError(f"backend must be auto, compiled, serialized or memory, got {backend!r}")
     if backend == "memory":
+        from .eom import derive_eom
+        from .functions import build_functions
+
         eom = derive_eom()
         funcs = build_functions(eom)
         return GimbalModel(funcs, funcs, "memory", {"derivation_s": eom.seconds})

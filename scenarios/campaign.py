@@ -539,7 +539,6 @@ def _nets(raw: Mapping[str, Any], src: str, base: Scenario, controllers: tuple[s
     train``) and each role's training scenarios' (``nets``, else trained or reused from the
     cache, once, here)."""
     from .adaptation import resolve_weights
-    from .training import default_weights
 
     given = raw.get("nets", {})
     if not isinstance(given, Mapping):
@@ -564,6 +563,8 @@ def _nets(raw: Mapping[str, Any], src: str, base: Scenario, controllers: tuple[s
         return None, nets
     if weights is not None:
         return weights, nets
+    from .training import default_weights  # imports torch: only for nn_adrc's default net
+
     try:
         return default_weights().resolve(), nets
     except FileNotFoundError as exc:

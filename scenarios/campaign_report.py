@@ -15,8 +15,10 @@ Figures (PNG, in the output folder):
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import json
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -26,13 +28,17 @@ from numpy.typing import NDArray
 from .campaign import Campaign, Variable
 from .campaign_results import RESULTS_FILE, CampaignResults, grid_margins, read_results, summarize
 
-__all__ = ["write_report", "variable_label", "MARGIN_MAPS"]
+__all__ = ["write_report", "report_digest", "variable_label", "MARGIN_MAPS"]
 
 #: Margin heat maps: summary key, colour-bar label, factor from the summary's unit.
 MARGIN_MAPS = (("phase_margin_deg", "phase margin [deg]", 1.0),
                ("gain_margin_db", "smaller gain margin [dB]", 1.0),
                ("delay_margin_s", "delay margin [ms]", 1e3))
 _AXES = ("azimuth", "elevation")
+#: The code that turns a results table into the report (its digest covers them).
+_REPORT_SOURCES = (Path(__file__).resolve(),
+                   Path(__file__).resolve().parent / "campaign_results.py",
+                   Path(__file__).resolve().parents[1] / "analysis" / "campaign_plots.py")
 
 
 def _heat_axes(campaign: Campaign) -> tuple[Variable, Variable, list[Variable]] | None:
@@ -142,16 +148,62 @@ def _margin_panels(campaign: Campaign, margins: dict[str, Any], key: str, factor
     return panels, marks
 
 
+def report_digest(campaign: Campaign, res: CampaignResults, ids: list[int]) -> str:
+    """SHA-256 (first 16 hex digits) of what the report of the runs ``ids`` is drawn from: the
+    campaign, the table's rows of those runs, the report's code and matplotlib's version."""
+    rows = res.rows(ids)
+    h = hashlib.sha256()
+    for path in _REPORT_SOURCES:
+        h.update(path.read_bytes())
+    h.update(json.dumps([campaign.digest, metadata.version("matplotlib"), sorted(ids),
+                         [res.status[i] for i in rows], [res.message[i] for i in rows]]
+                        ).encode())
+    h.update(res.run_id[rows].tobytes())
+    for name in sorted(res.values):
+        col = res.values[name][rows]
+        h.update(name.encode())
+        h.update(col.tobytes() if col.dtype.kind == "f" else json.dumps(col.tolist()).encode())
+    for ctrl in res.controllers:
+        for key, value in sorted(res.metrics[ctrl].items()):
+            h.update(f"{ctrl}/{key}".encode())
+            h.update(json.dumps([value[i] for i in rows]).encode() if isinstance(value, list)
+                     else np.ascontiguousarray(value[rows]).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _drawn_report(out: Path, digest: str) -> dict[str, Any] | None:
+    """The summary in ``out`` if it was written from the same digest and its figures exist."""
+    try:
+        summary = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(summary, dict) or summary.get("report_digest") != digest:
+        return None
+    if not all((out / name).is_file() for name in summary.get("figures", [])):
+        return None
+    return summary
+
+
 def write_report(campaign: Campaign, out: Path, ids: list[int]) -> dict[str, Any]:
     """Write ``summary.json`` and the figures of the runs ``ids`` from ``out/results.h5``;
-    returns the summary."""
+    returns the summary.
+
+    Drawing the figures takes seconds; a report already written from the same rows, code and
+    matplotlib version (``summary.json``'s ``report_digest``, see :func:`report_digest`) with
+    all its figures in place is returned as it is, not drawn again.
+    """
+    out = Path(out)
+    res = read_results(out / RESULTS_FILE)
+    digest = report_digest(campaign, res, ids)
+    drawn = _drawn_report(out, digest)
+    if drawn is not None:
+        return drawn
     import matplotlib.pyplot as plt
 
     from analysis.campaign_plots import plot_heatmaps, plot_mte_against, plot_mte_cdf
 
-    out = Path(out)
-    res = read_results(out / RESULTS_FILE)
     summary = summarize(campaign, res, ids)
+    summary["report_digest"] = digest
     rows = res.rows(ids)
     mte = {c: res.metrics[c]["mte_deg"][rows] for c in campaign.controllers}
     figures = [(plot_mte_cdf(mte, campaign.tolerance_deg, len(ids), campaign.name), "mte_cdf")]

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import shutil
 import sys
 import tempfile
@@ -95,6 +96,16 @@ class _Outputs:
                 folder.rmdir()
             except OSError:
                 break
+
+
+def _agg_backend() -> None:
+    """Plots go to files (Agg), without importing matplotlib before a figure is drawn."""
+    if "matplotlib" in sys.modules:
+        import matplotlib
+
+        matplotlib.use("Agg")
+    else:
+        os.environ["MPLBACKEND"] = "Agg"
 
 
 def _check_cache(outputs: _Outputs) -> None:
@@ -192,9 +203,7 @@ def _learning_block(per_controller: dict[str, Any]) -> dict[str, Any]:
 
 
 def _run(args: argparse.Namespace) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")
+    _agg_backend()
 
     from .outputs import OutputOptions, build_loops, check_limits, cpu_time_s, estimate_run
     from .run_status import STATUS_FILE, RunFolder
@@ -441,9 +450,7 @@ def _fit(args: argparse.Namespace) -> int:
 
 
 def _analyze(args: argparse.Namespace) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")
+    _agg_backend()
     from analysis.stability_report import analyse_stability, report_json, write_stability_report
     from codegen import validation as check
 
@@ -486,17 +493,16 @@ def _analyze(args: argparse.Namespace) -> int:
 
 
 def _campaign(args: argparse.Namespace) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")
+    _agg_backend()
     from .campaign import load_campaign
     from .campaign_exec import CampaignProgress, check_scheduler, parse_ids, run_campaign
     from .campaign_report import write_report
     from .campaign_results import RESULTS_FILE, ResultsTable
 
     if not args.verbose:    # Dask's scheduler and nannies log every connection at INFO
-        import distributed  # noqa: F401  (its import sets its loggers' levels)
-
+        # distributed's import sets its loggers' levels from this (it is imported only when
+        # a cluster is started); the logger's own level for an import that came before
+        os.environ["DASK_LOGGING__DISTRIBUTED"] = "warning"
         logging.getLogger("distributed").setLevel(logging.WARNING)
     if args.scheduler is not None:
         check_scheduler(args.scheduler)
@@ -574,9 +580,7 @@ def _campaign(args: argparse.Namespace) -> int:
 
 
 def _tune(args: argparse.Namespace) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")
+    _agg_backend()
     from analysis.robustness import RobustnessLimits
     from codegen import validation as check
 
