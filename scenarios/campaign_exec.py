@@ -201,7 +201,8 @@ def run_campaign(campaign: Campaign, out: Path, *, runs: int | None = None,
                  ids: list[int] | None = None, workers: int = 2,
                  scheduler: str | None = None, client: Any = None,
                  batch_size: int = DEFAULT_BATCH, retry_errors: bool = True,
-                 progress: Callable[[CampaignProgress], None] | None = None) -> CampaignOutcome:
+                 progress: Callable[[CampaignProgress], None] | None = None,
+                 preload: bool = True) -> CampaignOutcome:
     """Run the campaign's first ``runs`` ids (default: the file's count), or ``ids``, into
     ``out``.
 
@@ -227,6 +228,10 @@ def run_campaign(campaign: Campaign, out: Path, *, runs: int | None = None,
         Run again the ids whose row is an ``error`` (default); ``False`` keeps those rows.
     progress : callable, optional
         Called with the :class:`CampaignProgress` after every task.
+    preload : bool
+        On a cluster, each worker loads the campaign's loops before its first task, in a
+        thread (:class:`scenarios.campaign_worker.LoopPreload`; default); ``False`` leaves it
+        to the first task. The results are the same.
 
     Raises
     ------
@@ -270,20 +275,28 @@ def run_campaign(campaign: Campaign, out: Path, *, runs: int | None = None,
                 for batch in batches:
                     record(run_batch(campaign, batch))
             elif client is not None:
-                _distribute(client, campaign, batches, record, outcome)
+                _distribute(client, campaign, batches, record, outcome, preload)
             else:
                 with dask_client(workers, scheduler) as new_client:
-                    _distribute(new_client, campaign, batches, record, outcome)
+                    _distribute(new_client, campaign, batches, record, outcome, preload)
         finally:
             table.compact()
     return outcome
 
 
 def _distribute(client: Any, campaign: Campaign, batches: list[list[int]],
-                record: Callable[[list[RunRecord]], None], outcome: CampaignOutcome) -> None:
-    """Submit one task per batch and record each as it completes."""
+                record: Callable[[list[RunRecord]], None], outcome: CampaignOutcome,
+                preload: bool) -> None:
+    """Submit one task per batch and record each as it completes (after the workers loaded
+    the loops, with ``preload``)."""
     from distributed import as_completed
 
+    plugin = None
+    if preload:
+        from .campaign_worker import LoopPreload
+
+        plugin = LoopPreload(campaign)
+        client.register_plugin(plugin)
     futures = {client.submit(run_batch, campaign, batch, pure=False,
                              key=f"gimbal-campaign-{campaign.digest}-{batch[0]}-{batch[-1]}"
                              f"-{time.time_ns()}"): batch for batch in batches}
@@ -301,3 +314,5 @@ def _distribute(client: Any, campaign: Campaign, batches: list[list[int]],
             record(records)
     finally:
         client.cancel(list(futures))
+        if plugin is not None:  # workers that join the cluster later need not load these
+            client.unregister_worker_plugin(plugin.name)

@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -48,8 +49,8 @@ from .runner import (
 )
 from .scenario import Scenario
 
-__all__ = ["RunRecord", "run_batch", "run_one", "prepare_run", "cached_loop", "METRICS",
-           "LOOP_CACHE_SIZE", "STATUSES"]
+__all__ = ["RunRecord", "run_batch", "run_one", "prepare_run", "cached_loop", "preload_loops",
+           "METRICS", "LOOP_CACHE_SIZE", "STATUSES"]
 
 #: Per-controller metrics of a run, each per axis (``analysis.metrics.tracking_metrics``).
 METRICS = ("mte_deg", "max_err_deg", "rms_err_deg", "peak_torque_Nm", "end_stop_contacts")
@@ -212,6 +213,19 @@ def cached_loop(setup: ScenarioSetup, controller: Controller) -> ClosedLoop:
     return _LOOPS[key]
 
 
+def preload_loops(campaign: Campaign) -> int:
+    """Load into this process's cache the loops of the campaign's base scenario (the loops
+    of most campaigns' runs: their draws change the loops' inputs, not their code); returns
+    how many.
+
+    A Dask worker calls it before its first task (:mod:`scenarios.campaign_worker`).
+    """
+    setup = setup_scenario(campaign.scenarios[campaign.base])
+    for name in campaign.controllers:
+        cached_loop(setup, make_controller(name, setup, campaign.weights, nets=campaign.nets))
+    return len(campaign.controllers)
+
+
 def _nan_metrics() -> dict[str, list[float]]:
     return {m: [math.nan, math.nan] for m in METRICS}
 
@@ -219,11 +233,13 @@ def _nan_metrics() -> dict[str, list[float]]:
 def _threads() -> int | None:
     """Threads for the batched rollout: a Dask worker's own thread count (workers are one
     per core), else every CPU of this process (``None``)."""
-    try:
-        from distributed import get_worker
+    if "distributed" not in sys.modules:   # not on a worker; importing it costs a second
+        return None
+    from distributed import get_worker
 
+    try:
         return int(get_worker().state.nthreads)
-    except (ImportError, ValueError):
+    except ValueError:
         return None
 
 

@@ -142,6 +142,43 @@ def test_summary_matches_the_table(small, serial):
         assert (out / fig).stat().st_size > 1000
 
 
+def test_report_is_drawn_again_only_when_its_rows_changed(small, serial, tmp_path,
+                                                         monkeypatch):
+    import shutil
+
+    from matplotlib.figure import Figure
+
+    out, outcome = serial
+    shutil.copy(out / RESULTS_FILE, tmp_path / RESULTS_FILE)
+    saved: list[str] = []
+    savefig = Figure.savefig
+    monkeypatch.setattr(Figure, "savefig",
+                        lambda fig, path, **kw: (saved.append(path.name), savefig(fig, path, **kw)))
+    first = write_report(small, tmp_path, outcome.ids)
+    drawn = len(saved)
+    assert drawn == len(first["figures"]) >= 3
+    assert write_report(small, tmp_path, outcome.ids) == first and len(saved) == drawn
+    # other rows (a subset of the runs) are another report
+    fewer = write_report(small, tmp_path, outcome.ids[:5])
+    assert len(saved) == 2 * drawn and fewer["runs"] == 5
+    assert fewer["report_digest"] != first["report_digest"]
+    write_report(small, tmp_path, outcome.ids)
+    assert len(saved) == 3 * drawn
+    # a changed value in the table: drawn again, with the new number in the summary
+    ok = read_results(tmp_path / RESULTS_FILE).status.index("ok")
+    with h5py.File(tmp_path / RESULTS_FILE, "r+") as f:
+        rows = f["rows"][:]
+        rows["adrc/mte_deg"][rows["run_id"] == ok] = [5.0, 5.0]
+        f["rows"][...] = rows
+    changed = write_report(small, tmp_path, outcome.ids)
+    assert len(saved) == 4 * drawn
+    assert changed["controllers"]["adrc"]["mte_deg"]["azimuth"]["max"] == 5.0
+    # a figure removed by hand is drawn again
+    (tmp_path / changed["figures"][0]).unlink()
+    write_report(small, tmp_path, outcome.ids)
+    assert len(saved) == 5 * drawn and (tmp_path / changed["figures"][0]).is_file()
+
+
 def test_resume_after_interruption_runs_only_the_rest(small, serial, tmp_path):
     out = tmp_path / "resumed"
     out.mkdir()

@@ -56,6 +56,29 @@ def test_distributed_results_equal_serial_results(small, serial_table, client, t
     assert_same_rows(read_results(tmp_path / RESULTS_FILE), serial_table)
 
 
+def test_preloaded_workers_hold_the_loops_before_a_task_and_give_the_same_rows(
+        small, serial_table, client, tmp_path):
+    from scenarios.campaign_worker import LoopPreload
+
+    def loops_held() -> int:
+        from scenarios import campaign_runs
+
+        return len(campaign_runs._LOOPS)
+
+    client.restart()                                    # fresh worker processes
+    assert set(client.run(loops_held).values()) == {0}
+    client.register_plugin(LoopPreload(small))
+    assert set(client.run(loops_held).values()) == {1}  # adrc's loop, before any task
+    outcome = run_campaign(small, tmp_path / "preloaded", client=client, batch_size=3)
+    assert sorted(outcome.ran) == list(range(8)) and outcome.lost == {}
+    assert_same_rows(read_results(tmp_path / "preloaded" / RESULTS_FILE), serial_table)
+    client.restart()
+    outcome = run_campaign(small, tmp_path / "plain", client=client, batch_size=3,
+                           preload=False)
+    assert sorted(outcome.ran) == list(range(8))
+    assert_same_rows(read_results(tmp_path / "plain" / RESULTS_FILE), serial_table)
+
+
 def test_cli_against_a_scheduler_and_workers_started_with_dask_commands(small, serial_table,
                                                                         tmp_path, capsys):
     from distributed import Client
