@@ -204,7 +204,13 @@ def _learning_block(per_controller: dict[str, Any]) -> dict[str, Any]:
 
 def _run(args: argparse.Namespace) -> int:
     _agg_backend()
+    from .figures import FigureProcess
 
+    with FigureProcess() as figures:    # imports matplotlib in a child while the run goes on
+        return _run_with(args, figures)
+
+
+def _run_with(args: argparse.Namespace, figures: Any) -> int:
     from .outputs import OutputOptions, build_loops, check_limits, cpu_time_s, estimate_run
     from .run_status import STATUS_FILE, RunFolder
     from .runner import setup_scenario
@@ -254,7 +260,7 @@ def _run(args: argparse.Namespace) -> int:
                  "every sample computed before the stop (complete = False)")
     try:
         code = _run_outputs(args, scenario, setup, loops, options, out, estimate, progress,
-                            wall0, cpu0)
+                            wall0, cpu0, figures)
     except KeyboardInterrupt:
         folder.finish("interrupted", "Ctrl-C")
         raise
@@ -267,11 +273,12 @@ def _run(args: argparse.Namespace) -> int:
 
 def _run_outputs(args: argparse.Namespace, scenario: Any, setup: Any, loops: dict[str, Any],
                  options: Any, out: Path, estimate: Any, progress: _Progress, wall0: float,
-                 cpu0: float) -> int:
-    """The runs of ``gimbal run`` into ``out`` with their summary files and figures."""
+                 cpu0: float, figures: Any) -> int:
+    """The runs of ``gimbal run`` into ``out`` with their summary files and figures (drawn
+    by ``figures``, a :class:`~scenarios.figures.FigureProcess`)."""
     from analysis.metrics import metrics_table
 
-    from .figures import FigureJob, draw_all
+    from .figures import FigureJob
     from .outputs import cpu_time_s, resources_summary, run_to_files
 
     runs = run_to_files(setup, loops, out, options, compiled=not args.python_loop,
@@ -303,8 +310,7 @@ def _run_outputs(args: argparse.Namespace, scenario: Any, setup: Any, loops: dic
     if any(len(run.windows) > 1 for run in runs.values()):
         jobs.append(FigureJob("mte_windows", views, out / "mte_windows.png",
                               windows={n: r.windows for n, r in runs.items()}))
-    # a long run's figures on both cores (the run's threads have ended: the child forks)
-    draw_all(jobs, workers=2 if options.threaded(scenario.duration) else 1)
+    figures.draw_all(jobs)
     summary.update(_learning_block(per_controller))
     _adaptation_outputs(scenario, runs, out)
     (out / "metrics.json").write_text(json.dumps(summary, indent=2))
@@ -328,10 +334,6 @@ def _run_outputs(args: argparse.Namespace, scenario: Any, setup: Any, loops: dic
 
 def _adaptation_outputs(scenario: Any, runs: dict[str, Any], out: Path) -> None:
     """Print the adaptation metrics and draw each online trainer's residual and detector."""
-    import matplotlib.pyplot as plt
-
-    from analysis.adaptation_report import plot_online
-
     from .adaptation import never_acted
 
     switch_s = scenario.switch.get("t_s") if scenario.switch else None
@@ -361,6 +363,10 @@ def _adaptation_outputs(scenario: Any, runs: dict[str, Any], out: Path) -> None:
                             "run's end (%g s): latency_s = %g s reaches past it", name,
                             len(never), ", ".join(f"{r['t_active_s']:g}" for r in never),
                             scenario.duration, o["latency_s"])
+            import matplotlib.pyplot as plt
+
+            from analysis.adaptation_report import plot_online
+
             fig = plot_online(meta["online_trace"], switch_s,
                               f"{scenario.name} {name}: NN residual and change detector")
             fig.savefig(out / f"{name}_online.png", dpi=110)

@@ -6,19 +6,25 @@ Drawing is pure Python (matplotlib) and holds the GIL, so after a long run its f
 starts with matplotlib imported and gets its jobs' data, the min/max envelopes, through a
 pipe). The files are the same either way: a figure is a
 function of its data (tested byte for byte).
+
+Importing matplotlib takes about as long as a short run itself. :class:`FigureProcess` forks
+a child when a run starts: it imports matplotlib while the run goes on, then draws the run's
+figures on two processes (itself and a child of its own), so that the run's process never
+imports matplotlib.
 """
 
 from __future__ import annotations
 
 import multiprocessing
 import signal
+import threading
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["FigureJob", "draw", "draw_all"]
+__all__ = ["FigureJob", "FigureProcess", "draw", "draw_all"]
 
 
 @dataclass(frozen=True)
@@ -87,3 +93,59 @@ def draw_all(jobs: Sequence[FigureJob], workers: int = 1) -> list[Path]:
     for k in range(len(jobs)):
         paths.append(mine[k // 2] if k % 2 == 0 else done[k // 2])
     return paths
+
+
+def _start_drawing() -> None:
+    """A figure process's start: leave Ctrl-C to the parent, import the plotting modules."""
+    _ignore_ctrl_c()
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401
+
+    from analysis import adaptation_report, plots  # noqa: F401
+
+
+def _started() -> None:
+    """The first job of a figure process: it has started (and imports meanwhile)."""
+
+
+class FigureProcess:
+    """A child process, forked when this is made, that imports matplotlib while the caller
+    works and later draws the jobs it is given (:func:`draw_all` on two processes).
+
+    Forked only if this process runs no other thread (a lock held by another thread would
+    stay held in the child); otherwise :meth:`draw_all` draws here, in the same files.
+    Use it as a context manager: the child ends on exit.
+    """
+
+    def __init__(self) -> None:
+        self._pool: ProcessPoolExecutor | None = None
+        if threading.active_count() == 1:
+            self._pool = ProcessPoolExecutor(
+                max_workers=1, mp_context=multiprocessing.get_context("fork"),
+                initializer=_start_drawing)
+            self._pool.submit(_started)   # forks now, not when the figures are ready
+
+    @property
+    def forked(self) -> bool:
+        """Whether the child was forked (else the figures are drawn in this process)."""
+        return self._pool is not None
+
+    def draw_all(self, jobs: Sequence[FigureJob]) -> list[Path]:
+        """Draw every job (on two processes); return the paths, in the order of ``jobs``."""
+        if self._pool is None:
+            return draw_all(jobs, workers=1)
+        return self._pool.submit(draw_all, list(jobs), 2).result()
+
+    def close(self) -> None:
+        """End the child (a job that is running is waited for)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> FigureProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -77,3 +77,13 @@ def test_lazy_package_names_resolve_to_their_modules() -> None:
             "    raise AssertionError('no ImportError')\n")
     mods = _modules_after(code)
     assert "scenarios.tune" in mods and "analysis.stability_report" in mods
+
+
+def test_a_run_draws_its_figures_without_importing_matplotlib_here(tmp_path) -> None:
+    # the forked figure process imports matplotlib and draws; this process never imports it
+    mods = _modules_after("from scenarios.cli import main\n"
+                          f"assert main(['run', 'example1', '--duration', '0.05', '--quiet', "
+                          f"'--controllers', 'adrc', '--out', {str(tmp_path)!r}]) == 0")
+    assert "scenarios.figures" in mods and "matplotlib" not in mods
+    for name in ("tracking.png", "error.png", "adrc_torques.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name

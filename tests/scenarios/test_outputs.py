@@ -13,7 +13,7 @@ import scenarios.runner as runner
 from adaptive.signal_file import read_signals
 from analysis.metrics import tracking_metrics
 from scenarios.cli import main
-from scenarios.figures import FigureJob, draw, draw_all
+from scenarios.figures import FigureJob, FigureProcess, draw, draw_all
 from scenarios.outputs import (
     OutputOptions,
     ResourceLimitError,
@@ -200,17 +200,32 @@ def test_auto_compression_follows_the_run_length() -> None:
 def test_figures_drawn_with_a_forked_child_are_the_same_files(setup, loop, tmp_path) -> None:
     run = run_to_files(setup, {"adrc": loop}, tmp_path / "r", OutputOptions(threads=False))
     views = {"adrc": run["adrc"].envelope}
-    for where in ("one", "two"):
+    wheres = ("one", "two", "early", "threads")
+    for where in wheres:
         (tmp_path / where).mkdir()
     jobs = {where: [FigureJob("tracking", views, tmp_path / where / "tracking.png",
                               switch_s=0.5, updates={"adrc": [0.25]}),
                     FigureJob("error", views, tmp_path / where / "error.png",
                               metrics={"adrc": run["adrc"].metrics}),
                     FigureJob("torques", views, tmp_path / where / "adrc_torques.png")]
-            for where in ("one", "two")}
+            for where in wheres}
     assert draw_all(jobs["one"], workers=1) == [j.path for j in jobs["one"]]
     assert draw_all(jobs["two"], workers=2) == [j.path for j in jobs["two"]]
-    for a, b in zip(jobs["one"], jobs["two"], strict=True):
-        assert a.path.read_bytes() == b.path.read_bytes(), a.path.name
+    with FigureProcess() as figures:          # forked before the jobs exist
+        assert figures.forked
+        assert figures.draw_all(jobs["early"]) == [j.path for j in jobs["early"]]
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        with FigureProcess() as figures:      # another thread runs: no fork, drawn here
+            assert not figures.forked
+            assert figures.draw_all(jobs["threads"]) == [j.path for j in jobs["threads"]]
+    finally:
+        stop.set()
+        other.join()
+    for where in wheres[1:]:
+        for a, b in zip(jobs["one"], jobs[where], strict=True):
+            assert a.path.read_bytes() == b.path.read_bytes(), (where, a.path.name)
     with pytest.raises(ValueError, match="figure kind 'bode'"):
         draw(FigureJob("bode", views, tmp_path / "x.png"))
