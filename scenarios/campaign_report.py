@@ -188,7 +188,8 @@ def write_report(campaign: Campaign, out: Path, ids: list[int]) -> dict[str, Any
     """Write ``summary.json`` and the figures of the runs ``ids`` from ``out/results.h5``;
     returns the summary.
 
-    Drawing the figures takes seconds; a report already written from the same rows, code and
+    The figures are saved on two processes (:func:`scenarios.figures.save_all`). Drawing
+    them takes seconds; a report already written from the same rows, code and
     matplotlib version (``summary.json``'s ``report_digest``, see :func:`report_digest`) with
     all its figures in place is returned as it is, not drawn again.
     """
@@ -201,6 +202,8 @@ def write_report(campaign: Campaign, out: Path, ids: list[int]) -> dict[str, Any
     import matplotlib.pyplot as plt
 
     from analysis.campaign_plots import plot_heatmaps, plot_mte_against, plot_mte_cdf
+
+    from .figures import save_all
 
     summary = summarize(campaign, res, ids)
     summary["report_digest"] = digest
@@ -228,10 +231,9 @@ def write_report(campaign: Campaign, out: Path, ids: list[int]) -> dict[str, Any
                     x.spec["values"], y.spec["values"], panels, variable_label(x),
                     variable_label(y), label, f"{campaign.name}: linear ADRC loop, {label}",
                     marks=marks), f"heatmap_{key}"))
-    summary["figures"] = []
-    for fig, stem in figures:
-        fig.savefig(out / f"{stem}.png", dpi=100)
+    save_all([(fig, out / f"{stem}.png") for fig, stem in figures], dpi=100)
+    for fig, _ in figures:
         plt.close(fig)
-        summary["figures"].append(f"{stem}.png")
+    summary["figures"] = [f"{stem}.png" for _, stem in figures]
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary

@@ -500,6 +500,15 @@ def _analyze(args: argparse.Namespace) -> int:
 
 def _campaign(args: argparse.Namespace) -> int:
     _agg_backend()
+    from .figures import FigureProcess
+
+    # the report is drawn by a child forked now (before Dask's threads), which imports
+    # matplotlib while the runs go on
+    with FigureProcess(("analysis.campaign_plots", "scenarios.campaign_report")) as figures:
+        return _campaign_with(args, figures)
+
+
+def _campaign_with(args: argparse.Namespace, figures: Any) -> int:
     from .campaign import load_campaign
     from .campaign_exec import CampaignProgress, check_scheduler, parse_ids, run_campaign
     from .campaign_report import write_report
@@ -557,7 +566,7 @@ def _campaign(args: argparse.Namespace) -> int:
         sys.stderr.write("\n")
     for note in outcome.notes:
         print(f"  repaired: {note}", file=sys.stderr)
-    summary = write_report(campaign, out, outcome.ids)
+    summary = figures.call(write_report, campaign, out, outcome.ids)
     print(f"  {outcome.progress.line()}; this call ran {len(outcome.ran)}, resumed "
           f"{len(outcome.skipped)}")
     print(f"  completed {summary['completed']}, diverged {summary['diverged']}, errors "

@@ -15,16 +15,28 @@ imports matplotlib.
 
 from __future__ import annotations
 
+import ctypes
+import importlib
+import logging
 import multiprocessing
+import os
 import signal
+import sys
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
-__all__ = ["FigureJob", "FigureProcess", "draw", "draw_all"]
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+__all__ = ["FigureJob", "FigureProcess", "RUN_PLOTS", "draw", "draw_all", "save_all"]
+
+log = logging.getLogger(__name__)
+_T = TypeVar("_T")
+_PR_SET_PDEATHSIG = 1
 
 
 @dataclass(frozen=True)
@@ -95,36 +107,57 @@ def draw_all(jobs: Sequence[FigureJob], workers: int = 1) -> list[Path]:
     return paths
 
 
-def _start_drawing() -> None:
-    """A figure process's start: leave Ctrl-C to the parent, import the plotting modules."""
+def _end_with(parent: int) -> None:
+    """End this child when ``parent`` ends, even by ``kill -9`` (Linux: the kernel's
+    parent-death signal; elsewhere the child ends when its parent closes the pool)."""
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    if os.getppid() != parent:      # the parent died before the signal was set
+        os._exit(1)
+
+
+def _start_drawing(parent: int, modules: tuple[str, ...]) -> None:
+    """A figure process's start: end with the parent, leave Ctrl-C to it, import the
+    plotting modules."""
+    _end_with(parent)
     _ignore_ctrl_c()
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot  # noqa: F401
 
-    from analysis import adaptation_report, plots  # noqa: F401
+    for name in modules:
+        importlib.import_module(name)
 
 
 def _started() -> None:
     """The first job of a figure process: it has started (and imports meanwhile)."""
 
 
+#: What a figure process imports at its start, for ``gimbal run``'s figures.
+RUN_PLOTS = ("analysis.plots", "analysis.adaptation_report")
+
+
 class FigureProcess:
     """A child process, forked when this is made, that imports matplotlib while the caller
-    works and later draws the jobs it is given (:func:`draw_all` on two processes).
+    works and later draws what it is given (:meth:`draw_all`, :meth:`call`).
 
     Forked only if this process runs no other thread (a lock held by another thread would
-    stay held in the child); otherwise :meth:`draw_all` draws here, in the same files.
+    stay held in the child); otherwise everything is drawn here, in the same files.
     Use it as a context manager: the child ends on exit.
+
+    Parameters
+    ----------
+    modules : tuple of str
+        Modules the child imports at its start besides ``matplotlib.pyplot``.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, modules: tuple[str, ...] = RUN_PLOTS) -> None:
         self._pool: ProcessPoolExecutor | None = None
         if threading.active_count() == 1:
             self._pool = ProcessPoolExecutor(
                 max_workers=1, mp_context=multiprocessing.get_context("fork"),
-                initializer=_start_drawing)
+                initializer=_start_drawing, initargs=(os.getpid(), modules))
             self._pool.submit(_started)   # forks now, not when the figures are ready
 
     @property
@@ -132,11 +165,15 @@ class FigureProcess:
         """Whether the child was forked (else the figures are drawn in this process)."""
         return self._pool is not None
 
+    def call(self, fn: Callable[..., _T], *args: Any) -> _T:
+        """``fn(*args)`` in the child (here if it was not forked); its result."""
+        if self._pool is None:
+            return fn(*args)
+        return self._pool.submit(fn, *args).result()
+
     def draw_all(self, jobs: Sequence[FigureJob]) -> list[Path]:
         """Draw every job (on two processes); return the paths, in the order of ``jobs``."""
-        if self._pool is None:
-            return draw_all(jobs, workers=1)
-        return self._pool.submit(draw_all, list(jobs), 2).result()
+        return self.call(draw_all, list(jobs), 2 if self.forked else 1)
 
     def close(self) -> None:
         """End the child (a job that is running is waited for)."""
@@ -149,3 +186,35 @@ class FigureProcess:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _save(figures: Sequence[tuple[Figure, Path]], dpi: float) -> None:
+    """The forked child of :func:`save_all`: leave Ctrl-C to the parent, save its share."""
+    _ignore_ctrl_c()
+    for fig, path in figures:
+        fig.savefig(path, dpi=dpi)
+
+
+def save_all(figures: Sequence[tuple[Figure, Path]], dpi: float) -> None:
+    """Save each figure to its path: every other one by a child forked for the purpose (if
+    this process runs no other thread), the rest here. The files are the same either way.
+
+    Saving (layout and rendering) is most of a figure's cost; the figures are made here, and
+    the child gets them by the fork.
+    """
+    child = None
+    if len(figures) > 1 and threading.active_count() == 1:
+        child = multiprocessing.get_context("fork").Process(target=_save,
+                                                            args=(figures[1::2], dpi))
+        child.start()
+    try:
+        for fig, path in figures[0::2] if child is not None else figures:
+            fig.savefig(path, dpi=dpi)
+    finally:
+        if child is not None:
+            child.join()
+    if child is not None and child.exitcode != 0:
+        log.warning("the figure process ended with exit code %s; saving %s here",
+                    child.exitcode, ", ".join(p.name for _, p in figures[1::2]))
+        for fig, path in figures[1::2]:
+            fig.savefig(path, dpi=dpi)

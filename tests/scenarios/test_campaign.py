@@ -146,14 +146,14 @@ def test_report_is_drawn_again_only_when_its_rows_changed(small, serial, tmp_pat
                                                          monkeypatch):
     import shutil
 
-    from matplotlib.figure import Figure
+    import scenarios.figures
 
     out, outcome = serial
     shutil.copy(out / RESULTS_FILE, tmp_path / RESULTS_FILE)
     saved: list[str] = []
-    savefig = Figure.savefig
-    monkeypatch.setattr(Figure, "savefig",
-                        lambda fig, path, **kw: (saved.append(path.name), savefig(fig, path, **kw)))
+    save_all = scenarios.figures.save_all
+    monkeypatch.setattr(scenarios.figures, "save_all", lambda figures, dpi: (
+        saved.extend(p.name for _, p in figures), save_all(figures, dpi)))
     first = write_report(small, tmp_path, outcome.ids)
     drawn = len(saved)
     assert drawn == len(first["figures"]) >= 3
@@ -177,6 +177,29 @@ def test_report_is_drawn_again_only_when_its_rows_changed(small, serial, tmp_pat
     (tmp_path / changed["figures"][0]).unlink()
     write_report(small, tmp_path, outcome.ids)
     assert len(saved) == 5 * drawn and (tmp_path / changed["figures"][0]).is_file()
+
+
+def test_report_figures_saved_by_a_forked_child_are_the_same_files(small, serial, tmp_path):
+    import shutil
+    import threading
+
+    out, outcome = serial
+    for where in ("split", "here"):
+        (tmp_path / where).mkdir()
+        shutil.copy(out / RESULTS_FILE, tmp_path / where / RESULTS_FILE)
+    split = write_report(small, tmp_path / "split", outcome.ids)
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)   # another thread: save_all does not fork
+    other.start()
+    try:
+        here = write_report(small, tmp_path / "here", outcome.ids)
+    finally:
+        stop.set()
+        other.join()
+    assert split == here and len(split["figures"]) >= 3
+    for name in split["figures"]:
+        assert ((tmp_path / "split" / name).read_bytes()
+                == (tmp_path / "here" / name).read_bytes()), name
 
 
 def test_resume_after_interruption_runs_only_the_rest(small, serial, tmp_path):
