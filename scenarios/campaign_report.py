@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from .campaign import Campaign, Variable
 from .campaign_results import RESULTS_FILE, CampaignResults, grid_margins, read_results, summarize
 
-__all__ = ["write_report", "report_digest", "variable_label", "MARGIN_MAPS"]
+__all__ = ["write_report", "drawn_report", "report_digest", "variable_label", "MARGIN_MAPS"]
 
 #: Margin heat maps: summary key, colour-bar label, factor from the summary's unit.
 MARGIN_MAPS = (("phase_margin_deg", "phase margin [deg]", 1.0),
@@ -169,6 +169,14 @@ def report_digest(campaign: Campaign, res: CampaignResults, ids: list[int]) -> s
             h.update(json.dumps([value[i] for i in rows]).encode() if isinstance(value, list)
                      else np.ascontiguousarray(value[rows]).tobytes())
     return h.hexdigest()[:16]
+
+
+def drawn_report(campaign: Campaign, out: Path, ids: list[int]) -> dict[str, Any] | None:
+    """The summary in ``out`` if its report was drawn from what the report of the runs
+    ``ids`` would be drawn from now (:func:`report_digest`) and its figures are in place;
+    else ``None``. Imports no matplotlib."""
+    out = Path(out)
+    return _drawn_report(out, report_digest(campaign, read_results(out / RESULTS_FILE), ids))
 
 
 def _drawn_report(out: Path, digest: str) -> dict[str, Any] | None:

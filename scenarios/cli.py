@@ -511,7 +511,7 @@ def _campaign(args: argparse.Namespace) -> int:
 def _campaign_with(args: argparse.Namespace, figures: Any) -> int:
     from .campaign import load_campaign
     from .campaign_exec import CampaignProgress, check_scheduler, parse_ids, run_campaign
-    from .campaign_report import write_report
+    from .campaign_report import drawn_report, write_report
     from .campaign_results import RESULTS_FILE, ResultsTable
 
     if not args.verbose:    # Dask's scheduler and nannies log every connection at INFO
@@ -566,7 +566,8 @@ def _campaign_with(args: argparse.Namespace, figures: Any) -> int:
         sys.stderr.write("\n")
     for note in outcome.notes:
         print(f"  repaired: {note}", file=sys.stderr)
-    summary = figures.call(write_report, campaign, out, outcome.ids)
+    summary = (drawn_report(campaign, out, outcome.ids)
+               or figures.call(write_report, campaign, out, outcome.ids))
     print(f"  {outcome.progress.line()}; this call ran {len(outcome.ran)}, resumed "
           f"{len(outcome.skipped)}")
     print(f"  completed {summary['completed']}, diverged {summary['diverged']}, errors "

@@ -27,7 +27,7 @@ from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -130,8 +130,20 @@ def _start_drawing(parent: int, modules: tuple[str, ...]) -> None:
         importlib.import_module(name)
 
 
-def _started() -> None:
-    """The first job of a figure process: it has started (and imports meanwhile)."""
+def _serve(parent: int, modules: tuple[str, ...], conn: Any) -> None:
+    """A figure process: import, then run each ``(fn, args)`` received and send back
+    ``(True, result)`` or ``(False, exception)``, until the parent closes the pipe."""
+    _start_drawing(parent, modules)
+    while True:
+        try:
+            fn, args = conn.recv()
+        except EOFError:
+            return
+        try:
+            reply = (True, fn(*args))
+        except Exception as exc:
+            reply = (False, exc)
+        conn.send(reply)
 
 
 #: What a figure process imports at its start, for ``gimbal run``'s figures.
@@ -144,7 +156,8 @@ class FigureProcess:
 
     Forked only if this process runs no other thread (a lock held by another thread would
     stay held in the child); otherwise everything is drawn here, in the same files.
-    Use it as a context manager: the child ends on exit.
+    Use it as a context manager: the child ends on exit (also one still importing, if
+    nothing was drawn).
 
     Parameters
     ----------
@@ -153,33 +166,53 @@ class FigureProcess:
     """
 
     def __init__(self, modules: tuple[str, ...] = RUN_PLOTS) -> None:
-        self._pool: ProcessPoolExecutor | None = None
+        self._child: Any = None
+        self._conn: Any = None
         if threading.active_count() == 1:
-            self._pool = ProcessPoolExecutor(
-                max_workers=1, mp_context=multiprocessing.get_context("fork"),
-                initializer=_start_drawing, initargs=(os.getpid(), modules))
-            self._pool.submit(_started)   # forks now, not when the figures are ready
+            ctx = multiprocessing.get_context("fork")
+            self._conn, theirs = ctx.Pipe()
+            self._child = ctx.Process(target=_serve, args=(os.getpid(), modules, theirs),
+                                      name="gimbal-figures")
+            self._child.start()
+            theirs.close()
 
     @property
     def forked(self) -> bool:
         """Whether the child was forked (else the figures are drawn in this process)."""
-        return self._pool is not None
+        return self._child is not None
 
     def call(self, fn: Callable[..., _T], *args: Any) -> _T:
-        """``fn(*args)`` in the child (here if it was not forked); its result."""
-        if self._pool is None:
+        """``fn(*args)`` in the child (here if it was not forked); its result, or its
+        exception raised here.
+
+        Raises
+        ------
+        RuntimeError
+            If the child ended without an answer.
+        """
+        if self._child is None:
             return fn(*args)
-        return self._pool.submit(fn, *args).result()
+        self._conn.send((fn, args))
+        try:
+            ok, value = self._conn.recv()
+        except EOFError:
+            raise RuntimeError(f"the figure process ended (exit code {self._child.exitcode})"
+                               f" while running {fn.__name__}") from None
+        if not ok:
+            raise value
+        return cast(_T, value)
 
     def draw_all(self, jobs: Sequence[FigureJob]) -> list[Path]:
         """Draw every job (on two processes); return the paths, in the order of ``jobs``."""
         return self.call(draw_all, list(jobs), 2 if self.forked else 1)
 
     def close(self) -> None:
-        """End the child (a job that is running is waited for)."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
+        """End the child: it is idle (or still importing) between calls."""
+        if self._child is not None:
+            self._conn.close()
+            self._child.terminate()
+            self._child.join()
+            self._child = None
 
     def __enter__(self) -> FigureProcess:
         return self
