@@ -24,9 +24,10 @@ Two twins of one design:
     filterpy's iteration) runs as the fixed-gain filter
     ``x_k = F x_{k-1} + K (y_k - H F x_{k-1})`` inside the compiled loop.
 ``continuous``
-    ``x' = A x + L (y - C x)`` with ``L`` from the continuous Riccati equation (python-control
-    ``ct.lqe``) for the same ``q`` and the measurement noise density ``R dt`` (white noise of
-    variance ``R`` sampled at ``dt``), integrated by the loop's RK4 with the plant.
+    ``x' = A x + L (y - C x)`` with ``L`` from the continuous Riccati equation (python-control's
+    ``ct.lqe`` design, tested equal) for the same ``q`` and the measurement noise density
+    ``R dt`` (white noise of variance ``R`` sampled at ``dt``), integrated by the loop's RK4
+    with the plant.
 """
 
 from __future__ import annotations
@@ -175,7 +176,7 @@ class KinematicEstimator:
     """
 
     def __init__(self, config: EstimatorConfig) -> None:
-        import control as ct  # imported here: python-control (and matplotlib) cost a second
+        import scipy.linalg  # imported here: a quarter second that reading a scenario need not pay
 
         self.config = config
         n = config.n
@@ -189,8 +190,11 @@ class KinematicEstimator:
         # steady-state Rauch-Tung-Striebel gain, for offline (non-causal) smoothing
         self.C_rts: NDArray[np.float64] = P_post @ kf.F.T @ np.linalg.inv(P_prior)
         A, G, C = _chain(n)
-        L, _, _ = ct.lqe(A, G, C, np.array([[config.process_psd]]),
-                         np.array([[config.measurement_var * config.dt]]))
+        # ct.lqe's design, by the CARE solver it uses without slycot: python-control imports
+        # matplotlib, a second for a run that draws in another process
+        Qc, Rc = np.array([[config.process_psd]]), np.array([[config.measurement_var * config.dt]])
+        X = scipy.linalg.solve_continuous_are(A.T, C.T, G @ Qc @ G.T, Rc)
+        L = np.linalg.solve(Rc, C @ X).T
         self.A: NDArray[np.float64] = A
         self.L: NDArray[np.float64] = np.asarray(L, dtype=float).ravel()
         self.n = n

@@ -87,3 +87,13 @@ def test_a_run_draws_its_figures_without_importing_matplotlib_here(tmp_path) -> 
     assert "scenarios.figures" in mods and "matplotlib" not in mods
     for name in ("tracking.png", "error.png", "adrc_torques.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+
+
+def test_building_an_assisted_controller_imports_no_python_control() -> None:
+    # the estimator's Kalman-Bucy gain comes from scipy's CARE solver, without python-control
+    mods = _modules_after("from scenarios.runner import make_controller, setup_scenario\n"
+                          "from scenarios.scenario import load_scenario\n"
+                          "setup = setup_scenario(load_scenario('example1'))\n"
+                          "assert make_controller('ctm_adrc', setup, None).estimator.n == 3")
+    assert "adaptive.estimator" in mods
+    assert "control" not in mods and "matplotlib" not in mods

@@ -77,6 +77,18 @@ def test_continuous_gain_gives_butterworth_poles(estimator):
     np.testing.assert_allclose(np.sort_complex(poles), np.sort_complex(butter), rtol=1e-3)
 
 
+def test_continuous_gain_is_python_controls_lqe(estimator):
+    """The twin: ct.lqe for the same chain, process and measurement noise densities."""
+    import control as ct
+
+    n, cfg = estimator.n, estimator.config
+    G = np.zeros((n, 1))
+    G[-1, 0] = 1.0
+    L, _, _ = ct.lqe(estimator.A, G, np.eye(n)[:1], np.array([[cfg.process_psd]]),
+                     np.array([[cfg.measurement_var * cfg.dt]]))
+    np.testing.assert_allclose(estimator.L, np.asarray(L).ravel(), rtol=1e-10)
+
+
 @pytest.mark.parametrize("mode", ["discrete", "continuous"])
 def test_estimates_converge_to_a_polynomial(encoder, mode):
     """A quadratic is in the constant-acceleration model's null space of error: after the
