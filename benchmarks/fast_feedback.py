@@ -13,7 +13,10 @@ and its goal:
    ``run_campaign`` part apart (the report's figures are drawn serially in both), and a
    resume with nothing left to run (goal: 2 s).
 
-The medians of ``--repeat`` interleaved repetitions are printed (the campaign: ``--repeat``
+Python runs as installed: it caches the modules' bytecode (in a temporary
+``PYTHONPYCACHEPREFIX``, so no checkout is written to; ``PYTHONDONTWRITEBYTECODE`` is
+dropped), and the first repetition fills that cache. The medians of ``--repeat`` interleaved
+repetitions are printed (the campaign: ``--repeat``
 of at most 2), with the spread. ``--compare`` times the same commands of another checkout
 (e.g. the main branch) side by side. The machine is shared: read the ratios.
 """
@@ -33,11 +36,14 @@ from collections.abc import Sequence
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+#: Where the subprocesses cache their bytecode (set by :func:`main`).
+PYCACHE: dict[str, str] = {}
 
 
 def timed(cmd: Sequence[str], root: Path) -> tuple[float, str]:
     """Wall time [s] and standard output of ``cmd`` run in ``root`` with its code."""
-    env = dict(os.environ, PYTHONPATH=str(root), MPLBACKEND="Agg")
+    env = dict(os.environ, PYTHONPATH=str(root), MPLBACKEND="Agg", **PYCACHE)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     t0 = time.perf_counter()
     out = subprocess.run(list(cmd), cwd=root, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -61,6 +67,9 @@ def start_up(roots: dict[str, Path], repeat: int) -> dict[str, dict[str, list[fl
     times: dict[str, dict[str, list[float]]] = {n: {} for n in roots}
     commands = {"import numpy": [sys.executable, "-c", "import numpy"],
                 "gimbal --help": gimbal("--help"), "gimbal list": gimbal("list")}
+    for root in roots.values():                 # fills the bytecode cache
+        for cmd in commands.values():
+            timed(cmd, root)
     for _ in range(repeat):
         for name, root in roots.items():
             for what, cmd in commands.items():
@@ -89,6 +98,10 @@ def campaign(roots: dict[str, Path], repeat: int, runs: int, tmp: Path
              ) -> dict[str, dict[str, list[float]]]:
     """Cold campaigns with 0 and 2 workers, and a resume, per checkout."""
     times: dict[str, dict[str, list[float]]] = {n: {} for n in roots}
+    for name, root in roots.items():            # the loops compiled, the bytecode cached
+        for workers in ("0", "2"):
+            timed(gimbal("campaign", "robustness", "--runs", "4", "--workers", workers,
+                         "--out", str(tmp / f"{name}_warm_{workers}")), root)
     for k in range(repeat):
         for name, root in roots.items():
             for workers in ("0", "2"):
@@ -125,6 +138,7 @@ def main() -> None:
           + ", ".join(f"{n} = {r}" for n, r in roots.items()))
     with tempfile.TemporaryDirectory() as tmp_dir:
         tmp = Path(tmp_dir)
+        PYCACHE["PYTHONPYCACHEPREFIX"] = str(tmp / "pycache")
         start = start_up(roots, args.repeat)
         print("\nstart-up (goal: within 2x of import numpy)")
         for name in roots:
