@@ -15,13 +15,10 @@ imports matplotlib.
 
 from __future__ import annotations
 
-import ctypes
 import importlib
 import logging
 import multiprocessing
-import os
 import signal
-import sys
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -36,7 +33,6 @@ __all__ = ["FigureJob", "FigureProcess", "RUN_PLOTS", "draw", "draw_all", "save_
 
 log = logging.getLogger(__name__)
 _T = TypeVar("_T")
-_PR_SET_PDEATHSIG = 1
 
 
 @dataclass(frozen=True)
@@ -107,19 +103,11 @@ def draw_all(jobs: Sequence[FigureJob], workers: int = 1) -> list[Path]:
     return paths
 
 
-def _end_with(parent: int) -> None:
-    """End this child when ``parent`` ends, even by ``kill -9`` (Linux: the kernel's
-    parent-death signal; elsewhere the child ends when its parent closes the pool)."""
-    if sys.platform.startswith("linux"):
-        ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-    if os.getppid() != parent:      # the parent died before the signal was set
-        os._exit(1)
-
-
-def _start_drawing(parent: int, modules: tuple[str, ...]) -> None:
-    """A figure process's start: end with the parent, leave Ctrl-C to it, import the
-    plotting modules."""
-    _end_with(parent)
+def _serve(modules: tuple[str, ...], conn: Any, parents_end: Any) -> None:
+    """A figure process: leave Ctrl-C to the parent, import the plotting modules, then run
+    each ``(fn, args)`` received and send back ``(True, result)`` or ``(False, exception)``,
+    until the parent closes its end of the pipe or ends (even by ``kill -9``)."""
+    parents_end.close()     # the fork's copy: the parent's end closes only with the parent
     _ignore_ctrl_c()
     import matplotlib
 
@@ -128,12 +116,6 @@ def _start_drawing(parent: int, modules: tuple[str, ...]) -> None:
 
     for name in modules:
         importlib.import_module(name)
-
-
-def _serve(parent: int, modules: tuple[str, ...], conn: Any) -> None:
-    """A figure process: import, then run each ``(fn, args)`` received and send back
-    ``(True, result)`` or ``(False, exception)``, until the parent closes the pipe."""
-    _start_drawing(parent, modules)
     while True:
         try:
             fn, args = conn.recv()
@@ -171,7 +153,7 @@ class FigureProcess:
         if threading.active_count() == 1:
             ctx = multiprocessing.get_context("fork")
             self._conn, theirs = ctx.Pipe()
-            self._child = ctx.Process(target=_serve, args=(os.getpid(), modules, theirs),
+            self._child = ctx.Process(target=_serve, args=(modules, theirs, self._conn),
                                       name="gimbal-figures")
             self._child.start()
             theirs.close()

@@ -229,3 +229,26 @@ def test_figures_drawn_with_a_forked_child_are_the_same_files(setup, loop, tmp_p
             assert a.path.read_bytes() == b.path.read_bytes(), (where, a.path.name)
     with pytest.raises(ValueError, match="figure kind 'bode'"):
         draw(FigureJob("bode", views, tmp_path / "x.png"))
+
+
+def test_a_figure_process_ends_with_its_parent_killed(tmp_path) -> None:
+    import os
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    code = ("import os, signal\n"
+            "from scenarios.figures import FigureProcess\n"
+            "figures = FigureProcess()\n"
+            "print(figures._child.pid, flush=True)\n"
+            "os.kill(os.getpid(), signal.SIGKILL)\n")
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True,
+                         text=True, env=dict(os.environ, PYTHONPATH=str(root)))
+    assert out.returncode == -9
+    child = int(out.stdout)
+    deadline = time.monotonic() + 60          # it finishes its imports, then sees the EOF
+    while Path(f"/proc/{child}").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not Path(f"/proc/{child}").exists(), "the figure process outlived its parent"
