@@ -35,14 +35,12 @@ from codegen import validation as check
 from .campaign import Campaign
 from .campaign_results import RESULTS_FILE, ResultsTable
 from .campaign_runs import RunRecord, run_batch
-from .defaults import CAMPAIGN_BATCH
+from .defaults import CAMPAIGN_BATCH as DEFAULT_BATCH  # runs per task
 
 __all__ = ["run_campaign", "CampaignProgress", "CampaignOutcome", "local_client", "dask_client",
            "check_scheduler", "parse_ids", "DEFAULT_BATCH", "MAX_WORKERS"]
 
 log = logging.getLogger(__name__)
-#: Runs per task (the ``gimbal campaign --batch-size`` default).
-DEFAULT_BATCH = CAMPAIGN_BATCH
 MAX_WORKERS = 1024
 _ADDRESS = re.compile(r"(?:(?:tcp|tls|ucx|ws|wss)://)?(?:\[[0-9A-Fa-f:.]+\]|[\w.-]+):\d{1,5}")
 _ID_RANGE = re.compile(r"(\d+)(?:-(\d+))?")

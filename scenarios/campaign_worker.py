@@ -1,12 +1,12 @@
 """The worker plugin of a campaign: each Dask worker loads the campaign's loops at its start.
 
-A worker's first task used to import the project, build the controllers and load the compiled
-loops, with the task's arguments unpickled on the worker's event loop (``event loop
-unresponsive`` for seconds, heartbeats missed). :class:`LoopPreload` does that work when the
-plugin is registered (and on every worker that joins later), in a thread of the worker, so
-that the event loop stays responsive and the tasks find the loops loaded
-(:func:`scenarios.campaign_runs.preload_loops`). The campaign travels pickled and is unpickled
-in that thread too: unpickling it imports the project.
+Without it, a worker's first task imports the project, builds the controllers and loads the
+compiled loops, and the task's arguments are unpickled (importing the project) on the worker's
+event loop (``event loop unresponsive`` for seconds, heartbeats missed). :class:`LoopPreload`
+does that work when the plugin is registered (and on every worker that joins later), in a
+thread of the worker, so that the event loop stays responsive and the tasks find the loops
+loaded (:func:`scenarios.campaign_runs.preload_loops`). The campaign travels pickled and is
+unpickled in that thread too: unpickling it imports the project.
 
 This module imports only ``distributed`` (a campaign on a cluster imports it anyway).
 """
