@@ -6,8 +6,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import subprocess
+import sys
 import textwrap
 import zlib
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -187,7 +191,18 @@ def test_report_figures_saved_by_a_forked_child_are_the_same_files(small, serial
     for where in ("split", "here"):
         (tmp_path / where).mkdir()
         shutil.copy(out / RESULTS_FILE, tmp_path / where / RESULTS_FILE)
-    split = write_report(small, tmp_path / "split", outcome.ids)
+    # split between two processes in a process of one thread (pytest's may run others)
+    code = ("import json, sys, threading\n"
+            "from pathlib import Path\n"
+            "from scenarios.campaign import load_campaign\n"
+            "from scenarios.campaign_report import write_report\n"
+            "assert threading.active_count() == 1\n"
+            "write_report(load_campaign(sys.argv[1]), Path(sys.argv[2]), json.loads(sys.argv[3]))")
+    root = Path(__file__).resolve().parents[2]
+    subprocess.run([sys.executable, "-c", code, str(small.path), str(tmp_path / "split"),
+                    json.dumps(outcome.ids)], cwd=root, check=True,
+                   env=dict(os.environ, PYTHONPATH=str(root)))
+    split = json.loads((tmp_path / "split" / "summary.json").read_text())
     stop = threading.Event()
     other = threading.Thread(target=stop.wait)   # another thread: save_all does not fork
     other.start()

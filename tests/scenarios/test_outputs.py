@@ -4,7 +4,13 @@ ones, an interrupted run leaves a readable file marked incomplete, and the resou
 from __future__ import annotations
 
 import dataclasses
+import os
+import pickle
+import subprocess
+import sys
 import threading
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -211,9 +217,17 @@ def test_figures_drawn_with_a_forked_child_are_the_same_files(setup, loop, tmp_p
             for where in wheres}
     assert draw_all(jobs["one"], workers=1) == [j.path for j in jobs["one"]]
     assert draw_all(jobs["two"], workers=2) == [j.path for j in jobs["two"]]
-    with FigureProcess() as figures:          # forked before the jobs exist
-        assert figures.forked
-        assert figures.draw_all(jobs["early"]) == [j.path for j in jobs["early"]]
+    # forked before the jobs exist, in a process of one thread (pytest's may run others)
+    (tmp_path / "jobs.pickle").write_bytes(pickle.dumps(jobs["early"]))
+    code = ("import pickle, sys\n"
+            "from scenarios.figures import FigureProcess\n"
+            "with FigureProcess() as figures:\n"
+            "    jobs = pickle.loads(open(sys.argv[1], 'rb').read())\n"
+            "    assert figures.forked\n"
+            "    assert figures.draw_all(jobs) == [j.path for j in jobs]\n")
+    root = Path(__file__).resolve().parents[2]
+    subprocess.run([sys.executable, "-c", code, str(tmp_path / "jobs.pickle")], cwd=root,
+                   env=dict(os.environ, PYTHONPATH=str(root)), check=True)
     stop = threading.Event()
     other = threading.Thread(target=stop.wait)
     other.start()
@@ -232,12 +246,6 @@ def test_figures_drawn_with_a_forked_child_are_the_same_files(setup, loop, tmp_p
 
 
 def test_a_figure_process_ends_with_its_parent_killed(tmp_path) -> None:
-    import os
-    import subprocess
-    import sys
-    import time
-    from pathlib import Path
-
     code = ("import os, signal\n"
             "from scenarios.figures import FigureProcess\n"
             "figures = FigureProcess()\n"
