@@ -24,9 +24,10 @@ Two twins of one design:
     filterpy's iteration) runs as the fixed-gain filter
     ``x_k = F x_{k-1} + K (y_k - H F x_{k-1})`` inside the compiled loop.
 ``continuous``
-    ``x' = A x + L (y - C x)`` with ``L`` from the continuous Riccati equation (python-control
-    ``ct.lqe``) for the same ``q`` and the measurement noise density ``R dt`` (white noise of
-    variance ``R`` sampled at ``dt``), integrated by the loop's RK4 with the plant.
+    ``x' = A x + L (y - C x)`` with ``L`` from the continuous Riccati equation (python-control's
+    ``ct.lqe`` design, tested equal) for the same ``q`` and the measurement noise density
+    ``R dt`` (white noise of variance ``R`` sampled at ``dt``), integrated by the loop's RK4
+    with the plant.
 """
 
 from __future__ import annotations
@@ -34,19 +35,18 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
-import control as ct
 import numpy as np
-import scipy.linalg
-from filterpy.common import Q_continuous_white_noise
-from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
 from codegen.validation import require_keys
 
 from .hardware import EncoderParams
+
+if TYPE_CHECKING:
+    from filterpy.kalman import KalmanFilter
 
 __all__ = ["ESTIMATOR_MODELS", "EstimatorConfig", "KinematicEstimator", "filterpy_filter"]
 
@@ -134,6 +134,11 @@ def filterpy_filter(config: EstimatorConfig, x0: NDArray[np.float64] | None = No
     steady-state prior and the gain is constant from the first step: the compiled fixed-gain
     filter's. :attr:`KinematicEstimator.P_prior` holds the prior.
     """
+    # imported here: filterpy and scipy.linalg cost a second that reading a scenario need not pay
+    import scipy.linalg
+    from filterpy.common import Q_continuous_white_noise
+    from filterpy.kalman import KalmanFilter
+
     n = config.n
     A, _, C = _chain(n)
     kf = KalmanFilter(dim_x=n, dim_z=1)
@@ -171,6 +176,8 @@ class KinematicEstimator:
     """
 
     def __init__(self, config: EstimatorConfig) -> None:
+        import scipy.linalg  # imported here: a quarter second that reading a scenario need not pay
+
         self.config = config
         n = config.n
         kf = filterpy_filter(config)
@@ -183,8 +190,11 @@ class KinematicEstimator:
         # steady-state Rauch-Tung-Striebel gain, for offline (non-causal) smoothing
         self.C_rts: NDArray[np.float64] = P_post @ kf.F.T @ np.linalg.inv(P_prior)
         A, G, C = _chain(n)
-        L, _, _ = ct.lqe(A, G, C, np.array([[config.process_psd]]),
-                         np.array([[config.measurement_var * config.dt]]))
+        # ct.lqe's design, by the CARE solver it uses without slycot: python-control imports
+        # matplotlib, a second for a run that draws in another process
+        Qc, Rc = np.array([[config.process_psd]]), np.array([[config.measurement_var * config.dt]])
+        X = scipy.linalg.solve_continuous_are(A.T, C.T, G @ Qc @ G.T, Rc)
+        L = np.linalg.solve(Rc, C @ X).T
         self.A: NDArray[np.float64] = A
         self.L: NDArray[np.float64] = np.asarray(L, dtype=float).ravel()
         self.n = n

@@ -35,13 +35,12 @@ from codegen import validation as check
 from .campaign import Campaign
 from .campaign_results import RESULTS_FILE, ResultsTable
 from .campaign_runs import RunRecord, run_batch
+from .defaults import CAMPAIGN_BATCH as DEFAULT_BATCH  # runs per task
 
 __all__ = ["run_campaign", "CampaignProgress", "CampaignOutcome", "local_client", "dask_client",
            "check_scheduler", "parse_ids", "DEFAULT_BATCH", "MAX_WORKERS"]
 
 log = logging.getLogger(__name__)
-#: Runs per task: enough to amortise the task overhead, few enough to balance the workers.
-DEFAULT_BATCH = 4
 MAX_WORKERS = 1024
 _ADDRESS = re.compile(r"(?:(?:tcp|tls|ucx|ws|wss)://)?(?:\[[0-9A-Fa-f:.]+\]|[\w.-]+):\d{1,5}")
 _ID_RANGE = re.compile(r"(\d+)(?:-(\d+))?")
@@ -204,7 +203,8 @@ def run_campaign(campaign: Campaign, out: Path, *, runs: int | None = None,
                  ids: list[int] | None = None, workers: int = 2,
                  scheduler: str | None = None, client: Any = None,
                  batch_size: int = DEFAULT_BATCH, retry_errors: bool = True,
-                 progress: Callable[[CampaignProgress], None] | None = None) -> CampaignOutcome:
+                 progress: Callable[[CampaignProgress], None] | None = None,
+                 preload: bool = True) -> CampaignOutcome:
     """Run the campaign's first ``runs`` ids (default: the file's count), or ``ids``, into
     ``out``.
 
@@ -230,6 +230,10 @@ def run_campaign(campaign: Campaign, out: Path, *, runs: int | None = None,
         Run again the ids whose row is an ``error`` (default); ``False`` keeps those rows.
     progress : callable, optional
         Called with the :class:`CampaignProgress` after every task.
+    preload : bool
+        On a cluster, each worker loads the campaign's loops before its first task, in a
+        thread (:class:`scenarios.campaign_worker.LoopPreload`; default); ``False`` leaves it
+        to the first task. The results are the same.
 
     Raises
     ------
@@ -273,20 +277,28 @@ def run_campaign(campaign: Campaign, out: Path, *, runs: int | None = None,
                 for batch in batches:
                     record(run_batch(campaign, batch))
             elif client is not None:
-                _distribute(client, campaign, batches, record, outcome)
+                _distribute(client, campaign, batches, record, outcome, preload)
             else:
                 with dask_client(workers, scheduler) as new_client:
-                    _distribute(new_client, campaign, batches, record, outcome)
+                    _distribute(new_client, campaign, batches, record, outcome, preload)
         finally:
             table.compact()
     return outcome
 
 
 def _distribute(client: Any, campaign: Campaign, batches: list[list[int]],
-                record: Callable[[list[RunRecord]], None], outcome: CampaignOutcome) -> None:
-    """Submit one task per batch and record each as it completes."""
+                record: Callable[[list[RunRecord]], None], outcome: CampaignOutcome,
+                preload: bool) -> None:
+    """Submit one task per batch and record each as it completes (after the workers loaded
+    the loops, with ``preload``)."""
     from distributed import as_completed
 
+    plugin = None
+    if preload:
+        from .campaign_worker import LoopPreload
+
+        plugin = LoopPreload(campaign)
+        client.register_plugin(plugin)
     futures = {client.submit(run_batch, campaign, batch, pure=False,
                              key=f"gimbal-campaign-{campaign.digest}-{batch[0]}-{batch[-1]}"
                              f"-{time.time_ns()}"): batch for batch in batches}
@@ -304,3 +316,5 @@ def _distribute(client: Any, campaign: Campaign, batches: list[list[int]],
             record(records)
     finally:
         client.cancel(list(futures))
+        if plugin is not None:  # workers that join the cluster later need not load these
+            client.unregister_worker_plugin(plugin.name)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import shutil
 import sys
 import tempfile
@@ -19,8 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from .campaign_exec import DEFAULT_BATCH
-from .scenario import MAX_DURATION_S
+from .defaults import CAMPAIGN_BATCH, MAX_DURATION_S
 
 __all__ = ["main", "build_parser"]
 
@@ -96,6 +96,16 @@ class _Outputs:
                 folder.rmdir()
             except OSError:
                 break
+
+
+def _agg_backend() -> None:
+    """Plots go to files (Agg), without importing matplotlib before a figure is drawn."""
+    if "matplotlib" in sys.modules:
+        import matplotlib
+
+        matplotlib.use("Agg")
+    else:
+        os.environ["MPLBACKEND"] = "Agg"
 
 
 def _check_cache(outputs: _Outputs) -> None:
@@ -193,10 +203,14 @@ def _learning_block(per_controller: dict[str, Any]) -> dict[str, Any]:
 
 
 def _run(args: argparse.Namespace) -> int:
-    import matplotlib
+    _agg_backend()
+    from .figures import FigureProcess
 
-    matplotlib.use("Agg")
+    with FigureProcess() as figures:    # imports matplotlib in a child while the run goes on
+        return _run_with(args, figures)
 
+
+def _run_with(args: argparse.Namespace, figures: Any) -> int:
     from .outputs import OutputOptions, build_loops, check_limits, cpu_time_s, estimate_run
     from .run_status import STATUS_FILE, RunFolder
     from .runner import setup_scenario
@@ -246,7 +260,7 @@ def _run(args: argparse.Namespace) -> int:
                  "every sample computed before the stop (complete = False)")
     try:
         code = _run_outputs(args, scenario, setup, loops, options, out, estimate, progress,
-                            wall0, cpu0)
+                            wall0, cpu0, figures)
     except KeyboardInterrupt:
         folder.finish("interrupted", "Ctrl-C")
         raise
@@ -259,11 +273,12 @@ def _run(args: argparse.Namespace) -> int:
 
 def _run_outputs(args: argparse.Namespace, scenario: Any, setup: Any, loops: dict[str, Any],
                  options: Any, out: Path, estimate: Any, progress: _Progress, wall0: float,
-                 cpu0: float) -> int:
-    """The runs of ``gimbal run`` into ``out`` with their summary files and figures."""
+                 cpu0: float, figures: Any) -> int:
+    """The runs of ``gimbal run`` into ``out`` with their summary files and figures (drawn
+    by ``figures``, a :class:`~scenarios.figures.FigureProcess`)."""
     from analysis.metrics import metrics_table
 
-    from .figures import FigureJob, draw_all
+    from .figures import FigureJob
     from .outputs import cpu_time_s, resources_summary, run_to_files
 
     runs = run_to_files(setup, loops, out, options, compiled=not args.python_loop,
@@ -295,8 +310,7 @@ def _run_outputs(args: argparse.Namespace, scenario: Any, setup: Any, loops: dic
     if any(len(run.windows) > 1 for run in runs.values()):
         jobs.append(FigureJob("mte_windows", views, out / "mte_windows.png",
                               windows={n: r.windows for n, r in runs.items()}))
-    # a long run's figures on both cores (the run's threads have ended: the child forks)
-    draw_all(jobs, workers=2 if options.threaded(scenario.duration) else 1)
+    figures.draw_all(jobs)
     summary.update(_learning_block(per_controller))
     _adaptation_outputs(scenario, runs, out)
     (out / "metrics.json").write_text(json.dumps(summary, indent=2))
@@ -320,10 +334,6 @@ def _run_outputs(args: argparse.Namespace, scenario: Any, setup: Any, loops: dic
 
 def _adaptation_outputs(scenario: Any, runs: dict[str, Any], out: Path) -> None:
     """Print the adaptation metrics and draw each online trainer's residual and detector."""
-    import matplotlib.pyplot as plt
-
-    from analysis.adaptation_report import plot_online
-
     from .adaptation import never_acted
 
     switch_s = scenario.switch.get("t_s") if scenario.switch else None
@@ -353,6 +363,10 @@ def _adaptation_outputs(scenario: Any, runs: dict[str, Any], out: Path) -> None:
                             "run's end (%g s): latency_s = %g s reaches past it", name,
                             len(never), ", ".join(f"{r['t_active_s']:g}" for r in never),
                             scenario.duration, o["latency_s"])
+            import matplotlib.pyplot as plt
+
+            from analysis.adaptation_report import plot_online
+
             fig = plot_online(meta["online_trace"], switch_s,
                               f"{scenario.name} {name}: NN residual and change detector")
             fig.savefig(out / f"{name}_online.png", dpi=110)
@@ -442,9 +456,7 @@ def _fit(args: argparse.Namespace) -> int:
 
 
 def _analyze(args: argparse.Namespace) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")
+    _agg_backend()
     from analysis.stability_report import analyse_stability, report_json, write_stability_report
     from codegen import validation as check
 
@@ -487,17 +499,25 @@ def _analyze(args: argparse.Namespace) -> int:
 
 
 def _campaign(args: argparse.Namespace) -> int:
-    import matplotlib
+    _agg_backend()
+    from .figures import FigureProcess
 
-    matplotlib.use("Agg")
+    # the report is drawn by a child forked now (before Dask's threads), which imports
+    # matplotlib while the runs go on
+    with FigureProcess(("analysis.campaign_plots", "scenarios.campaign_report")) as figures:
+        return _campaign_with(args, figures)
+
+
+def _campaign_with(args: argparse.Namespace, figures: Any) -> int:
     from .campaign import load_campaign
     from .campaign_exec import CampaignProgress, check_scheduler, parse_ids, run_campaign
-    from .campaign_report import write_report
+    from .campaign_report import drawn_report, write_report
     from .campaign_results import RESULTS_FILE, ResultsTable
 
     if not args.verbose:    # Dask's scheduler and nannies log every connection at INFO
-        import distributed  # noqa: F401  (its import sets its loggers' levels)
-
+        # distributed's import sets its loggers' levels from this (it is imported only when
+        # a cluster is started); the logger's own level for an import that came before
+        os.environ["DASK_LOGGING__DISTRIBUTED"] = "warning"
         logging.getLogger("distributed").setLevel(logging.WARNING)
     if args.scheduler is not None:
         check_scheduler(args.scheduler)
@@ -546,7 +566,8 @@ def _campaign(args: argparse.Namespace) -> int:
         sys.stderr.write("\n")
     for note in outcome.notes:
         print(f"  repaired: {note}", file=sys.stderr)
-    summary = write_report(campaign, out, outcome.ids)
+    summary = (drawn_report(campaign, out, outcome.ids)
+               or figures.call(write_report, campaign, out, outcome.ids))
     print(f"  {outcome.progress.line()}; this call ran {len(outcome.ran)}, resumed "
           f"{len(outcome.skipped)}")
     print(f"  completed {summary['completed']}, diverged {summary['diverged']}, errors "
@@ -579,9 +600,7 @@ def _campaign(args: argparse.Namespace) -> int:
 
 
 def _tune(args: argparse.Namespace) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")
+    _agg_backend()
     from analysis.robustness import RobustnessLimits
     from codegen import validation as check
 
@@ -796,8 +815,8 @@ def build_parser() -> argparse.ArgumentParser:
                       "weights, else the last `gimbal train`)")
     camp.add_argument("--keep-errors", action="store_true",
                       help="do not retry the runs whose row is an error (retried by default)")
-    camp.add_argument("--batch-size", type=int, default=DEFAULT_BATCH,
-                      help=f"runs per task (default {DEFAULT_BATCH})")
+    camp.add_argument("--batch-size", type=int, default=CAMPAIGN_BATCH,
+                      help=f"runs per task (default {CAMPAIGN_BATCH})")
     camp.add_argument("--quiet", action="store_true", help="no progress lines")
     camp.set_defaults(func=_campaign)
     tune = sub.add_parser("tune", help="tune the ADRC bandwidths for the least MTE over a set "

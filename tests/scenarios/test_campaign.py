@@ -6,8 +6,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import subprocess
+import sys
 import textwrap
 import zlib
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -140,6 +144,77 @@ def test_summary_matches_the_table(small, serial):
     assert json.loads((out / "summary.json").read_text()) == summary
     for fig in summary["figures"]:
         assert (out / fig).stat().st_size > 1000
+
+
+def test_report_is_drawn_again_only_when_its_rows_changed(small, serial, tmp_path,
+                                                         monkeypatch):
+    import shutil
+
+    import scenarios.figures
+
+    out, outcome = serial
+    shutil.copy(out / RESULTS_FILE, tmp_path / RESULTS_FILE)
+    saved: list[str] = []
+    save_all = scenarios.figures.save_all
+    monkeypatch.setattr(scenarios.figures, "save_all", lambda figures, dpi: (
+        saved.extend(p.name for _, p in figures), save_all(figures, dpi)))
+    first = write_report(small, tmp_path, outcome.ids)
+    drawn = len(saved)
+    assert drawn == len(first["figures"]) >= 3
+    assert write_report(small, tmp_path, outcome.ids) == first and len(saved) == drawn
+    # other rows (a subset of the runs) are another report
+    fewer = write_report(small, tmp_path, outcome.ids[:5])
+    assert len(saved) == 2 * drawn and fewer["runs"] == 5
+    assert fewer["report_digest"] != first["report_digest"]
+    write_report(small, tmp_path, outcome.ids)
+    assert len(saved) == 3 * drawn
+    # a changed value in the table: drawn again, with the new number in the summary
+    ok = read_results(tmp_path / RESULTS_FILE).status.index("ok")
+    with h5py.File(tmp_path / RESULTS_FILE, "r+") as f:
+        rows = f["rows"][:]
+        rows["adrc/mte_deg"][rows["run_id"] == ok] = [5.0, 5.0]
+        f["rows"][...] = rows
+    changed = write_report(small, tmp_path, outcome.ids)
+    assert len(saved) == 4 * drawn
+    assert changed["controllers"]["adrc"]["mte_deg"]["azimuth"]["max"] == 5.0
+    # a figure removed by hand is drawn again
+    (tmp_path / changed["figures"][0]).unlink()
+    write_report(small, tmp_path, outcome.ids)
+    assert len(saved) == 5 * drawn and (tmp_path / changed["figures"][0]).is_file()
+
+
+def test_report_figures_saved_by_a_forked_child_are_the_same_files(small, serial, tmp_path):
+    import shutil
+    import threading
+
+    out, outcome = serial
+    for where in ("split", "here"):
+        (tmp_path / where).mkdir()
+        shutil.copy(out / RESULTS_FILE, tmp_path / where / RESULTS_FILE)
+    # split between two processes in a process of one thread (pytest's may run others)
+    code = ("import json, sys, threading\n"
+            "from pathlib import Path\n"
+            "from scenarios.campaign import load_campaign\n"
+            "from scenarios.campaign_report import write_report\n"
+            "assert threading.active_count() == 1\n"
+            "write_report(load_campaign(sys.argv[1]), Path(sys.argv[2]), json.loads(sys.argv[3]))")
+    root = Path(__file__).resolve().parents[2]
+    subprocess.run([sys.executable, "-c", code, str(small.path), str(tmp_path / "split"),
+                    json.dumps(outcome.ids)], cwd=root, check=True,
+                   env=dict(os.environ, PYTHONPATH=str(root)))
+    split = json.loads((tmp_path / "split" / "summary.json").read_text())
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)   # another thread: save_all does not fork
+    other.start()
+    try:
+        here = write_report(small, tmp_path / "here", outcome.ids)
+    finally:
+        stop.set()
+        other.join()
+    assert split == here and len(split["figures"]) >= 3
+    for name in split["figures"]:
+        assert ((tmp_path / "split" / name).read_bytes()
+                == (tmp_path / "here" / name).read_bytes()), name
 
 
 def test_resume_after_interruption_runs_only_the_rest(small, serial, tmp_path):

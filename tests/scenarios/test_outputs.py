@@ -4,7 +4,13 @@ ones, an interrupted run leaves a readable file marked incomplete, and the resou
 from __future__ import annotations
 
 import dataclasses
+import os
+import pickle
+import subprocess
+import sys
 import threading
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +19,7 @@ import scenarios.runner as runner
 from adaptive.signal_file import read_signals
 from analysis.metrics import tracking_metrics
 from scenarios.cli import main
-from scenarios.figures import FigureJob, draw, draw_all
+from scenarios.figures import FigureJob, FigureProcess, draw, draw_all
 from scenarios.outputs import (
     OutputOptions,
     ResourceLimitError,
@@ -200,17 +206,57 @@ def test_auto_compression_follows_the_run_length() -> None:
 def test_figures_drawn_with_a_forked_child_are_the_same_files(setup, loop, tmp_path) -> None:
     run = run_to_files(setup, {"adrc": loop}, tmp_path / "r", OutputOptions(threads=False))
     views = {"adrc": run["adrc"].envelope}
-    for where in ("one", "two"):
+    wheres = ("one", "two", "early", "threads")
+    for where in wheres:
         (tmp_path / where).mkdir()
     jobs = {where: [FigureJob("tracking", views, tmp_path / where / "tracking.png",
                               switch_s=0.5, updates={"adrc": [0.25]}),
                     FigureJob("error", views, tmp_path / where / "error.png",
                               metrics={"adrc": run["adrc"].metrics}),
                     FigureJob("torques", views, tmp_path / where / "adrc_torques.png")]
-            for where in ("one", "two")}
+            for where in wheres}
     assert draw_all(jobs["one"], workers=1) == [j.path for j in jobs["one"]]
     assert draw_all(jobs["two"], workers=2) == [j.path for j in jobs["two"]]
-    for a, b in zip(jobs["one"], jobs["two"], strict=True):
-        assert a.path.read_bytes() == b.path.read_bytes(), a.path.name
+    # forked before the jobs exist, in a process of one thread (pytest's may run others)
+    (tmp_path / "jobs.pickle").write_bytes(pickle.dumps(jobs["early"]))
+    code = ("import pickle, sys\n"
+            "from scenarios.figures import FigureProcess\n"
+            "with FigureProcess() as figures:\n"
+            "    jobs = pickle.loads(open(sys.argv[1], 'rb').read())\n"
+            "    assert figures.forked\n"
+            "    assert figures.draw_all(jobs) == [j.path for j in jobs]\n")
+    root = Path(__file__).resolve().parents[2]
+    subprocess.run([sys.executable, "-c", code, str(tmp_path / "jobs.pickle")], cwd=root,
+                   env=dict(os.environ, PYTHONPATH=str(root)), check=True)
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        with FigureProcess() as figures:      # another thread runs: no fork, drawn here
+            assert not figures.forked
+            assert figures.draw_all(jobs["threads"]) == [j.path for j in jobs["threads"]]
+    finally:
+        stop.set()
+        other.join()
+    for where in wheres[1:]:
+        for a, b in zip(jobs["one"], jobs[where], strict=True):
+            assert a.path.read_bytes() == b.path.read_bytes(), (where, a.path.name)
     with pytest.raises(ValueError, match="figure kind 'bode'"):
         draw(FigureJob("bode", views, tmp_path / "x.png"))
+
+
+def test_a_figure_process_ends_with_its_parent_killed(tmp_path) -> None:
+    code = ("import os, signal\n"
+            "from scenarios.figures import FigureProcess\n"
+            "figures = FigureProcess()\n"
+            "print(figures._child.pid, flush=True)\n"
+            "os.kill(os.getpid(), signal.SIGKILL)\n")
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True,
+                         text=True, env=dict(os.environ, PYTHONPATH=str(root)))
+    assert out.returncode == -9
+    child = int(out.stdout)
+    deadline = time.monotonic() + 60          # it finishes its imports, then sees the EOF
+    while Path(f"/proc/{child}").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not Path(f"/proc/{child}").exists(), "the figure process outlived its parent"
