@@ -61,7 +61,8 @@ Targets (:data:`TARGET_KINDS`; values in the units of the tables they replace):
     Entries of a controller's configuration (``controllers.toml`` after the scenario's
     overrides), e.g. the ADRC's ``omega_o``, ``omega_c`` or ``b0``: inputs of the compiled
     loop (``p_ctrl``), so a gain sweep compiles once. The assisted controllers (NN-ADRC,
-    CTM-ADRC) run the ``adrc`` table's gains, so ``controller.adrc.*`` changes them too.
+    CTM-ADRC) run the ``adrc`` table's gains, so ``controller.adrc.*`` changes them too;
+    ``controller.<assisted>.adrc.<...>`` names the same entry as ``controller.adrc.<...>``.
 
 Targets that shape the generated loop (motors, timing, duration, tables, names) take a grid
 or a choice: each distinct value compiles (and caches) its own loop. Seeds and step counts
@@ -322,6 +323,13 @@ def _entry_type(nominal: Any) -> str | None:
     return "string" if isinstance(nominal, str) else None
 
 
+def _assisted_base(name: str, sc: Scenario) -> str | None:
+    """The controller an assisted controller (NN-ADRC, CTM-ADRC) runs, else ``None``."""
+    table = {**read_table(sc.controllers_table).get(name, {}),
+             **sc.controller_overrides.get(name, {})}
+    return str(table["base"]) if "base" in table else None
+
+
 def _target(target: Any, where: str, sc: Scenario) -> _Target:
     """What a target names in scenario ``sc`` (the message names the field if nothing)."""
     text = check.string(target, where)
@@ -364,6 +372,10 @@ def _target(target: Any, where: str, sc: Scenario) -> _Target:
     elif kind == "controller" and len(rest) >= 2 and rest[0] in CONTROLLERS:
         from .runner import controller_table  # e.g. the ADRC an assisted controller runs
 
+        base = _assisted_base(rest[0], sc)
+        if base is not None and len(rest) >= 3 and rest[1] == "adrc":
+            rest = [base, *rest[2:]]            # the ADRC it runs is the base's table
+            text = ".".join([kind, *rest])
         entry: Any = controller_table(rest[0], sc)
         for p in rest[1:]:
             entry = entry.get(p) if isinstance(entry, Mapping) else None

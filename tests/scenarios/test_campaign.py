@@ -300,3 +300,35 @@ def test_streamed_runs_equal_the_batched_rollout(small, serial, monkeypatch):
         for m in ("mte_deg", "max_err_deg", "rms_err_deg", "peak_torque_Nm"):
             np.testing.assert_allclose(record.controllers["adrc"][m],
                                        res.metrics["adrc"][m][i], rtol=1e-12, err_msg=m)
+
+
+def test_a_gain_grid_on_an_assisted_controllers_adrc_changes_its_gains(tmp_path):
+    """controller.ctm_adrc.adrc.* is the ADRC that ctm_adrc runs (controller.adrc.*): a grid on
+    it changes the observer gain beta01 = 3 omega_o (Eq. 3's bandwidth form)."""
+    path = write_campaign(tmp_path, textwrap.dedent("""\
+        description = "t"
+        scenario = "example1"
+        controllers = ["ctm_adrc"]
+        runs = 2
+        seed = 0
+        tolerance_deg = [0.1, 0.1]
+        duration_s = 0.05
+        [vary.w]
+        target = "controller.ctm_adrc.adrc.azimuth.omega_o"
+        how = "value"
+        grid = [25.0, 400.0]
+        """), "assisted")
+    c = load_campaign(path)
+    for i, omega_o in enumerate((25.0, 400.0)):
+        gains = prepare_run(c, c.draw(i))[1]["ctm_adrc"].gains
+        assert gains[0].beta01 == pytest.approx(3 * omega_o, rel=1e-12)
+        assert gains[1].beta01 == pytest.approx(3 * 100.0, rel=1e-12)  # elevation untouched
+    # the same quantity under both spellings is set twice: refused
+    both = path.read_text() + textwrap.dedent("""\
+        [vary.v]
+        target = "controller.adrc.azimuth.omega_o"
+        how = "value"
+        grid = [30.0]
+        """)
+    with pytest.raises(ParameterError, match="already set by vary.w"):
+        load_campaign(write_campaign(tmp_path, both, "both"))
