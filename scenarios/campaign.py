@@ -78,7 +78,7 @@ The campaign's key (:attr:`Campaign.digest`, the results table's ``campaign_hash
 everything that changes a result: the file (not its run count or description), the
 scenarios, the contents of every parameter, hardware and base-motion file they or the
 targets name, ``controllers.toml``, the digests of the nets, and the code that computes a
-run (:data:`CODE_SOURCES`).
+run (:func:`code_sources`: the modules a run imports, found from the imports).
 """
 
 from __future__ import annotations
@@ -267,19 +267,18 @@ def discover_campaigns() -> list[str]:
 
 
 def code_sources() -> tuple[Path, ...]:
-    """The source files whose code computes a campaign run (part of the campaign key): the
-    compiled loop's own key (:data:`adaptive.loop.LOOP_SOURCES`), the model generator, the
-    nets, the scenario set-up and the run, and the metrics."""
+    """The source files whose code computes a campaign run (part of the campaign key): every
+    project module that the run (``campaign_runs``) and the campaign's loading import,
+    transitively (which holds the compiled loop's own key,
+    :data:`adaptive.loop.LOOP_SOURCES`), and the model generator, the nets and the metrics,
+    which they reach by file or by name."""
     from adaptive import loop
 
     root = SCENARIO_DIR.parent
-    files = {*loop.LOOP_SOURCES, *(root / "codegen").glob("*.py"),
-             *(root / "adaptive" / "nn").glob("*.py"), root / "analysis" / "streaming.py",
-             root / "analysis" / "metrics.py",
-             root / "analysis" / "fault_metrics.py",
-             *(SCENARIO_DIR / f"{m}.py" for m in ("scenario", "signals", "runner", "schedule",
-                                                  "adaptation", "campaign_runs", "faults",
-                                                  "fault_nets", "campaign_variants"))}
+    files = {*loop._source_closure([SCENARIO_DIR / "campaign_runs.py",
+                                    SCENARIO_DIR / "campaign.py"]),
+             *(root / "codegen").glob("*.py"), *(root / "adaptive" / "nn").glob("*.py"),
+             root / "analysis" / "metrics.py"}
     return tuple(sorted(Path(f).resolve() for f in files))
 
 

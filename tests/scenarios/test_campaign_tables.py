@@ -69,6 +69,12 @@ def test_the_key_covers_every_input_of_a_result(tmp_path, monkeypatch):
     sources = campaign_module.code_sources()
     assert set(p.resolve() for p in loop_module.LOOP_SOURCES) <= set(sources)
     assert REPO_SCENARIOS / "campaign_runs.py" in sources
+    # every project module a run's code imports, found here from the imports themselves
+    closure = loop_module._source_closure([REPO_SCENARIOS / "campaign_runs.py",
+                                           REPO_SCENARIOS / "campaign.py"])
+    assert set(closure) <= set(sources)
+    assert {REPO_SCENARIOS.parent / "adaptive" / "base_motion.py",
+            REPO_SCENARIOS / "training.py"} <= set(sources)
     extra = tmp_path / "code.py"
     extra.write_text("x = 1\n")
     monkeypatch.setattr(campaign_module, "code_sources", lambda: (*sources, extra))
