@@ -106,6 +106,7 @@ from .campaign_variants import CASE_SEP, Variant, load_variants, split_case
 from .scenario import SCENARIO_DIR, Scenario, check_duration, check_timing, load_scenario
 
 __all__ = ["Campaign", "Variable", "load_campaign", "discover_campaigns", "code_sources",
+           "scenario_digest",
            "CAMPAIGN_DIR", "TARGET_KINDS", "DISTRIBUTIONS", "MAX_RUNS", "CONTROLLERS_TABLE"]
 
 CAMPAIGN_DIR = SCENARIO_DIR / "campaigns"
@@ -537,15 +538,29 @@ def _table_contents(scenarios: Mapping[str, Scenario], variables: tuple[Variable
                 else "missing") for k, p in sorted(refs.items())}
 
 
+def _scenario_fields(sc: Scenario) -> dict[str, Any]:
+    """A scenario's tables (not its file's path or description)."""
+    return {k: getattr(sc, k) for k in sc.__dataclass_fields__ if k not in ("path",
+                                                                           "description")}
+
+
+def scenario_digest(sc: Scenario) -> str:
+    """Hash of what fixes a run of ``sc``: its tables and the contents of the files they
+    name (parameter, hardware, controller and base-motion files)."""
+    blob = json.dumps({"scenario": _scenario_fields(sc),
+                       "files": _table_contents({sc.name: sc}, ()),
+                       "controllers": read_table(sc.controllers_table)},
+                      sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
 def _digest(raw: Mapping[str, Any], scenarios: Mapping[str, Scenario],
             variables: tuple[Variable, ...], nets: Mapping[str, Path]) -> str:
     """The campaign key: the file (not its run count or description), the scenarios' tables,
     the contents of the files they name, the controller defaults, the nets' digests and the
     code that computes a run: what fixes each run's result."""
     content = {k: v for k, v in raw.items() if k not in ("runs", "description")}
-    tables = {name: {k: getattr(sc, k) for k in sc.__dataclass_fields__
-                     if k not in ("path", "description")}
-              for name, sc in sorted(scenarios.items())}
+    tables = {name: _scenario_fields(sc) for name, sc in sorted(scenarios.items())}
     code = hashlib.sha256()
     for path in code_sources():
         code.update(path.read_bytes())

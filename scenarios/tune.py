@@ -102,9 +102,20 @@ class TuneSettings:
         check.integer(self.draws, "--draws", 0, 1000)
 
     def identity(self) -> dict[str, Any]:
-        """Plain data of everything but the trial count (a resume may raise it)."""
+        """Plain data of everything but the trial count (a resume may raise it): the options,
+        each condition by its contents (the scenario's tables and files, the uncertainty
+        campaign's key, Example 2's plant) and the code that evaluates a trial."""
+        from adaptive.loop import _source_closure
+
+        from .campaign import code_sources
+
         sc = self.scenario
+        code = hashlib.sha256()
+        for path in sorted({*code_sources(), *_source_closure([Path(__file__).resolve()])}):
+            code.update(path.read_bytes())
+        conditions = build_conditions(sc, self.draws, example2_plant=self.example2_plant)
         return {"scenario": str(sc.path), "duration_s": sc.duration, "timing": sc.timing,
+                "conditions": [c.identity() for c in conditions], "code": code.hexdigest(),
                 "controllers_table": str(sc.controllers_table),
                 "controllers_table_sha256": hashlib.sha256(
                     sc.controllers_table.read_bytes()).hexdigest(),
@@ -208,8 +219,8 @@ def completed_trials(study: Any) -> list[Any]:
 def _open(settings: TuneSettings, out: Path, first: dict[str, float]) -> Any:
     """Create the study, or load it and check it was made with the same settings."""
     optuna = _optuna()
-    storage = _storage(out)
     identity = json.loads(json.dumps(settings.identity(), default=str))
+    storage = _storage(out)
     names = [s.study_name for s in optuna.get_all_study_summaries(storage)]
     if _STUDY in names:
         study = optuna.load_study(study_name=_STUDY, storage=storage)

@@ -26,7 +26,7 @@ loop (:meth:`adaptive.loop.ClosedLoop.run_batch`, a condition's trials stacked i
 from __future__ import annotations
 
 import dataclasses
-import functools
+import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -47,8 +47,9 @@ from analysis.robustness import (
     excess,
 )
 from codegen import validation as check
+from codegen.validation import ParameterError
 
-from .campaign import Campaign, load_campaign
+from .campaign import Campaign, load_campaign, scenario_digest
 from .campaign_runs import cached_loop, prepare_run
 from .runner import ScenarioSetup, controller_table, make_controller, setup_scenario
 from .scenario import Scenario, load_scenario
@@ -109,6 +110,15 @@ class Condition:
     draw: int = 0
     floor: bool = False
     """No Eq. 7 disturbance, base at rest, no noise (the floor run)."""
+    campaign_digest: str = ""
+    """The campaign's :attr:`scenarios.campaign.Campaign.digest` when the conditions were
+    built (a worker refuses a campaign file changed since)."""
+
+    def identity(self) -> dict[str, Any]:
+        """Plain data of what fixes this condition's runs (the scenario by its contents)."""
+        return {"name": self.name, "scenario": scenario_digest(self.scenario),
+                "campaign": self.campaign, "campaign_digest": self.campaign_digest,
+                "draw": self.draw, "floor": self.floor}
 
 
 def build_conditions(scenario: Scenario, draws: int, campaign: str = "robustness",
@@ -123,9 +133,11 @@ def build_conditions(scenario: Scenario, draws: int, campaign: str = "robustness
     check.integer(draws, "--draws", 0, 1000)
     out = [Condition("nominal", scenario)]
     if draws:
-        camp = _campaign(campaign)
+        camp = load_campaign(campaign)
+        _CAMPAIGNS[(campaign, camp.digest)] = camp
         check.integer(draws, "--draws", 0, camp.runs)
-        out += [Condition(f"draw{i}", scenario, campaign, i) for i in range(draws)]
+        out += [Condition(f"draw{i}", scenario, campaign, i, campaign_digest=camp.digest)
+                for i in range(draws)]
     if example2_plant:
         ex2 = load_scenario("example2")
         plant = {k: ex2.plant[k] for k in ("params_overrides", "disturbance_scale")}
@@ -133,25 +145,42 @@ def build_conditions(scenario: Scenario, draws: int, campaign: str = "robustness
     return out
 
 
-@functools.lru_cache(maxsize=4)
-def _campaign(name: str) -> Campaign:
-    """A loaded campaign (loading hashes the code and tables: once per process)."""
-    return load_campaign(name)
+_CAMPAIGNS: dict[tuple[str, str], Campaign] = {}
+_SETUPS: dict[str, ScenarioSetup] = {}
 
 
-_SETUPS: dict[tuple[str, str, int, bool, float, str], ScenarioSetup] = {}
+def _campaign(name: str, digest: str) -> Campaign:
+    """The campaign ``name`` as it was when the conditions were built (loading hashes the code
+    and tables: once per process and campaign state).
+
+    Raises
+    ------
+    ParameterError
+        If the campaign's file, tables or code changed since (another digest).
+    """
+    if (name, digest) not in _CAMPAIGNS:
+        camp = load_campaign(name)
+        if camp.digest != digest:
+            raise ParameterError(f"campaign {name!r} changed while gimbal tune ran (key "
+                                 f"{camp.digest}, the conditions were built with {digest})")
+        if len(_CAMPAIGNS) >= 4:
+            _CAMPAIGNS.pop(next(iter(_CAMPAIGNS)))
+        _CAMPAIGNS[(name, digest)] = camp
+    return _CAMPAIGNS[(name, digest)]
 
 
 def _setup(cond: Condition) -> ScenarioSetup:
-    """The condition's set-up, cached in this process (inputs are the expensive part)."""
+    """The condition's set-up, cached in this process by the condition's contents (inputs are
+    the expensive part)."""
     sc = cond.scenario
-    key = (cond.name, str(sc.path), cond.draw, cond.floor, sc.duration, sc.timing["mode"])
+    key = json.dumps(cond.identity(), sort_keys=True)
     if key not in _SETUPS:
         if cond.campaign is None:
             setup = setup_scenario(sc)
         else:
-            camp = dataclasses.replace(_campaign(cond.campaign), scenarios={sc.name: sc},
-                                       base=sc.name, controllers=("adrc",))
+            camp = dataclasses.replace(_campaign(cond.campaign, cond.campaign_digest),
+                                       scenarios={sc.name: sc}, base=sc.name,
+                                       controllers=("adrc",))
             setup = prepare_run(camp, camp.draw(cond.draw))[0]
         if len(_SETUPS) > 32:
             _SETUPS.pop(next(iter(_SETUPS)))

@@ -308,3 +308,24 @@ def test_a_tuning_on_dask_workers_equals_the_in_process_one(tmp_path) -> None:
     a = json.loads((tmp_path / "serial" / "tune.json").read_text())
     b = json.loads((tmp_path / "dask" / "tune.json").read_text())
     assert a["trials"] == b["trials"]          # exactly: the same code on the same inputs
+
+
+def test_the_conditions_and_the_study_are_keyed_by_the_scenarios_contents(tmp_path) -> None:
+    """Two scenarios of one name and file that differ in a table give other set-ups and
+    another tuning identity (a resume would mix two problems)."""
+    from scenarios.tuning import Condition, _setup
+
+    base = _settings().scenario
+    delayed = base.with_changes(timing={"delay_steps": 2})
+    assert _setup(Condition("nominal", delayed)).loop_config.delay_steps == 2
+    assert _setup(Condition("nominal", base)).loop_config.delay_steps == \
+        base.timing["delay_steps"] != 2
+    ident = _settings().identity()
+    scaled = base.with_changes(plant={"disturbance_scale": [0.5, 1.0]},
+                               reference={"amplitude_deg": [1.0, 1.0]})
+    assert TuneSettings(scaled, draws=0, example2_plant=False).identity() != ident
+    assert _settings().identity() == ident
+    run_tuning(_settings(trials=2, batch_size=2), tmp_path, evaluate=analytic)
+    with pytest.raises(ValueError, match=r"other settings \(conditions differ\)"):
+        run_tuning(TuneSettings(scaled, trials=2, batch_size=2, draws=0,
+                                example2_plant=False), tmp_path, evaluate=analytic)
