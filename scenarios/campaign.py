@@ -22,8 +22,8 @@ file and the field) names a base scenario, the controllers, and what varies::
     distribution = "normal"        # uniform, loguniform, normal, integers, choice
     mean = 1.0
     std = 0.02
-    low = 0.94                     # normal: optional bounds (truncated by redrawing)
-    high = 1.06
+    low = 0.94                     # normal: optional bounds (truncated by redrawing;
+    high = 1.06                    # at least 5 % of the probability inside them)
 
     [vary.omega_o]
     target = ["controller.adrc.azimuth.omega_o", "controller.adrc.elevation.omega_o"]
@@ -145,6 +145,9 @@ _TABLES = {"plant.params": PARAM_TABLES, "plant.hardware": HARDWARE_TABLES,
            "nominal.params": PARAM_TABLES}
 #: A truncated normal redraws at most this often before the draw is refused.
 _MAX_REDRAWS = 1000
+#: Least probability of a truncated normal inside its bounds: all redraws then miss with
+#: probability (1 - 0.05)^1000 < 1e-22.
+_MIN_NORMAL_MASS = 0.05
 
 
 @dataclass(frozen=True)
@@ -248,6 +251,12 @@ class Campaign:
         """The values of run ``run_id``: its grid point and its draws (variable name -> value).
 
         A pure function of the file's contents and ``run_id``.
+
+        Raises
+        ------
+        ValueError
+            If ``run_id`` is out of range, or a truncated normal finds no draw inside its
+            bounds (the message names the file and the variable).
         """
         if not (isinstance(run_id, int | np.integer) and 0 <= run_id < MAX_RUNS):
             raise ValueError(f"{self.path.name}: run id {run_id!r} must be in [0, {MAX_RUNS})")
@@ -258,7 +267,10 @@ class Campaign:
         values = dict(zip((v.name for v in grids), point, strict=True))
         for v in self.variables:
             if v.kind != "grid":
-                values[v.name] = v.draw(self.seed, int(run_id))
+                try:
+                    values[v.name] = v.draw(self.seed, int(run_id))
+                except ValueError as exc:
+                    raise ValueError(f"{self.path.name}: {exc}") from None
         return {v.name: values[v.name] for v in self.variables}
 
 
@@ -502,8 +514,20 @@ def _variable(name: str, raw: Any, src: str, scenarios: dict[str, Scenario],
             spec["low"] = check.number(raw["low"], f"{where}.low", hi=spec["mean"])
         if "high" in raw:
             spec["high"] = check.number(raw["high"], f"{where}.high", spec["mean"])
+        lo, hi = spec.get("low", -math.inf), spec.get("high", math.inf)
+        mass = _normal_cdf(hi, spec["mean"], spec["std"]) - _normal_cdf(lo, spec["mean"],
+                                                                        spec["std"])
+        if mass < _MIN_NORMAL_MASS:
+            raise ParameterError(
+                f"{where}: normal(mean = {spec['mean']}, std = {spec['std']}) has "
+                f"{mass:.3g} of its probability inside [low, high] = [{lo}, {hi}]; at least "
+                f"{_MIN_NORMAL_MASS} is needed to draw it (widen the bounds or the std)")
     var = Variable(name, tuple(text), how, kind, spec, value != "string")
     return _check_values(var, where, scenarios, base_dir, variants) if finite else var
+
+
+def _normal_cdf(x: float, mean: float, std: float) -> float:
+    return 0.5 * (1.0 + math.erf((x - mean) / (std * math.sqrt(2.0))))
 
 
 def _sha256(path: Path) -> str:

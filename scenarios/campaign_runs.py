@@ -390,10 +390,11 @@ def run_batch(campaign: Campaign, run_ids: list[int]) -> list[RunRecord]:
     pending: list[RunRecord] = []
     items: list[tuple[ScenarioSetup, str, Controller, Variant | None]] = []
     for run_id in run_ids:
-        values = campaign.draw(int(run_id))
-        record = RunRecord(int(run_id), values, "ok")
+        record = RunRecord(int(run_id), {v.name: math.nan if v.numeric else ""
+                                         for v in campaign.variables}, "ok")
         records.append(record)
         try:
+            record.values = values = campaign.draw(int(run_id))
             setup, controllers = prepare_run(campaign, values)
         except Exception as exc:
             record.status, record.message = "error", f"{type(exc).__name__}: {exc}"

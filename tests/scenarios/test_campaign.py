@@ -332,3 +332,25 @@ def test_a_gain_grid_on_an_assisted_controllers_adrc_changes_its_gains(tmp_path)
         """)
     with pytest.raises(ParameterError, match="already set by vary.w"):
         load_campaign(write_campaign(tmp_path, both, "both"))
+
+
+def test_a_truncated_normal_without_probability_inside_its_bounds_is_refused(tmp_path):
+    """low = high = mean holds no probability: refused at load, naming file and field; a
+    draw that fails anyway becomes an error row of its run, naming the file."""
+    text = SMALL.replace("low = 0.9\nhigh = 1.1", "low = 1.0\nhigh = 1.0")
+    with pytest.raises(ParameterError, match=r"small.toml: vary.m_m: .*\[low, high\] = "
+                                             r"\[1.0, 1.0\]"):
+        load_campaign(write_campaign(tmp_path, text))
+    # N(1, 0.05) on [1.0, 1.001]: Phi(0.02) - Phi(0) = 0.008 of the mass, below the floor
+    with pytest.raises(ParameterError, match="vary.m_m"):
+        load_campaign(write_campaign(tmp_path, SMALL.replace("low = 0.9\nhigh = 1.1",
+                                                             "low = 1.0\nhigh = 1.001")))
+    c = load_campaign(write_campaign(tmp_path))
+    broken = dataclasses.replace(c, variables=tuple(
+        dataclasses.replace(v, spec={**v.spec, "low": 1.0, "high": 1.0}) if v.name == "m_m"
+        else v for v in c.variables))
+    record = run_one(broken, 3)
+    assert record.status == "error" and "small.toml: vary.m_m" in record.message
+    assert math.isnan(record.values["m_m"]) and set(record.values) == {v.name for v in
+                                                                        c.variables}
+    assert all(r["status"] == "error" for r in record.controllers.values())
