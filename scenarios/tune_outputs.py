@@ -183,7 +183,8 @@ def write_outputs(settings: TuneSettings, study: Any, out: Path) -> dict[str, An
     tables = problem.base_tables()
 
     def described(t: Any, floor: list[float] | None) -> dict[str, Any]:
-        gains = {m: [g.to_dict() for g in trial_gains(t.params, tables[m], settings.td)]
+        gains = {m: [g.to_dict() for g in trial_gains(t.params, tables[m], settings.td,
+                                                      own_h0=m != mode)]
                  for m in MODES}
         return {"number": t.number, "params": t.params, "result": _result(t),
                 "gains": {m: dict(zip(AXES, g, strict=True)) for m, g in gains.items()},

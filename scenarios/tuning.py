@@ -205,16 +205,21 @@ class TuningProblem:
                 for m in MODES}
 
 
-def trial_gains(params: dict[str, float], table: dict[str, Any], td: bool
-                ) -> tuple[AdrcGains, AdrcGains]:
+def trial_gains(params: dict[str, float], table: dict[str, Any], td: bool,
+                own_h0: bool = False) -> tuple[AdrcGains, AdrcGains]:
     """Both axes' gains of a trial: the tuned entries in the bandwidth form, the rest from
-    ``table`` (an ``adrc`` controller table in the bandwidth form)."""
+    ``table`` (an ``adrc`` controller table in the bandwidth form).
+
+    ``own_h0`` keeps the table's TD filter factor ``h0`` (the timing mode that was not tuned:
+    the written table keeps its own, e.g. discrete mode's ``h0 = dt``; only the tuned mode's
+    simulations see the TD)."""
     out = []
     for axis in AXES:
         base = table[axis]
         check.require_keys(base, {"omega_o", "omega_c", "r", "h0", "delta", "b0"},
                            f"[adrc].{axis} (gimbal tune needs the bandwidth form)")
-        names = AXIS_PARAMS + (TD_PARAMS if td else ())
+        names = [k for k in AXIS_PARAMS + (TD_PARAMS if td else ())
+                 if not (own_h0 and k == "h0")]
         values = {k: float(base[k]) for k in ("omega_o", "omega_c", "r", "h0", "delta", "b0")}
         values.update({k: float(params[f"{k}_{axis}"]) for k in names})
         out.append(AdrcGains.from_bandwidth(**values))
@@ -319,7 +324,8 @@ def evaluate_trials(problem: TuningProblem, trials: Sequence[dict[str, float]]
     results: list[TrialResult] = []
     p_rows: list[NDArray[np.float64]] = []
     for params in trials:
-        gains = {m: trial_gains(params, tables[m], problem.td) for m in MODES}
+        gains = {m: trial_gains(params, tables[m], problem.td, own_h0=m != mode)
+                 for m in MODES}
         rob = _robustness(problem, gains, setup)
         cons = {f"{m}.{axis}.{k}": v for m in MODES for j, axis in enumerate(AXES)
                 for k, v in constraint_values(rob[m][j], problem.limits).items()}

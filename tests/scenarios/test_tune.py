@@ -252,6 +252,35 @@ def test_the_written_table_holds_the_chosen_gains(tmp_path) -> None:
     assert disc.gains[0].h0 == 1e-3 and disc.gains[0].k1 == pytest.approx(3600.0)
 
 
+@pytest.mark.parametrize("tuned_mode", MODES)
+def test_a_tuned_td_is_written_as_it_was_evaluated_in_both_modes(tmp_path, tuned_mode) -> None:
+    """With --tune-td the TD's r enters both modes and its h0 the tuned mode only: the other
+    mode keeps its own filter factor (the shipped 0.2 ms continuous, 1 ms = dt discrete), in
+    the written table and in what the trial's evaluation ran."""
+    from scenarios.runner import make_controller, setup_scenario
+    from scenarios.tuning import TuningProblem, trial_gains
+
+    settings = _settings(trials=1, td=True)
+    settings = TuneSettings(settings.scenario.with_changes(timing={"mode": tuned_mode}),
+                            trials=1, td=True, draws=0, example2_plant=False)
+    params = {f"{k}_{ax}": v for ax in AXES for k, v in
+              {"omega_o": 120.0, "omega_c": 60.0, "b0": 1.1, "r": 5000.0, "h0": 0.0015}.items()}
+    path = tmp_path / "c.toml"
+    path.write_text(toml_text(controllers_table(settings, params), "header"))
+    sc = settings.scenario.with_controllers_table(path, "--controllers-table")
+    tables = TuningProblem(settings.scenario, (), settings.limits, True).base_tables()
+    own_h0 = {"continuous": 2e-4, "discrete": 1e-3}
+    for mode in MODES:
+        run = sc.with_changes(timing={"mode": mode})
+        written = make_controller("adrc", setup_scenario(run)).gains
+        evaluated = trial_gains(params, tables[mode], True, own_h0=mode != tuned_mode)
+        for g, e in zip(written, evaluated, strict=True):
+            assert g.r == pytest.approx(5000.0) and e.r == pytest.approx(5000.0)
+            h0 = 0.0015 if mode == tuned_mode else own_h0[mode]
+            assert g.h0 == pytest.approx(h0) and e.h0 == pytest.approx(h0)
+            assert g.beta01 == pytest.approx(e.beta01) == pytest.approx(360.0)
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["--trials", "0"], "--trials = 0 out of range [1, 100000]"),
     (["--b-ratio", "0.5"], "--b-ratio '0.5': expected two numbers LO,HI (e.g. 0.5,2)"),
