@@ -49,7 +49,7 @@ from analysis.robustness import (
 from codegen import validation as check
 from codegen.validation import ParameterError
 
-from .campaign import Campaign, load_campaign, scenario_digest
+from .campaign import Campaign, _target, load_campaign, scenario_digest
 from .campaign_runs import cached_loop, prepare_run
 from .runner import ScenarioSetup, controller_table, make_controller, setup_scenario
 from .scenario import Scenario, load_scenario
@@ -128,7 +128,9 @@ def build_conditions(scenario: Scenario, draws: int, campaign: str = "robustness
     Raises
     ------
     ParameterError
-        If ``draws`` is out of range (naming ``--draws``) or the campaign cannot be loaded.
+        If ``draws`` is out of range (naming ``--draws``), the campaign cannot be loaded, or
+        it varies a quantity the scenario does not have (e.g. a flight log's base motion has
+        no seed; naming ``--draws`` and the target).
     """
     check.integer(draws, "--draws", 0, 1000)
     out = [Condition("nominal", scenario)]
@@ -136,6 +138,14 @@ def build_conditions(scenario: Scenario, draws: int, campaign: str = "robustness
         camp = load_campaign(campaign)
         _CAMPAIGNS[(campaign, camp.digest)] = camp
         check.integer(draws, "--draws", 0, camp.runs)
+        for v in camp.variables:
+            for t in v.targets:
+                try:
+                    _target(t, f"{camp.path.name}: vary.{v.name}.target", scenario)
+                except ParameterError as exc:
+                    raise ParameterError(f"--draws {draws}: {exc}; the draws of campaign "
+                                         f"{campaign!r} cannot apply to it (use --draws 0)"
+                                         ) from None
         out += [Condition(f"draw{i}", scenario, campaign, i, campaign_digest=camp.digest)
                 for i in range(draws)]
     if example2_plant:

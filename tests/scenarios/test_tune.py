@@ -358,3 +358,16 @@ def test_the_conditions_and_the_study_are_keyed_by_the_scenarios_contents(tmp_pa
     with pytest.raises(ValueError, match=r"other settings \(conditions differ\)"):
         run_tuning(TuneSettings(scaled, trials=2, batch_size=2, draws=0,
                                 example2_plant=False), tmp_path, evaluate=analytic)
+
+
+def test_draws_on_a_scenario_without_the_campaigns_quantities_are_refused() -> None:
+    """The robustness campaign draws the base motion's seed, which a flight log lacks:
+    refused before any trial, naming --draws and the target."""
+    from codegen.validation import ParameterError
+    from scenarios.tuning import build_conditions
+
+    flight = load_scenario("example1_flight")
+    with pytest.raises(ParameterError, match=r"--draws 3: .*base_motion\.seed.*"
+                                             r"example1_flight.*--draws 0"):
+        build_conditions(flight, 3)
+    assert [c.name for c in build_conditions(flight, 0)] == ["nominal", "example2_plant"]
