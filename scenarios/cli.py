@@ -588,7 +588,7 @@ def _tune(args: argparse.Namespace) -> int:
     from .campaign_exec import check_scheduler
     from .scenario import load_scenario
     from .tune import STUDY_FILE, TuneProgress, TuneSettings, run_tuning
-    from .tune_outputs import write_outputs
+    from .tune_outputs import number_text, write_outputs
 
     if not args.verbose:
         import distributed  # noqa: F401  (its import sets its loggers' levels)
@@ -649,9 +649,11 @@ def _tune(args: argparse.Namespace) -> int:
         nominal = r["mte_by_condition_deg"]["nominal"]
         print(f"  {label} (trial {d['number']}, {'feasible' if r['feasible'] else 'infeasible'}"
               f"): " + ", ".join(f"{k} = {v:.4g}" for k, v in d["params"].items()))
-        print(f"    MTE objective {r['mte_deg']:.4f} deg, largest Ms {r['ms']:.2f}; "
-              f"{scenario.name} MTE az / el {nominal[0]:.4f} / {nominal[1]:.4f} deg, floor "
-              f"{d['floor_mte_deg'][0]:.4f} / {d['floor_mte_deg'][1]:.4f} deg")
+        floor = d["floor_mte_deg"]
+        print(f"    MTE objective {number_text(r['mte_deg'], '.4f')} deg, largest Ms "
+              f"{number_text(r['ms'], '.2f', 'inf (unstable)')}; {scenario.name} MTE az / el "
+              f"{number_text(nominal[0], '.4f')} / {number_text(nominal[1], '.4f')} deg, floor "
+              f"{number_text(floor[0], '.4f')} / {number_text(floor[1], '.4f')} deg")
     print(f"  {data['trials_complete']} trials, {data['feasible']} feasible, Pareto front "
           f"{len(data['pareto'])}; {time.perf_counter() - t0:.0f} s")
     print(f"  wrote {out}/controllers.toml, tune.json, pareto.png, pareto.csv, report.md")

@@ -27,7 +27,7 @@ from .tune import TuneSettings, completed_trials, scenario_params
 from .tuning import MODES, TuningProblem, floor_mte, trial_gains
 
 __all__ = ["choose", "pareto_front", "controllers_table", "toml_text", "plot_pareto",
-           "write_outputs", "OUTPUT_FILES"]
+           "write_outputs", "number_text", "OUTPUT_FILES"]
 
 OUTPUT_FILES = ("controllers.toml", "tune.json", "pareto.png", "pareto.csv", "report.md")
 
@@ -141,23 +141,31 @@ def plot_pareto(trials: list[Any], chosen: Any | None, legacy: Any | None,
     return fig
 
 
+def number_text(x: float | None, fmt: str, missing: str = "n/a") -> str:
+    """``x`` formatted by ``fmt``, or ``missing`` for a figure that ``tune.json`` holds as
+    ``None`` (nan or inf: an unstable or unsimulated trial)."""
+    return missing if x is None else format(x, fmt)
+
+
 def _margins_rows(result: dict[str, Any]) -> list[str]:
     rows = ["| axis | mode | PM [deg] | GM low / high [dB] | delay margin [samples] | Ms | "
             "b/b0 stable | torque noise [% of limit] |", "|---|---|---|---|---|---|---|---|"]
-
-    def f(x: float | None, fmt: str) -> str:
-        return "inf" if x is None else format(x, fmt)
-
     for mode in MODES:
         for axis in AXES:
             r = result["robustness"][mode][axis]
+            none = "inf" if r["stable"] else "unstable"    # a stable loop's None is inf
+
+            def f(x: float | None, fmt: str, none: str = none) -> str:
+                return number_text(x, fmt, none)
+
             b = r["b_ratio_stable"]
+            share = r["torque_noise_share"]
             rows.append(
                 f"| {axis} | {mode} | {f(r['phase_margin_deg'], '.1f')} | "
                 f"{f(r['gain_margins_db'][0], '.2f')} / {f(r['gain_margins_db'][1], '.2f')} | "
                 f"{f(r['delay_margin_samples'], '.2f')} | {f(r['ms'], '.2f')} | "
                 + ("unstable" if b is None else f"[{f(b[0], '.3f')}, {f(b[1], '.3f')}]")
-                + f" | {100 * (r['torque_noise_share'] or math.inf):.3f} |")
+                + f" | {f(None if share is None else 100 * share, '.3f')} |")
     return rows
 
 
@@ -242,15 +250,16 @@ def _report(settings: TuneSettings, data: dict[str, Any], out: Path) -> None:
             continue
         r = d["result"]
         gains = ", ".join(f"{k} = {v:.4g}" for k, v in d["params"].items())
+        nominal, floor = r["mte_by_condition_deg"]["nominal"], d["floor_mte_deg"]
         lines += [f"## {title} (trial {d['number']}{'' if r['feasible'] else ', infeasible'})",
                   "", gains, "",
-                  f"MTE objective {r['mte_deg']:.4f} deg, largest Ms {r['ms']:.2f}; nominal "
-                  f"condition MTE azimuth / elevation "
-                  f"{r['mte_by_condition_deg']['nominal'][0]:.4f} / "
-                  f"{r['mte_by_condition_deg']['nominal'][1]:.4f} deg, floor "
-                  f"{d['floor_mte_deg'][0]:.4f} / {d['floor_mte_deg'][1]:.4f} deg.", "",
+                  f"MTE objective {number_text(r['mte_deg'], '.4f')} deg, largest Ms "
+                  f"{number_text(r['ms'], '.2f', 'inf (unstable)')}; nominal condition MTE "
+                  f"azimuth / elevation {number_text(nominal[0], '.4f')} / "
+                  f"{number_text(nominal[1], '.4f')} deg, floor "
+                  f"{number_text(floor[0], '.4f')} / {number_text(floor[1], '.4f')} deg.", "",
                   "| condition | MTE az [deg] | MTE el [deg] |", "|---|---|---|"]
-        lines += [f"| {c} | {v[0]:.4f} | {v[1]:.4f} |"
+        lines += [f"| {c} | {number_text(v[0], '.4f')} | {number_text(v[1], '.4f')} |"
                   for c, v in r["mte_by_condition_deg"].items()]
         lines += [""] + _margins_rows(r) + [""]
         if not r["feasible"]:

@@ -371,3 +371,28 @@ def test_draws_on_a_scenario_without_the_campaigns_quantities_are_refused() -> N
                                              r"example1_flight.*--draws 0"):
         build_conditions(flight, 3)
     assert [c.name for c in build_conditions(flight, 0)] == ["nominal", "example2_plant"]
+
+
+def test_an_unstable_scenario_tuning_still_gets_its_report(tmp_path, capsys) -> None:
+    """The scenario's own tuning (trial 0) with omega_o = 5000 rad/s: its forward-Euler ESO
+    is unstable in discrete mode (omega_o dt = 5 > 1), so it is not simulated and its figures
+    are missing; the outputs are written all the same, the missing ones as n/a / unstable."""
+    from adaptive.hardware import TABLE_DIR
+
+    table = tmp_path / "c.toml"
+    table.write_text((TABLE_DIR / "controllers.toml").read_text().replace("omega_o = 50.0",
+                                                                          "omega_o = 5000.0"))
+    out = tmp_path / "tune"
+    assert main(_tune_cmd(out, "--controllers-table", str(table), "--draws", "0",
+                          "--no-example2", trials=6)) == 0
+    data = json.loads((out / "tune.json").read_text())
+    legacy = data["legacy"]["result"]
+    assert not legacy["simulated"] and legacy["ms"] is None
+    assert not legacy["robustness"]["discrete"]["azimuth"]["stable"]
+    report = (out / "report.md").read_text()
+    section = report.split("## The scenario's own tuning")[1]
+    assert "largest Ms inf (unstable)" in section and "| nominal | n/a | n/a |" in section
+    row = next(line for line in section.splitlines() if line.startswith("| azimuth | discrete"))
+    assert "unstable" in row and "inf" not in row      # its missing margins are not inf
+    assert (out / "controllers.toml").is_file()
+    assert "largest Ms inf (unstable)" in capsys.readouterr().out
