@@ -347,7 +347,7 @@ def run_tuning(settings: TuneSettings, out: Path, *, workers: int = 0,
             results = (evaluate(params) if evaluate is not None else
                        _evaluate(problem, params, client, workers))
             _tell(study, settings, stale, results)
-            state.done = len(completed_trials(study))
+            state.done = len(completed_trials(study)) - state.resumed
         _summarise(study, state)
         while True:
             done = len(completed_trials(study))

@@ -108,9 +108,14 @@ def test_an_interrupted_batch_is_finished_and_the_tuning_ends_as_an_uninterrupte
 
     with pytest.raises(KeyboardInterrupt):
         run_tuning(settings, tmp_path / "part", evaluate=stopped_in_the_third_batch)
-    resumed = run_tuning(settings, tmp_path / "part", evaluate=analytic)
+    lines: list[str] = []
+    resumed = run_tuning(settings, tmp_path / "part", evaluate=analytic,
+                         progress=lambda state: lines.append(state.line()))
     states = [t.state for t in resumed.get_trials(deepcopy=False)]
     assert states == [optuna.trial.TrialState.COMPLETE] * 24   # the 4 asked ones finished
+    # two batches were told before the stop: 8 resumed, then 4 finished + 3 batches of 4
+    assert [line.split(",")[0] for line in lines] == [f"{n}/24 trials (8 resumed)"
+                                                      for n in (16, 20, 24)]
     again = completed_trials(resumed)
     assert [t.params for t in again] == [t.params for t in whole]
     assert [t.values for t in again] == [t.values for t in whole]
