@@ -123,26 +123,33 @@ def _cells(campaign: Campaign, res: CampaignResults, rows: NDArray[np.intp], ctr
 
 def _margin_panels(campaign: Campaign, margins: dict[str, Any], key: str, factor: float
                    ) -> tuple[dict[str, NDArray[np.float64]], dict[str, NDArray[np.str_]]]:
+    """The margin ``key`` per (y, x) cell, per axis and combination of the other grids (as
+    :func:`_cells`), labelled with the points' timing mode."""
     axes = _heat_axes(campaign)
     assert axes is not None
-    x, y, _ = axes
+    x, y, others = axes
     panels, marks = {}, {}
     shape = (len(y.spec["values"]), len(x.spec["values"]))
-    for axis in _AXES:
-        z = np.full(shape, np.nan)
-        mark = np.full(shape, "not run", dtype=object)
-        for p in margins["points"]:
-            at = y.spec["values"].index(p[y.name]), x.spec["values"].index(p[x.name])
-            if axis not in p:
-                mark[at] = "failed"
-            elif not p[axis]["stable"]:
-                mark[at] = "unstable"
-            elif p[axis][key] is None:
-                mark[at] = "undefined"
-            else:
-                z[at], mark[at] = p[axis][key] * factor, ""
-        panels[f"{axis} ({margins['mode']})"] = z
-        marks[f"{axis} ({margins['mode']})"] = mark.astype(str)
+    for combo in itertools.product(*(o.spec["values"] for o in others)):
+        mine = [p for p in margins["points"]
+                if all(p[o.name] == c for o, c in zip(others, combo, strict=True))]
+        modes = "/".join(sorted({p["mode"] for p in mine if "mode" in p}))
+        for axis in _AXES:
+            z = np.full(shape, np.nan)
+            mark = np.full(shape, "not run", dtype=object)
+            for p in mine:
+                at = y.spec["values"].index(p[y.name]), x.spec["values"].index(p[x.name])
+                if axis not in p:
+                    mark[at] = "failed"
+                elif not p[axis]["stable"]:
+                    mark[at] = "unstable"
+                elif p[axis][key] is None:
+                    mark[at] = "undefined"
+                else:
+                    z[at], mark[at] = p[axis][key] * factor, ""
+            label = ", ".join([*(f"{o.name} {c}" for o, c in zip(others, combo, strict=True)),
+                               f"{axis} ({modes})"])
+            panels[label], marks[label] = z, mark.astype(str)
     return panels, marks
 
 

@@ -36,7 +36,7 @@ import json
 import logging
 import math
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -422,9 +422,10 @@ def grid_margins(campaign: Campaign) -> dict[str, Any] | None:
     """Linear-loop margins (:func:`analysis.linear_loop.adrc_loop_from_gains`) of the ADRC at
     each grid point whose grid varies ADRC gains; ``None`` when no grid does.
 
-    Returns ``{"points": [{grid values..., "azimuth": {...}, "elevation": {...}}, ...]}`` with
-    per axis ``stable``, ``phase_margin_deg``, ``gain_margin_db``, ``delay_margin_s``, ``ms``
-    (``None`` where undefined), in the scenario's timing mode.
+    Returns ``{"points": [{grid values..., "mode": ..., "azimuth": {...}, "elevation": {...}},
+    ...]}`` with per axis ``stable``, ``phase_margin_deg``, ``gain_margin_db``,
+    ``delay_margin_s``, ``ms`` (``None`` where undefined), in the point's timing mode. A point
+    is the grid values alone: the distributions stay at their nominal values.
     """
     from adaptive.controllers import AdrcController
     from analysis.linear_loop import adrc_loop_from_gains, axis_plant
@@ -436,11 +437,12 @@ def grid_margins(campaign: Campaign) -> dict[str, Any] | None:
         return None
     points = []
     cache: dict[str, dict[str, Any]] = {}
+    grid_only = replace(campaign, variables=campaign.grids)
     for cell in range(campaign.grid_size):
-        values = campaign.draw(cell)
-        point: dict[str, Any] = {v.name: values[v.name] for v in campaign.grids}
+        values = grid_only.draw(cell)
+        point: dict[str, Any] = dict(values)
         try:
-            setup, controllers = prepare_run(campaign, values)
+            setup, controllers = prepare_run(grid_only, values)
         except ParameterError as exc:
             point["error"] = str(exc)
             points.append(point)
@@ -448,6 +450,7 @@ def grid_margins(campaign: Campaign) -> dict[str, Any] | None:
         ctrl = controllers["adrc"]
         assert isinstance(ctrl, AdrcController)
         lc = setup.loop_config
+        point["mode"] = lc.mode
         dt = lc.dt if lc.mode == "discrete" else None
         delay = lc.delay_steps if lc.mode == "discrete" else 0
         for j, axis in enumerate(_AXES):
@@ -463,4 +466,4 @@ def grid_margins(campaign: Campaign) -> dict[str, Any] | None:
                               "ms": _number(r.ms)}
             point[axis] = cache[key]
         points.append(point)
-    return {"mode": campaign.scenarios[campaign.base].timing["mode"], "points": points}
+    return {"points": points}

@@ -354,3 +354,62 @@ def test_a_truncated_normal_without_probability_inside_its_bounds_is_refused(tmp
     assert math.isnan(record.values["m_m"]) and set(record.values) == {v.name for v in
                                                                         c.variables}
     assert all(r["status"] == "error" for r in record.controllers.values())
+
+
+def test_margin_maps_follow_each_grid_point_and_panel(tmp_path):
+    """The margins of a grid point are those of its own gains in its own timing mode (a
+    timing.mode grid), not of another run's random draws; one panel per combination of the
+    grids beyond the map's two axes."""
+    from adaptive.adrc_blocks import AdrcGains
+    from analysis.linear_loop import adrc_loop_from_gains, axis_plant
+    from scenarios.campaign_report import _margin_panels
+    from scenarios.campaign_results import grid_margins
+    from scenarios.runner import setup_scenario
+
+    c = load_campaign(write_campaign(tmp_path, textwrap.dedent("""\
+        description = "t"
+        scenario = "example1"
+        controllers = ["adrc"]
+        runs = 8
+        seed = 0
+        tolerance_deg = [0.1, 0.1]
+        duration_s = 0.05
+        [vary.mode]
+        target = "timing.mode"
+        how = "value"
+        grid = ["continuous", "discrete"]
+        [vary.omega_c]
+        target = ["controller.adrc.azimuth.omega_c", "controller.adrc.elevation.omega_c"]
+        how = "value"
+        grid = [60.0, 100.0]
+        [vary.omega_o]
+        target = ["controller.adrc.azimuth.omega_o", "controller.adrc.elevation.omega_o"]
+        how = "value"
+        grid = [50.0, 80.0]
+        [vary.b0]
+        target = "controller.adrc.azimuth.b0"
+        how = "factor"
+        distribution = "uniform"
+        low = 0.5
+        high = 0.6
+        """), "modes"))
+    margins = grid_margins(c)
+    assert margins is not None and len(margins["points"]) == 8
+    motor = setup_scenario(load_scenario("example1")).plant.hardware.motors[0]
+    for p in margins["points"]:
+        discrete = p["mode"] == "discrete"
+        gains = AdrcGains.from_bandwidth(omega_o=p["omega_o"], omega_c=p["omega_c"],
+                                         r=2000.0, h0=1e-3 if discrete else 2e-4,
+                                         delta=0.002, b0=1.0)      # b0 nominal, not drawn
+        ref = adrc_loop_from_gains(gains, axis_plant(motor), 1e-3 if discrete else None,
+                                   1 if discrete else 0)
+        assert p["azimuth"]["phase_margin_deg"] == pytest.approx(ref.phase_margin_deg,
+                                                                rel=1e-9)
+    assert {p["mode"] for p in margins["points"]} == {"continuous", "discrete"}
+    panels, marks = _margin_panels(c, margins, "phase_margin_deg", 1.0)
+    assert sorted(panels) == sorted(f"mode {m}, {ax} ({m})" for m in ("continuous", "discrete")
+                                    for ax in ("azimuth", "elevation"))
+    assert all((marks[k] == "").all() and np.isfinite(z).all() for k, z in panels.items())
+    cont, disc = panels["mode continuous, azimuth (continuous)"], panels[
+        "mode discrete, azimuth (discrete)"]
+    assert not np.allclose(cont, disc)          # the sampled loop has less phase margin
