@@ -195,8 +195,8 @@ class ResultsTable:
                 for r in self._read_table():
                     self._rows[r.run_id] = r
             replayed = self._read_journal()
-            if replayed or not self.path.exists():
-                self.compact()
+            if replayed or not self.path.exists() or not self.journal.exists():
+                self.compact()                  # also writes a deleted journal's header
         except BaseException:
             self.close()
             raise

@@ -127,6 +127,21 @@ def test_a_row_is_written_once_and_an_error_row_is_replaced(small, tmp_path):
     assert (tmp_path / JOURNAL_FILE).read_bytes().count(b"\n") == 1
 
 
+def test_a_table_whose_journal_was_deleted_takes_new_rows(small, tmp_path):
+    path = tmp_path / RESULTS_FILE
+    with ResultsTable(path, small) as t:
+        t.append([_record(small, 1)])
+    with ResultsTable(path, small):                   # compacted into results.h5
+        pass
+    (tmp_path / JOURNAL_FILE).unlink()
+    with ResultsTable(path, small) as t:
+        assert t.done == {1}
+        t.append([_record(small, 2)])
+    with ResultsTable(path, small) as t:              # the new row replayed from the journal
+        assert t.done == {1, 2}
+    assert list(read_results(path).run_id) == [1, 2]
+
+
 def test_an_incomplete_journal_line_is_dropped_and_a_damaged_one_refused(small, tmp_path):
     path = tmp_path / RESULTS_FILE
     with ResultsTable(path, small) as t:
