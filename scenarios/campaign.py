@@ -14,6 +14,7 @@ file and the field) names a base scenario, the controllers, and what varies::
     nets = { training = "a.safetensors" }   # optional: the roles' training scenarios' nets
     scenario_nets = { example1 = ["training", "training_example2"] }   # optional: nn_adrc's
                                    # net per base scenario: [its own, the other plant's]
+                                   # (one for every scenario nn_adrc runs on)
     monitor = { error_bound_deg = [0.5, 0.5] }   # optional: every run's [monitor] table
 
     [vary.m_m]                     # one table per varied quantity; its name is its column
@@ -717,6 +718,13 @@ def load_campaign(name: str | Path, weights: str | Path | None = None) -> Campai
                 raise ParameterError(f"{src}: vary.{v.name}.target {t!r} is already set by "
                                      f"vary.{seen[t]}")
             seen[t] = v.name
+    if scenario_nets and "nn_adrc" in controllers and "variant" not in targets:
+        runs_on = next((v.spec["values"] for v in variables if "scenario" in v.targets),
+                       [str(raw["scenario"])])     # (a variant's scenarios are checked above)
+        missing = [ref for ref in runs_on if scenarios[ref].name not in scenario_nets]
+        if missing:
+            raise ParameterError(f"{src}: nn_adrc runs on {missing}, which scenario_nets "
+                                 "does not name")
     runs = check.integer(raw["runs"], f"{src}: runs", 1, MAX_RUNS)
     grid = math.prod(len(v.spec["values"]) for v in variables if v.kind == "grid")
     if runs % grid:

@@ -413,3 +413,31 @@ def test_margin_maps_follow_each_grid_point_and_panel(tmp_path):
     cont, disc = panels["mode continuous, azimuth (continuous)"], panels[
         "mode discrete, azimuth (discrete)"]
     assert not np.allclose(cont, disc)          # the sampled loop has less phase margin
+
+
+@pytest.mark.parametrize(("scenario", "grid", "missing"), [
+    ('scenario = "example1"', "", "example1"),
+    ('scenario = "example1"', '[vary.sc]\ntarget = "scenario"\nhow = "value"\n'
+                              'grid = ["example1", "example2"]\n', "example2")])
+def test_scenario_nets_must_name_every_scenario_nn_adrc_runs_on(tmp_path, scenario, grid,
+                                                                missing):
+    """Refused at load (before any net is trained), not as an error in every run."""
+    text = scenario + "\n" + textwrap.dedent("""\
+        description = "t"
+        controllers = ["nn_adrc"]
+        runs = 2
+        seed = 0
+        tolerance_deg = [0.1, 0.1]
+        scenario_nets = { example1 = ["training", "training_example2"] }
+        [vary.m]
+        target = "params.m_m"
+        how = "factor"
+        distribution = "uniform"
+        low = 0.99
+        high = 1.01
+        """) + grid
+    if missing == "example1":
+        text = text.replace("scenario_nets = { example1", "scenario_nets = { example2")
+    with pytest.raises(ParameterError, match=rf"nets.toml: nn_adrc runs on \['{missing}'\], "
+                                             "which scenario_nets does not name"):
+        load_campaign(write_campaign(tmp_path, text, "nets"))
