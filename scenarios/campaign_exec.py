@@ -217,7 +217,8 @@ def run_campaign(campaign: Campaign, out: Path, *, runs: int | None = None,
     runs : int, optional
         Run ids ``0 .. runs-1`` (default ``campaign.runs``).
     ids : list of int, optional
-        These run ids instead (:func:`parse_ids`).
+        These run ids instead, each in ``[0, runs)`` (checked as :func:`parse_ids` checks
+        ``--ids``; a repeated id runs once).
     workers : int
         Worker processes of the local cluster; 0 runs serially in this process.
     scheduler : str, optional
@@ -246,7 +247,8 @@ def run_campaign(campaign: Campaign, out: Path, *, runs: int | None = None,
     check.integer(batch_size, "--batch-size", 1, 100_000)
     if scheduler is not None:
         check_scheduler(scheduler)
-    requested = list(range(n)) if ids is None else list(ids)
+    requested = (list(range(n)) if ids is None else
+                 parse_ids(",".join(str(i) for i in ids), n))     # checked as --ids is
     _preflight(campaign)
     Path(out).mkdir(parents=True, exist_ok=True)
     with ResultsTable(Path(out) / RESULTS_FILE, campaign) as table:
@@ -267,14 +269,12 @@ def run_campaign(campaign: Campaign, out: Path, *, runs: int | None = None,
 
         batches = _batches(todo, batch_size)
         try:
-            if not batches:
-                pass
-            elif client is None and scheduler is None and workers == 0:
+            if client is None and scheduler is None and workers == 0:
                 for batch in batches:
                     record(run_batch(campaign, batch))
             elif client is not None:
                 _distribute(client, campaign, batches, record, outcome)
-            else:
+            elif batches:                       # no cluster started for nothing to run
                 with dask_client(workers, scheduler) as new_client:
                     _distribute(new_client, campaign, batches, record, outcome)
         finally:

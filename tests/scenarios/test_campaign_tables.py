@@ -127,6 +127,16 @@ def test_a_row_is_written_once_and_an_error_row_is_replaced(small, tmp_path):
     assert (tmp_path / JOURNAL_FILE).read_bytes().count(b"\n") == 1
 
 
+@pytest.mark.parametrize(("ids", "message"), [
+    ([8], r"--ids '8': '8' is outside the campaign's runs 0-7"),
+    ([-1], r"--ids '-1': '-1' is not a run id"),
+    ([], r"--ids '': '' is not a run id")])
+def test_run_ids_given_to_the_api_are_checked_like_the_options(small, tmp_path, ids, message):
+    with pytest.raises(ParameterError, match=message):
+        run_campaign(small, tmp_path, ids=ids, workers=0)
+    assert not (tmp_path / RESULTS_FILE).exists()
+
+
 def test_a_table_whose_journal_was_deleted_takes_new_rows(small, tmp_path):
     path = tmp_path / RESULTS_FILE
     with ResultsTable(path, small) as t:
