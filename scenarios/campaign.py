@@ -323,13 +323,14 @@ def _is_number(x: Any) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool)
 
 
-def _entry_type(nominal: Any) -> str | None:
-    """The value type of a scenario table's entry: ``integer`` (whole numbers, e.g. seeds),
-    ``number`` (also a two-axis list of numbers), ``string``; ``None`` if it cannot vary."""
+def _entry_type(key: str, nominal: Any) -> str | None:
+    """The value type of a scenario table's entry ``key``: ``integer`` (the seeds, the only
+    whole-number entries of these tables), ``number`` (also a two-axis list of numbers, or
+    a real number written as ``1``), ``string``; ``None`` if it cannot vary."""
     if isinstance(nominal, bool):
         return None
     if isinstance(nominal, int):
-        return "integer"
+        return "integer" if key.endswith("seed") else "number"
     if isinstance(nominal, float) or (isinstance(nominal, list) and len(nominal) == 2
                                       and all(_is_number(x) for x in nominal)):
         return "number"
@@ -375,7 +376,8 @@ def _target(target: Any, where: str, sc: Scenario) -> _Target:
     elif kind in ("base_motion", "sensors", "reference") and rest and rest[0] != "kind":
         section = getattr(sc, kind)
         nominal = section.get(rest[0])
-        value = _entry_type(nominal) if kind != "sensors" or rest[0] == "noise_seed" else None
+        value = (_entry_type(rest[0], nominal) if kind != "sensors" or rest[0] == "noise_seed"
+                 else None)
         if len(rest) == 2 and kind == "reference" and rest[1] in _AXES:
             value = "number" if isinstance(nominal, list) and value == "number" else None
         elif len(rest) != 1:

@@ -441,3 +441,33 @@ def test_scenario_nets_must_name_every_scenario_nn_adrc_runs_on(tmp_path, scenar
     with pytest.raises(ParameterError, match=rf"nets.toml: nn_adrc runs on \['{missing}'\], "
                                              "which scenario_nets does not name"):
         load_campaign(write_campaign(tmp_path, text, "nets"))
+
+
+def test_a_real_entry_written_as_a_whole_number_takes_draws(tmp_path):
+    """intensity = 1 in a scenario file is a real number: a factor draw applies to it; the
+    seeds stay whole numbers."""
+    from scenarios.scenario import SCENARIO_DIR
+
+    (tmp_path / "user.toml").write_text((SCENARIO_DIR / "example1.toml").read_text().replace(
+        "intensity = 1.0", "intensity = 1"))
+    text = textwrap.dedent("""\
+        description = "t"
+        scenario = "user.toml"
+        controllers = ["adrc"]
+        runs = 2
+        seed = 0
+        tolerance_deg = [0.1, 0.1]
+        [vary.i]
+        target = "base_motion.intensity"
+        how = "factor"
+        distribution = "uniform"
+        low = 0.5
+        high = 1.5
+        """)
+    c = load_campaign(write_campaign(tmp_path, text, "whole"))
+    drawn = c.draw(1)["i"]
+    setup, _ = prepare_run(c, c.draw(1))
+    assert setup.scenario.base_motion["intensity"] == pytest.approx(drawn, rel=1e-15)
+    with pytest.raises(ParameterError, match=r"base_motion.seed'\] take how = \"value\""):
+        load_campaign(write_campaign(tmp_path, text.replace("base_motion.intensity",
+                                                            "base_motion.seed"), "seed"))
