@@ -107,7 +107,7 @@ from .campaign_variants import CASE_SEP, Variant, load_variants, split_case
 from .scenario import SCENARIO_DIR, Scenario, check_duration, check_timing, load_scenario
 
 __all__ = ["Campaign", "Variable", "load_campaign", "discover_campaigns", "code_sources",
-           "scenario_digest",
+           "scenario_digest", "table_ref",
            "CAMPAIGN_DIR", "TARGET_KINDS", "DISTRIBUTIONS", "MAX_RUNS", "CONTROLLERS_TABLE"]
 
 CAMPAIGN_DIR = SCENARIO_DIR / "campaigns"
@@ -419,8 +419,8 @@ def _finite_values(raw: Any, where: str, value: str) -> list[Any]:
 def _check_values(v: Variable, where: str, scenarios: Mapping[str, Scenario],
                   base_dir: Path, variants: Mapping[str, Variant]) -> Variable:
     """Check a finite variable's values where the scenario would (timing, duration, table
-    names: the message names the campaign's field); table paths are made absolute; variant
-    names become their cases (``<variant>@<scenario>``)."""
+    names: the message names the campaign's field; table values stay as written, see
+    :func:`table_ref`); variant names become their cases (``<variant>@<scenario>``)."""
     key = "grid" if v.kind == "grid" else "values"
     values = list(v.spec["values"])
     if "variant" in v.targets:
@@ -436,11 +436,8 @@ def _check_values(v: Variable, where: str, scenarios: Mapping[str, Scenario],
         for i, x in enumerate(values):
             at = f"{where}.{key}[{i}]"
             if t in _TABLES:
-                local = base_dir / x
-                ref = str(local.resolve()) if local.suffix == ".toml" and local.is_file() else x
                 what = "hardware table" if t == "plant.hardware" else "parameter table"
-                check.table_path(ref, _TABLES[t], what, where=at)
-                values[i] = ref
+                check.table_path(table_ref(x, base_dir), _TABLES[t], what, where=at)
             for sc in scenarios.values():
                 if kind == "timing":
                     if rest[0] in _TIMING_CHOICES:
@@ -452,6 +449,15 @@ def _check_values(v: Variable, where: str, scenarios: Mapping[str, Scenario],
                     check_duration(_changed(sc.duration, v.how, x), at,
                                    float(sc.timing["dt_s"]))
     return Variable(v.name, v.targets, v.how, v.kind, {"values": values}, v.numeric)
+
+
+def table_ref(ref: str, base_dir: Path) -> str:
+    """A table value of a campaign (``plant.params``, ...) as a run reads it: a ``.toml`` file
+    beside the campaign file (``base_dir``) by its absolute path, else as written (a shipped
+    table's name or a path). The campaign keeps the spelling as written (its key and its
+    results' ``values`` columns do not depend on where the folder lies)."""
+    local = base_dir / ref
+    return str(local.resolve()) if local.suffix == ".toml" and local.is_file() else ref
 
 
 def _changed(nominal: Any, how: str, value: Any) -> Any:
@@ -537,10 +543,11 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def _table_contents(scenarios: Mapping[str, Scenario], variables: tuple[Variable, ...]
-                    ) -> dict[str, Any]:
-    """Every table and data file the runs read, by reference, with its contents (a changed
-    user table changes the key even under the same name)."""
+def _table_contents(scenarios: Mapping[str, Scenario], variables: tuple[Variable, ...],
+                    base_dir: Path) -> dict[str, Any]:
+    """Every table and data file the runs read, by reference as written, with its contents (a
+    changed user table changes the key even under the same name); ``base_dir`` is the
+    campaign file's folder."""
     refs: dict[str, Path] = {}
     for sc in scenarios.values():
         plant = sc.plant
@@ -556,7 +563,7 @@ def _table_contents(scenarios: Mapping[str, Scenario], variables: tuple[Variable
         for t in v.targets:
             if t in _TABLES:
                 for ref in v.spec["values"]:
-                    refs[f"{t}:{ref}"] = check.table_path(ref, _TABLES[t])
+                    refs[f"{t}:{ref}"] = check.table_path(table_ref(ref, base_dir), _TABLES[t])
             elif t == "base_motion.path":
                 for sc in scenarios.values():
                     for ref in v.spec["values"]:
@@ -575,14 +582,14 @@ def scenario_digest(sc: Scenario) -> str:
     """Hash of what fixes a run of ``sc``: its tables and the contents of the files they
     name (parameter, hardware, controller and base-motion files)."""
     blob = json.dumps({"scenario": _scenario_fields(sc),
-                       "files": _table_contents({sc.name: sc}, ()),
+                       "files": _table_contents({sc.name: sc}, (), sc.path.parent),
                        "controllers": read_table(sc.controllers_table)},
                       sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
 def _digest(raw: Mapping[str, Any], scenarios: Mapping[str, Scenario],
-            variables: tuple[Variable, ...], nets: Mapping[str, Path]) -> str:
+            variables: tuple[Variable, ...], nets: Mapping[str, Path], base_dir: Path) -> str:
     """The campaign key: the file (not its run count or description), the scenarios' tables,
     the contents of the files they name, the controller defaults, the nets' digests and the
     code that computes a run: what fixes each run's result."""
@@ -592,7 +599,7 @@ def _digest(raw: Mapping[str, Any], scenarios: Mapping[str, Scenario],
     for path in code_sources():
         code.update(path.read_bytes())
     blob = json.dumps({"campaign": content, "scenarios": tables,
-                       "files": _table_contents(scenarios, variables),
+                       "files": _table_contents(scenarios, variables, base_dir),
                        "controllers": read_table(CONTROLLERS_TABLE),
                        "nets": {k: _sha256(p) for k, p in sorted(nets.items())},
                        "code": code.hexdigest()},
@@ -739,7 +746,7 @@ def load_campaign(name: str | Path, weights: str | Path | None = None) -> Campai
                 if "weights" in raw else None)
     net, nets = _nets(raw, src, base, controllers, explicit, path.parent, scenario_nets)
     digest = _digest(raw, scenarios, variables,
-                     {**nets, **({"nn_adrc": net} if net is not None else {})})
+                     {**nets, **({"nn_adrc": net} if net is not None else {})}, path.parent)
     return Campaign(
         name=path.stem, path=path, description=description, scenarios=scenarios,
         base=str(raw["scenario"]), controllers=controllers, runs=runs,

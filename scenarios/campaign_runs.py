@@ -38,7 +38,7 @@ from adaptive.results import AXES
 from analysis.fault_metrics import FAULT_METRICS, FaultMetrics
 from analysis.streaming import MetricsAccumulator, fan_out
 
-from .campaign import _TENSOR_INDEX, Campaign, Variable, _changed
+from .campaign import _TABLES, _TENSOR_INDEX, Campaign, Variable, _changed, table_ref
 from .campaign_variants import Variant, split_case
 from .runner import (
     SEGMENT_STEPS,
@@ -105,6 +105,8 @@ def _scenario_of(campaign: Campaign, by_target: dict[str, tuple[Variable, Any]])
     duration = None
     for target, (var, value) in by_target.items():
         kind, *rest = target.split(".")
+        if target in _TABLES:
+            value = table_ref(value, campaign.path.parent)
         if kind == "duration":
             duration = _changed(sc.duration, var.how, value)
         elif kind in _SECTION_KINDS:

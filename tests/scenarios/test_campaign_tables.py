@@ -366,7 +366,7 @@ def test_timing_reference_base_motion_duration_and_table_targets(tmp_path):
         values = [0.4, 0.6]
         """)
     c = load_campaign(write_campaign(tmp_path, text, "targets"))
-    assert c.variables[1].spec["values"] == ["paper_hardware", str(tmp_path / "hw.toml")]
+    assert c.variables[1].spec["values"] == ["paper_hardware", "hw.toml"]     # as written
     assert not c.variables[0].numeric and c.variables[2].numeric
     for i in range(4):
         d = c.draw(i)
@@ -374,13 +374,23 @@ def test_timing_reference_base_motion_duration_and_table_targets(tmp_path):
         sc = setup.scenario
         assert sc.timing["mode"] == ["continuous", "discrete"][i // 2]
         assert setup.loop_config.mode == sc.timing["mode"]
-        assert sc.plant["hardware"] == d["hw"]
+        assert sc.plant["hardware"] == ("paper_hardware" if d["hw"] == "paper_hardware"
+                                        else str(tmp_path / "hw.toml"))
         assert sc.reference["amplitude_deg"] == [5.0, 5.0 * d["amp"]]
         assert sc.reference["frequency_hz"] == [d["freq"], d["freq"]]
         assert sc.base_motion["intensity"] == pytest.approx(1.0 + d["intensity"], abs=1e-15)
         assert sc.duration == pytest.approx(0.5 * d["T"], rel=1e-12)
         assert setup.n == round(0.5 * d["T"] / 1e-3)
     assert json.dumps(c.draw(0))  # names and numbers, as the table stores them
+    # the campaign folder moved elsewhere: the same key (the tables by spelling and contents)
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    for name in ("hw.toml", "targets.toml"):
+        (moved / name).write_bytes((tmp_path / name).read_bytes())
+    assert load_campaign(moved / "targets.toml").digest == c.digest
+    (moved / "hw.toml").write_text((moved / "hw.toml").read_text().replace(
+        "psi_a_dot = -0.3", "psi_a_dot = -0.2"))
+    assert load_campaign(moved / "targets.toml").digest != c.digest
 
 
 def test_heat_map_cells_not_run_failed_and_diverged_look_different(small):
