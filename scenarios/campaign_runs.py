@@ -31,7 +31,6 @@ from typing import Any
 import numpy as np
 
 from adaptive.controllers import Controller, NnAdrcController
-from adaptive.hardware import load_hardware
 from adaptive.loop import ClosedLoop
 from adaptive.plant import GimbalPlant
 from adaptive.results import AXES
@@ -222,10 +221,10 @@ def prepare_run(campaign: Campaign, values: dict[str, Any]
 
 def _with_hardware(setup: ScenarioSetup, changes: dict[str, tuple[str, float]]
                    ) -> ScenarioSetup:
+    """The set-up with the drawn motor constants and encoder noise (hardware overrides on
+    the scenario's table and Eq. 7 scale, :meth:`ScenarioSetup.with_hardware`)."""
     hw = setup.plant.hardware
-    overrides: dict[str, Any] = {"disturbance": {"scale": dict(zip(
-        ("azimuth", "elevation"), (float(s) for s in setup.plant.hardware.disturbance.scale),
-        strict=True))}}
+    overrides: dict[str, Any] = {}
     for target, (how, value) in changes.items():
         kind, *rest = target.split(".")
         if kind == "motor":
@@ -234,9 +233,8 @@ def _with_hardware(setup: ScenarioSetup, changes: dict[str, tuple[str, float]]
         else:
             nominal = math.degrees(hw.encoder.noise_std)
             _set_path(overrides, ["encoder", "noise_std_deg"], _changed(nominal, how, value))
-    hardware = load_hardware(setup.scenario.plant["hardware"], overrides=overrides)
-    plant = GimbalPlant(setup.plant.model, setup.plant.params, hardware)
-    return dataclasses.replace(setup, plant=plant, noise_std=float(hardware.encoder.noise_std))
+    new = setup.with_hardware(overrides)
+    return dataclasses.replace(new, noise_std=float(new.plant.hardware.encoder.noise_std))
 
 
 def _with_params(setup: ScenarioSetup, changes: dict[str, tuple[str, float]]) -> ScenarioSetup:
@@ -296,9 +294,8 @@ def _threads() -> int | None:
         return None
 
 
-def _metrics_of(setup: ScenarioSetup, status: str, message: str,
-                acc: MetricsAccumulator, faults: FaultMetrics, fault_s: float
-                ) -> dict[str, Any]:
+def _metrics_of(status: str, message: str, acc: MetricsAccumulator, faults: FaultMetrics,
+                fault_s: float) -> dict[str, Any]:
     metrics = _nan_metrics()
     if status == "ok":
         m = acc.result()
@@ -350,7 +347,7 @@ def _simulate_batch(campaign: Campaign,
                 if schedule is not None and schedule.trainer is not None and fault_s[i] == 0:
                     acts = schedule.trainer.activations   # the injection acts from the first
                     fault_s[i] = acts[0][0] * setup.loop_config.dt if acts else math.inf
-                out[i] = _metrics_of(setup, res.status, res.message, acc, faults, fault_s[i])
+                out[i] = _metrics_of(res.status, res.message, acc, faults, fault_s[i])
             except Exception as exc:
                 out[i] = _error(exc)
             continue
@@ -377,7 +374,7 @@ def _simulate_batch(campaign: Campaign,
             if run.n_samples:
                 acc(0, run.signals)
                 faults(0, run.signals)
-            out[i] = _metrics_of(s, run.status, run.message, acc, faults, fault_s[i])
+            out[i] = _metrics_of(run.status, run.message, acc, faults, fault_s[i])
     return [o for o in out if o is not None]  # every index was filled
 
 

@@ -471,3 +471,43 @@ def test_a_real_entry_written_as_a_whole_number_takes_draws(tmp_path):
     with pytest.raises(ParameterError, match=r"base_motion.seed'\] take how = \"value\""):
         load_campaign(write_campaign(tmp_path, text.replace("base_motion.intensity",
                                                             "base_motion.seed"), "seed"))
+
+
+def test_motor_and_encoder_draws_enter_the_hardware_with_the_eq7_scale(tmp_path):
+    from scenarios.runner import setup_scenario
+
+    c = load_campaign(write_campaign(tmp_path, textwrap.dedent("""\
+        description = "t"
+        scenario = "example1"
+        controllers = ["adrc"]
+        runs = 2
+        seed = 0
+        tolerance_deg = [0.1, 0.1]
+        duration_s = 0.05
+        [vary.vmax]
+        target = "motor.elevation.v_max"
+        how = "factor"
+        grid = [0.9]
+        [vary.noise]
+        target = "encoder.noise_std_deg"
+        how = "value"
+        distribution = "uniform"
+        low = 0.001
+        high = 0.002
+        [vary.eq7]
+        target = "scale.azimuth"
+        how = "factor"
+        distribution = "uniform"
+        low = 0.5
+        high = 2.0
+        """), "hw"))
+    nominal = setup_scenario(load_scenario("example1")).plant.hardware
+    d = c.draw(1)
+    setup, _ = prepare_run(c, d)
+    hw = setup.plant.hardware
+    assert hw.motors[1].v_max == pytest.approx(0.9 * nominal.motors[1].v_max, rel=1e-15)
+    assert hw.motors[0].v_max == nominal.motors[0].v_max
+    assert setup.noise_std == pytest.approx(math.radians(d["noise"]), rel=1e-12)
+    assert hw.encoder.noise_std == setup.noise_std
+    assert hw.disturbance.scale[0] == pytest.approx(d["eq7"] * nominal.disturbance.scale[0])
+    assert hw.disturbance.scale[1] == nominal.disturbance.scale[1]
