@@ -7,8 +7,9 @@ In the fal and fhan linear zones one ADRC channel (Eqs. 4-6) is the linear ADRC
 
 with ``kp = k1``, ``kd = k2``; Gao's bandwidth form is ``l = (3 wo, 3 wo^2, wo^3)``,
 ``kp = wc^2``, ``kd = 2 wc``. Written as ``u = C_r r - C_y y`` it drives the plant the
-controller sees: with the CTM in place the axis is ``b/s^2`` (``b = b0`` when the CTM's model
-is right) behind the current loop's lag ``wi / (s + wi)`` (:func:`axis_plant`).
+controller sees: with the CTM in place the axis is ``b/s^2`` (``b = 1`` when the CTM's model
+is right; ``b0`` is the ESO's estimate of it) behind the current loop's lag ``wi / (s + wi)``
+(:func:`axis_plant`).
 
 The discrete loop samples the controller at ``dt`` (forward-Euler ESO, as ``eso_step``), drives
 the zero-order-hold plant (``ct.c2d``) through ``delay_steps`` samples of computation delay, and
@@ -16,7 +17,8 @@ its ESO is told the delayed command, as in :class:`adaptive.controllers.AdrcCont
 
 The loop is broken at the plant input, ``L = C_y P`` (delay included). Its three integrators
 (two in the plant, one in the ESO's ``z3``) make it conditionally stable: a lower and an upper
-gain margin bound the interval of plant-gain factors ``b/b0`` in which the loop is stable. The
+gain margin bound the interval of plant-gain factors ``b`` (about the analysed ``b = 1``;
+named ``b/b0``, the same for the shipped ``b0 = 1``) in which the loop is stable. The
 interval is found from the closed-loop roots (:func:`stable_gain_interval`) and agrees with the
 margins read from ``ct.stability_margins``.
 """

@@ -61,9 +61,11 @@ class RobustnessLimits:
     """Least delay margin [samples of ``dt``]: two more samples of delay (a computation that
     overruns, a bus transfer, jitter) must not destabilise, in either timing mode."""
     b_ratio_range: tuple[float, float] = (0.5, 2.0)
-    """Range of ``b/b0`` [-] the stable interval must contain: the true inertia may be half to
-    twice the CTM's (a table from CAD without cables and payload; Example 2's plant has
-    0.96-0.99). With ``b0 = 1`` this is the gain-margin requirement again."""
+    """Range of the plant gain ``b`` [-] (``b = 1`` when the CTM's inertia is right; written
+    ``b/b0`` as for the shipped ``b0 = 1``) the stable interval must contain: the true inertia
+    may be half to twice the CTM's (a table from CAD without cables and payload; Example 2's
+    plant has 0.96-0.99). Its ends are the lower and upper gain margins again (0.5, 2: 6 dB),
+    whatever ``b0``."""
     torque_noise_share: float = 0.01
     """Largest RMS torque from encoder noise as a share of the axis's torque limit [-]: it
     reaches the motor through the 500 Hz current loop (heating, audible noise) and eats into
