@@ -46,6 +46,7 @@ from analysis.robustness import (
     encoder_noise_std,
     excess,
 )
+from analysis.streaming import MetricsAccumulator
 from codegen import validation as check
 from codegen.validation import ParameterError
 
@@ -316,7 +317,9 @@ def _simulate(conditions: Sequence[Condition], p_ctrls: NDArray[np.float64]
                 mte[t, c] = DIVERGED_MTE_DEG
                 continue
             s = run.signals
-            mte[t, c] = np.rad2deg(np.abs(s["ref"] - s["q"])).mean(axis=0)
+            acc = MetricsAccumulator(setup.loop_config.dt)
+            acc(0, s)
+            mte[t, c] = [acc.result()["mte_deg"][axis] for axis in AXES]
             at_limit[t, c] = (np.abs(s["tau_cmd"]) >= _AT_LIMIT * lim).mean(axis=0)
     return mte, at_limit, diverged
 

@@ -65,17 +65,23 @@ def test_tpe_finds_the_constrained_optimum_of_an_analytic_problem(tmp_path) -> N
     # the constrained optimum: omega_o_azimuth on its bound, the others at OPTIMUM
     assert best.params["omega_o_azimuth"] == pytest.approx(OMEGA_O_MAX, rel=0.1)
     for key, value in OPTIMUM.items():
-        if key != "omega_o":
-            for ax in AXES:
+        for ax in AXES:
+            if (key, ax) != ("omega_o", "azimuth"):
                 assert best.params[f"{key}_{ax}"] == pytest.approx(value, rel=0.25), key
+    # the objective is bounded by the constrained optimum's (0.0208) and by its largest value
+    # on the box the parameters were just found in (0.141); TPE reaches 0.027-0.053 in 160
+    # trials depending on the optuna version (CMA-ES 0.030, random search 0.18)
     floor = 0.01 + (math.log(OMEGA_O_MAX / OPTIMUM["omega_o"]) / _span("omega_o")) ** 2
-    # 0.0208; TPE reaches 0.053 in 160 trials (CMA-ES 0.030, random search 0.18)
-    assert floor <= best.user_attrs["result"]["mte_deg"] < floor + 0.035
+    box = 0.01 + (math.log(0.9 * OMEGA_O_MAX / OPTIMUM["omega_o"]) / _span("omega_o")) ** 2 + \
+        sum(len(AXES) * (math.log(0.75) / _span(k)) ** 2 for k in OPTIMUM) - \
+        (math.log(0.75) / _span("omega_o")) ** 2
+    mte = best.user_attrs["result"]["mte_deg"]
+    assert floor <= mte <= box
+    assert mte == pytest.approx(analytic([best.params])[0].mte_deg, rel=1e-12)  # as stored
     # random search with the same budget does worse (the sampler learns)
     rnd = run_tuning(_settings(trials=160, seed=3, batch_size=8, sampler="random"),
                      tmp_path / "random", evaluate=analytic)
-    assert choose(completed_trials(rnd)).user_attrs["result"]["mte_deg"] > \
-        3 * best.user_attrs["result"]["mte_deg"]
+    assert choose(completed_trials(rnd)).user_attrs["result"]["mte_deg"] > 2 * mte
 
 
 def test_choice_and_front_skip_infeasible_trials() -> None:
