@@ -49,7 +49,7 @@ def _heat_axes(campaign: Campaign) -> tuple[Variable, Variable, list[Variable]] 
 
 #: Units of controller-table entries (gains of the bandwidth form, the TD).
 _GAIN_UNITS = {"omega_o": "rad/s", "omega_c": "rad/s", "r": "rad/s^2", "h0": "s",
-               "delta": "rad", "b0": "1/(kg m^2)"}
+               "delta": "rad", "b0": "-"}     # b0: control-gain estimate, per unit
 _MOTOR_UNITS = {"resistance": "Ohm", "inductance": "H", "k_t": "N m/A", "k_e": "V s/rad",
                 "v_max": "V", "i_max": "A", "current_bandwidth": "rad/s"}
 _SUFFIX_UNITS = {"_deg": "deg", "_s": "s", "_hz": "Hz", "_mm": "mm", "_deg_s2": "deg/s^2"}

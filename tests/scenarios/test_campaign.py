@@ -108,8 +108,16 @@ def test_serial_campaign_records_every_run_once(small, serial):
         mte = res.metrics["adrc"]["mte_deg"][i]
         if bad:
             assert "triangle inequality" in res.message[i] and np.isnan(mte).all()
-        else:
-            assert np.all((mte > 1e-4) & (mte < 1.0))
+        else:       # the row's MTE is the mean |ref - q| of the run's own signals
+            from scenarios.campaign_runs import cached_loop
+            from scenarios.runner import simulate
+
+            setup, ctrls = prepare_run(small, small.draw(i))
+            run = simulate(cached_loop(setup, ctrls["adrc"]), setup,
+                           p_ctrl=ctrls["adrc"].params())
+            by_hand = np.rad2deg(np.abs(run.signals["ref"] - run.signals["q"])).mean(axis=0)
+            np.testing.assert_allclose(mte, by_hand, rtol=1e-9)
+            assert np.all(mte > 1e-4)           # a real tracking error, not a zero row
         assert res.values["m_m"][i] == small.draw(i)["m_m"]
 
 
@@ -127,13 +135,7 @@ def test_summary_matches_the_table(small, serial):
     out, outcome = serial
     summary = write_report(small, out, outcome.ids)
     res = read_results(out / RESULTS_FILE)
-    ok = np.array([s == "ok" for s in res.status])
-    mte = res.metrics["adrc"]["mte_deg"]
-    az = summary["controllers"]["adrc"]["mte_deg"]["azimuth"]
-    assert az["p50"] == pytest.approx(np.median(mte[ok, 0]), rel=1e-12)
-    assert az["max"] == mte[ok, 0].max()
-    within = ok & (np.nan_to_num(mte[:, 0], nan=9) <= 0.2)
-    assert az["share_within_tolerance"] == within.sum() / 8
+    ok = np.array([s == "ok" for s in res.status])    # the figures: test_campaign_tables
     assert summary["completed"] == ok.sum() and summary["errors"] == 8 - ok.sum()
     assert {f["run_id"] for f in summary["failed"]} == set(np.flatnonzero(~ok))
     assert summary["missing"] == []

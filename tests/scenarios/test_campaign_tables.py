@@ -108,6 +108,31 @@ def _record(campaign, run_id, status="ok", mte=(0.1, 0.2)):
                       for c in campaign.controllers})
 
 
+def test_the_summary_of_a_table_of_known_rows(small, tmp_path):
+    """Five completed runs of azimuth MTE 0.05 .. 0.45 deg (elevation 0.1), one diverged,
+    one error, one missing, tolerance 0.2 deg: the figures by hand."""
+    from scenarios.campaign_results import summarize
+
+    path = tmp_path / RESULTS_FILE
+    with ResultsTable(path, small) as t:
+        t.append([_record(small, i, mte=(az, 0.1))
+                  for i, az in enumerate((0.05, 0.1, 0.15, 0.25, 0.45))])
+        t.append([_record(small, 5, "diverged", (float("nan"),) * 2),
+                  _record(small, 6, "error", (float("nan"),) * 2)])
+    with ResultsTable(path, small):
+        pass
+    s = summarize(small, read_results(path), list(range(8)))
+    assert (s["runs"], s["completed"], s["diverged"], s["errors"]) == (8, 5, 1, 1)
+    assert s["missing"] == [7] and [f["run_id"] for f in s["failed"]] == [5, 6]
+    adrc = s["controllers"]["adrc"]
+    az, el = adrc["mte_deg"]["azimuth"], adrc["mte_deg"]["elevation"]
+    assert az["p50"] == pytest.approx(0.15) and az["max"] == pytest.approx(0.45)
+    assert az["p95"] == pytest.approx(0.25 + 0.8 * (0.45 - 0.25))   # linear, at rank 3.8
+    assert az["mean"] == pytest.approx(0.2)
+    assert az["share_within_tolerance"] == 3 / 8 and el["share_within_tolerance"] == 5 / 8
+    assert adrc["share_within_tolerance_both"] == 3 / 8 and adrc["completed"] == 5
+
+
 def test_a_row_is_written_once_and_an_error_row_is_replaced(small, tmp_path):
     path = tmp_path / RESULTS_FILE
     with ResultsTable(path, small) as t:
