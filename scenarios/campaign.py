@@ -14,6 +14,7 @@ file and the field) names a base scenario, the controllers, and what varies::
     nets = { training = "a.safetensors" }   # optional: the roles' training scenarios' nets
     scenario_nets = { example1 = ["training", "training_example2"] }   # optional: nn_adrc's
                                    # net per base scenario: [its own, the other plant's]
+                                   # (one for every scenario nn_adrc runs on)
     monitor = { error_bound_deg = [0.5, 0.5] }   # optional: every run's [monitor] table
 
     [vary.m_m]                     # one table per varied quantity; its name is its column
@@ -22,8 +23,8 @@ file and the field) names a base scenario, the controllers, and what varies::
     distribution = "normal"        # uniform, loguniform, normal, integers, choice
     mean = 1.0
     std = 0.02
-    low = 0.94                     # normal: optional bounds (truncated by redrawing)
-    high = 1.06
+    low = 0.94                     # normal: optional bounds (truncated by redrawing;
+    high = 1.06                    # at least 5 % of the probability inside them)
 
     [vary.omega_o]
     target = ["controller.adrc.azimuth.omega_o", "controller.adrc.elevation.omega_o"]
@@ -61,7 +62,8 @@ Targets (:data:`TARGET_KINDS`; values in the units of the tables they replace):
     Entries of a controller's configuration (``controllers.toml`` after the scenario's
     overrides), e.g. the ADRC's ``omega_o``, ``omega_c`` or ``b0``: inputs of the compiled
     loop (``p_ctrl``), so a gain sweep compiles once. The assisted controllers (NN-ADRC,
-    CTM-ADRC) run the ``adrc`` table's gains, so ``controller.adrc.*`` changes them too.
+    CTM-ADRC) run the ``adrc`` table's gains, so ``controller.adrc.*`` changes them too;
+    ``controller.<assisted>.adrc.<...>`` names the same entry as ``controller.adrc.<...>``.
 
 Targets that shape the generated loop (motors, timing, duration, tables, names) take a grid
 or a choice: each distinct value compiles (and caches) its own loop. Seeds and step counts
@@ -77,7 +79,7 @@ The campaign's key (:attr:`Campaign.digest`, the results table's ``campaign_hash
 everything that changes a result: the file (not its run count or description), the
 scenarios, the contents of every parameter, hardware and base-motion file they or the
 targets name, ``controllers.toml``, the digests of the nets, and the code that computes a
-run (:data:`CODE_SOURCES`).
+run (:func:`code_sources`: the modules a run imports, found from the imports).
 """
 
 from __future__ import annotations
@@ -105,6 +107,7 @@ from .campaign_variants import CASE_SEP, Variant, load_variants, split_case
 from .scenario import SCENARIO_DIR, Scenario, check_duration, check_timing, load_scenario
 
 __all__ = ["Campaign", "Variable", "load_campaign", "discover_campaigns", "code_sources",
+           "scenario_digest", "table_ref",
            "CAMPAIGN_DIR", "TARGET_KINDS", "DISTRIBUTIONS", "MAX_RUNS", "CONTROLLERS_TABLE"]
 
 CAMPAIGN_DIR = SCENARIO_DIR / "campaigns"
@@ -143,6 +146,9 @@ _TABLES = {"plant.params": PARAM_TABLES, "plant.hardware": HARDWARE_TABLES,
            "nominal.params": PARAM_TABLES}
 #: A truncated normal redraws at most this often before the draw is refused.
 _MAX_REDRAWS = 1000
+#: Least probability of a truncated normal inside its bounds: all redraws then miss with
+#: probability (1 - 0.05)^1000 < 1e-22.
+_MIN_NORMAL_MASS = 0.05
 
 
 @dataclass(frozen=True)
@@ -246,6 +252,12 @@ class Campaign:
         """The values of run ``run_id``: its grid point and its draws (variable name -> value).
 
         A pure function of the file's contents and ``run_id``.
+
+        Raises
+        ------
+        ValueError
+            If ``run_id`` is out of range, or a truncated normal finds no draw inside its
+            bounds (the message names the file and the variable).
         """
         if not (isinstance(run_id, int | np.integer) and 0 <= run_id < MAX_RUNS):
             raise ValueError(f"{self.path.name}: run id {run_id!r} must be in [0, {MAX_RUNS})")
@@ -256,7 +268,10 @@ class Campaign:
         values = dict(zip((v.name for v in grids), point, strict=True))
         for v in self.variables:
             if v.kind != "grid":
-                values[v.name] = v.draw(self.seed, int(run_id))
+                try:
+                    values[v.name] = v.draw(self.seed, int(run_id))
+                except ValueError as exc:
+                    raise ValueError(f"{self.path.name}: {exc}") from None
         return {v.name: values[v.name] for v in self.variables}
 
 
@@ -266,19 +281,18 @@ def discover_campaigns() -> list[str]:
 
 
 def code_sources() -> tuple[Path, ...]:
-    """The source files whose code computes a campaign run (part of the campaign key): the
-    compiled loop's own key (:data:`adaptive.loop.LOOP_SOURCES`), the model generator, the
-    nets, the scenario set-up and the run, and the metrics."""
+    """The source files whose code computes a campaign run (part of the campaign key): every
+    project module that the run (``campaign_runs``) and the campaign's loading import,
+    transitively (which holds the compiled loop's own key,
+    :data:`adaptive.loop.LOOP_SOURCES`), and the model generator, the nets and the metrics,
+    which they reach by file or by name."""
     from adaptive import loop
 
     root = SCENARIO_DIR.parent
-    files = {*loop.LOOP_SOURCES, *(root / "codegen").glob("*.py"),
-             *(root / "adaptive" / "nn").glob("*.py"), root / "analysis" / "streaming.py",
-             root / "analysis" / "metrics.py",
-             root / "analysis" / "fault_metrics.py",
-             *(SCENARIO_DIR / f"{m}.py" for m in ("scenario", "signals", "runner", "schedule",
-                                                  "adaptation", "campaign_runs", "faults",
-                                                  "fault_nets", "campaign_variants"))}
+    files = {*loop._source_closure([SCENARIO_DIR / "campaign_runs.py",
+                                    SCENARIO_DIR / "campaign.py"]),
+             *(root / "codegen").glob("*.py"), *(root / "adaptive" / "nn").glob("*.py"),
+             root / "analysis" / "metrics.py"}
     return tuple(sorted(Path(f).resolve() for f in files))
 
 
@@ -309,17 +323,25 @@ def _is_number(x: Any) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool)
 
 
-def _entry_type(nominal: Any) -> str | None:
-    """The value type of a scenario table's entry: ``integer`` (whole numbers, e.g. seeds),
-    ``number`` (also a two-axis list of numbers), ``string``; ``None`` if it cannot vary."""
+def _entry_type(key: str, nominal: Any) -> str | None:
+    """The value type of a scenario table's entry ``key``: ``integer`` (the seeds, the only
+    whole-number entries of these tables), ``number`` (also a two-axis list of numbers, or
+    a real number written as ``1``), ``string``; ``None`` if it cannot vary."""
     if isinstance(nominal, bool):
         return None
     if isinstance(nominal, int):
-        return "integer"
+        return "integer" if key.endswith("seed") else "number"
     if isinstance(nominal, float) or (isinstance(nominal, list) and len(nominal) == 2
                                       and all(_is_number(x) for x in nominal)):
         return "number"
     return "string" if isinstance(nominal, str) else None
+
+
+def _assisted_base(name: str, sc: Scenario) -> str | None:
+    """The controller an assisted controller (NN-ADRC, CTM-ADRC) runs, else ``None``."""
+    table = {**read_table(sc.controllers_table).get(name, {}),
+             **sc.controller_overrides.get(name, {})}
+    return str(table["base"]) if "base" in table else None
 
 
 def _target(target: Any, where: str, sc: Scenario) -> _Target:
@@ -354,7 +376,8 @@ def _target(target: Any, where: str, sc: Scenario) -> _Target:
     elif kind in ("base_motion", "sensors", "reference") and rest and rest[0] != "kind":
         section = getattr(sc, kind)
         nominal = section.get(rest[0])
-        value = _entry_type(nominal) if kind != "sensors" or rest[0] == "noise_seed" else None
+        value = (_entry_type(rest[0], nominal) if kind != "sensors" or rest[0] == "noise_seed"
+                 else None)
         if len(rest) == 2 and kind == "reference" and rest[1] in _AXES:
             value = "number" if isinstance(nominal, list) and value == "number" else None
         elif len(rest) != 1:
@@ -364,6 +387,10 @@ def _target(target: Any, where: str, sc: Scenario) -> _Target:
     elif kind == "controller" and len(rest) >= 2 and rest[0] in CONTROLLERS:
         from .runner import controller_table  # e.g. the ADRC an assisted controller runs
 
+        base = _assisted_base(rest[0], sc)
+        if base is not None and len(rest) >= 3 and rest[1] == "adrc":
+            rest = [base, *rest[2:]]            # the ADRC it runs is the base's table
+            text = ".".join([kind, *rest])
         entry: Any = controller_table(rest[0], sc)
         for p in rest[1:]:
             entry = entry.get(p) if isinstance(entry, Mapping) else None
@@ -392,8 +419,8 @@ def _finite_values(raw: Any, where: str, value: str) -> list[Any]:
 def _check_values(v: Variable, where: str, scenarios: Mapping[str, Scenario],
                   base_dir: Path, variants: Mapping[str, Variant]) -> Variable:
     """Check a finite variable's values where the scenario would (timing, duration, table
-    names: the message names the campaign's field); table paths are made absolute; variant
-    names become their cases (``<variant>@<scenario>``)."""
+    names: the message names the campaign's field; table values stay as written, see
+    :func:`table_ref`); variant names become their cases (``<variant>@<scenario>``)."""
     key = "grid" if v.kind == "grid" else "values"
     values = list(v.spec["values"])
     if "variant" in v.targets:
@@ -409,11 +436,8 @@ def _check_values(v: Variable, where: str, scenarios: Mapping[str, Scenario],
         for i, x in enumerate(values):
             at = f"{where}.{key}[{i}]"
             if t in _TABLES:
-                local = base_dir / x
-                ref = str(local.resolve()) if local.suffix == ".toml" and local.is_file() else x
                 what = "hardware table" if t == "plant.hardware" else "parameter table"
-                check.table_path(ref, _TABLES[t], what, where=at)
-                values[i] = ref
+                check.table_path(table_ref(x, base_dir), _TABLES[t], what, where=at)
             for sc in scenarios.values():
                 if kind == "timing":
                     if rest[0] in _TIMING_CHOICES:
@@ -425,6 +449,15 @@ def _check_values(v: Variable, where: str, scenarios: Mapping[str, Scenario],
                     check_duration(_changed(sc.duration, v.how, x), at,
                                    float(sc.timing["dt_s"]))
     return Variable(v.name, v.targets, v.how, v.kind, {"values": values}, v.numeric)
+
+
+def table_ref(ref: str, base_dir: Path) -> str:
+    """A table value of a campaign (``plant.params``, ...) as a run reads it: a ``.toml`` file
+    beside the campaign file (``base_dir``) by its absolute path, else as written (a shipped
+    table's name or a path). The campaign keeps the spelling as written (its key and its
+    results' ``values`` columns do not depend on where the folder lies)."""
+    local = base_dir / ref
+    return str(local.resolve()) if local.suffix == ".toml" and local.is_file() else ref
 
 
 def _changed(nominal: Any, how: str, value: Any) -> Any:
@@ -490,18 +523,31 @@ def _variable(name: str, raw: Any, src: str, scenarios: dict[str, Scenario],
             spec["low"] = check.number(raw["low"], f"{where}.low", hi=spec["mean"])
         if "high" in raw:
             spec["high"] = check.number(raw["high"], f"{where}.high", spec["mean"])
+        lo, hi = spec.get("low", -math.inf), spec.get("high", math.inf)
+        mass = _normal_cdf(hi, spec["mean"], spec["std"]) - _normal_cdf(lo, spec["mean"],
+                                                                        spec["std"])
+        if mass < _MIN_NORMAL_MASS:
+            raise ParameterError(
+                f"{where}: normal(mean = {spec['mean']}, std = {spec['std']}) has "
+                f"{mass:.3g} of its probability inside [low, high] = [{lo}, {hi}]; at least "
+                f"{_MIN_NORMAL_MASS} is needed to draw it (widen the bounds or the std)")
     var = Variable(name, tuple(text), how, kind, spec, value != "string")
     return _check_values(var, where, scenarios, base_dir, variants) if finite else var
+
+
+def _normal_cdf(x: float, mean: float, std: float) -> float:
+    return 0.5 * (1.0 + math.erf((x - mean) / (std * math.sqrt(2.0))))
 
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def _table_contents(scenarios: Mapping[str, Scenario], variables: tuple[Variable, ...]
-                    ) -> dict[str, Any]:
-    """Every table and data file the runs read, by reference, with its contents (a changed
-    user table changes the key even under the same name)."""
+def _table_contents(scenarios: Mapping[str, Scenario], variables: tuple[Variable, ...],
+                    base_dir: Path) -> dict[str, Any]:
+    """Every table and data file the runs read, by reference as written, with its contents (a
+    changed user table changes the key even under the same name); ``base_dir`` is the
+    campaign file's folder."""
     refs: dict[str, Path] = {}
     for sc in scenarios.values():
         plant = sc.plant
@@ -517,7 +563,7 @@ def _table_contents(scenarios: Mapping[str, Scenario], variables: tuple[Variable
         for t in v.targets:
             if t in _TABLES:
                 for ref in v.spec["values"]:
-                    refs[f"{t}:{ref}"] = check.table_path(ref, _TABLES[t])
+                    refs[f"{t}:{ref}"] = check.table_path(table_ref(ref, base_dir), _TABLES[t])
             elif t == "base_motion.path":
                 for sc in scenarios.values():
                     for ref in v.spec["values"]:
@@ -526,20 +572,34 @@ def _table_contents(scenarios: Mapping[str, Scenario], variables: tuple[Variable
                 else "missing") for k, p in sorted(refs.items())}
 
 
+def _scenario_fields(sc: Scenario) -> dict[str, Any]:
+    """A scenario's tables (not its file's path or description)."""
+    return {k: getattr(sc, k) for k in sc.__dataclass_fields__ if k not in ("path",
+                                                                           "description")}
+
+
+def scenario_digest(sc: Scenario) -> str:
+    """Hash of what fixes a run of ``sc``: its tables and the contents of the files they
+    name (parameter, hardware, controller and base-motion files)."""
+    blob = json.dumps({"scenario": _scenario_fields(sc),
+                       "files": _table_contents({sc.name: sc}, (), sc.path.parent),
+                       "controllers": read_table(sc.controllers_table)},
+                      sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
 def _digest(raw: Mapping[str, Any], scenarios: Mapping[str, Scenario],
-            variables: tuple[Variable, ...], nets: Mapping[str, Path]) -> str:
+            variables: tuple[Variable, ...], nets: Mapping[str, Path], base_dir: Path) -> str:
     """The campaign key: the file (not its run count or description), the scenarios' tables,
     the contents of the files they name, the controller defaults, the nets' digests and the
     code that computes a run: what fixes each run's result."""
     content = {k: v for k, v in raw.items() if k not in ("runs", "description")}
-    tables = {name: {k: getattr(sc, k) for k in sc.__dataclass_fields__
-                     if k not in ("path", "description")}
-              for name, sc in sorted(scenarios.items())}
+    tables = {name: _scenario_fields(sc) for name, sc in sorted(scenarios.items())}
     code = hashlib.sha256()
     for path in code_sources():
         code.update(path.read_bytes())
     blob = json.dumps({"campaign": content, "scenarios": tables,
-                       "files": _table_contents(scenarios, variables),
+                       "files": _table_contents(scenarios, variables, base_dir),
                        "controllers": read_table(CONTROLLERS_TABLE),
                        "nets": {k: _sha256(p) for k, p in sorted(nets.items())},
                        "code": code.hexdigest()},
@@ -668,6 +728,13 @@ def load_campaign(name: str | Path, weights: str | Path | None = None) -> Campai
                 raise ParameterError(f"{src}: vary.{v.name}.target {t!r} is already set by "
                                      f"vary.{seen[t]}")
             seen[t] = v.name
+    if scenario_nets and "nn_adrc" in controllers and "variant" not in targets:
+        runs_on = next((v.spec["values"] for v in variables if "scenario" in v.targets),
+                       [str(raw["scenario"])])     # (a variant's scenarios are checked above)
+        missing = [ref for ref in runs_on if scenarios[ref].name not in scenario_nets]
+        if missing:
+            raise ParameterError(f"{src}: nn_adrc runs on {missing}, which scenario_nets "
+                                 "does not name")
     runs = check.integer(raw["runs"], f"{src}: runs", 1, MAX_RUNS)
     grid = math.prod(len(v.spec["values"]) for v in variables if v.kind == "grid")
     if runs % grid:
@@ -680,7 +747,7 @@ def load_campaign(name: str | Path, weights: str | Path | None = None) -> Campai
                 if "weights" in raw else None)
     net, nets = _nets(raw, src, base, controllers, explicit, path.parent, scenario_nets)
     digest = _digest(raw, scenarios, variables,
-                     {**nets, **({"nn_adrc": net} if net is not None else {})})
+                     {**nets, **({"nn_adrc": net} if net is not None else {})}, path.parent)
     return Campaign(
         name=path.stem, path=path, description=description, scenarios=scenarios,
         base=str(raw["scenario"]), controllers=controllers, runs=runs,

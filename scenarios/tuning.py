@@ -26,7 +26,7 @@ loop (:meth:`adaptive.loop.ClosedLoop.run_batch`, a condition's trials stacked i
 from __future__ import annotations
 
 import dataclasses
-import functools
+import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -46,9 +46,11 @@ from analysis.robustness import (
     encoder_noise_std,
     excess,
 )
+from analysis.streaming import MetricsAccumulator
 from codegen import validation as check
+from codegen.validation import ParameterError
 
-from .campaign import Campaign, load_campaign
+from .campaign import Campaign, _target, load_campaign, scenario_digest
 from .campaign_runs import cached_loop, prepare_run
 from .runner import ScenarioSetup, controller_table, make_controller, setup_scenario
 from .scenario import Scenario, load_scenario
@@ -109,6 +111,15 @@ class Condition:
     draw: int = 0
     floor: bool = False
     """No Eq. 7 disturbance, base at rest, no noise (the floor run)."""
+    campaign_digest: str = ""
+    """The campaign's :attr:`scenarios.campaign.Campaign.digest` when the conditions were
+    built (a worker refuses a campaign file changed since)."""
+
+    def identity(self) -> dict[str, Any]:
+        """Plain data of what fixes this condition's runs (the scenario by its contents)."""
+        return {"name": self.name, "scenario": scenario_digest(self.scenario),
+                "campaign": self.campaign, "campaign_digest": self.campaign_digest,
+                "draw": self.draw, "floor": self.floor}
 
 
 def build_conditions(scenario: Scenario, draws: int, campaign: str = "robustness",
@@ -118,14 +129,26 @@ def build_conditions(scenario: Scenario, draws: int, campaign: str = "robustness
     Raises
     ------
     ParameterError
-        If ``draws`` is out of range (naming ``--draws``) or the campaign cannot be loaded.
+        If ``draws`` is out of range (naming ``--draws``), the campaign cannot be loaded, or
+        it varies a quantity the scenario does not have (e.g. a flight log's base motion has
+        no seed; naming ``--draws`` and the target).
     """
     check.integer(draws, "--draws", 0, 1000)
     out = [Condition("nominal", scenario)]
     if draws:
-        camp = _campaign(campaign)
+        camp = load_campaign(campaign)
+        _CAMPAIGNS[(campaign, camp.digest)] = camp
         check.integer(draws, "--draws", 0, camp.runs)
-        out += [Condition(f"draw{i}", scenario, campaign, i) for i in range(draws)]
+        for v in camp.variables:
+            for t in v.targets:
+                try:
+                    _target(t, f"{camp.path.name}: vary.{v.name}.target", scenario)
+                except ParameterError as exc:
+                    raise ParameterError(f"--draws {draws}: {exc}; the draws of campaign "
+                                         f"{campaign!r} cannot apply to it (use --draws 0)"
+                                         ) from None
+        out += [Condition(f"draw{i}", scenario, campaign, i, campaign_digest=camp.digest)
+                for i in range(draws)]
     if example2_plant:
         ex2 = load_scenario("example2")
         plant = {k: ex2.plant[k] for k in ("params_overrides", "disturbance_scale")}
@@ -133,25 +156,42 @@ def build_conditions(scenario: Scenario, draws: int, campaign: str = "robustness
     return out
 
 
-@functools.lru_cache(maxsize=4)
-def _campaign(name: str) -> Campaign:
-    """A loaded campaign (loading hashes the code and tables: once per process)."""
-    return load_campaign(name)
+_CAMPAIGNS: dict[tuple[str, str], Campaign] = {}
+_SETUPS: dict[str, ScenarioSetup] = {}
 
 
-_SETUPS: dict[tuple[str, str, int, bool, float, str], ScenarioSetup] = {}
+def _campaign(name: str, digest: str) -> Campaign:
+    """The campaign ``name`` as it was when the conditions were built (loading hashes the code
+    and tables: once per process and campaign state).
+
+    Raises
+    ------
+    ParameterError
+        If the campaign's file, tables or code changed since (another digest).
+    """
+    if (name, digest) not in _CAMPAIGNS:
+        camp = load_campaign(name)
+        if camp.digest != digest:
+            raise ParameterError(f"campaign {name!r} changed while gimbal tune ran (key "
+                                 f"{camp.digest}, the conditions were built with {digest})")
+        if len(_CAMPAIGNS) >= 4:
+            _CAMPAIGNS.pop(next(iter(_CAMPAIGNS)))
+        _CAMPAIGNS[(name, digest)] = camp
+    return _CAMPAIGNS[(name, digest)]
 
 
 def _setup(cond: Condition) -> ScenarioSetup:
-    """The condition's set-up, cached in this process (inputs are the expensive part)."""
+    """The condition's set-up, cached in this process by the condition's contents (inputs are
+    the expensive part)."""
     sc = cond.scenario
-    key = (cond.name, str(sc.path), cond.draw, cond.floor, sc.duration, sc.timing["mode"])
+    key = json.dumps(cond.identity(), sort_keys=True)
     if key not in _SETUPS:
         if cond.campaign is None:
             setup = setup_scenario(sc)
         else:
-            camp = dataclasses.replace(_campaign(cond.campaign), scenarios={sc.name: sc},
-                                       base=sc.name, controllers=("adrc",))
+            camp = dataclasses.replace(_campaign(cond.campaign, cond.campaign_digest),
+                                       scenarios={sc.name: sc}, base=sc.name,
+                                       controllers=("adrc",))
             setup = prepare_run(camp, camp.draw(cond.draw))[0]
         if len(_SETUPS) > 32:
             _SETUPS.pop(next(iter(_SETUPS)))
@@ -176,16 +216,21 @@ class TuningProblem:
                 for m in MODES}
 
 
-def trial_gains(params: dict[str, float], table: dict[str, Any], td: bool
-                ) -> tuple[AdrcGains, AdrcGains]:
+def trial_gains(params: dict[str, float], table: dict[str, Any], td: bool,
+                own_h0: bool = False) -> tuple[AdrcGains, AdrcGains]:
     """Both axes' gains of a trial: the tuned entries in the bandwidth form, the rest from
-    ``table`` (an ``adrc`` controller table in the bandwidth form)."""
+    ``table`` (an ``adrc`` controller table in the bandwidth form).
+
+    ``own_h0`` keeps the table's TD filter factor ``h0`` (the timing mode that was not tuned:
+    the written table keeps its own, e.g. discrete mode's ``h0 = dt``; only the tuned mode's
+    simulations see the TD)."""
     out = []
     for axis in AXES:
         base = table[axis]
         check.require_keys(base, {"omega_o", "omega_c", "r", "h0", "delta", "b0"},
                            f"[adrc].{axis} (gimbal tune needs the bandwidth form)")
-        names = AXIS_PARAMS + (TD_PARAMS if td else ())
+        names = [k for k in AXIS_PARAMS + (TD_PARAMS if td else ())
+                 if not (own_h0 and k == "h0")]
         values = {k: float(base[k]) for k in ("omega_o", "omega_c", "r", "h0", "delta", "b0")}
         values.update({k: float(params[f"{k}_{axis}"]) for k in names})
         out.append(AdrcGains.from_bandwidth(**values))
@@ -272,7 +317,9 @@ def _simulate(conditions: Sequence[Condition], p_ctrls: NDArray[np.float64]
                 mte[t, c] = DIVERGED_MTE_DEG
                 continue
             s = run.signals
-            mte[t, c] = np.rad2deg(np.abs(s["ref"] - s["q"])).mean(axis=0)
+            acc = MetricsAccumulator(setup.loop_config.dt)
+            acc(0, s)
+            mte[t, c] = [acc.result()["mte_deg"][axis] for axis in AXES]
             at_limit[t, c] = (np.abs(s["tau_cmd"]) >= _AT_LIMIT * lim).mean(axis=0)
     return mte, at_limit, diverged
 
@@ -290,7 +337,8 @@ def evaluate_trials(problem: TuningProblem, trials: Sequence[dict[str, float]]
     results: list[TrialResult] = []
     p_rows: list[NDArray[np.float64]] = []
     for params in trials:
-        gains = {m: trial_gains(params, tables[m], problem.td) for m in MODES}
+        gains = {m: trial_gains(params, tables[m], problem.td, own_h0=m != mode)
+                 for m in MODES}
         rob = _robustness(problem, gains, setup)
         cons = {f"{m}.{axis}.{k}": v for m in MODES for j, axis in enumerate(AXES)
                 for k, v in constraint_values(rob[m][j], problem.limits).items()}

@@ -112,8 +112,16 @@ def test_serial_campaign_records_every_run_once(small, serial):
         mte = res.metrics["adrc"]["mte_deg"][i]
         if bad:
             assert "triangle inequality" in res.message[i] and np.isnan(mte).all()
-        else:
-            assert np.all((mte > 1e-4) & (mte < 1.0))
+        else:       # the row's MTE is the mean |ref - q| of the run's own signals
+            from scenarios.campaign_runs import cached_loop
+            from scenarios.runner import simulate
+
+            setup, ctrls = prepare_run(small, small.draw(i))
+            run = simulate(cached_loop(setup, ctrls["adrc"]), setup,
+                           p_ctrl=ctrls["adrc"].params())
+            by_hand = np.rad2deg(np.abs(run.signals["ref"] - run.signals["q"])).mean(axis=0)
+            np.testing.assert_allclose(mte, by_hand, rtol=1e-9)
+            assert np.all(mte > 1e-4)           # a real tracking error, not a zero row
         assert res.values["m_m"][i] == small.draw(i)["m_m"]
 
 
@@ -131,13 +139,7 @@ def test_summary_matches_the_table(small, serial):
     out, outcome = serial
     summary = write_report(small, out, outcome.ids)
     res = read_results(out / RESULTS_FILE)
-    ok = np.array([s == "ok" for s in res.status])
-    mte = res.metrics["adrc"]["mte_deg"]
-    az = summary["controllers"]["adrc"]["mte_deg"]["azimuth"]
-    assert az["p50"] == pytest.approx(np.median(mte[ok, 0]), rel=1e-12)
-    assert az["max"] == mte[ok, 0].max()
-    within = ok & (np.nan_to_num(mte[:, 0], nan=9) <= 0.2)
-    assert az["share_within_tolerance"] == within.sum() / 8
+    ok = np.array([s == "ok" for s in res.status])    # the figures: test_campaign_tables
     assert summary["completed"] == ok.sum() and summary["errors"] == 8 - ok.sum()
     assert {f["run_id"] for f in summary["failed"]} == set(np.flatnonzero(~ok))
     assert summary["missing"] == []
@@ -375,3 +377,214 @@ def test_streamed_runs_equal_the_batched_rollout(small, serial, monkeypatch):
         for m in ("mte_deg", "max_err_deg", "rms_err_deg", "peak_torque_Nm"):
             np.testing.assert_allclose(record.controllers["adrc"][m],
                                        res.metrics["adrc"][m][i], rtol=1e-12, err_msg=m)
+
+
+def test_a_gain_grid_on_an_assisted_controllers_adrc_changes_its_gains(tmp_path):
+    """controller.ctm_adrc.adrc.* is the ADRC that ctm_adrc runs (controller.adrc.*): a grid on
+    it changes the observer gain beta01 = 3 omega_o (Eq. 3's bandwidth form)."""
+    path = write_campaign(tmp_path, textwrap.dedent("""\
+        description = "t"
+        scenario = "example1"
+        controllers = ["ctm_adrc"]
+        runs = 2
+        seed = 0
+        tolerance_deg = [0.1, 0.1]
+        duration_s = 0.05
+        [vary.w]
+        target = "controller.ctm_adrc.adrc.azimuth.omega_o"
+        how = "value"
+        grid = [25.0, 400.0]
+        """), "assisted")
+    c = load_campaign(path)
+    for i, omega_o in enumerate((25.0, 400.0)):
+        gains = prepare_run(c, c.draw(i))[1]["ctm_adrc"].gains
+        assert gains[0].beta01 == pytest.approx(3 * omega_o, rel=1e-12)
+        assert gains[1].beta01 == pytest.approx(3 * 100.0, rel=1e-12)  # elevation untouched
+    # the same quantity under both spellings is set twice: refused
+    both = path.read_text() + textwrap.dedent("""\
+        [vary.v]
+        target = "controller.adrc.azimuth.omega_o"
+        how = "value"
+        grid = [30.0]
+        """)
+    with pytest.raises(ParameterError, match="already set by vary.w"):
+        load_campaign(write_campaign(tmp_path, both, "both"))
+
+
+def test_a_truncated_normal_without_probability_inside_its_bounds_is_refused(tmp_path):
+    """low = high = mean holds no probability: refused at load, naming file and field; a
+    draw that fails anyway becomes an error row of its run, naming the file."""
+    text = SMALL.replace("low = 0.9\nhigh = 1.1", "low = 1.0\nhigh = 1.0")
+    with pytest.raises(ParameterError, match=r"small.toml: vary.m_m: .*\[low, high\] = "
+                                             r"\[1.0, 1.0\]"):
+        load_campaign(write_campaign(tmp_path, text))
+    # N(1, 0.05) on [1.0, 1.001]: Phi(0.02) - Phi(0) = 0.008 of the mass, below the floor
+    with pytest.raises(ParameterError, match="vary.m_m"):
+        load_campaign(write_campaign(tmp_path, SMALL.replace("low = 0.9\nhigh = 1.1",
+                                                             "low = 1.0\nhigh = 1.001")))
+    c = load_campaign(write_campaign(tmp_path))
+    broken = dataclasses.replace(c, variables=tuple(
+        dataclasses.replace(v, spec={**v.spec, "low": 1.0, "high": 1.0}) if v.name == "m_m"
+        else v for v in c.variables))
+    record = run_one(broken, 3)
+    assert record.status == "error" and "small.toml: vary.m_m" in record.message
+    assert math.isnan(record.values["m_m"]) and set(record.values) == {v.name for v in
+                                                                        c.variables}
+    assert all(r["status"] == "error" for r in record.controllers.values())
+
+
+def test_margin_maps_follow_each_grid_point_and_panel(tmp_path):
+    """The margins of a grid point are those of its own gains in its own timing mode (a
+    timing.mode grid), not of another run's random draws; one panel per combination of the
+    grids beyond the map's two axes."""
+    from adaptive.adrc_blocks import AdrcGains
+    from analysis.linear_loop import adrc_loop_from_gains, axis_plant
+    from scenarios.campaign_report import _margin_panels
+    from scenarios.campaign_results import grid_margins
+    from scenarios.runner import setup_scenario
+
+    c = load_campaign(write_campaign(tmp_path, textwrap.dedent("""\
+        description = "t"
+        scenario = "example1"
+        controllers = ["adrc"]
+        runs = 8
+        seed = 0
+        tolerance_deg = [0.1, 0.1]
+        duration_s = 0.05
+        [vary.mode]
+        target = "timing.mode"
+        how = "value"
+        grid = ["continuous", "discrete"]
+        [vary.omega_c]
+        target = ["controller.adrc.azimuth.omega_c", "controller.adrc.elevation.omega_c"]
+        how = "value"
+        grid = [60.0, 100.0]
+        [vary.omega_o]
+        target = ["controller.adrc.azimuth.omega_o", "controller.adrc.elevation.omega_o"]
+        how = "value"
+        grid = [50.0, 80.0]
+        [vary.b0]
+        target = "controller.adrc.azimuth.b0"
+        how = "factor"
+        distribution = "uniform"
+        low = 0.5
+        high = 0.6
+        """), "modes"))
+    margins = grid_margins(c)
+    assert margins is not None and len(margins["points"]) == 8
+    motor = setup_scenario(load_scenario("example1")).plant.hardware.motors[0]
+    for p in margins["points"]:
+        discrete = p["mode"] == "discrete"
+        gains = AdrcGains.from_bandwidth(omega_o=p["omega_o"], omega_c=p["omega_c"],
+                                         r=2000.0, h0=1e-3 if discrete else 2e-4,
+                                         delta=0.002, b0=1.0)      # b0 nominal, not drawn
+        ref = adrc_loop_from_gains(gains, axis_plant(motor), 1e-3 if discrete else None,
+                                   1 if discrete else 0)
+        assert p["azimuth"]["phase_margin_deg"] == pytest.approx(ref.phase_margin_deg,
+                                                                rel=1e-9)
+    assert {p["mode"] for p in margins["points"]} == {"continuous", "discrete"}
+    panels, marks = _margin_panels(c, margins, "phase_margin_deg", 1.0)
+    assert sorted(panels) == sorted(f"mode {m}, {ax} ({m})" for m in ("continuous", "discrete")
+                                    for ax in ("azimuth", "elevation"))
+    assert all((marks[k] == "").all() and np.isfinite(z).all() for k, z in panels.items())
+    cont, disc = panels["mode continuous, azimuth (continuous)"], panels[
+        "mode discrete, azimuth (discrete)"]
+    assert not np.allclose(cont, disc)          # the sampled loop has less phase margin
+
+
+@pytest.mark.parametrize(("scenario", "grid", "missing"), [
+    ('scenario = "example1"', "", "example1"),
+    ('scenario = "example1"', '[vary.sc]\ntarget = "scenario"\nhow = "value"\n'
+                              'grid = ["example1", "example2"]\n', "example2")])
+def test_scenario_nets_must_name_every_scenario_nn_adrc_runs_on(tmp_path, scenario, grid,
+                                                                missing):
+    """Refused at load (before any net is trained), not as an error in every run."""
+    text = scenario + "\n" + textwrap.dedent("""\
+        description = "t"
+        controllers = ["nn_adrc"]
+        runs = 2
+        seed = 0
+        tolerance_deg = [0.1, 0.1]
+        scenario_nets = { example1 = ["training", "training_example2"] }
+        [vary.m]
+        target = "params.m_m"
+        how = "factor"
+        distribution = "uniform"
+        low = 0.99
+        high = 1.01
+        """) + grid
+    if missing == "example1":
+        text = text.replace("scenario_nets = { example1", "scenario_nets = { example2")
+    with pytest.raises(ParameterError, match=rf"nets.toml: nn_adrc runs on \['{missing}'\], "
+                                             "which scenario_nets does not name"):
+        load_campaign(write_campaign(tmp_path, text, "nets"))
+
+
+def test_a_real_entry_written_as_a_whole_number_takes_draws(tmp_path):
+    """intensity = 1 in a scenario file is a real number: a factor draw applies to it; the
+    seeds stay whole numbers."""
+    from scenarios.scenario import SCENARIO_DIR
+
+    (tmp_path / "user.toml").write_text((SCENARIO_DIR / "example1.toml").read_text().replace(
+        "intensity = 1.0", "intensity = 1"))
+    text = textwrap.dedent("""\
+        description = "t"
+        scenario = "user.toml"
+        controllers = ["adrc"]
+        runs = 2
+        seed = 0
+        tolerance_deg = [0.1, 0.1]
+        [vary.i]
+        target = "base_motion.intensity"
+        how = "factor"
+        distribution = "uniform"
+        low = 0.5
+        high = 1.5
+        """)
+    c = load_campaign(write_campaign(tmp_path, text, "whole"))
+    drawn = c.draw(1)["i"]
+    setup, _ = prepare_run(c, c.draw(1))
+    assert setup.scenario.base_motion["intensity"] == pytest.approx(drawn, rel=1e-15)
+    with pytest.raises(ParameterError, match=r"base_motion.seed'\] take how = \"value\""):
+        load_campaign(write_campaign(tmp_path, text.replace("base_motion.intensity",
+                                                            "base_motion.seed"), "seed"))
+
+
+def test_motor_and_encoder_draws_enter_the_hardware_with_the_eq7_scale(tmp_path):
+    from scenarios.runner import setup_scenario
+
+    c = load_campaign(write_campaign(tmp_path, textwrap.dedent("""\
+        description = "t"
+        scenario = "example1"
+        controllers = ["adrc"]
+        runs = 2
+        seed = 0
+        tolerance_deg = [0.1, 0.1]
+        duration_s = 0.05
+        [vary.vmax]
+        target = "motor.elevation.v_max"
+        how = "factor"
+        grid = [0.9]
+        [vary.noise]
+        target = "encoder.noise_std_deg"
+        how = "value"
+        distribution = "uniform"
+        low = 0.001
+        high = 0.002
+        [vary.eq7]
+        target = "scale.azimuth"
+        how = "factor"
+        distribution = "uniform"
+        low = 0.5
+        high = 2.0
+        """), "hw"))
+    nominal = setup_scenario(load_scenario("example1")).plant.hardware
+    d = c.draw(1)
+    setup, _ = prepare_run(c, d)
+    hw = setup.plant.hardware
+    assert hw.motors[1].v_max == pytest.approx(0.9 * nominal.motors[1].v_max, rel=1e-15)
+    assert hw.motors[0].v_max == nominal.motors[0].v_max
+    assert setup.noise_std == pytest.approx(math.radians(d["noise"]), rel=1e-12)
+    assert hw.encoder.noise_std == setup.noise_std
+    assert hw.disturbance.scale[0] == pytest.approx(d["eq7"] * nominal.disturbance.scale[0])
+    assert hw.disturbance.scale[1] == nominal.disturbance.scale[1]

@@ -69,6 +69,12 @@ def test_the_key_covers_every_input_of_a_result(tmp_path, monkeypatch):
     sources = campaign_module.code_sources()
     assert set(p.resolve() for p in loop_module.LOOP_SOURCES) <= set(sources)
     assert REPO_SCENARIOS / "campaign_runs.py" in sources
+    # every project module a run's code imports, found here from the imports themselves
+    closure = loop_module._source_closure([REPO_SCENARIOS / "campaign_runs.py",
+                                           REPO_SCENARIOS / "campaign.py"])
+    assert set(closure) <= set(sources)
+    assert {REPO_SCENARIOS.parent / "adaptive" / "base_motion.py",
+            REPO_SCENARIOS / "training.py"} <= set(sources)
     extra = tmp_path / "code.py"
     extra.write_text("x = 1\n")
     monkeypatch.setattr(campaign_module, "code_sources", lambda: (*sources, extra))
@@ -102,6 +108,31 @@ def _record(campaign, run_id, status="ok", mte=(0.1, 0.2)):
                       for c in campaign.controllers})
 
 
+def test_the_summary_of_a_table_of_known_rows(small, tmp_path):
+    """Five completed runs of azimuth MTE 0.05 .. 0.45 deg (elevation 0.1), one diverged,
+    one error, one missing, tolerance 0.2 deg: the figures by hand."""
+    from scenarios.campaign_results import summarize
+
+    path = tmp_path / RESULTS_FILE
+    with ResultsTable(path, small) as t:
+        t.append([_record(small, i, mte=(az, 0.1))
+                  for i, az in enumerate((0.05, 0.1, 0.15, 0.25, 0.45))])
+        t.append([_record(small, 5, "diverged", (float("nan"),) * 2),
+                  _record(small, 6, "error", (float("nan"),) * 2)])
+    with ResultsTable(path, small):
+        pass
+    s = summarize(small, read_results(path), list(range(8)))
+    assert (s["runs"], s["completed"], s["diverged"], s["errors"]) == (8, 5, 1, 1)
+    assert s["missing"] == [7] and [f["run_id"] for f in s["failed"]] == [5, 6]
+    adrc = s["controllers"]["adrc"]
+    az, el = adrc["mte_deg"]["azimuth"], adrc["mte_deg"]["elevation"]
+    assert az["p50"] == pytest.approx(0.15) and az["max"] == pytest.approx(0.45)
+    assert az["p95"] == pytest.approx(0.25 + 0.8 * (0.45 - 0.25))   # linear, at rank 3.8
+    assert az["mean"] == pytest.approx(0.2)
+    assert az["share_within_tolerance"] == 3 / 8 and el["share_within_tolerance"] == 5 / 8
+    assert adrc["share_within_tolerance_both"] == 3 / 8 and adrc["completed"] == 5
+
+
 def test_a_row_is_written_once_and_an_error_row_is_replaced(small, tmp_path):
     path = tmp_path / RESULTS_FILE
     with ResultsTable(path, small) as t:
@@ -119,6 +150,31 @@ def test_a_row_is_written_once_and_an_error_row_is_replaced(small, tmp_path):
     assert list(res.run_id) == [3, 5] and res.status == ["ok", "ok"]
     np.testing.assert_array_equal(res.metrics["adrc"]["mte_deg"], [[0.1, 0.2], [0.3, 0.4]])
     assert (tmp_path / JOURNAL_FILE).read_bytes().count(b"\n") == 1
+
+
+@pytest.mark.parametrize(("ids", "message"), [
+    ([8], r"--ids '8': '8' is outside the campaign's runs 0-7"),
+    ([-1], r"--ids '-1': '-1' is not a run id"),
+    ([], r"--ids '': '' is not a run id")])
+def test_run_ids_given_to_the_api_are_checked_like_the_options(small, tmp_path, ids, message):
+    with pytest.raises(ParameterError, match=message):
+        run_campaign(small, tmp_path, ids=ids, workers=0)
+    assert not (tmp_path / RESULTS_FILE).exists()
+
+
+def test_a_table_whose_journal_was_deleted_takes_new_rows(small, tmp_path):
+    path = tmp_path / RESULTS_FILE
+    with ResultsTable(path, small) as t:
+        t.append([_record(small, 1)])
+    with ResultsTable(path, small):                   # compacted into results.h5
+        pass
+    (tmp_path / JOURNAL_FILE).unlink()
+    with ResultsTable(path, small) as t:
+        assert t.done == {1}
+        t.append([_record(small, 2)])
+    with ResultsTable(path, small) as t:              # the new row replayed from the journal
+        assert t.done == {1, 2}
+    assert list(read_results(path).run_id) == [1, 2]
 
 
 def test_an_incomplete_journal_line_is_dropped_and_a_damaged_one_refused(small, tmp_path):
@@ -335,7 +391,7 @@ def test_timing_reference_base_motion_duration_and_table_targets(tmp_path):
         values = [0.4, 0.6]
         """)
     c = load_campaign(write_campaign(tmp_path, text, "targets"))
-    assert c.variables[1].spec["values"] == ["paper_hardware", str(tmp_path / "hw.toml")]
+    assert c.variables[1].spec["values"] == ["paper_hardware", "hw.toml"]     # as written
     assert not c.variables[0].numeric and c.variables[2].numeric
     for i in range(4):
         d = c.draw(i)
@@ -343,13 +399,23 @@ def test_timing_reference_base_motion_duration_and_table_targets(tmp_path):
         sc = setup.scenario
         assert sc.timing["mode"] == ["continuous", "discrete"][i // 2]
         assert setup.loop_config.mode == sc.timing["mode"]
-        assert sc.plant["hardware"] == d["hw"]
+        assert sc.plant["hardware"] == ("paper_hardware" if d["hw"] == "paper_hardware"
+                                        else str(tmp_path / "hw.toml"))
         assert sc.reference["amplitude_deg"] == [5.0, 5.0 * d["amp"]]
         assert sc.reference["frequency_hz"] == [d["freq"], d["freq"]]
         assert sc.base_motion["intensity"] == pytest.approx(1.0 + d["intensity"], abs=1e-15)
         assert sc.duration == pytest.approx(0.5 * d["T"], rel=1e-12)
         assert setup.n == round(0.5 * d["T"] / 1e-3)
     assert json.dumps(c.draw(0))  # names and numbers, as the table stores them
+    # the campaign folder moved elsewhere: the same key (the tables by spelling and contents)
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    for name in ("hw.toml", "targets.toml"):
+        (moved / name).write_bytes((tmp_path / name).read_bytes())
+    assert load_campaign(moved / "targets.toml").digest == c.digest
+    (moved / "hw.toml").write_text((moved / "hw.toml").read_text().replace(
+        "psi_a_dot = -0.3", "psi_a_dot = -0.2"))
+    assert load_campaign(moved / "targets.toml").digest != c.digest
 
 
 def test_heat_map_cells_not_run_failed_and_diverged_look_different(small):

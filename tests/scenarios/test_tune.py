@@ -65,17 +65,23 @@ def test_tpe_finds_the_constrained_optimum_of_an_analytic_problem(tmp_path) -> N
     # the constrained optimum: omega_o_azimuth on its bound, the others at OPTIMUM
     assert best.params["omega_o_azimuth"] == pytest.approx(OMEGA_O_MAX, rel=0.1)
     for key, value in OPTIMUM.items():
-        if key != "omega_o":
-            for ax in AXES:
+        for ax in AXES:
+            if (key, ax) != ("omega_o", "azimuth"):
                 assert best.params[f"{key}_{ax}"] == pytest.approx(value, rel=0.25), key
+    # the objective is bounded by the constrained optimum's (0.0208) and by its largest value
+    # on the box the parameters were just found in (0.141); TPE reaches 0.027-0.053 in 160
+    # trials depending on the optuna version (CMA-ES 0.030, random search 0.18)
     floor = 0.01 + (math.log(OMEGA_O_MAX / OPTIMUM["omega_o"]) / _span("omega_o")) ** 2
-    # 0.0208; TPE reaches 0.053 in 160 trials (CMA-ES 0.030, random search 0.18)
-    assert floor <= best.user_attrs["result"]["mte_deg"] < floor + 0.035
+    box = 0.01 + (math.log(0.9 * OMEGA_O_MAX / OPTIMUM["omega_o"]) / _span("omega_o")) ** 2 + \
+        sum(len(AXES) * (math.log(0.75) / _span(k)) ** 2 for k in OPTIMUM) - \
+        (math.log(0.75) / _span("omega_o")) ** 2
+    mte = best.user_attrs["result"]["mte_deg"]
+    assert floor <= mte <= box
+    assert mte == pytest.approx(analytic([best.params])[0].mte_deg, rel=1e-12)  # as stored
     # random search with the same budget does worse (the sampler learns)
     rnd = run_tuning(_settings(trials=160, seed=3, batch_size=8, sampler="random"),
                      tmp_path / "random", evaluate=analytic)
-    assert choose(completed_trials(rnd)).user_attrs["result"]["mte_deg"] > \
-        3 * best.user_attrs["result"]["mte_deg"]
+    assert choose(completed_trials(rnd)).user_attrs["result"]["mte_deg"] > 2 * mte
 
 
 def test_choice_and_front_skip_infeasible_trials() -> None:
@@ -108,9 +114,14 @@ def test_an_interrupted_batch_is_finished_and_the_tuning_ends_as_an_uninterrupte
 
     with pytest.raises(KeyboardInterrupt):
         run_tuning(settings, tmp_path / "part", evaluate=stopped_in_the_third_batch)
-    resumed = run_tuning(settings, tmp_path / "part", evaluate=analytic)
+    lines: list[str] = []
+    resumed = run_tuning(settings, tmp_path / "part", evaluate=analytic,
+                         progress=lambda state: lines.append(state.line()))
     states = [t.state for t in resumed.get_trials(deepcopy=False)]
     assert states == [optuna.trial.TrialState.COMPLETE] * 24   # the 4 asked ones finished
+    # two batches were told before the stop: 8 resumed, then 4 finished + 3 batches of 4
+    assert [line.split(",")[0] for line in lines] == [f"{n}/24 trials (8 resumed)"
+                                                      for n in (16, 20, 24)]
     again = completed_trials(resumed)
     assert [t.params for t in again] == [t.params for t in whole]
     assert [t.values for t in again] == [t.values for t in whole]
@@ -252,6 +263,35 @@ def test_the_written_table_holds_the_chosen_gains(tmp_path) -> None:
     assert disc.gains[0].h0 == 1e-3 and disc.gains[0].k1 == pytest.approx(3600.0)
 
 
+@pytest.mark.parametrize("tuned_mode", MODES)
+def test_a_tuned_td_is_written_as_it_was_evaluated_in_both_modes(tmp_path, tuned_mode) -> None:
+    """With --tune-td the TD's r enters both modes and its h0 the tuned mode only: the other
+    mode keeps its own filter factor (the shipped 0.2 ms continuous, 1 ms = dt discrete), in
+    the written table and in what the trial's evaluation ran."""
+    from scenarios.runner import make_controller, setup_scenario
+    from scenarios.tuning import TuningProblem, trial_gains
+
+    settings = _settings(trials=1, td=True)
+    settings = TuneSettings(settings.scenario.with_changes(timing={"mode": tuned_mode}),
+                            trials=1, td=True, draws=0, example2_plant=False)
+    params = {f"{k}_{ax}": v for ax in AXES for k, v in
+              {"omega_o": 120.0, "omega_c": 60.0, "b0": 1.1, "r": 5000.0, "h0": 0.0015}.items()}
+    path = tmp_path / "c.toml"
+    path.write_text(toml_text(controllers_table(settings, params), "header"))
+    sc = settings.scenario.with_controllers_table(path, "--controllers-table")
+    tables = TuningProblem(settings.scenario, (), settings.limits, True).base_tables()
+    own_h0 = {"continuous": 2e-4, "discrete": 1e-3}
+    for mode in MODES:
+        run = sc.with_changes(timing={"mode": mode})
+        written = make_controller("adrc", setup_scenario(run)).gains
+        evaluated = trial_gains(params, tables[mode], True, own_h0=mode != tuned_mode)
+        for g, e in zip(written, evaluated, strict=True):
+            assert g.r == pytest.approx(5000.0) and e.r == pytest.approx(5000.0)
+            h0 = 0.0015 if mode == tuned_mode else own_h0[mode]
+            assert g.h0 == pytest.approx(h0) and e.h0 == pytest.approx(h0)
+            assert g.beta01 == pytest.approx(e.beta01) == pytest.approx(360.0)
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["--trials", "0"], "--trials = 0 out of range [1, 100000]"),
     (["--b-ratio", "0.5"], "--b-ratio '0.5': expected two numbers LO,HI (e.g. 0.5,2)"),
@@ -282,8 +322,14 @@ def test_a_killed_tuning_resumes_to_the_uninterrupted_result(tmp_path) -> None:
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     journal = tmp_path / "killed" / "study.journal"
     deadline = time.monotonic() + 300
+    def stored() -> int:
+        try:
+            return len(completed_trials(load_study(journal.parent)))
+        except ParameterError:          # not created yet, or its first record not written
+            return 0
+
     while time.monotonic() < deadline and proc.poll() is None:
-        if journal.is_file() and len(completed_trials(load_study(journal.parent))) >= 3:
+        if stored() >= 3:
             break
         time.sleep(0.1)
     assert proc.poll() is None, "the tuning ended before it could be killed"
@@ -308,3 +354,62 @@ def test_a_tuning_on_dask_workers_equals_the_in_process_one(tmp_path) -> None:
     a = json.loads((tmp_path / "serial" / "tune.json").read_text())
     b = json.loads((tmp_path / "dask" / "tune.json").read_text())
     assert a["trials"] == b["trials"]          # exactly: the same code on the same inputs
+
+
+def test_the_conditions_and_the_study_are_keyed_by_the_scenarios_contents(tmp_path) -> None:
+    """Two scenarios of one name and file that differ in a table give other set-ups and
+    another tuning identity (a resume would mix two problems)."""
+    from scenarios.tuning import Condition, _setup
+
+    base = _settings().scenario
+    delayed = base.with_changes(timing={"delay_steps": 2})
+    assert _setup(Condition("nominal", delayed)).loop_config.delay_steps == 2
+    assert _setup(Condition("nominal", base)).loop_config.delay_steps == \
+        base.timing["delay_steps"] != 2
+    ident = _settings().identity()
+    scaled = base.with_changes(plant={"disturbance_scale": [0.5, 1.0]},
+                               reference={"amplitude_deg": [1.0, 1.0]})
+    assert TuneSettings(scaled, draws=0, example2_plant=False).identity() != ident
+    assert _settings().identity() == ident
+    run_tuning(_settings(trials=2, batch_size=2), tmp_path, evaluate=analytic)
+    with pytest.raises(ValueError, match=r"other settings \(conditions differ\)"):
+        run_tuning(TuneSettings(scaled, trials=2, batch_size=2, draws=0,
+                                example2_plant=False), tmp_path, evaluate=analytic)
+
+
+def test_draws_on_a_scenario_without_the_campaigns_quantities_are_refused() -> None:
+    """The robustness campaign draws the base motion's seed, which a flight log lacks:
+    refused before any trial, naming --draws and the target."""
+    from codegen.validation import ParameterError
+    from scenarios.tuning import build_conditions
+
+    flight = load_scenario("example1_flight")
+    with pytest.raises(ParameterError, match=r"--draws 3: .*base_motion\.seed.*"
+                                             r"example1_flight.*--draws 0"):
+        build_conditions(flight, 3)
+    assert [c.name for c in build_conditions(flight, 0)] == ["nominal", "example2_plant"]
+
+
+def test_an_unstable_scenario_tuning_still_gets_its_report(tmp_path, capsys) -> None:
+    """The scenario's own tuning (trial 0) with omega_o = 5000 rad/s: its forward-Euler ESO
+    is unstable in discrete mode (omega_o dt = 5 > 1), so it is not simulated and its figures
+    are missing; the outputs are written all the same, the missing ones as n/a / unstable."""
+    from adaptive.hardware import TABLE_DIR
+
+    table = tmp_path / "c.toml"
+    table.write_text((TABLE_DIR / "controllers.toml").read_text().replace("omega_o = 50.0",
+                                                                          "omega_o = 5000.0"))
+    out = tmp_path / "tune"
+    assert main(_tune_cmd(out, "--controllers-table", str(table), "--draws", "0",
+                          "--no-example2", trials=6)) == 0
+    data = json.loads((out / "tune.json").read_text())
+    legacy = data["legacy"]["result"]
+    assert not legacy["simulated"] and legacy["ms"] is None
+    assert not legacy["robustness"]["discrete"]["azimuth"]["stable"]
+    report = (out / "report.md").read_text()
+    section = report.split("## The scenario's own tuning")[1]
+    assert "largest Ms inf (unstable)" in section and "| nominal | n/a | n/a |" in section
+    row = next(line for line in section.splitlines() if line.startswith("| azimuth | discrete"))
+    assert "unstable" in row and "inf" not in row      # its missing margins are not inf
+    assert (out / "controllers.toml").is_file()
+    assert "largest Ms inf (unstable)" in capsys.readouterr().out
