@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from adaptive.results import AXES
+from codegen.validation import ParameterError
 from scenarios.cli import main
 from scenarios.scenario import load_scenario
 from scenarios.tune import TuneSettings, completed_trials, load_study, run_tuning
