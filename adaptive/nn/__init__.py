@@ -15,8 +15,9 @@ their names is first used.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from codegen.lazy_names import lazy_names
 
 from .detector import DetectorConfig, ResidualDetector, cusum
 from .layout import PAPER_INPUTS, PAPER_OUTPUTS, MlpLayout, casadi_mlp, mlp_function
@@ -31,28 +32,13 @@ if TYPE_CHECKING:
 
 # The torch side, imported on first use: building and running loops needs only the layout and
 # the CasADi forward pass, and importing torch costs seconds and hundreds of MB.
-_LAZY = {
+__getattr__, __dir__ = lazy_names(__name__, {
     "io": ("FORMAT_VERSION", "WeightsFileError", "load_compensator", "save_compensator"),
     "lm": ("LmConfig", "LmHistory", "LmResult", "levenberg_marquardt", "lm_step"),
     "mlp": ("MlpCompensator", "mlp_jacobian", "mlp_normalised"),
     "online": ("TRAINER_SIGNALS", "OnlineTrainer", "UpdateRecord"),
     "training": ("TrainingConfig", "TrainingReport", "fit_compensator", "split_samples"),
-}
-_LAZY_NAMES = {name: module for module, names in _LAZY.items() for name in names}
-
-
-def __getattr__(name: str) -> Any:
-    module = _LAZY_NAMES.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY_NAMES))
-
+})
 
 __all__ = [
     "FORMAT_VERSION",
