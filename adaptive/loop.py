@@ -138,11 +138,21 @@ def _source_closure(roots: Sequence[Path]) -> tuple[Path, ...]:
     return tuple(sorted(seen))
 
 
-#: Sources whose content defines the generated loop (part of its cache key): this module and
-#: every controller, with all project modules they import (e.g. the NN's ``casadi_mlp``),
-#: derived from the imports so that no file that generates loop code can be left out.
-LOOP_SOURCES = _source_closure([Path(__file__).resolve(),
-                                *sorted((_HERE / "controllers").glob("*.py"))])
+@functools.cache
+def loop_sources() -> tuple[Path, ...]:
+    """Sources whose content defines the generated loop (part of its cache key): this module
+    and every controller, with all project modules they import (e.g. the NN's
+    ``casadi_mlp``), derived from the imports so that no file that generates loop code can be
+    left out. Parsed on first use (``LOOP_SOURCES``): importing the module does not pay it."""
+    return _source_closure([Path(__file__).resolve(),
+                            *sorted((_HERE / "controllers").glob("*.py"))])
+
+
+def __getattr__(name: str) -> Any:
+    if name == "LOOP_SOURCES":
+        return loop_sources()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 #: gcc flags for the loop (-O3: 5 % faster than -O2 in discrete mode, same compile time).
 #: -fno-semantic-interposition lets gcc inline CasADi's generated
 #: fmin/fmax/sign helpers and -fno-math-errno the square roots; -freciprocal-math turns the
@@ -550,7 +560,7 @@ class ClosedLoop:
         timing, scheme, the constants' zero pattern, compiler, flags and (for -march=native)
         the CPU; not the inputs (parameters, Eq. 7 coefficients, gains, weights)."""
         h = hashlib.sha256()
-        for path in LOOP_SOURCES:
+        for path in loop_sources():
             h.update(path.read_bytes())
         hw = self.plant.hardware
         timing = {k: v for k, v in asdict(self.config).items() if k != "chunk"}
