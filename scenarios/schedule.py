@@ -130,7 +130,7 @@ class InputSchedule:
             if theta is not None:
                 p_ctrl = self._with_theta(p_ctrl, theta,
                                           revertible=not self.trainer.activating_rollback)
-                self.applied.append((k, f"online update {self.trainer.records[-1].index}"))
+                self.applied.append((k, f"online update {self.trainer.activations[-1][1]}"))
         return p_true, k_dist, p_ctrl
 
     def _with_theta(self, p_ctrl: NDArray[np.float64], theta: NDArray[np.float64],

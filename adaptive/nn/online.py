@@ -289,7 +289,9 @@ class OnlineTrainer:
         self.records: list[UpdateRecord] = []
         self.inject = inject
         self.detector = ResidualDetector(config.detector)
-        self.pending: tuple[int, MlpCompensator | None] | None = None
+        self.pending: tuple[int, MlpCompensator | None, int] | None = None
+        """Step, net and record index of the activation to come (a monitor's rollback may be
+        recorded after it, so the record is named, not taken as the last)."""
         self._probation: tuple[int, MlpCompensator | None, NDArray[np.float64], int] | None = None
         self._prev: MlpCompensator | None = None
         self.activations: list[tuple[int, int]] = []
@@ -323,9 +325,9 @@ class OnlineTrainer:
         """At step ``k``: the new weights if an accepted update takes effect now, else None."""
         if self.pending is None or self.pending[0] != k:
             return None
-        _, model = self.pending
+        _, model, index = self.pending
         self.pending = None
-        self._prev, rec = self.model_, self.records[-1]
+        self._prev, rec = self.model_, self.records[index]
         if self.config.probation_s > 0 and rec.status == "accepted":
             n = int(round(self.config.probation_s / self.dt))
             before = self._buf["err"][(self._buf_k >= k - n) & (self._buf_k < k)]
@@ -333,7 +335,7 @@ class OnlineTrainer:
                 self._probation = (k + n, self._prev, before.mean(axis=0), rec.index)
         self.model_ = model
         self.theta_ = self._theta(model)
-        self.activations.append((k, self.records[-1].index))
+        self.activations.append((k, index))
         self.detector.restart(k)
         self._alarm = self._alarm_open = False     # those alarms were about the previous net
         return self.theta_
@@ -345,14 +347,9 @@ class OnlineTrainer:
         if not self.activations:
             return                               # not weights of this trainer's
         index = self.activations[-1][1]
-        self.records.append(UpdateRecord(
-            index=len(self.records), trigger=f"monitor trip after update {index}",
-            t_data_end_s=k * self.dt, t_active_s=k * self.dt, window_start_s=k * self.dt,
-            n_train=0, n_holdout=0, iterations=0, train_loss_start=np.nan,
-            train_loss_end=np.nan, holdout_loss_old=np.nan, holdout_loss_new=np.nan,
-            max_abs_output=np.nan, status="rolled back",
-            reason="the runtime-assurance monitor tripped; the previous weights act at once",
-            compute_s=0.0, late=False))
+        self._record_rollback(f"monitor trip after update {index}", k, k, k,
+                              "the runtime-assurance monitor tripped; the previous weights "
+                              "act at once")
         log.warning("online update %d rolled back by the monitor at t = %.3f s", index,
                     k * self.dt)
         self.model_ = self._prev
@@ -362,11 +359,25 @@ class OnlineTrainer:
         self._alarm = self._alarm_open = False
         self._last_decision = k
 
+    def _record_rollback(self, trigger: str, kd: int, k_active: int, k_from: int,
+                         reason: str) -> int:
+        """Append the record of a rollback decided at ``kd`` on data from ``k_from``, acting at
+        ``k_active``; its index."""
+        index = len(self.records)
+        self.records.append(UpdateRecord(
+            index=index, trigger=trigger, t_data_end_s=kd * self.dt,
+            t_active_s=k_active * self.dt, window_start_s=k_from * self.dt, n_train=0,
+            n_holdout=0, iterations=0, train_loss_start=np.nan, train_loss_end=np.nan,
+            holdout_loss_old=np.nan, holdout_loss_new=np.nan, max_abs_output=np.nan,
+            status="rolled back", reason=reason, compute_s=0.0, late=False))
+        return index
+
     @property
     def activating_rollback(self) -> bool:
         """The latest activation returns earlier weights (a probation's rollback): they are
         not new weights the monitor may roll back to the ones they replace."""
-        return bool(self.records) and self.records[-1].status == "rolled back"
+        return bool(self.activations) and \
+            self.records[self.activations[-1][1]].status == "rolled back"
 
     # -- the sink ------------------------------------------------------------------------
     def __call__(self, start: int, signals: Mapping[str, NDArray[np.float64]]) -> None:
@@ -419,17 +430,13 @@ class OnlineTrainer:
         if worse <= self.config.rollback_margin or self.pending is not None:
             return
         k_active = kd + self.config.latency_steps
-        self.records.append(UpdateRecord(
-            index=len(self.records), trigger=f"probation of update {index}",
-            t_data_end_s=kd * self.dt, t_active_s=k_active * self.dt,
-            window_start_s=(k_end - n) * self.dt, n_train=0, n_holdout=0, iterations=0,
-            train_loss_start=np.nan, train_loss_end=np.nan, holdout_loss_old=np.nan,
-            holdout_loss_new=np.nan, max_abs_output=np.nan, status="rolled back",
-            reason=f"tracking error {100 * worse:.0f} % above the {self.config.probation_s:g} s "
-                   "before it acted", compute_s=0.0, late=False))
+        record = self._record_rollback(
+            f"probation of update {index}", kd, k_active, k_end - n,
+            f"tracking error {100 * worse:.0f} % above the {self.config.probation_s:g} s "
+            "before it acted")
         log.warning("online update %d rolled back at t = %.3f s: tracking error %.0f %% "
                     "higher", index, kd * self.dt, 100 * worse)
-        self.pending = (k_active, prev)
+        self.pending = (k_active, prev, record)
         self._last_decision = kd
 
     def _append(self, k: NDArray[np.int64], signals: Mapping[str, NDArray[np.float64]]) -> None:
@@ -487,8 +494,8 @@ class OnlineTrainer:
         n = int(round(self.config.replay_s / self.dt)) + replay.warmup
         sel = (kb >= kd - n) & (kb < kd)
         b = self._buf
-        pred = replay.predict(self.theta_, new.flat_parameters(), b["ref"][sel],
-                                   b["y"][sel], -target[sel])
+        pred = replay.predict(self.theta_, new.flat_parameters(), b["ref"][sel], b["y"][sel],
+                              -target[sel])
         return pred.worst_ratio()
 
     def _loss(self, model: MlpCompensator | None, X: NDArray[np.float64],
@@ -577,7 +584,7 @@ class OnlineTrainer:
                         "budget of %.1f ms (late)", index, kd * self.dt, 1e3 * compute,
                         1e3 * cfg.latency_steps * self.dt)
         if status == "accepted" and new is not None:
-            self.pending = (k_active, new)
+            self.pending = (k_active, new, index)
             if cfg.latency_steps == 0:
                 self.activate(k_active)
 

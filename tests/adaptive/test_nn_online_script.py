@@ -439,3 +439,31 @@ def test_a_replay_is_needed_and_fits_the_window() -> None:
         OnlineTrainer(config(replay_s=0.5), DT, net(1.0, -1.0))
     with pytest.raises(ValueError, match="replay_s = 3.0 must not exceed window_s = 2.0"):
         config(replay_s=3.0)
+
+
+def test_an_activation_after_a_monitor_rollback_is_its_own_update() -> None:
+    """Without a probation an update may wait for its activation while the monitor rolls the
+    previous one back: the activation is still that update's, and new (revertible)."""
+    def T(k: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.full(len(k), 2.0), np.full(len(k), -1.0)])
+
+    nets = {"N0": net(1.0, -1.0), "B": net(2.0, -1.0), "C": net(1.5, -1.0)}
+    err = {"N0": (1e-3, 1e-3), "B": (1e-3, 1e-3), "C": (1e-3, 1e-3)}
+    script = Script(T, err, nets, ["B", "C"])
+    # every candidate accepted untested (the fault-injection hook), acting 200 steps later
+    trainer = OnlineTrainer(config(period_s=1.0, probation_s=0.0), DT, nets["N0"],
+                            fit=script.fit, inject=lambda candidate, index: candidate)
+    k = 0
+    while k < 2500:
+        end = min((k // CHUNK + 1) * CHUNK, trainer.next_activation(k) or 10**9)
+        if k <= 2100 < end:
+            trainer.rolled_back(2100)        # B, acting since 1200, rolled back by the monitor
+        trainer(k, script.chunk(trainer, k, end - k))
+        k = end
+        trainer.activate(k)
+    # records: 0 B accepted (decided at 1000), 1 C accepted (2000), 2 B's rollback (2100);
+    # C acts at 2200 as update 1, with no probation, and the monitor may roll it back
+    assert [r.status for r in trainer.records] == ["accepted", "accepted", "rolled back"]
+    assert trainer.activations == [(1200, 0), (2200, 1)]
+    assert script.name(trainer.model_) == "C"
+    assert not trainer.activating_rollback
