@@ -83,6 +83,7 @@ from .rollout import (
     OK,
     CompiledRollout,
     driver_source,
+    python_steps,
     rollout_sizes,
     split_constant_parts,
 )
@@ -749,8 +750,9 @@ class ClosedLoop:
                     st = bound(m, x, ref[done:], base[done:], noise[done:], out[done:])
                     kept, code = st.kept, st.code
                 else:
-                    kept, code, x = self._python_steps(m, x, ref[done:], base[done:],
-                                                       noise[done:], consts, out[done:])
+                    st = python_steps(self.step, m, x, ref[done:], base[done:], noise[done:],
+                                      consts, out[done:], self._bounds())
+                    kept, code = st.kept, st.code
                 if code == BAD_SIGNAL:
                     bad = self._first_divergence(out[done + kept:done + kept + 1],
                                                  np.zeros((0, 0)), done + kept)
@@ -780,21 +782,6 @@ class ClosedLoop:
         signals = {name: data[:, 2 * j:2 * j + 2] for j, name in enumerate(self.signal_names)}
         t = (start_step + np.arange(data.shape[0], dtype=np.float64)) * self.config.dt
         return RolloutOutput(t, signals, x, status, message, done)
-
-    def _python_steps(self, m: int, x: NDArray[np.float64], ref: NDArray[np.float64],
-                      base: NDArray[np.float64], noise: NDArray[np.float64],
-                      consts: list[NDArray[np.float64]], out: NDArray[np.float64]
-                      ) -> tuple[int, int, NDArray[np.float64]]:
-        """``m`` steps of :attr:`step` from Python, with the C loop's checks and codes."""
-        for k in range(m):
-            xn, ys = self.step(x, ref[k], ref[k + 1], base[k], base[k + 1], noise[k], *consts)
-            out[k] = np.asarray(ys).ravel()
-            if self._first_divergence(out[k:k + 1], np.zeros((0, 0)), 0) is not None:
-                return k, BAD_SIGNAL, x
-            x = np.asarray(xn).ravel()
-            if not np.isfinite(x).all():
-                return k + 1, BAD_STATE, x
-        return m, OK, x
 
     def run_batch(self, x0: NDArray[np.float64], ref: NDArray[np.float64],
                   base: NDArray[np.float64], noise: NDArray[np.float64],

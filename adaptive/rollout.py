@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ["split_constant_parts", "driver_source", "rollout_sizes", "CompiledRollout",
-           "BoundRollout", "RunStatus", "STEP_INPUTS"]
+           "BoundRollout", "RunStatus", "STEP_INPUTS", "python_steps"]
 
 #: The step's inputs before its run constants, with their per-sample widths.
 STEP_INPUTS = ("X", "ref0", "ref1", "base0", "base1", "noise")
@@ -151,6 +151,24 @@ class RunStatus:
     code: int
     """0 ok, 1 a signal out of bounds at row ``kept``, 2 the state at sample ``kept`` not
     finite, 3 the step function failed at row ``kept``."""
+
+
+def python_steps(step: ca.Function, n: int, x: NDArray[np.float64], ref: NDArray[np.float64],
+                 base: NDArray[np.float64], noise: NDArray[np.float64],
+                 consts: list[NDArray[np.float64]], out: NDArray[np.float64],
+                 bound: NDArray[np.float64]) -> RunStatus:
+    """What ``loop_run`` does, from Python: ``n`` evaluations of ``step`` (the function before
+    :func:`split_constant_parts`, on the same rows), the same checks and status codes; ``x``
+    is overwritten with the state after the last good step."""
+    for k in range(n):
+        x_next, y = step(x, ref[k], ref[k + 1], base[k], base[k + 1], noise[k], *consts)
+        out[k] = np.asarray(y).ravel()
+        if not np.all(np.isfinite(out[k]) & (np.abs(out[k]) <= bound)):
+            return RunStatus(k, BAD_SIGNAL)
+        x[:] = np.asarray(x_next).ravel()
+        if not np.isfinite(x).all():
+            return RunStatus(k + 1, BAD_STATE)
+    return RunStatus(n, OK)
 
 
 class CompiledRollout:

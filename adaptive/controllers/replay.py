@@ -29,6 +29,7 @@ CasADi's virtual machine evaluates it); a replay of ``n`` steps is its ``mapaccu
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -41,7 +42,14 @@ from numpy.typing import NDArray
 
 from codegen import cache
 
-from ..rollout import CompiledRollout, RunStatus, driver_source, rollout_sizes, split_constant_parts
+from ..rollout import (
+    CompiledRollout,
+    RunStatus,
+    driver_source,
+    python_steps,
+    rollout_sizes,
+    split_constant_parts,
+)
 from .nn_adrc import NnAdrcController
 
 __all__ = ["ClosedLoopReplay", "ReplayPrediction"]
@@ -58,26 +66,6 @@ class _Sampled:
     dt: float
     mode: str = "discrete"
     delay_steps: int = 0
-
-
-def _python_rollout(step: ca.Function) -> Callable[..., RunStatus]:
-    """What :class:`~adaptive.rollout.CompiledRollout` does, by calling ``step`` per step."""
-
-    def run(n: int, x: NDArray[np.float64], ref: NDArray[np.float64], base: NDArray[np.float64],
-            noise: NDArray[np.float64], consts: list[NDArray[np.float64]],
-            out: NDArray[np.float64]) -> RunStatus:
-        for k in range(n):
-            x_next, e = step(x, ref[k], ref[k + 1], base[k], base[k + 1], noise[k], *consts)
-            out[k] = np.asarray(e).ravel()
-            x_next = np.asarray(x_next).ravel()
-            if not np.all(np.isfinite(out[k])):
-                return RunStatus(k, 1)
-            x[:] = x_next
-            if not np.all(np.isfinite(x_next)):
-                return RunStatus(k + 1, 2)
-        return RunStatus(n, 0)
-
-    return run
 
 
 @dataclass(frozen=True)
@@ -174,7 +162,7 @@ class ClosedLoopReplay:
         if entry.manifest.get("compiled"):
             return CompiledRollout(entry.path("replay.so"), entry.manifest["sizes"],
                                    np.full(2, np.inf))
-        return _python_rollout(step)
+        return functools.partial(python_steps, step, bound=np.full(2, np.inf))
 
     def _p(self, theta: NDArray[np.float64], prev: NDArray[np.float64] | None = None
            ) -> NDArray[np.float64]:

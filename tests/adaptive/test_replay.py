@@ -10,6 +10,7 @@ a run that installs it at that step.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 import pytest
@@ -98,13 +99,14 @@ def test_the_replay_predicts_a_candidate_installed_at_the_fork(setup, running, f
 
 
 def test_the_compiled_replay_equals_its_python_loop(setup, running):
-    from adaptive.controllers import replay as replay_mod
+    from adaptive.rollout import python_steps
 
     net, ctrl, s = running
     compiled = ClosedLoopReplay(ctrl, setup.nominal.to_vector(), ctrl.params())
     other = _net(net.layout, 2, 4.0).flat_parameters()
     a = compiled.predict(ctrl.theta_, other, *_window(s))
-    compiled._rollout = replay_mod._python_rollout(compiled._build_step())
+    compiled._rollout = functools.partial(python_steps, compiled._build_step(),
+                                          bound=np.full(2, np.inf))
     b = compiled.predict(ctrl.theta_, other, *_window(s))
     for name in ("mte_old", "mte_new", "peak_old", "peak_new"):
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-10)
