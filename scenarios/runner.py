@@ -124,16 +124,18 @@ class ScenarioSetup:
             raise ValueError(f"{self.scenario.path.name} has no IMU")
         return self.imu.error(self.base.values[:self.n], self.loop_config.dt)
 
-    def noise_window(self, k0: int, k1: int) -> NDArray[np.float64]:
+    def noise_window(self, k0: int, k1: int, base: NDArray[np.float64] | None = None
+                     ) -> NDArray[np.float64]:
         """Encoder noise of steps ``k0 .. k1-1``, shape (k1 - k0, 2) [rad]; with an IMU
         followed by its base errors (:attr:`imu_error`), shape (k1 - k0, 14); with sensor
         faults, those applied (:meth:`scenarios.faults.SensorFaults.apply`, the hold flags
-        last)."""
+        last). ``base``: the base motion of those steps if the caller has it already."""
         enc = self._encoder_noise(k0, k1)
         imu = None if self.imu is None else self.imu_error[k0:k1]
         if self.faults is not None:
-            base = None if imu is None else self.base_stream.window(k0, k1)
-            return self.faults.apply(k0, enc, imu, base)
+            if imu is not None and base is None:
+                base = self.base_stream.window(k0, k1)
+            return self.faults.apply(k0, enc, imu, None if imu is None else base)
         return enc if imu is None else np.hstack([enc, imu])
 
     def _encoder_noise(self, k0: int, k1: int) -> NDArray[np.float64]:
@@ -157,7 +159,8 @@ class ScenarioSetup:
         t = self.loop_config.dt * np.arange(k0, k1 + 1, dtype=np.float64)
         if floor:
             return self.reference(t), np.zeros((t.size, 12)), np.zeros((k1 - k0, self.n_noise))
-        return self.reference(t), self.base_stream.window(k0, k1 + 1), self.noise_window(k0, k1)
+        base = self.base_stream.window(k0, k1 + 1)
+        return self.reference(t), base, self.noise_window(k0, k1, base[:-1])
 
     @functools.cached_property
     def t(self) -> NDArray[np.float64]:
