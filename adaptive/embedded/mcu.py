@@ -25,7 +25,8 @@ from numpy.typing import NDArray
 from .mcu_build import build_host, build_mcu, toolchain_missing
 from .mcu_emulator import FLASH_BASE, FLASH_SIZE, RAM_BASE, RAM_SIZE, Cortexm4Emulator
 
-__all__ = ["CPU_HZ", "McuProfile", "memory_footprint", "measure_mcu", "profile_mcu"]
+__all__ = ["CPU_HZ", "McuProfile", "measure_mcu", "memory_footprint", "profile_mcu",
+           "toolchain_available"]
 
 #: STM32F405 core clock [Hz].
 CPU_HZ = 168e6
@@ -35,7 +36,7 @@ _METHOD = (
     "hard float, -O2 -ffp-contract=off -fno-math-errno, --gc-sections (sqrtf/fabsf as "
     "vsqrt/vabs.f32; fminf/fmaxf/memcpy and soft-float helpers from zig's compiler_rt); run in "
     "unicorn's Cortex-M4 model on the recording's inputs (float32), one gimbal_ctrl_step per "
-    "sample after gimbal_ctrl_init on the first. Instructions counted per basic block "
+    "sample after gimbal_ctrl_init on its init_inputs. Instructions counted per basic block "
     "(Capstone). Cycles: Cortex-M4 TRM counts per instruction class (ALU/MUL 1, LDR/STR 2, "
     "LDM/STM/PUSH/POP 1+N, taken branch 1+2, VADD/VMUL.F32 1, VMLA/VFMA 3, VDIV/VSQRT 14, "
     "VLDR/VSTR 2, SDIV 12); cycles_per_step_estimate: flash at 168 MHz with 5 wait states and "
@@ -103,6 +104,12 @@ class McuProfile:
         }
 
 
+def toolchain_available() -> bool:
+    """Whether the cross-compiler, emulator and host compiler are installed (see
+    :func:`adaptive.embedded.mcu_build.toolchain_missing` for what is missing)."""
+    return toolchain_missing() is None
+
+
 def measure_mcu(export_dir: Path, n_steps: int | None = None,
                 build_dir: Path | None = None) -> dict[str, Any]:
     """Measure a single-precision controller export on an emulated STM32F405 (Cortex-M4F).
@@ -112,7 +119,8 @@ def measure_mcu(export_dir: Path, n_steps: int | None = None,
     export_dir : Path
         A folder that follows the export contract: ``gimbal_ctrl.h`` with
         ``typedef float gimbal_real``, the library's ``*.c``, ``recording.bin`` and
-        ``recording.json``.
+        ``recording.json`` (``n_samples``, ``dt_s``; ``init_inputs``, the inputs of
+        ``gimbal_ctrl_init``, default the first sample's).
     n_steps : int, optional
         Steps to run, from the recording's start (default: all of its samples).
     build_dir : Path, optional
@@ -195,7 +203,7 @@ def memory_footprint(elf: Path) -> tuple[int, int, dict[str, int]]:
 
 
 def _profile(export_dir: Path, n_steps: int | None, build: Path) -> McuProfile:
-    inputs, dt = _recording_inputs(export_dir, n_steps)
+    rows, init, dt = _recording_inputs(export_dir, n_steps)
     elf = build_mcu(export_dir, build)
     emulator = Cortexm4Emulator(elf)
     n_in, n_out, real_size = (int(v) for v in np.frombuffer(emulator.read("mcu_sizes", 12),
@@ -203,17 +211,21 @@ def _profile(export_dir: Path, n_steps: int | None, build: Path) -> McuProfile:
     if real_size != 4:
         raise ValueError(f"{export_dir / 'gimbal_ctrl.h'}: gimbal_real is {real_size} bytes; "
                          "the MCU measurement takes a --precision single export (float)")
-    if inputs.shape[1] < n_in:
-        raise ValueError(f"{export_dir / 'recording.bin'}: {inputs.shape[1]} columns, fewer "
-                         f"than GIMBAL_N_IN = {n_in}")
-    inputs = np.ascontiguousarray(inputs[:, :n_in], dtype="<f4")
+    if rows.shape[1] <= n_in:
+        raise ValueError(f"{export_dir / 'recording.bin'}: {rows.shape[1]} columns, not "
+                         f"GIMBAL_N_IN = {n_in} inputs and the outputs")
+    if init is not None and init.shape != (n_in,):
+        raise ValueError(f"{export_dir / 'recording.json'}: init_inputs has {init.size} "
+                         f"values, not GIMBAL_N_IN = {n_in}")
+    inputs = np.ascontiguousarray(rows[:, :n_in], dtype="<f4")
+    first = inputs[0] if init is None else init.astype("<f4")
 
     outputs = np.empty((len(inputs), n_out), dtype="<f4")
     instructions = np.empty(len(inputs), dtype=np.int64)
     zero_wait = np.empty(len(inputs), dtype=np.int64)
     flash_cycles = np.empty(len(inputs))
     worst = None
-    emulator.write("mcu_in", inputs[0].tobytes())
+    emulator.write("mcu_in", first.tobytes())
     emulator.call("mcu_init")
     for k, row in enumerate(inputs):
         emulator.write("mcu_in", row.tobytes())
@@ -225,7 +237,7 @@ def _profile(export_dir: Path, n_steps: int | None, build: Path) -> McuProfile:
             worst = cost
     assert worst is not None  # inputs has at least one row (_recording_inputs)
 
-    host = _host_outputs(export_dir, build, inputs, n_out)
+    host = _host_outputs(export_dir, build, np.vstack([first, inputs]), n_out)
     equal = bool(np.array_equal(outputs, host, equal_nan=True))
     both = np.isfinite(outputs) & np.isfinite(host)
     diff = float(np.max(np.abs(outputs[both].astype(np.float64) - host[both]), initial=0.0))
@@ -242,38 +254,43 @@ def _profile(export_dir: Path, n_steps: int | None, build: Path) -> McuProfile:
         unclassified=tuple(sorted(worst.unclassified)))
 
 
-def _recording_inputs(export_dir: Path, n_steps: int | None) -> tuple[NDArray[Any], float]:
-    """The recording's rows [n_steps, columns] (float64) and its period [s]."""
+def _recording_inputs(export_dir: Path, n_steps: int | None
+                      ) -> tuple[NDArray[Any], NDArray[Any] | None, float]:
+    """The recording's rows [n_steps, columns] (float64), its ``init_inputs`` (None: start
+    from the first row) and its period [s]."""
     meta_path, data_path = export_dir / "recording.json", export_dir / "recording.bin"
     meta = json.loads(meta_path.read_text())
-    for key in ("n_samples", "dt"):
-        if key not in meta:
-            raise ValueError(f"{meta_path}: no field {key!r}")
-    n_samples, dt = int(meta["n_samples"]), float(meta["dt"])
+    dt_key = next((key for key in ("dt_s", "dt") if key in meta), None)
+    if "n_samples" not in meta or dt_key is None:
+        raise ValueError(f"{meta_path}: needs the fields 'n_samples' and 'dt_s' (or 'dt')")
+    n_samples, dt = int(meta["n_samples"]), float(meta[dt_key])
     if n_samples < 1 or not dt > 0:
-        raise ValueError(f"{meta_path}: n_samples = {n_samples} and dt = {dt}; need >= 1 and > 0")
+        raise ValueError(f"{meta_path}: n_samples = {n_samples} and {dt_key} = {dt}; "
+                         "need >= 1 and > 0")
     data = np.fromfile(data_path, dtype="<f8")
     if data.size % n_samples:
         raise ValueError(f"{data_path}: {data.size} float64 values are not n_samples = "
                          f"{n_samples} rows ({meta_path})")
     rows = data.reshape(n_samples, -1)
+    init = np.asarray(meta["init_inputs"], dtype=np.float64) if "init_inputs" in meta else None
     if n_steps is None:
-        return rows, dt
+        return rows, init, dt
     if not 1 <= n_steps <= n_samples:
         raise ValueError(f"n_steps = {n_steps}: need 1 <= n_steps <= {n_samples} "
                          f"(the samples of {data_path})")
-    return rows[:n_steps], dt
+    return rows[:n_steps], init, dt
 
 
 def _host_outputs(export_dir: Path, build: Path, inputs: NDArray[Any],
                   n_out: int) -> NDArray[np.float32]:
+    """Outputs of the host twin: ``inputs`` holds the init inputs, then one row per step."""
     executable = build_host(export_dir, build)
     inputs.tofile(build / "inputs.f32")
     proc = subprocess.run([str(executable), "inputs.f32", "outputs.f32"], cwd=build,
                           capture_output=True, text=True, check=False)
     if proc.returncode:
         raise RuntimeError(f"{executable} failed (exit {proc.returncode}): {proc.stderr}")
-    return np.fromfile(build / "outputs.f32", dtype="<f4").reshape(len(inputs), n_out)
+    return np.fromfile(build / "outputs.f32", dtype="<f4").reshape(len(inputs) - 1, n_out)
 
 
 def _median_max(values: NDArray[Any]) -> dict[str, float]:

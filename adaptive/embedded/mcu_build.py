@@ -1,19 +1,26 @@
 """Builds of an exported controller for the MCU measurement: Cortex-M4F ELF and host twin.
 
 Both builds compile the export's library (every ``*.c`` of its folder except ``main.c`` and
-``check.c``) with the same driver (:data:`DRIVER_C`): ``mcu_init`` sets the default parameters
-and initialises the state from the inputs in ``mcu_in``; each ``mcu_step`` runs one
-``gimbal_ctrl_step`` from ``mcu_in`` to ``mcu_out``.
+``check.c``) with the same driver (``DRIVER_C`` of :mod:`adaptive.embedded.mcu_sources`):
+``mcu_init`` sets the default parameters and initialises the state from the inputs in
+``mcu_in`` (the recording's ``init_inputs``); each ``mcu_step`` runs one ``gimbal_ctrl_step``
+from ``mcu_in`` to ``mcu_out``.
 
 - Cortex-M4F: ``python -m ziglang cc`` (clang) for ``thumb-freestanding-eabihf``, CPU
   ``cortex_m4+vfp4d16sp`` (the FPv4-SP-D16 FPU, hard-float ABI), ``-O2``, sections collected
-  by ``--gc-sections`` and the linker script :data:`LINKER_SCRIPT` (STM32F405 map). A bare-metal
-  target has no C library: :data:`LIBC_HEADERS` declare the few functions a controller may use,
-  ``-fno-math-errno`` lets clang emit ``sqrtf`` and ``fabsf`` as the FPU's ``vsqrt.f32`` and
-  ``vabs.f32``, and zig's compiler_rt (linked by default) supplies ``fminf``/``fmaxf``,
-  ``memcpy``/``memset`` and the soft-float helpers of any double-precision arithmetic.
-- Host: gcc with the same language flags; a small ``main`` streams float32 inputs through the
-  driver and writes the outputs.
+  by ``--gc-sections`` and the linker script ``LINKER_SCRIPT`` (STM32F405 map). A bare-metal
+  target has no C library: ``LIBC_HEADERS`` declare the functions a controller may use; their
+  ``math.h`` maps ``sqrtf`` and ``fabsf`` to clang's builtins (zig compiles freestanding code,
+  which would call them), which ``-fno-math-errno`` makes the FPU's ``vsqrt.f32`` and
+  ``vabs.f32`` (as arm-none-eabi-gcc emits them). zig's compiler_rt (linked by default)
+  supplies the rest of libm (``fminf``/``fmaxf``, ...), ``memcpy``/``memset`` and the
+  soft-float helpers of any double-precision arithmetic. ``MCU_LIBM_C`` supplies ``sinf``,
+  ``cosf`` and ``powf`` in single precision: compiler_rt has no ``powf``, and its (musl)
+  ``sinf``/``cosf`` evaluate in double, soft-float on the M4F, where a firmware would link
+  newlib's float versions.
+- Host: gcc with the same language flags, the same driver and ``MCU_LIBM_C`` (both builds
+  evaluate the same functions; glibc's for the rest); a small ``main`` (``HOST_MAIN_C``)
+  streams float32 inputs through the driver and writes the outputs.
 
 Both builds use ``-ffp-contract=off``: without it clang fuses ``a * b + c`` into ``vfma.f32``
 (one rounding) where gcc on x86-64 rounds twice, and the outputs would differ by rounding.
@@ -29,16 +36,21 @@ import subprocess
 import sys
 from pathlib import Path
 
-__all__ = ["COMMON_FLAGS", "DRIVER_C", "HOST_MAIN_C", "LIBC_HEADERS", "LINKER_SCRIPT",
-           "MCU_FLAGS", "STACK_RESERVE", "build_host", "build_mcu", "cross_compile",
+from .mcu_sources import (
+    DRIVER_C,
+    HOST_MAIN_C,
+    LIBC_HEADERS,
+    LINKER_SCRIPT,
+    MCU_LIBM_C,
+    STACK_RESERVE,
+)
+
+__all__ = ["COMMON_FLAGS", "MCU_FLAGS", "build_host", "build_mcu", "cross_compile",
            "library_sources", "toolchain_missing"]
 
 #: Python packages of the measurement (import name -> distribution name).
 _PACKAGES = {"ziglang": "ziglang", "unicorn": "unicorn", "capstone": "capstone",
              "elftools": "pyelftools"}
-#: Stack reserved by the linker script [bytes]; the measurement reports the part a run uses.
-STACK_RESERVE = 16 * 1024
-
 #: Language and floating-point flags of both builds.
 COMMON_FLAGS = ["-std=c99", "-O2", "-ffp-contract=off", "-fno-math-errno"]
 #: Target flags of the Cortex-M4F build.
@@ -48,123 +60,6 @@ MCU_FLAGS = ["-target", "thumb-freestanding-eabihf", "-mcpu=cortex_m4+vfp4d16sp"
 
 #: Symbols the linker keeps (``--gc-sections`` drops what they do not reach).
 _DRIVER_ROOTS = "mcu_init mcu_step mcu_set_params mcu_sizes"
-
-#: Linker script; ``{roots}`` are the symbols kept, ``{stack}`` the stack reserved [bytes].
-LINKER_SCRIPT = """\
-/* STM32F405: 1 MB flash, 128 KB SRAM1+2. No vector table or startup code: the emulator loads
-   each section at its run address and calls the driver's functions itself. */
-EXTERN({roots})
-MEMORY {{
-  FLASH (rx) : ORIGIN = 0x08000000, LENGTH = 1024K
-  RAM (rwx)  : ORIGIN = 0x20000000, LENGTH = 128K
-}}
-SECTIONS {{
-  .text : {{ *(.text*) }} > FLASH
-  .rodata : ALIGN(4) {{ *(.rodata*) }} > FLASH
-  .ARM.exidx : {{ *(.ARM.exidx*) }} > FLASH
-  .data : ALIGN(4) {{ *(.data*) }} > RAM AT > FLASH
-  .bss (NOLOAD) : ALIGN(4) {{ *(.bss*) *(COMMON) }} > RAM
-  .stack (NOLOAD) : ALIGN(8) {{
-    _stack_bottom = .;
-    . = . + {stack};
-    _stack_top = .;
-  }} > RAM
-}}
-"""
-
-#: The C library headers a bare-metal controller may include (a controller needs no more).
-LIBC_HEADERS = {
-    "math.h": """\
-#ifndef MCU_MATH_H
-#define MCU_MATH_H
-float sqrtf(float); float fabsf(float); float fminf(float, float); float fmaxf(float, float);
-float copysignf(float, float); float floorf(float); float ceilf(float); float roundf(float);
-double sqrt(double); double fabs(double); double fmin(double, double);
-double fmax(double, double); double copysign(double, double); double floor(double);
-double ceil(double); double round(double);
-#define INFINITY (__builtin_inff())
-#define NAN (__builtin_nanf(""))
-#define HUGE_VAL (__builtin_huge_val())
-#define HUGE_VALF (__builtin_huge_valf())
-#define isnan(x) __builtin_isnan(x)
-#define isinf(x) __builtin_isinf(x)
-#define isfinite(x) __builtin_isfinite(x)
-#define signbit(x) __builtin_signbit(x)
-#endif
-""",
-    "string.h": """\
-#ifndef MCU_STRING_H
-#define MCU_STRING_H
-#include <stddef.h>
-void *memcpy(void *, const void *, size_t); void *memmove(void *, const void *, size_t);
-void *memset(void *, int, size_t); int memcmp(const void *, const void *, size_t);
-#endif
-""",
-    "assert.h": """\
-#ifndef MCU_ASSERT_H
-#define MCU_ASSERT_H
-#define assert(e) ((void)0)
-#define static_assert _Static_assert
-#endif
-""",
-    "stdlib.h": """\
-#ifndef MCU_STDLIB_H
-#define MCU_STDLIB_H
-#include <stddef.h>
-int abs(int);
-#endif
-""",
-}
-
-DRIVER_C = """\
-/* MCU measurement driver: the emulator (or host_main.c) writes mcu_in, calls mcu_init once,
-   then mcu_step once per sample and reads mcu_out. */
-#include "gimbal_ctrl.h"
-
-const int mcu_sizes[3] = {GIMBAL_N_IN, GIMBAL_N_OUT, (int)sizeof(gimbal_real)};
-gimbal_ctrl_inputs mcu_in;
-gimbal_ctrl_outputs mcu_out;
-static gimbal_ctrl_state mcu_state;
-static gimbal_ctrl_params mcu_params;
-
-void mcu_init(void) {
-  gimbal_ctrl_params_default(&mcu_params);
-  gimbal_ctrl_init(&mcu_state, &mcu_params, &mcu_in);
-}
-
-void mcu_step(void) { gimbal_ctrl_step(&mcu_state, &mcu_params, &mcu_in, &mcu_out); }
-
-/* Linked so that flash counts the parameter update a trainer would call. */
-int mcu_set_params(const gimbal_real *p) {
-  return gimbal_ctrl_set_params(&mcu_params, p, GIMBAL_N_PARAMS);
-}
-"""
-
-HOST_MAIN_C = """\
-/* Host twin of the emulator: streams argv[1] (inputs, [n, GIMBAL_N_IN] of gimbal_real)
-   through the driver into argv[2] (outputs, [n, GIMBAL_N_OUT]). */
-#include <stdio.h>
-#include "gimbal_ctrl.h"
-
-extern gimbal_ctrl_inputs mcu_in;
-extern gimbal_ctrl_outputs mcu_out;
-void mcu_init(void);
-void mcu_step(void);
-
-int main(int argc, char **argv) {
-  if (argc != 3) return 2;
-  FILE *in = fopen(argv[1], "rb"), *out = fopen(argv[2], "wb");
-  if (!in || !out) return 2;
-  long k = 0;
-  while (fread(&mcu_in, sizeof mcu_in, 1, in) == 1) {
-    if (k++ == 0) mcu_init();
-    mcu_step();
-    if (fwrite(&mcu_out, sizeof mcu_out, 1, out) != 1) return 3;
-  }
-  fclose(in);
-  return fclose(out) != 0;
-}
-"""
 
 
 def toolchain_missing() -> str | None:
@@ -206,7 +101,7 @@ def library_sources(export_dir: Path) -> list[Path]:
 
 def cross_compile(sources: list[Path], elf: Path, include_dirs: tuple[Path, ...] = (),
                   entry: str | None = None) -> Path:
-    """Compile and link C or assembly sources into a Cortex-M4F ELF with :data:`LINKER_SCRIPT`.
+    """Compile and link C or assembly sources into a Cortex-M4F ELF (``LINKER_SCRIPT``).
 
     Parameters
     ----------
@@ -262,7 +157,9 @@ def build_mcu(export_dir: Path, build: Path) -> Path:
     """
     build.mkdir(parents=True, exist_ok=True)
     (build / "mcu_driver.c").write_text(DRIVER_C)
-    return cross_compile([build / "mcu_driver.c", *library_sources(export_dir)],
+    (build / "mcu_libm.c").write_text(MCU_LIBM_C)
+    return cross_compile([build / "mcu_driver.c", build / "mcu_libm.c",
+                          *library_sources(export_dir)],
                          build / "mcu.elf", include_dirs=(Path(export_dir),))
 
 
@@ -283,13 +180,15 @@ def build_host(export_dir: Path, build: Path) -> Path:
     """
     build.mkdir(parents=True, exist_ok=True)
     (build / "mcu_driver.c").write_text(DRIVER_C)
+    (build / "mcu_libm.c").write_text(MCU_LIBM_C)
     (build / "host_main.c").write_text(HOST_MAIN_C)
     gcc = shutil.which("gcc")
     if gcc is None:
         raise RuntimeError("MCU measurement: no gcc on the PATH for the host build")
     executable = build / "mcu_host"
     _run([gcc, *COMMON_FLAGS, f"-I{export_dir}", str(build / "host_main.c"),
-          str(build / "mcu_driver.c"), *map(str, library_sources(export_dir)),
+          str(build / "mcu_driver.c"), str(build / "mcu_libm.c"),
+          *map(str, library_sources(export_dir)),
           "-o", str(executable), "-lm"], build, "building the host twin")
     return executable
 

@@ -9,7 +9,10 @@ API, with a recording of seeded inputs.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import json
+import re
 import struct
 from pathlib import Path
 
@@ -17,7 +20,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from adaptive.embedded import mcu_build
+from adaptive.embedded import mcu_sources
 from adaptive.embedded.mcu import measure_mcu, memory_footprint, profile_mcu
 from adaptive.embedded.mcu_build import cross_compile, toolchain_missing
 
@@ -32,7 +35,8 @@ DT = 1e-3
 
 
 def fixture_step() -> ca.Function:
-    """(x[6], p[N_PARAMS], in[4]) -> (x_next[6], out[2]): two-axis ESO with fal + ReLU MLP."""
+    """(x[6], p[N_PARAMS], in[4]) -> (x_next[6], out[2]): two-axis ESO with fal (sqrt, pow),
+    a sin/cos term and a ReLU MLP."""
     x, p, u_in = ca.SX.sym("x", N_STATE), ca.SX.sym("p", N_PARAMS), ca.SX.sym("in", N_IN)
     beta1, beta2, beta3, b0 = (p[N_WEIGHTS + i] for i in range(4))
     delta = 0.01
@@ -42,7 +46,11 @@ def fixture_step() -> ca.Function:
         e = z1 - u_in[axis]
         fal = ca.if_else(ca.fabs(e) > delta, ca.sqrt(ca.fabs(e)) * ca.sign(e),
                          e / np.sqrt(delta))
-        x_next += [z1 + DT * (z2 - beta1 * e), z2 + DT * (z3 - beta2 * fal), z3 - DT * beta3 * fal]
+        fal3 = ca.if_else(ca.fabs(e) > delta, ca.power(ca.fabs(e), 0.25) * ca.sign(e),
+                          e / delta**0.75)
+        gravity = 0.1 * ca.sin(u_in[axis]) * ca.cos(u_in[1 - axis])
+        x_next += [z1 + DT * (z2 - beta1 * e), z2 + DT * (z3 - beta2 * fal + gravity),
+                   z3 - DT * beta3 * fal3]
         errors.append(u_in[2 + axis] - z1)
         features += [e, z2]
     features += errors
@@ -128,6 +136,9 @@ def write_fixture_export(folder: Path, real: str, n_samples: int) -> np.ndarray:
     gen = ca.CodeGenerator("fixture_step.c", {"casadi_real": real, "with_header": False})
     gen.add(step)
     gen.generate(str(folder) + "/")
+    # As the export does: single-precision libm names (CasADi writes the double ones).
+    code = folder / "fixture_step.c"
+    code.write_text(re.sub(r"\b(sqrt|sin|cos|pow|fabs|fmax|fmin)\(", r"\1f(", code.read_text()))
     rng = np.random.default_rng(20261220)
     params = np.concatenate([rng.normal(0.0, 0.3, N_WEIGHTS), [300.0, 3e4, 1e6, 50.0]])
     (folder / "gimbal_ctrl.h").write_text(HEADER.format(
@@ -141,8 +152,9 @@ def write_fixture_export(folder: Path, real: str, n_samples: int) -> np.ndarray:
     inputs = np.column_stack([0.02 * np.sin(9 * t), 0.01 * np.cos(5 * t),
                               np.full_like(t, 0.005), -0.004 + 0.003 * np.sin(3 * t)])
     inputs[:, :2] += rng.normal(0.0, 2e-3, (n_samples, 2))  # noise across fal's delta
+    init_inputs = [0.05, -0.03, 0.0, 0.0]  # the state starts away from the first sample's
     x = np.zeros(N_STATE)
-    x[0], x[3] = inputs[0, 0], inputs[0, 1]
+    x[0], x[3] = init_inputs[0], init_inputs[1]
     outputs = np.empty((n_samples, N_OUT))
     for k, row in enumerate(inputs):
         x_next, out = step(x, params.astype(np.float32), row)
@@ -151,7 +163,7 @@ def write_fixture_export(folder: Path, real: str, n_samples: int) -> np.ndarray:
     recording.astype("<f8").tofile(folder / "recording.bin")
     (folder / "recording.json").write_text(json.dumps({
         "columns": ["psi_meas", "theta_meas", "psi_ref", "theta_ref", "u_psi", "u_theta"],
-        "n_samples": n_samples, "dt": DT}))
+        "n_samples": n_samples, "dt_s": DT, "init_inputs": init_inputs}))
     return recording
 
 
@@ -174,12 +186,15 @@ def test_emulated_steps_equal_the_host_build_and_follow_the_recording(fixture_ex
         >= 560
     assert profile.worst_step_classes["fp_div_sqrt"] >= 2  # the two fal square roots
     assert profile.unclassified == ()
+    # Single precision runs on the FPU: no soft-float double helper in the step.
+    assert not [f for f in profile.worst_step_functions if f.startswith("__aeabi_d")]
+    assert {"sinf", "cosf", "powf", "fixture_step"} <= set(profile.worst_step_functions)
     assert profile.cycles_zero_wait.min() >= profile.instructions.min()
     assert np.all(profile.cycles_flash >= profile.cycles_zero_wait)
     # Flash holds the default parameter table once, RAM its two buffers and the driver's I/O.
     assert profile.sections[".rodata"] >= 4 * N_PARAMS
     assert profile.sections[".bss"] >= 2 * 4 * N_PARAMS + 4 * (N_STATE + N_IN + N_OUT)
-    assert 0 < profile.stack_bytes < mcu_build.STACK_RESERVE
+    assert 0 < profile.stack_bytes < mcu_sources.STACK_RESERVE
 
 
 @needs_toolchain
@@ -325,9 +340,82 @@ def test_flash_and_ram_match_the_section_headers(tmp_path):
     by_name = {name: (kind, flags, size) for name, kind, flags, size in section_headers(elf)}
     # Closed forms: the three arrays are the only data; the stack is reserved, not counted.
     assert by_name[".rodata"][2] == 400 and by_name[".data"][2] == 40
-    assert by_name[".bss"][2] == 200 and by_name[".stack"][2] == mcu_build.STACK_RESERVE
+    assert by_name[".bss"][2] == 200 and by_name[".stack"][2] == mcu_sources.STACK_RESERVE
     text = by_name[".text"][2]
     exidx = by_name.get(".ARM.exidx", (0, 0, 0))[2]
     assert flash == text + 400 + exidx + 40  # size's text + data for an embedded image
     assert static_ram == 40 + 200
     assert sections[".text"] == text
+
+
+LIBM_C = """\
+#include <math.h>
+float ax[256], ay[256], r_pow[256], r_sin[256], r_cos[256];
+void libm_all(int n) {
+  for (int i = 0; i < n; ++i) {
+    r_pow[i] = powf(ax[i], ay[i]);
+    r_sin[i] = sinf(ax[i]);
+    r_cos[i] = cosf(ax[i]);
+  }
+}
+"""
+
+
+def ulps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance in float32 units in the last place (0 for two NaNs or two zeros)."""
+    def ordered(v: np.ndarray) -> np.ndarray:
+        i = v.astype(np.float32).view(np.int32).astype(np.int64)
+        return np.where(i < 0, -(i & 0x7FFFFFFF), i)
+    d = np.abs(ordered(a) - ordered(b))
+    return np.where(np.isnan(a) & np.isnan(b), 0, np.where(np.isnan(a) | np.isnan(b), 2**31, d))
+
+
+@needs_toolchain
+def test_the_bare_metal_libm_equals_its_host_twin_and_is_within_2_ulp_of_glibc(tmp_path, rng):
+    import subprocess
+
+    from adaptive.embedded.mcu_build import COMMON_FLAGS
+    from adaptive.embedded.mcu_emulator import Cortexm4Emulator
+
+    (tmp_path / "mcu_libm.c").write_text(mcu_sources.MCU_LIBM_C)
+    (tmp_path / "libm_all.c").write_text(LIBM_C)
+    elf = cross_compile([tmp_path / "mcu_libm.c", tmp_path / "libm_all.c"],
+                        tmp_path / "libm.elf", entry="libm_all")
+    subprocess.run(["gcc", *COMMON_FLAGS, "-shared", "-fPIC", "mcu_libm.c", "-o", "twin.so",
+                    "-lm"], cwd=tmp_path, check=True)
+    inf, nan = np.inf, np.nan
+    special = [(0.0, -1.0), (-0.0, -3.0), (-0.0, 3.0), (-0.0, 2.0), (-0.0, -0.5), (inf, -2.0),
+               (-inf, 3.0), (-inf, -3.0), (-inf, 0.5), (-1.0, inf), (-2.0, inf), (-0.5, inf),
+               (0.5, -inf), (-2.0, 3.0), (-2.0, 0.5), (nan, 0.0), (1.0, nan), (nan, 2.0),
+               (2.0, 0.5), (1e-30, 0.25), (1e-42, 0.5), (3.0, 200.0), (0.1, 300.0)]
+    x = np.concatenate([[a for a, _ in special], 10 ** rng.uniform(-7, 1, 110),
+                        rng.uniform(-10, 10, 100), rng.uniform(-2e4, 2e4, 23)]).astype(np.float32)
+    y = np.concatenate([[b for _, b in special], rng.choice([0.25, 0.5, 0.75, 1.5], 110),
+                        rng.integers(-5, 6, 123)]).astype(np.float32)
+    emulator = Cortexm4Emulator(elf)
+    emulator.write("ax", x.tobytes())
+    emulator.write("ay", y.tobytes())
+    emulator.call("libm_all", (len(x),))
+    glibc = ctypes.CDLL(ctypes.util.find_library("m"))
+    twin = ctypes.CDLL(str(tmp_path / "twin.so"))
+    for name, n_args in (("powf", 2), ("sinf", 1), ("cosf", 1)):
+        got = np.frombuffer(emulator.read(f"r_{name[:3]}", 4 * len(x)), dtype=np.float32)
+        results = []
+        for lib in (twin, glibc):
+            fn = getattr(lib, name)
+            fn.restype, fn.argtypes = ctypes.c_float, (ctypes.c_float,) * n_args
+            args = zip(x, y, strict=True) if n_args == 2 else ((a,) for a in x)
+            results.append(np.array([fn(*a) for a in args], dtype=np.float32))
+        host, reference = results
+        assert np.all(ulps(got, host) == 0), name  # the host twin computes the same bits
+        error = ulps(got, reference)
+        if name == "powf":
+            # fal's exponents to 1 ulp; integer ones up to 5 carry log2's error times |y|.
+            fal = np.abs(y) <= 1.5
+            assert error[fal].max() <= 1 and error.max() <= 3
+            k = len(special)  # C99 Annex F's special cases exactly, signed zeros included
+            assert np.all(error[:k] == 0)
+            number = ~np.isnan(reference[:k])
+            assert np.array_equal(np.signbit(got[:k][number]), np.signbit(reference[:k][number]))
+        else:
+            assert error.max() <= 2, (name, x[error > 2])
