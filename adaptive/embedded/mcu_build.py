@@ -45,7 +45,7 @@ from .mcu_sources import (
     STACK_RESERVE,
 )
 
-__all__ = ["COMMON_FLAGS", "MCU_FLAGS", "build_host", "build_mcu", "cross_compile",
+__all__ = ["COMMON_FLAGS", "HOST_FLAGS", "MCU_FLAGS", "build_host", "build_mcu", "cross_compile",
            "library_sources", "toolchain_missing"]
 
 #: Python packages of the measurement (import name -> distribution name).
@@ -53,6 +53,9 @@ _PACKAGES = {"ziglang": "ziglang", "unicorn": "unicorn", "capstone": "capstone",
              "elftools": "pyelftools"}
 #: Language and floating-point flags of both builds.
 COMMON_FLAGS = ["-std=c99", "-O2", "-ffp-contract=off", "-fno-math-errno"]
+#: Host-only: gcc would fuse sinf and cosf of one angle into glibc's sincosf, bypassing the
+#: shared single-precision libm (MCU_LIBM_C).
+HOST_FLAGS = ["-fno-builtin-sinf", "-fno-builtin-cosf", "-fno-builtin-powf"]
 #: Target flags of the Cortex-M4F build.
 MCU_FLAGS = ["-target", "thumb-freestanding-eabihf", "-mcpu=cortex_m4+vfp4d16sp",
              "-mfloat-abi=hard", "-fomit-frame-pointer", "-ffunction-sections",
@@ -186,7 +189,7 @@ def build_host(export_dir: Path, build: Path) -> Path:
     if gcc is None:
         raise RuntimeError("MCU measurement: no gcc on the PATH for the host build")
     executable = build / "mcu_host"
-    _run([gcc, *COMMON_FLAGS, f"-I{export_dir}", str(build / "host_main.c"),
+    _run([gcc, *COMMON_FLAGS, *HOST_FLAGS, f"-I{export_dir}", str(build / "host_main.c"),
           str(build / "mcu_driver.c"), str(build / "mcu_libm.c"),
           *map(str, library_sources(export_dir)),
           "-o", str(executable), "-lm"], build, "building the host twin")

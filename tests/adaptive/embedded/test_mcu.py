@@ -27,7 +27,7 @@ from adaptive.embedded.mcu_build import cross_compile, toolchain_missing
 MISSING = toolchain_missing()
 needs_toolchain = pytest.mark.skipif(MISSING is not None, reason=MISSING or "")
 
-N_STATE, N_IN, N_OUT = 6, 4, 2
+N_STATE, N_IN, N_OUT = 6, 4, 3
 LAYERS = (6, 20, 20, 2)
 N_WEIGHTS = sum((a + 1) * b for a, b in zip(LAYERS[:-1], LAYERS[1:], strict=True))
 N_PARAMS = N_WEIGHTS + 4  # + beta1, beta2, beta3, b0
@@ -62,6 +62,10 @@ def fixture_step() -> ca.Function:
         if b != LAYERS[-1]:
             h = ca.fmax(0, h)
     out = [(40.0 * errors[i] - 9.0 * x[3 * i + 1] - x[3 * i + 2]) / b0 + h[i] for i in range(2)]
+    # A diagnostic output of libm alone: a 1-ulp difference of sinf, cosf or powf shows in it
+    # (sin and cos of one angle: gcc fuses them into glibc's sincosf unless told not to).
+    angle = 50 * u_in[0]
+    out.append(ca.sin(angle) * ca.cos(angle) + ca.power(ca.fabs(u_in[1]), 0.75))
     return ca.Function("fixture_step", [x, p, u_in], [ca.vertcat(*x_next), ca.vertcat(*out)])
 
 
@@ -76,7 +80,7 @@ typedef {real} gimbal_real;
 typedef struct {{ gimbal_real x[GIMBAL_N_STATE]; }} gimbal_ctrl_state;
 typedef struct {{ gimbal_real p[2][GIMBAL_N_PARAMS]; volatile int active; }} gimbal_ctrl_params;
 typedef struct {{ gimbal_real psi_meas, theta_meas, psi_ref, theta_ref; }} gimbal_ctrl_inputs;
-typedef struct {{ gimbal_real u_psi, u_theta; }} gimbal_ctrl_outputs;
+typedef struct {{ gimbal_real u_psi, u_theta, libm_check; }} gimbal_ctrl_outputs;
 _Static_assert(sizeof(gimbal_ctrl_inputs) == GIMBAL_N_IN * sizeof(gimbal_real), "flat inputs");
 _Static_assert(sizeof(gimbal_ctrl_outputs) == GIMBAL_N_OUT * sizeof(gimbal_real), "flat outputs");
 void gimbal_ctrl_params_default(gimbal_ctrl_params *params);
@@ -162,7 +166,8 @@ def write_fixture_export(folder: Path, real: str, n_samples: int) -> np.ndarray:
     recording = np.column_stack([inputs, outputs])
     recording.astype("<f8").tofile(folder / "recording.bin")
     (folder / "recording.json").write_text(json.dumps({
-        "columns": ["psi_meas", "theta_meas", "psi_ref", "theta_ref", "u_psi", "u_theta"],
+        "columns": ["psi_meas", "theta_meas", "psi_ref", "theta_ref", "u_psi", "u_theta",
+                    "libm_check"],
         "n_samples": n_samples, "dt_s": DT, "init_inputs": init_inputs}))
     return recording
 
@@ -374,14 +379,14 @@ def ulps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def test_the_bare_metal_libm_equals_its_host_twin_and_is_within_2_ulp_of_glibc(tmp_path, rng):
     import subprocess
 
-    from adaptive.embedded.mcu_build import COMMON_FLAGS
+    from adaptive.embedded.mcu_build import COMMON_FLAGS, HOST_FLAGS
     from adaptive.embedded.mcu_emulator import Cortexm4Emulator
 
     (tmp_path / "mcu_libm.c").write_text(mcu_sources.MCU_LIBM_C)
     (tmp_path / "libm_all.c").write_text(LIBM_C)
     elf = cross_compile([tmp_path / "mcu_libm.c", tmp_path / "libm_all.c"],
                         tmp_path / "libm.elf", entry="libm_all")
-    subprocess.run(["gcc", *COMMON_FLAGS, "-shared", "-fPIC", "mcu_libm.c", "-o", "twin.so",
+    subprocess.run(["gcc", *COMMON_FLAGS, *HOST_FLAGS, "-shared", "-fPIC", "mcu_libm.c", "-o", "twin.so",
                     "-lm"], cwd=tmp_path, check=True)
     inf, nan = np.inf, np.nan
     special = [(0.0, -1.0), (-0.0, -3.0), (-0.0, 3.0), (-0.0, 2.0), (-0.0, -0.5), (inf, -2.0),
