@@ -211,9 +211,9 @@ def _profile(export_dir: Path, n_steps: int | None, build: Path) -> McuProfile:
     if real_size != 4:
         raise ValueError(f"{export_dir / 'gimbal_ctrl.h'}: gimbal_real is {real_size} bytes; "
                          "the MCU measurement takes a --precision single export (float)")
-    if rows.shape[1] <= n_in:
+    if rows.shape[1] != n_in + n_out:
         raise ValueError(f"{export_dir / 'recording.bin'}: {rows.shape[1]} columns, not "
-                         f"GIMBAL_N_IN = {n_in} inputs and the outputs")
+                         f"GIMBAL_N_IN + GIMBAL_N_OUT = {n_in + n_out} (gimbal_ctrl.h)")
     if init is not None and init.shape != (n_in,):
         raise ValueError(f"{export_dir / 'recording.json'}: init_inputs has {init.size} "
                          f"values, not GIMBAL_N_IN = {n_in}")

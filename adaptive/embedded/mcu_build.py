@@ -78,7 +78,7 @@ def toolchain_missing() -> str | None:
                if importlib.util.find_spec(module) is None]
     reasons = []
     if missing:
-        reasons.append(f"the Python packages {', '.join(missing)} are not installed "
+        reasons.append(f"missing Python packages {', '.join(missing)} "
                        "(pip install -c constraints.txt -e \".[test]\" installs them)")
     if shutil.which("gcc") is None:
         reasons.append("no gcc on the PATH for the host build")

@@ -239,7 +239,7 @@ def test_a_missing_toolchain_names_the_packages_and_the_install(monkeypatch, fix
                         real_find_spec(name))
     reason = toolchain_missing()
     assert reason is not None and "ziglang, unicorn" in reason and '-e ".[test]"' in reason
-    with pytest.raises(RuntimeError, match="ziglang, unicorn are not installed"):
+    with pytest.raises(RuntimeError, match=r"missing Python packages ziglang, unicorn \(pip install"):
         measure_mcu(fixture_export[0])
 
 
@@ -424,3 +424,46 @@ def test_the_bare_metal_libm_equals_its_host_twin_and_is_within_2_ulp_of_glibc(t
             assert np.array_equal(np.signbit(got[:k][number]), np.signbit(reference[:k][number]))
         else:
             assert error.max() <= 2, (name, x[error > 2])
+
+
+
+DEEP_C = """\
+int deep(int n) {
+  volatile char buffer[1000];
+  for (int i = 0; i < 1000; ++i) buffer[i] = (char)i;
+  return buffer[n];
+}
+"""
+
+
+@needs_toolchain
+def test_the_stack_peak_covers_a_known_local_array(tmp_path):
+    from adaptive.embedded.mcu_emulator import Cortexm4Emulator
+
+    (tmp_path / "deep.c").write_text(DEEP_C)
+    emulator = Cortexm4Emulator(cross_compile([tmp_path / "deep.c"], tmp_path / "deep.elf",
+                                              entry="deep"))
+    result, _ = emulator.call("deep", (999,))
+    assert result == 999 % 256  # char is unsigned in the AAPCS
+    # The array, plus at most the alignment and a few saved registers.
+    assert 1000 <= emulator.stack_peak() <= 1000 + 32
+
+
+@pytest.mark.parametrize("meta, message", [
+    ({"n_samples": 120}, r"recording.json: needs the fields 'n_samples' and 'dt_s'"),
+    ({"n_samples": 0, "dt_s": 1e-3}, r"n_samples = 0 and dt_s = 0.001; need >= 1 and > 0"),
+    ({"n_samples": 11, "dt_s": 1e-3}, r"recording.bin: 840 float64 values are not n_samples = 11"),
+    pytest.param({"n_samples": 7, "dt_s": 1e-3},
+                 r"recording.bin: 120 columns, not GIMBAL_N_IN \+ GIMBAL_N_OUT = 7",
+                 marks=needs_toolchain),
+])
+def test_a_recording_that_does_not_match_is_refused(fixture_export, tmp_path, monkeypatch, meta,
+                                                     message):
+    import shutil
+
+    folder = tmp_path / "export"
+    shutil.copytree(fixture_export[0], folder)
+    (folder / "recording.json").write_text(json.dumps(meta))
+    monkeypatch.setattr("adaptive.embedded.mcu.toolchain_missing", lambda: None)
+    with pytest.raises(ValueError, match=message):
+        measure_mcu(folder)
