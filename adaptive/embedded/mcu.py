@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .mcu_build import build_host, build_mcu, toolchain_missing
-from .mcu_emulator import FLASH_BASE, FLASH_SIZE, RAM_BASE, RAM_SIZE, Cortexm4Emulator
+from .mcu_emulator import FLASH_BASE, FLASH_SIZE, RAM_BASE, RAM_SIZE, CallCost, Cortexm4Emulator
 
 __all__ = ["CPU_HZ", "McuProfile", "measure_mcu", "memory_footprint", "profile_mcu",
            "toolchain_available"]
@@ -88,7 +88,8 @@ class McuProfile:
             ``instructions_per_step`` and ``cycles_per_step_estimate`` (flash, no ART hits)
             and ``cycles_zero_wait`` as ``{median, max}``, ``period_fraction_max`` (worst
             step's cycles over one period at 168 MHz), ``flash_bytes``, ``ram_bytes``,
-            ``stack_bytes``, ``outputs_equal_host``, ``max_abs_diff_host`` and ``method``.
+            ``stack_bytes``, ``outputs_equal_host``, ``max_abs_diff_host``,
+            ``unclassified_instructions`` (charged 1 cycle each) and ``method``.
         """
         return {
             "instructions_per_step": _median_max(self.instructions),
@@ -100,6 +101,7 @@ class McuProfile:
             "stack_bytes": self.stack_bytes,
             "outputs_equal_host": self.outputs_equal_host,
             "max_abs_diff_host": self.max_abs_diff_host,
+            "unclassified_instructions": list(self.unclassified),
             "method": _METHOD,
         }
 
@@ -224,7 +226,7 @@ def _profile(export_dir: Path, n_steps: int | None, build: Path) -> McuProfile:
     instructions = np.empty(len(inputs), dtype=np.int64)
     zero_wait = np.empty(len(inputs), dtype=np.int64)
     flash_cycles = np.empty(len(inputs))
-    worst = None
+    worst, unclassified = CallCost(), set()
     emulator.write("mcu_in", first.tobytes())
     emulator.call("mcu_init")
     for k, row in enumerate(inputs):
@@ -233,9 +235,8 @@ def _profile(export_dir: Path, n_steps: int | None, build: Path) -> McuProfile:
         outputs[k] = np.frombuffer(emulator.read("mcu_out", 4 * n_out), dtype="<f4")
         instructions[k], zero_wait[k], flash_cycles[k] = (cost.instructions, cost.core_cycles,
                                                           cost.flash_cycles)
-        if worst is None or cost.flash_cycles > worst.flash_cycles:
-            worst = cost
-    assert worst is not None  # inputs has at least one row (_recording_inputs)
+        worst = cost if cost.flash_cycles > worst.flash_cycles else worst
+        unclassified |= cost.unclassified
 
     host = _host_outputs(export_dir, build, np.vstack([first, inputs]), n_out)
     equal = bool(np.array_equal(outputs, host, equal_nan=True))
@@ -248,10 +249,11 @@ def _profile(export_dir: Path, n_steps: int | None, build: Path) -> McuProfile:
     return McuProfile(
         outputs=outputs, instructions=instructions, cycles_flash=flash_cycles,
         cycles_zero_wait=zero_wait, dt=dt, flash_bytes=flash,
-        ram_bytes=static_ram + -(-stack // 8) * 8, stack_bytes=stack, sections=sections,
+        ram_bytes=static_ram + 8 * -(-stack // 8),  # the stack in AAPCS's 8-byte alignment
+        stack_bytes=stack, sections=sections,
         outputs_equal_host=equal, max_abs_diff_host=diff,
         worst_step_classes=dict(worst.classes), worst_step_functions=dict(worst.functions),
-        unclassified=tuple(sorted(worst.unclassified)))
+        unclassified=tuple(sorted(unclassified)))
 
 
 def _recording_inputs(export_dir: Path, n_steps: int | None

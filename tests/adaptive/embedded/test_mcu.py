@@ -267,6 +267,16 @@ sum_table:                  @ three data reads from flash: a literal and two tab
     ldr r2, [r1, #4]
     add r0, r0, r2
     bx lr
+    .global select
+    .type select, %function
+    .thumb_func
+select:                     @ r0 == 0 ? 1 : 2 in an IT block
+    cmp r0, #0
+    ite eq
+    moveq r1, #1
+    movne r1, #2
+    mov r0, r1
+    bx lr
     .section .rodata
 table:
     .word 40, 2
@@ -315,6 +325,18 @@ def test_data_reads_from_flash_are_counted(loop_elf):
     assert cost.instructions == 5
     assert cost.core_cycles == 3 * 2 + 1 + 1 + 2
     assert cost.flash_cycles == pytest.approx(10 + 5 + 15)
+
+
+@needs_toolchain
+@pytest.mark.parametrize("argument, result", [(0, 1), (5, 2)])
+def test_an_it_block_counts_the_instruction_whose_condition_fails(loop_elf, argument, result):
+    from adaptive.embedded.mcu_emulator import Cortexm4Emulator
+
+    # cmp, ite, moveq, movne, mov, bx: 6 either way (the failed one issues as a NOP, 1 cycle);
+    # cycles 6 + 2 for the taken return.
+    value, cost = Cortexm4Emulator(loop_elf).call("select", (argument,))
+    assert value == result
+    assert cost.instructions == 6 and cost.core_cycles == 8
 
 
 SIZES_C = """\
