@@ -90,7 +90,8 @@ int abs(int);
 
 #: sinf, cosf and powf in single precision with the FPU only, as newlib's float libm on a
 #: Cortex-M4F (compiler_rt's musl versions evaluate in double: soft-float there). Linked into
-#: both builds, so the host twin computes the same values (within 2 ulp of glibc's).
+#: both builds, so the host twin computes the same values. Against glibc: sinf/cosf within
+#: 2 ulp, powf within 1 ulp for |y| <= 1.5 (the fal's exponents), 3 ulp for integer |y| <= 5.
 MCU_LIBM_C = """\
 /* sinf, cosf, powf in float: Cephes' polynomials for sinf/cosf; powf = 2^(y log2 x) with the
    rounding errors of y e and y log2(m) kept by fmaf. C99 Annex F special cases. */
