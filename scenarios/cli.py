@@ -38,6 +38,7 @@ _KEPT_ON_INTERRUPT = {
     "analyze": "the report is incomplete: run it again",
     "tune": "every finished trial is kept in the study: the same command resumes",
     "list": "nothing was written",
+    "export-controller": "the export folder is incomplete: run it again",
 }
 #: Nesting of :func:`main` (``gimbal reproduce`` calls it for each step).
 _DEPTH = 0
@@ -411,6 +412,28 @@ def _train(args: argparse.Namespace) -> int:
     _check_cache(args.outputs)
     run_train_job(args.scenario, Path(args.out), args.seed, args.max_iter, args.stride,
                   duration=args.duration, mode=args.mode, reuse=not args.retrain)
+    return 0
+
+
+def _export_controller(args: argparse.Namespace) -> int:
+    from .export import export_controller
+    from .scenario import load_scenario
+
+    out = args.outputs.folder(Path(args.out), "--out")
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        scenario = scenario.with_duration(args.duration, "--duration")
+    try:
+        report = export_controller(scenario, args.controller, out, args.precision,
+                                   args.weights)
+    except RuntimeError as exc:          # a build, check or software-in-the-loop failure
+        print(f"gimbal export-controller: {exc}", file=sys.stderr)
+        return 1
+    mte = ", ".join(f"{axis} {report['sim_mte_deg'][axis]:.6g} / "
+                    f"{report['sil_mte_deg'][axis]:.6g}" for axis in report["sim_mte_deg"])
+    print(f"{out}: {args.controller} ({args.precision}), replay error "
+          f"{report['replay_max_rel_err']:.3g} (tolerance {report['replay_tolerance']:.3g}); "
+          f"MTE simulation / C in the loop [deg]: {mte}")
     return 0
 
 
@@ -863,6 +886,16 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--out", required=True, help="output folder (holds the study)")
     tune.add_argument("--quiet", action="store_true", help="no progress lines")
     tune.set_defaults(func=_tune)
+    exp = sub.add_parser("export-controller", help="a scenario's discrete controller as C99 "
+                         "sources, checked against a recording of its simulation")
+    exp.add_argument("scenario", help="scenario name (see `gimbal list`) or .toml path")
+    exp.add_argument("--controller", required=True, choices=["adrc", "nn_adrc", "ctm_adrc"])
+    exp.add_argument("--weights", help="nn_adrc network file (default: the last `gimbal train`)")
+    exp.add_argument("--precision", choices=["double", "single"], default="double",
+                     help="gimbal_real of the C code (default double)")
+    exp.add_argument("--duration", type=float, help="override the recording's duration [s]")
+    exp.add_argument("--out", required=True, help="export folder")
+    exp.set_defaults(func=_export_controller)
     lst = sub.add_parser("list", help="list the shipped scenarios, campaigns and controllers")
     lst.set_defaults(func=_list)
     for command in sub.choices.values():  # -v after the sub-command too: `gimbal run x -v`

@@ -30,6 +30,7 @@ from adaptive.embedded.controller_c import (
     write_sources,
 )
 from adaptive.embedded.recording import Recording, replay_error, write_recording
+from adaptive.controllers import Controller
 from analysis.streaming import MetricsAccumulator
 from codegen.validation import ParameterError
 
@@ -62,9 +63,9 @@ def discrete_scenario(scenario: Scenario) -> Scenario:
     return scenario.with_changes(timing={"mode": "discrete"})
 
 
-def record_run(setup: ScenarioSetup, name: str, weights: str | Path | None
+def record_run(setup: ScenarioSetup, controller: Controller
                ) -> tuple[ControllerStep, Recording, dict[str, float]]:
-    """Run controller ``name`` on ``setup`` (discrete) and record it.
+    """Run ``controller`` (built for ``setup``, discrete) on ``setup`` and record it.
 
     Returns
     -------
@@ -82,12 +83,11 @@ def record_run(setup: ScenarioSetup, name: str, weights: str | Path | None
     if setup.hold_encoder:
         raise ParameterError(f"{setup.scenario.path.name}: export-controller does not "
                              "replay a stuck-encoder fault")
-    controller = make_controller(name, setup, weights)
     loop = setup.loop(controller)
     acc = MetricsAccumulator(setup.loop_config.dt)
     result = simulate(loop, setup, sink=acc)
     if result.status != "ok":
-        raise RuntimeError(f"{setup.scenario.name} / {name}: {result.message}")
+        raise RuntimeError(f"{setup.scenario.name} / {controller.name}: {result.message}")
     p_nom = setup.nominal.to_vector()
     step = controller_step(controller, p_nom, setup.loop_config)
     sig, d, n = result.signals, loop.delay, setup.n
@@ -98,7 +98,7 @@ def record_run(setup: ScenarioSetup, name: str, weights: str | Path | None
     outputs = np.hstack([sig["tau_cmd"][d:], *(sig[k][:n - d] for k in step.record_signals)])
     x0 = loop.initial_state(ref[0])
     init = np.r_[x0[:2], ref[0], seen[0] if step.reads_base else np.zeros(0)]
-    meta = {"scenario": setup.scenario.name, "controller": name,
+    meta = {"scenario": setup.scenario.name, "controller": controller.name,
             "delay_steps": d, "init_inputs": init.tolist(),
             "note": "inputs at sample k, outputs: the command computed at k (it acts from "
                     "k + delay_steps) and the monitor's record at k"}
@@ -237,12 +237,15 @@ def export_controller(scenario: Scenario, name: str, out: Path, precision: str =
     if name not in EXPORTABLE:
         raise ParameterError(f"--controller {name!r}; allowed: {list(EXPORTABLE)}")
     setup = setup_scenario(discrete_scenario(scenario))
-    step, rec, sim_mte = record_run(setup, name, weights)
+    step, rec, sim_mte = record_run(setup, make_controller(name, setup, weights))
     if precision == "single":
         tolerance, storage_err = single_precision_bound(step, rec)
     else:
         tolerance, storage_err = DOUBLE_TOLERANCE, None
-    if out.exists() and (out / "layout.json").is_file():
+    if out.is_dir() and any(out.iterdir()):
+        if not (out / "layout.json").is_file():
+            raise ParameterError(f"--out {out}: the folder holds files and no export; give "
+                                 "an empty folder or an earlier export's")
         shutil.rmtree(out)
     desc = f"{setup.scenario.name}, {name}"
     write_sources(step, out, precision, np.asarray(rec.meta["init_inputs"]), desc, tolerance)
