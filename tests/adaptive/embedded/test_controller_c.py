@@ -1,0 +1,226 @@
+"""The C export of a discrete controller: equal to the simulated loop's controller.
+
+Each controller (a random net for NN-ADRC, the monitor switched on for the assisted ones so
+that its record moves) is run in the compiled discrete loop; its inputs and commands are
+recorded and replayed through the compiled export (``make check``). The recording comes from
+the loop, the C code from the controller's own functions: the two meet only in the numbers.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from adaptive.controllers import MonitorConfig
+from adaptive.embedded.controller_c import (
+    MATH_FUNCTIONS,
+    build_export,
+    controller_step,
+    single_precision_source,
+    write_sources,
+)
+from adaptive.embedded.recording import read_recording, replay_error, write_recording
+from adaptive.embedded.sil import CController
+from adaptive.nn.mlp import MlpCompensator
+from scenarios import load_scenario
+from scenarios.export import (
+    DOUBLE_TOLERANCE,
+    discrete_scenario,
+    record_run,
+    single_precision_bound,
+)
+from scenarios.runner import make_controller, setup_scenario
+
+pytestmark = pytest.mark.skipif(shutil.which("make") is None or shutil.which("cc") is None,
+                                reason="needs make and a C compiler")
+
+CONTROLLERS = ("adrc", "nn_adrc", "ctm_adrc")
+DURATION_S = 0.6           # the monitor arms after its 0.2 s dwell and blends in over 0.2 s
+
+
+@pytest.fixture(scope="module")
+def setup():
+    scenario = load_scenario("example1_imu").with_duration(DURATION_S, "test")
+    return setup_scenario(discrete_scenario(scenario))
+
+
+def _controller(setup, name):
+    ctrl = make_controller(name, setup, untrained=True)
+    if name != "adrc":
+        ctrl.monitor_config = MonitorConfig.from_dict({}, "test monitor")
+    if name == "nn_adrc":               # a random net of a few rad/s^2 (seeded)
+        layout = ctrl.layout
+        theta = 0.3 * np.random.default_rng(3).standard_normal(layout.size)
+        theta[layout.block("x_mean")] = 0.0
+        theta[layout.block("x_std")] = [0.1, 0.1, 0.5, 0.5, 20.0, 20.0]
+        theta[layout.block("y_mean")] = 0.0
+        theta[layout.block("y_std")] = 2.0
+        ctrl.set_compensator(MlpCompensator.from_flat(layout, theta))
+    return ctrl
+
+
+@pytest.fixture(scope="module")
+def recorded(setup):
+    """name -> (step, recording) of each controller's run."""
+    return {name: record_run(setup, _controller(setup, name))[:2] for name in CONTROLLERS}
+
+
+def _export(step, rec, folder, precision, tolerance):
+    write_sources(step, folder, precision, np.asarray(rec.meta["init_inputs"]), "test",
+                  tolerance)
+    write_recording(folder, rec)
+    build_export(folder)
+    return subprocess.run(["make", "-s", "-C", str(folder), "check"], capture_output=True,
+                          text=True, check=False)
+
+
+def _undefined(folder):
+    out = subprocess.run(["nm", "-u", str(folder / "gimbal_ctrl_eval.o"),
+                          str(folder / "gimbal_ctrl.o")], capture_output=True, text=True,
+                         check=True).stdout
+    return {ln.split()[-1] for ln in out.splitlines() if ln.strip().startswith("U")}
+
+
+@pytest.mark.parametrize("name", CONTROLLERS)
+def test_double_export_replays_the_simulation(recorded, tmp_path, name):
+    step, rec = recorded[name]
+    proc = _export(step, rec, tmp_path, "double", DOUBLE_TOLERANCE)
+    assert proc.returncode == 0, proc.stderr
+    assert "replay_max_rel_err" in proc.stdout
+    # the monitor's record moves in the recording (its authority ramps 0 -> 1)
+    if name != "adrc":
+        j = step.output_names.index("rta_gate_authority")
+        assert rec.outputs[0, j] == 0.0 and rec.outputs[-1, j] == 1.0
+    # libm: only the allowed functions (sincos: gcc's fusion of sin and cos)
+    allowed = {*MATH_FUNCTIONS, "sincos", "gimbal_ctrl_eval", "gimbal_ctrl_x0", "memcpy"}
+    assert _undefined(tmp_path) <= allowed
+
+
+@pytest.mark.parametrize("name", CONTROLLERS)
+def test_single_export_within_its_bound(recorded, tmp_path, name):
+    step, rec = recorded[name]
+    bound, storage = single_precision_bound(step, rec)
+    proc = _export(step, rec, tmp_path, "single", bound)
+    assert proc.returncode == 0, proc.stderr
+    # float32 throughout: every libm call is the f variant, nothing promoted to double
+    # (the Makefile builds single with -Wdouble-promotion)
+    assert "warning" not in proc.stderr
+    libm = _undefined(tmp_path) - {"gimbal_ctrl_eval", "gimbal_ctrl_x0", "memcpy"}
+    assert libm and all(f.endswith("f") and f[:-1] in (*MATH_FUNCTIONS, "sincos")
+                        for f in libm)
+    # the measured error is of float32's order, well above double's
+    err = float(proc.stdout.split('"replay_max_rel_err": ')[1].split(",")[0])
+    assert 1e-9 < err <= bound
+    assert storage < bound
+
+
+@pytest.mark.parametrize("precision", ["double", "single"])
+def test_changed_gain_fails_the_check(recorded, tmp_path, precision):
+    step, rec = recorded["adrc"]
+    bound = DOUBLE_TOLERANCE if precision == "double" else single_precision_bound(step, rec)[0]
+    k = step.param_names.index("beta01_a")
+    changed = step.defaults.copy()
+    changed[k] *= 1.02
+    proc = _export(dataclasses.replace(step, defaults=changed), rec, tmp_path, precision,
+                   bound)
+    assert proc.returncode != 0
+    assert "check FAILED" in proc.stderr
+
+
+def test_recording_round_trip(recorded, tmp_path):
+    step, rec = recorded["ctm_adrc"]
+    write_recording(tmp_path, rec)
+    back = read_recording(tmp_path)
+    assert np.array_equal(back.inputs, rec.inputs) and np.array_equal(back.outputs, rec.outputs)
+    assert back.input_names == step.input_names and back.output_names == step.output_names
+    raw = np.fromfile(tmp_path / "recording.bin", dtype="<f8")
+    assert raw.size == rec.inputs.shape[0] * (len(step.input_names) + len(step.output_names))
+
+
+def test_inputs_are_what_the_controller_reads(recorded, setup):
+    """Encoders, reference and (the CTM fed by the IMU) the 12 base signals; the recorded
+    base channels are the base plus the IMU's error, as the loop adds it."""
+    step, rec = recorded["adrc"]
+    assert step.input_names[:4] == ("enc_az", "enc_el", "ref_az", "ref_el")
+    assert len(step.input_names) == 16 and step.reads_base
+    n = rec.inputs.shape[0]
+    assert np.allclose(rec.inputs[:, 4:], setup.base.values[:n] + setup.imu_error[:n],
+                       rtol=0, atol=1e-15)
+
+
+def test_set_params_double_buffered(recorded, tmp_path):
+    step, rec = recorded["adrc"]
+    write_sources(step, tmp_path, "double", np.asarray(rec.meta["init_inputs"]), "test", 1e-12)
+    build_export(tmp_path, "libgimbal_ctrl.so")
+    c = CController(tmp_path)
+    c.init(np.asarray(rec.meta["init_inputs"]))
+    for k in range(50):
+        out = c.step(rec.inputs[k])
+        assert out[:2] == pytest.approx(rec.outputs[k, :2], rel=1e-14, abs=1e-300)
+    changed = step.defaults.copy()
+    changed[step.param_names.index("b0_a")] *= 2.0
+    assert c.set_params(changed[:-1]) == -1           # wrong length: refused
+    assert c.params.active == 0
+    # a step (interrupted) reading the other buffer: refused, nothing written
+    c.params.reading = 1
+    assert c.set_params(changed) == 1
+    assert c.params.active == 0
+    c.params.reading = -1
+    assert c.set_params(changed) == 0
+    assert c.params.active == 1
+    assert list(c.params.p[0]) == pytest.approx(step.defaults, rel=0, abs=0)   # kept as was
+    assert list(c.params.p[1]) == pytest.approx(changed, rel=0, abs=0)
+    after = c.step(rec.inputs[50])                  # the new gain acts at this step
+    assert abs(after[0] - rec.outputs[50, 0]) > 1e-3 * abs(rec.outputs[50, 0])
+    assert c.params.reading == -1
+
+
+def test_single_precision_source():
+    src = "a1=1.5000000000000000e-03;\na2=casadi_fabs(a1);\na3=sin(a1)*pow(a2,2.);a4=1e5;"
+    out = single_precision_source(src)
+    assert out == ("a1=1.5000000000000000e-03f;\na2=casadi_fabs(a1);\n"
+                   "a3=sinf(a1)*powf(a2,2.f);a4=1e5f;")
+
+
+def test_initial_state_is_the_controllers(recorded, setup):
+    """The generated initial state equals ``controller.initial_state`` at a reading."""
+    ctrl = _controller(setup, "ctm_adrc")
+    step = controller_step(ctrl, setup.nominal.to_vector(), setup.loop_config)
+    y0, r0 = np.array([0.01, -0.02]), np.array([0.03, 0.04])
+    u = np.r_[y0, r0, np.zeros(12)]
+    assert np.asarray(step.init(u)).ravel() == pytest.approx(ctrl.initial_state(y0, r0),
+                                                             rel=0, abs=1e-15)
+
+
+def test_refuses_continuous_and_oracle(setup):
+    continuous = setup_scenario(load_scenario("example1_imu").with_duration(0.01, "test"))
+    ctrl = make_controller("adrc", continuous)
+    with pytest.raises(ValueError, match="only a discrete"):
+        controller_step(ctrl, continuous.nominal.to_vector(), continuous.loop_config)
+    oracle = make_controller("ctm_adrc_ideal", setup)
+    with pytest.raises(ValueError, match="true motion"):
+        controller_step(oracle, setup.nominal.to_vector(), setup.loop_config)
+
+
+def test_state_struct_matches_ctypes_mirror(recorded, tmp_path):
+    """The ctypes mirror of the state struct has the C size (a C probe prints sizeof)."""
+    step, rec = recorded["nn_adrc"]
+    write_sources(step, tmp_path, "single", np.asarray(rec.meta["init_inputs"]), "t", 1.0)
+    build_export(tmp_path, "libgimbal_ctrl.so")
+    probe = tmp_path / "probe.c"
+    probe.write_text('#include <stdio.h>\n#include "gimbal_ctrl.h"\nint main(void){printf('
+                     '"%zu %zu\\n", sizeof(gimbal_ctrl_state), sizeof(gimbal_ctrl_params));'
+                     'return 0;}\n')
+    subprocess.run(["cc", "-std=c99", "-o", str(tmp_path / "probe"), str(probe)], check=True,
+                   cwd=tmp_path)
+    sizes = subprocess.run([str(tmp_path / "probe")], capture_output=True, text=True,
+                           check=True).stdout.split()
+    probe.unlink()
+    c = CController(tmp_path)
+    assert [int(s) for s in sizes] == [ctypes.sizeof(c.state), ctypes.sizeof(c.params)]
+    assert replay_error(rec.outputs, rec.outputs)[0] == 0.0
