@@ -416,16 +416,19 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _export_controller(args: argparse.Namespace) -> int:
+    from codegen import validation as check
+
     from .export import export_controller
     from .scenario import load_scenario
 
+    check.integer(args.bench_steps, "--bench-steps", 0, 10**9)
     out = args.outputs.folder(Path(args.out), "--out")
     scenario = load_scenario(args.scenario)
     if args.duration is not None:
         scenario = scenario.with_duration(args.duration, "--duration")
     try:
         report = export_controller(scenario, args.controller, out, args.precision,
-                                   args.weights)
+                                   args.weights, args.bench_steps)
     except RuntimeError as exc:          # a build, check or software-in-the-loop failure
         print(f"gimbal export-controller: {exc}", file=sys.stderr)
         return 1
@@ -894,6 +897,8 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--precision", choices=["double", "single"], default="double",
                      help="gimbal_real of the C code (default double)")
     exp.add_argument("--duration", type=float, help="override the recording's duration [s]")
+    exp.add_argument("--bench-steps", type=int, default=1_000_000,
+                     help="steps of the host timing in report.json (default 1e6; 0: none)")
     exp.add_argument("--out", required=True, help="export folder")
     exp.set_defaults(func=_export_controller)
     lst = sub.add_parser("list", help="list the shipped scenarios, campaigns and controllers")
