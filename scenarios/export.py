@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from adaptive.controllers import Controller
 from adaptive.embedded.controller_c import (
     ControllerStep,
     build_export,
@@ -30,7 +31,6 @@ from adaptive.embedded.controller_c import (
     write_sources,
 )
 from adaptive.embedded.recording import Recording, replay_error, write_recording
-from adaptive.controllers import Controller
 from analysis.streaming import MetricsAccumulator
 from codegen.validation import ParameterError
 
@@ -194,7 +194,7 @@ def _mcu_block(folder: Path) -> dict[str, Any] | None:
     cross-compiler are there (None otherwise)."""
     if importlib.util.find_spec("adaptive.embedded.mcu") is None:
         return None
-    from adaptive.embedded import mcu  # type: ignore[attr-defined]
+    from adaptive.embedded import mcu
 
     available = getattr(mcu, "toolchain_available", None)
     if available is not None and not available():
@@ -202,7 +202,7 @@ def _mcu_block(folder: Path) -> dict[str, Any] | None:
         return None
     try:
         return dict(mcu.measure_mcu(folder))
-    except FileNotFoundError as exc:          # a missing cross-compiler or simulator
+    except (FileNotFoundError, RuntimeError) as exc:    # no cross-compiler or simulator
         log.warning("MCU measurement skipped: %s", exc)
         return None
 
@@ -273,7 +273,7 @@ def export_controller(scenario: Scenario, name: str, out: Path, precision: str =
         lines = [json.loads(ln) for ln in bench.stdout.splitlines() if "host_step_ns" in ln]
         report["host_step_ns"] = lines[0]["host_step_ns"]
         report["host_bench_steps"] = lines[0]["n_steps"]
-    mcu = _mcu_block(out)
+    mcu = _mcu_block(out) if precision == "single" else None   # the MCU build is float
     if mcu is not None:
         report["mcu"] = mcu
     (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
