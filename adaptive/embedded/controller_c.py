@@ -50,8 +50,9 @@ _AXES = ("az", "el")
 _COMPONENTS = {"rta_gate": ("authority", "blend"), "rta_trip": ("code", "value"),
                "rta_bound": ("bound", "trips")}
 _BASE_UNITS = ("rad",) * 3 + ("rad/s",) * 3 + ("rad/s^2",) * 3 + ("m/s^2",) * 3
-_OUTPUT_UNITS = {"tau": "N m", "rta_gate": "1", "rta_trip": "code / SI of the check",
-                 "rta_bound": "SI of the check / count"}
+_OUTPUT_UNITS = {"tau_az": "N m", "tau_el": "N m", "rta_gate_authority": "1",
+                 "rta_gate_blend": "1", "rta_trip_code": "code", "rta_trip_value": "SI",
+                 "rta_bound_bound": "SI", "rta_bound_trips": "count"}
 #: The libm functions the generated step may call (the CTM's trigonometry, the ESO's fal
 #: power, the net's tanh; fmin/fmax/fabs/sqrt of the saturations and norms).
 MATH_FUNCTIONS = ("sin", "cos", "tanh", "pow", "sqrt", "fabs", "fmin", "fmax", "floor",
@@ -100,7 +101,7 @@ def input_units(step: ControllerStep) -> tuple[str, ...]:
 
 def output_units(step: ControllerStep) -> tuple[str, ...]:
     """Unit of each output, in :attr:`ControllerStep.output_names` order."""
-    return tuple(_OUTPUT_UNITS.get(n.rsplit("_", 1)[0], "SI") for n in step.output_names)
+    return tuple(_OUTPUT_UNITS.get(n, "SI") for n in step.output_names)
 
 
 def controller_step(controller: Controller, p_nom: NDArray[np.float64], timing: Timing,
@@ -260,7 +261,9 @@ def write_sources(step: ControllerStep, folder: Path, precision: str,
     common = {"DESCRIPTION": description, "PRECISION": precision,
               "REAL": PRECISIONS[precision], "N_STATE": len(step.state_names),
               "N_PARAMS": len(step.param_names), "N_IN": n_in, "N_OUT": n_out,
-              "SZ_ARG": sizes[0], "SZ_RES": sizes[1], "SZ_IW": sizes[2], "SZ_W": sizes[3],
+              **{f"SZ_{k}": max(1, v) for k, v in zip(("ARG", "RES", "IW", "W"), sizes,
+                                                      strict=True)},
+              "CASADI_SIZES": ", ".join(str(v) for v in sizes),
               "DT": repr(step.dt), "DELAY": step.delay_steps, "TOLERANCE": repr(tolerance)}
     files = {
         "gimbal_ctrl.h": _render(
@@ -269,7 +272,7 @@ def write_sources(step: ControllerStep, folder: Path, precision: str,
             OUTPUT_FIELDS=_fields(step.output_names, output_units(step))),
         "gimbal_ctrl.c": _render(
             "gimbal_ctrl.c", **common,
-            DEFAULT_PARAMS=_table(step.defaults, step.param_names, precision)),
+            DEFAULT_PARAMS=_table(step.defaults.tolist(), step.param_names, precision)),
         "main.c": _render("main.c", **common),
         "check.c": _render("check.c", **common, INIT_INPUTS=",\n    ".join(
             _c_number(v, "double") for v in init_inputs)),

@@ -69,8 +69,11 @@ Encoders: the joint angles as read [rad]; reference: the commanded angles [rad].
 ## Outputs (`gimbal_ctrl_outputs`, {n_out} values)
 
 `tau_*`: the joint torque command [N m], already limited to the drives' range.
-`rta_*` (assisted controllers): the runtime-assurance monitor's record (authority and
-blend of the assist term; trip code and value; bound of the trip and trips so far).
+`rta_*` (assisted controllers): the runtime-assurance monitor's record: the authority of
+the assist term and the blend of new weights (0..1); the trip code (0: none, else 1 + the
+index of the failed check) and the checked value; the bound of that check and the trips so
+far. Value and bound are in the check's unit (rad for the error, N m for the size, N m/s
+for the rate, the input's unit for the envelope).
 
 | # | field | unit |
 |---|---|---|

@@ -82,7 +82,7 @@ class HeldCommand:
     outside before each step (the loop's discrete step delays and applies it)."""
 
     name = "external"
-    state_names = ("tau_now_a", "tau_now_e")
+    state_names: tuple[str, ...] = ("tau_now_a", "tau_now_e")
     signal_names: tuple[str, ...] = ()
     param_names: tuple[str, ...] = ()
 
