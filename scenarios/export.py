@@ -191,20 +191,15 @@ def _sil_mte(folder: Path, setup: ScenarioSetup, init: NDArray[np.float64]) -> d
 
 def _mcu_block(folder: Path) -> dict[str, Any] | None:
     """``adaptive.embedded.mcu.measure_mcu`` of the export, when that module and its
-    cross-compiler are there (None otherwise)."""
+    toolchain are there (None otherwise; a failure of the measurement itself raises)."""
     if importlib.util.find_spec("adaptive.embedded.mcu") is None:
         return None
     from adaptive.embedded import mcu
 
-    available = getattr(mcu, "toolchain_available", None)
-    if available is not None and not available():
-        log.info("MCU measurement skipped: no cross toolchain")
+    if not mcu.toolchain_available():
+        log.warning("no MCU measurement in report.json: the cross toolchain is missing")
         return None
-    try:
-        return dict(mcu.measure_mcu(folder))
-    except (FileNotFoundError, RuntimeError) as exc:    # no cross-compiler or simulator
-        log.warning("MCU measurement skipped: %s", exc)
-        return None
+    return dict(mcu.measure_mcu(folder))
 
 
 def export_controller(scenario: Scenario, name: str, out: Path, precision: str = "double",
@@ -273,8 +268,10 @@ def export_controller(scenario: Scenario, name: str, out: Path, precision: str =
         lines = [json.loads(ln) for ln in bench.stdout.splitlines() if "host_step_ns" in ln]
         report["host_step_ns"] = lines[0]["host_step_ns"]
         report["host_bench_steps"] = lines[0]["n_steps"]
+        report["host_timer_overhead_ns"] = lines[0]["timer_overhead_ns"]
+    (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
     mcu = _mcu_block(out) if precision == "single" else None   # the MCU build is float
     if mcu is not None:
         report["mcu"] = mcu
-    (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
+        (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
     return report
