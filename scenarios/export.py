@@ -37,7 +37,8 @@ from codegen.validation import ParameterError
 from .runner import ScenarioSetup, make_controller, setup_scenario, simulate
 from .scenario import Scenario
 
-__all__ = ["EXPORTABLE", "DOUBLE_TOLERANCE", "export_controller", "record_run",
+__all__ = ["EXPORTABLE", "DOUBLE_TOLERANCE", "BENCH_STEPS", "discrete_scenario",
+           "export_controller", "float32_storage_replay", "record_run",
            "single_precision_bound"]
 
 log = logging.getLogger(__name__)

@@ -26,6 +26,7 @@ import json
 import math
 import re
 import string
+import subprocess
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -293,8 +294,6 @@ def write_sources(step: ControllerStep, folder: Path, precision: str,
 
 def build_export(folder: Path, target: str = "all", jobs: int = 1) -> str:
     """``make -C folder target``; the compiler's output, or a RuntimeError with it."""
-    import subprocess
-
     proc = subprocess.run(["make", "-s", "-j", str(jobs), "-C", str(folder), target],
                           capture_output=True, text=True, check=False)
     if proc.returncode != 0:

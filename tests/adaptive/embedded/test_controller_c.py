@@ -132,6 +132,17 @@ def test_changed_gain_fails_the_check(recorded, tmp_path, precision):
     assert "check FAILED" in proc.stderr
 
 
+def test_command_delay_of_two_samples(tmp_path):
+    """The recorded command is the loop's ``tau_cmd`` shifted by the delay: with two samples
+    of delay a wrong shift would fail the 1e-12 replay."""
+    scenario = load_scenario("example1_imu").with_duration(0.2, "test")
+    setup = setup_scenario(discrete_scenario(scenario).with_changes(timing={"delay_steps": 2}))
+    step, rec, _ = record_run(setup, make_controller("adrc", setup))
+    assert step.delay_steps == 2 and rec.inputs.shape[0] == setup.n - 2
+    proc = _export(step, rec, tmp_path, "double", DOUBLE_TOLERANCE)
+    assert proc.returncode == 0, proc.stderr
+
+
 def test_recording_round_trip(recorded, tmp_path):
     step, rec = recorded["ctm_adrc"]
     write_recording(tmp_path, rec)
