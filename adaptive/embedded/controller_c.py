@@ -12,9 +12,11 @@ over the controller state ``x``, what it measures ``u = [encoder angles, referen
 base signals)]`` and the parameter buffer ``p = [p_ctrl, p_nom]`` (gains, weights, monitor
 bounds, the nominal model), with ``out = [torque command, the monitor's record]``. Nothing
 in it is written by hand, so a change of a controller or of the monitor carries over to the
-next export. :func:`write_sources` generates C from it with CasADi's code generator and wraps
-it in the API of ``gimbal_ctrl.h`` (templates in ``templates/``): static work memory sized
-at compile time, no allocation, a double-buffered parameter vector.
+next export; the fal's constant powers become square roots
+(:func:`~adaptive.embedded.powers.without_constant_powers`, equal to rounding).
+:func:`write_sources` generates C from it with CasADi's code generator and wraps it in the
+API of ``gimbal_ctrl.h`` (templates in ``templates/``): static work memory sized at compile
+time, no allocation, a double-buffered parameter vector.
 
 The command the step returns is the one the loop puts into its computation delay: it reaches
 the drives ``delay_steps`` samples later (the caller's timing; the export does not delay).
@@ -38,6 +40,7 @@ from numpy.typing import NDArray
 
 from ..base_motion import BASE_NAMES
 from ..controllers.base import Controller, Timing
+from .powers import without_constant_powers
 
 __all__ = ["ControllerStep", "PRECISIONS", "build_export", "controller_step", "write_sources",
            "single_precision_source", "input_units", "output_units"]
@@ -54,8 +57,9 @@ _BASE_UNITS = ("rad",) * 3 + ("rad/s",) * 3 + ("rad/s^2",) * 3 + ("m/s^2",) * 3
 _OUTPUT_UNITS = {"tau_az": "N m", "tau_el": "N m", "rta_gate_authority": "1",
                  "rta_gate_blend": "1", "rta_trip_code": "code", "rta_trip_value": "SI",
                  "rta_bound_bound": "SI", "rta_bound_trips": "count"}
-#: The libm functions the generated step may call (the CTM's trigonometry, the ESO's fal
-#: power, the net's tanh; fmin/fmax/fabs/sqrt of the saturations and norms).
+#: The libm functions the generated step may call (the CTM's trigonometry; pow only for a
+#: fal exponent that is no multiple of 1/4; tanh/exp for a net's activation; fmin/fmax/fabs/
+#: sqrt of the saturations, norms and the fal's roots).
 MATH_FUNCTIONS = ("sin", "cos", "tanh", "pow", "sqrt", "fabs", "fmin", "fmax", "floor",
                   "exp")
 
@@ -145,8 +149,9 @@ def controller_step(controller: Controller, p_nom: NDArray[np.float64], timing: 
     if not reads_base:
         x_next, out = ca.substitute([x_next, out], [base], [ca.SX.zeros(12)])
     u = ca.vertcat(y, ref, base) if reads_base else ca.vertcat(y, ref)
-    step = ca.Function("gimbal_ctrl_eval", [x, u, p], [x_next, out], ["x", "u", "p"],
-                       ["x_next", "out"], {"cse": True})
+    step = without_constant_powers(ca.Function(
+        "gimbal_ctrl_eval", [x, u, p], [x_next, out], ["x", "u", "p"], ["x_next", "out"],
+        {"cse": True}))
     inputs = (*(f"enc_{a}" for a in _AXES), *(f"ref_{a}" for a in _AXES),
               *((f"imu_{b}" for b in BASE_NAMES) if reads_base else ()))
     outputs = (*(f"tau_{a}" for a in _AXES), *(f for k in record for f in _signal_fields(k)))

@@ -13,6 +13,7 @@ import dataclasses
 import shutil
 import subprocess
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -24,6 +25,7 @@ from adaptive.embedded.controller_c import (
     single_precision_source,
     write_sources,
 )
+from adaptive.embedded.powers import without_constant_powers
 from adaptive.embedded.recording import read_recording, replay_error, write_recording
 from adaptive.embedded.sil import CController
 from adaptive.nn.mlp import MlpCompensator
@@ -98,7 +100,7 @@ def test_double_export_replays_the_simulation(recorded, tmp_path, name):
         assert rec.outputs[0, j] == 0.0 and rec.outputs[-1, j] == 1.0
     # libm: only the allowed functions (sincos: gcc's fusion of sin and cos)
     allowed = {*MATH_FUNCTIONS, "sincos", "gimbal_ctrl_eval", "gimbal_ctrl_x0", "memcpy"}
-    assert _undefined(tmp_path) <= allowed
+    assert _undefined(tmp_path) <= allowed - {"pow"}      # the fal's powers are roots
 
 
 @pytest.mark.parametrize("name", CONTROLLERS)
@@ -235,3 +237,18 @@ def test_state_struct_matches_ctypes_mirror(recorded, tmp_path):
     c = CController(tmp_path)
     assert [int(s) for s in sizes] == [ctypes.sizeof(c.state), ctypes.sizeof(c.params)]
     assert replay_error(rec.outputs, rec.outputs)[0] == 0.0
+
+
+def test_constant_powers_become_roots():
+    """Quarter-multiple exponents as products of roots, within 2 ulp of pow; others kept."""
+    x = ca.SX.sym("x", 3)
+    f = ca.Function("f", [x], [ca.vertcat(ca.fabs(x[0]) ** 0.75, x[1] ** 1.5,
+                                          ca.fabs(x[2]) ** 0.3, x[0] ** 0.25 * x[1])])
+    g = without_constant_powers(f)
+    ops = [g.instruction_id(k) for k in range(g.n_instructions())]
+    assert ops.count(ca.OP_CONSTPOW) == 1                   # only the 0.3
+    v = np.random.default_rng(1).uniform(0.0, 10.0, (500, 3))
+    a, b = (np.asarray(h(v.T)).T for h in (f, g))
+    assert np.all(np.abs(a - b) <= 4 * np.finfo(float).eps * np.abs(a))
+    neg = np.asarray(g([-1.0, -1.0, -1.0])).ravel()
+    assert neg[0] == 1.0 and np.isnan(neg[1]) and np.isnan(neg[3])  # as pow of x < 0
