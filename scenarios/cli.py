@@ -38,6 +38,7 @@ _KEPT_ON_INTERRUPT = {
     "analyze": "the report is incomplete: run it again",
     "tune": "every finished trial is kept in the study: the same command resumes",
     "list": "nothing was written",
+    "export-plant": "no FMU was written (an unfinished one is never left in place)",
 }
 #: Nesting of :func:`main` (``gimbal reproduce`` calls it for each step).
 _DEPTH = 0
@@ -455,6 +456,19 @@ def _fit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export_plant(args: argparse.Namespace) -> int:
+    from .export_plant import export_plant
+    from .scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    out = args.outputs.file(Path(args.out), "--out")
+    fmu = export_plant(scenario, out)
+    print(f"gimbal export-plant {scenario.name} -> {fmu.path}: FMI 2.0 co-simulation, "
+          f"{fmu.model_identifier}, communication step {fmu.dt:g} s (or a whole multiple), "
+          f"{fmu.scheme} with {fmu.n_sub} step(s) per control step")
+    return 0
+
+
 def _analyze(args: argparse.Namespace) -> int:
     _agg_backend()
     from analysis.stability_report import analyse_stability, report_json, write_stability_report
@@ -863,6 +877,11 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--out", required=True, help="output folder (holds the study)")
     tune.add_argument("--quiet", action="store_true", help="no progress lines")
     tune.set_defaults(func=_tune)
+    exp = sub.add_parser("export-plant", help="the scenario's true plant as an FMI 2.0 "
+                         "co-simulation FMU (torques and base motion in, encoder angles out)")
+    exp.add_argument("scenario", help="scenario name (see `gimbal list`) or .toml path")
+    exp.add_argument("--out", required=True, help="FMU file to write (FILE.fmu)")
+    exp.set_defaults(func=_export_plant)
     lst = sub.add_parser("list", help="list the shipped scenarios, campaigns and controllers")
     lst.set_defaults(func=_list)
     for command in sub.choices.values():  # -v after the sub-command too: `gimbal run x -v`
