@@ -39,13 +39,18 @@ def exported(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     return {"fmu": export_plant(scenario, out), "setup": setup_scenario(scenario)}
 
 
+def torque_loop(setup: Any) -> ClosedLoop:
+    """The scenario's loop timing, discrete without delay, torque = reference input."""
+    tm = setup.loop_config
+    return ClosedLoop(setup.plant, TorqueInput(),
+                      LoopConfig(tm.dt, "discrete", 0, tm.substeps, scheme=tm.scheme))
+
+
 def reference(setup: Any, tau: np.ndarray, base: np.ndarray, q0: np.ndarray | None = None
               ) -> dict[str, np.ndarray]:
     """The loop's plant under torques ``tau`` (n, 2) and base ``base`` (n + 1, 12): encoder
     readings, angles and rates at the n + 1 step times."""
-    tm = setup.loop_config
-    loop = ClosedLoop(setup.plant, TorqueInput(),
-                      LoopConfig(tm.dt, "discrete", 0, tm.substeps, scheme=tm.scheme))
+    loop = torque_loop(setup)
     n = tau.shape[0]
     p = setup.plant.p()
     run = loop.run(loop.initial_state(np.zeros(2), q0), np.vstack([tau, tau[-1:]]), base,
@@ -230,6 +235,37 @@ def test_step_size_multiple_of_dt_substeps_and_others_are_refused(
         assert f"communicationStepSize = {h:.17g} s" in capsys.readouterr().out
     slave.doStep(currentCommunicationPoint=0.0, communicationStepSize=dt)  # still usable
     slave.terminate()
+    slave.freeInstance()
+
+
+def test_divergence_stops_the_fmu_where_the_loop_stops(
+        exported: dict[str, Any], capsys: pytest.CaptureFixture[str]) -> None:
+    """A base yaw acceleration of 2e4 rad/s^2 spins the azimuth joint past the loop's
+    100 rad/s bound within milliseconds: the FMU refuses the step the loop stops at and keeps
+    the last good state and time."""
+    fmu, setup = exported["fmu"], exported["setup"]
+    dt, n = setup.loop_config.dt, 50
+    base = np.zeros((n + 1, 12))
+    base[:, 8] = 2e4
+    loop = torque_loop(setup)
+    p = setup.plant.p()
+    run = loop.run(loop.initial_state(np.zeros(2)), np.zeros((n + 1, 2)), base,
+                   np.zeros((n, 2)), p, p, setup.plant.k_dist(), np.zeros(0), compiled=False)
+    assert run.status == "diverged" and "qd (azimuth)" in run.message
+    k_bad = run.n_samples                       # the first sample out of bounds
+    assert 3 <= k_bad < n
+    slave, vr = started(fmu.path)
+    slave.setReal([vr["base_r_dot"]], [2e4])
+    for k in range(k_bad - 1):
+        slave.doStep(currentCommunicationPoint=k * dt, communicationStepSize=dt)
+    with pytest.raises(Exception, match="fmi2DoStep failed"):
+        slave.doStep(currentCommunicationPoint=(k_bad - 1) * dt, communicationStepSize=dt)
+    said = capsys.readouterr().out
+    assert f"diverged at t = {k_bad * dt:.17g} s: |psi_a_dot| > 100" in said
+    assert slave.getRealStatus(fmpy.fmi2.fmi2LastSuccessfulTime) == pytest.approx((k_bad - 1) * dt)
+    last = slave.getReal([vr["psi_a"], vr["psi_a_dot"]])
+    assert np.array_equal(last, [run.signals["q"][-1, 0], run.signals["qd"][-1, 0]])
+    assert abs(last[1]) < 100.0
     slave.freeInstance()
 
 
