@@ -19,7 +19,6 @@ typedef enum { INSTANTIATED, INITIALIZING, STEPPING, TERMINATED, FAILED } Phase;
 typedef struct {
     fmi2CallbackFunctions cb;
     char name[128];
-    fmi2Boolean logging;
     Phase phase;
     int bad_state;             /* the state that left its bound (control_step code 3) */
     double time;
@@ -111,7 +110,8 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
                                const fmi2String categories[]) {
     (void)nCategories;
     (void)categories;
-    as_instance(c)->logging = loggingOn;
+    (void)c;
+    (void)loggingOn;   /* the only messages are errors, always reported */
     return fmi2OK;
 }
 
@@ -123,13 +123,13 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     casadi_int sz_arg, sz_res, sz_iw, sz_w, o_arg, o_res, o_iw, o_w;
     (void)fmuResourceLocation;
     (void)visible;
+    (void)loggingOn;
     if (functions == NULL || functions->allocateMemory == NULL || functions->freeMemory == NULL)
         return NULL;
     s = (Instance *)functions->allocateMemory(1, sizeof(Instance));
     if (s == NULL) return NULL;
     s->cb = *functions;
     snprintf(s->name, sizeof s->name, "%s", instanceName ? instanceName : "");
-    s->logging = loggingOn;
     if (fmuType != fmi2CoSimulation) {
         (void)fail(s, "fmuType: this FMU is for co-simulation only");
         functions->freeMemory(s);
@@ -153,6 +153,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         functions->freeMemory(s);
         return NULL;
     }
+    memset(s->zero_noise, 0, sizeof s->zero_noise);
     start_values(s);
     s->phase = INSTANTIATED;
     return s;

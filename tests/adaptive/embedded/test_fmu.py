@@ -291,6 +291,45 @@ def test_exported_plants_follow_the_scenario(tmp_path: Path,
     assert np.max(np.abs(ref1["angle"] - ref2["angle"])) > 1e3 * ATOL
 
 
+def test_rk4_scheme_and_another_control_step(tmp_path: Path) -> None:
+    """example1 with classical RK4 at a 0.5 ms control step: the FMU takes the loop's stable
+    RK4 sub-step count and steps in 0.5 ms."""
+    scenario = load_scenario("example1").with_changes(timing={"scheme": "rk4", "dt_s": 0.0005})
+    fmu = export_plant(scenario, tmp_path / "rk4.fmu")
+    setup = setup_scenario(scenario)
+    assert (fmu.dt, fmu.scheme) == (0.0005, "rk4")
+    assert fmu.n_sub == setup.plant.substeps(0.0005) and fmu.n_sub > 1
+    n = 600
+    t = fmu.dt * np.arange(n + 1)
+    tau = torque_signal(t)
+    got = fmu_columns(simulate(fmu.path, t, tau, output_interval=fmu.dt))
+    ref = reference(setup, tau[:-1], np.zeros((n + 1, 12)))
+    assert np.max(np.abs(got["angle"] - ref["angle"])) < ATOL
+    assert np.max(np.abs(got["rate"] - ref["rate"])) < ATOL
+
+
+def test_reset_returns_to_the_start(exported: dict[str, Any]) -> None:
+    fmu, dt = exported["fmu"], exported["setup"].loop_config.dt
+    slave, vr = started(fmu.path)
+    outputs = [vr[name] for name in OUTPUTS]
+
+    def twenty_steps() -> list[float]:
+        slave.setReal([vr["tau_az"], vr["tau_el"]], [0.05, -0.03])
+        for k in range(20):
+            slave.doStep(currentCommunicationPoint=k * dt, communicationStepSize=dt)
+        return slave.getReal(outputs)
+
+    first = twenty_steps()
+    slave.reset()
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    assert slave.getReal(outputs) == [0.0] * 6 and slave.getReal([vr["tau_az"]]) == [0.0]
+    slave.exitInitializationMode()
+    assert twenty_steps() == first and abs(first[4]) > 1e-3
+    slave.terminate()
+    slave.freeInstance()
+
+
 def test_cli_export_plant(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "sub" / "plant.fmu"
     assert main(["export-plant", "example1", "--out", str(out)]) == 0
