@@ -3,7 +3,8 @@
 :mod:`~adaptive.embedded.controller_c` builds the step from the controller's own CasADi
 functions and writes the C sources; :mod:`~adaptive.embedded.recording` the recording that
 proves them equal to the simulation; :mod:`~adaptive.embedded.sil` runs the compiled C in
-the simulated loop.
+the simulated loop. :mod:`~adaptive.embedded.fmu` writes the true plant as an FMI 2.0
+co-simulation FMU.
 """
 
 from typing import TYPE_CHECKING
