@@ -38,6 +38,8 @@ _KEPT_ON_INTERRUPT = {
     "analyze": "the report is incomplete: run it again",
     "tune": "every finished trial is kept in the study: the same command resumes",
     "list": "nothing was written",
+    "export-controller": "the export folder is incomplete: run it again",
+    "export-plant": "no FMU was written (an unfinished one is never left in place)",
 }
 #: Nesting of :func:`main` (``gimbal reproduce`` calls it for each step).
 _DEPTH = 0
@@ -414,6 +416,31 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export_controller(args: argparse.Namespace) -> int:
+    from codegen import validation as check
+
+    from .export import export_controller
+    from .scenario import load_scenario
+
+    check.integer(args.bench_steps, "--bench-steps", 0, 10**9)
+    out = args.outputs.folder(Path(args.out), "--out")
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        scenario = scenario.with_duration(args.duration, "--duration")
+    try:
+        report = export_controller(scenario, args.controller, out, args.precision,
+                                   args.weights, args.bench_steps)
+    except RuntimeError as exc:          # a build, check or software-in-the-loop failure
+        print(f"gimbal export-controller: {exc}", file=sys.stderr)
+        return 1
+    mte = ", ".join(f"{axis} {report['sim_mte_deg'][axis]:.6g} / "
+                    f"{report['sil_mte_deg'][axis]:.6g}" for axis in report["sim_mte_deg"])
+    print(f"{out}: {args.controller} ({args.precision}), replay error "
+          f"{report['replay_max_rel_err']:.3g} (tolerance {report['replay_tolerance']:.3g}); "
+          f"MTE simulation / C in the loop [deg]: {mte}")
+    return 0
+
+
 def _reproduce(args: argparse.Namespace) -> int:
     from .reproduce import reproduce
 
@@ -452,6 +479,19 @@ def _fit(args: argparse.Namespace) -> int:
                   "with different frequencies and amplitudes", file=sys.stderr)
     path = write_fit_table(fits, args.out, source=str(args.log))
     print(f"wrote {path}")
+    return 0
+
+
+def _export_plant(args: argparse.Namespace) -> int:
+    from .export_plant import export_plant
+    from .scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    out = args.outputs.file(Path(args.out), "--out")
+    fmu = export_plant(scenario, out)
+    print(f"gimbal export-plant {scenario.name} -> {fmu.path}: FMI 2.0 co-simulation, "
+          f"{fmu.model_identifier}, communication step {fmu.dt:g} s (or a whole multiple), "
+          f"{fmu.scheme} with {fmu.n_sub} step(s) per control step")
     return 0
 
 
@@ -863,6 +903,23 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--out", required=True, help="output folder (holds the study)")
     tune.add_argument("--quiet", action="store_true", help="no progress lines")
     tune.set_defaults(func=_tune)
+    exp = sub.add_parser("export-controller", help="a scenario's discrete controller as C99 "
+                         "sources, checked against a recording of its simulation")
+    exp.add_argument("scenario", help="scenario name (see `gimbal list`) or .toml path")
+    exp.add_argument("--controller", required=True, choices=["adrc", "nn_adrc", "ctm_adrc"])
+    exp.add_argument("--weights", help="nn_adrc network file (default: the last `gimbal train`)")
+    exp.add_argument("--precision", choices=["double", "single"], default="double",
+                     help="gimbal_real of the C code (default double)")
+    exp.add_argument("--duration", type=float, help="override the recording's duration [s]")
+    exp.add_argument("--bench-steps", type=int, default=1_000_000,
+                     help="steps of the host timing in report.json (default 1e6; 0: none)")
+    exp.add_argument("--out", required=True, help="export folder")
+    exp.set_defaults(func=_export_controller)
+    plant = sub.add_parser("export-plant", help="the scenario's true plant as an FMI 2.0 "
+                         "co-simulation FMU (torques and base motion in, encoder angles out)")
+    plant.add_argument("scenario", help="scenario name (see `gimbal list`) or .toml path")
+    plant.add_argument("--out", required=True, help="FMU file to write (FILE.fmu)")
+    plant.set_defaults(func=_export_plant)
     lst = sub.add_parser("list", help="list the shipped scenarios, campaigns and controllers")
     lst.set_defaults(func=_list)
     for command in sub.choices.values():  # -v after the sub-command too: `gimbal run x -v`

@@ -8,7 +8,8 @@ import pkgutil
 
 import pytest
 
-PACKAGES = ("codegen", "adaptive", "adaptive.controllers", "adaptive.nn", "analysis", "scenarios")
+PACKAGES = ("codegen", "adaptive", "adaptive.controllers", "adaptive.embedded", "adaptive.nn",
+            "analysis", "scenarios")
 
 
 def modules() -> list[str]:
