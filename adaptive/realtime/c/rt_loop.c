@@ -1,0 +1,145 @@
+/* The real-time controller loop: the exported controller step (gimbal_ctrl.h) once per tick.
+ *
+ * Tick k: sleep until t0 + k dt (clock_nanosleep, TIMER_ABSTIME on CLOCK_MONOTONIC), wait
+ * for sample k (futex or spin), step the controller on it, publish the command (tagged k;
+ * the hardware applies it at tick k + delay, the discrete mode's computation delay). A
+ * command published after t0 + (k + 1) dt missed its deadline. Woken late with newer
+ * samples waiting, the loop takes the newest and counts the skipped ones as missed (policy
+ * "newest sample"; the hardware holds its last torque meanwhile). No sample k by
+ * t0 + (k + 2) dt: the hardware is lost; a zero-torque command flagged SAFE is published and
+ * the loop stops. Lockstep mode: no sleeping, each sample waited for (at most one second).
+ *
+ * usage: rt_loop SHM N LOCKSTEP WAIT CPU PRIORITY INPUTS LOG
+ * INPUTS: float64 init[GIMBAL_N_IN] (the inputs gimbal_ctrl_init starts from), ref[N][2].
+ * LOG columns: see CTRL_COLUMNS. Prints one JSON line at the end. */
+#define _GNU_SOURCE
+#include <errno.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "gimbal_ctrl.h"
+#include "gimbal_hw.h"
+#include "rt_log.h"
+
+/* tick of the sample used, wake lateness, exchange latency, step time, command time after
+ * its deadline (> 0: missed), then the inputs and the outputs of the step */
+#define CTRL_FIXED 5
+#define CTRL_COLUMNS (CTRL_FIXED + GIMBAL_N_IN + GIMBAL_N_OUT)
+
+int main(int argc, char **argv)
+{
+    static gimbal_ctrl_state state;
+    static gimbal_ctrl_params params;
+    gimbal_real in[GIMBAL_N_IN], out[GIMBAL_N_OUT];
+    double init[GIMBAL_N_IN], *ref;
+    char rt[256];
+    const char *status = "ok";
+    long n, k, rows = 0, misses = 0, skipped = 0, hw_lost = -1;
+    int lockstep, i;
+    gimbal_hw_wait how;
+    gimbal_hw_shm *shm;
+    rt_log log;
+    FILE *f;
+    int64_t t0, dt_ns;
+
+    if (argc != 9) {
+        fprintf(stderr, "usage: rt_loop SHM N LOCKSTEP WAIT CPU PRIORITY INPUTS LOG\n");
+        return 2;
+    }
+    n = atol(argv[2]);
+    lockstep = atoi(argv[3]);
+    how = (gimbal_hw_wait)atoi(argv[4]);
+    ref = malloc((size_t)n * 2 * sizeof(double));
+    f = fopen(argv[7], "rb");
+    if (ref == NULL || f == NULL || fread(init, sizeof(double), GIMBAL_N_IN, f) != GIMBAL_N_IN
+        || fread(ref, sizeof(double), (size_t)n * 2, f) != (size_t)n * 2) {
+        fprintf(stderr, "rt_loop: cannot read the inputs %s\n", argv[7]);
+        return 2;
+    }
+    fclose(f);
+    if (rt_log_open(&log, argv[8], n, CTRL_COLUMNS) != 0) {
+        fprintf(stderr, "rt_loop: cannot create %s: %s\n", argv[8], strerror(errno));
+        return 2;
+    }
+    for (k = 0; (shm = gimbal_hw_open(argv[1])) == NULL; ++k) {
+        if (k > 10000) {
+            fprintf(stderr, "rt_loop: no hardware at %s: %s\n", argv[1], strerror(errno));
+            return 3;
+        }
+        gimbal_hw_sleep_until(gimbal_hw_now_ns() + 1000000);
+    }
+    dt_ns = shm->dt_ns;
+    gimbal_ctrl_params_default(&params);
+    for (i = 0; i < GIMBAL_N_IN; ++i)
+        in[i] = (gimbal_real)init[i];
+    gimbal_ctrl_init(&state, &params, (const gimbal_ctrl_inputs *)in);
+    gimbal_hw_realtime(atoi(argv[5]), atoi(argv[6]), rt, sizeof rt);
+    atomic_store(&shm->controller_ready, 1);
+    while ((t0 = atomic_load(&shm->t0_ns)) == 0)
+        gimbal_hw_sleep_until(gimbal_hw_now_ns() + 100000);
+
+    for (k = 0; k < n; ++k) {
+        gimbal_hw_sample s;
+        gimbal_hw_command c;
+        double *row;
+        int64_t due = t0 + k * dt_ns, wake, seen, done, deadline;
+        if (!lockstep)
+            gimbal_hw_sleep_until(due);
+        wake = gimbal_hw_now_ns();
+        deadline = lockstep ? wake + 1000000000LL : due + 2 * dt_ns;
+        if (gimbal_hw_wait_sample(shm, k, deadline, how, &s) != 0) {
+            hw_lost = k;                       /* the safe state: zero torque, flagged */
+            memset(&c, 0, sizeof c);
+            c.tick = k;
+            c.t_ns = gimbal_hw_now_ns();
+            c.flags = GIMBAL_HW_CMD_SAFE;
+            gimbal_hw_publish_command(shm, &c);
+            status = "hardware lost";
+            break;
+        }
+        seen = gimbal_hw_now_ns();
+        if (s.tick >= n)
+            break;
+        if (s.tick > k) {                      /* woken late: the newest sample */
+            skipped += s.tick - k;
+            misses += s.tick - k;
+            k = s.tick;
+            due = t0 + k * dt_ns;
+        }
+        in[0] = (gimbal_real)s.enc[0];
+        in[1] = (gimbal_real)s.enc[1];
+        in[2] = (gimbal_real)ref[2 * k];
+        in[3] = (gimbal_real)ref[2 * k + 1];
+        for (i = 4; i < GIMBAL_N_IN; ++i)
+            in[i] = (gimbal_real)s.imu[i - 4];
+        gimbal_ctrl_step(&state, &params, (const gimbal_ctrl_inputs *)in,
+                         (gimbal_ctrl_outputs *)out);
+        c.tick = k;
+        c.tau[0] = out[0];
+        c.tau[1] = out[1];
+        c.flags = 0;
+        c.t_ns = gimbal_hw_now_ns();
+        gimbal_hw_publish_command(shm, &c);
+        done = c.t_ns;
+        if (!lockstep && done > due + dt_ns)
+            ++misses;
+        row = rt_log_row(&log, rows);
+        row[0] = (double)k;
+        row[1] = (double)(wake - due);
+        row[2] = (double)(seen - s.t_ns);
+        row[3] = (double)(done - seen);
+        row[4] = (double)(done - (due + dt_ns));
+        for (i = 0; i < GIMBAL_N_IN; ++i)
+            row[CTRL_FIXED + i] = in[i];
+        for (i = 0; i < GIMBAL_N_OUT; ++i)
+            row[CTRL_FIXED + GIMBAL_N_IN + i] = out[i];
+        rt_log_commit(&log, rows);
+        ++rows;
+    }
+    printf("{\"side\": \"controller\", \"status\": \"%s\", \"steps\": %ld, "
+           "\"deadline_misses\": %ld, \"skipped_samples\": %ld, \"hardware_lost_tick\": %ld, "
+           "%s}\n", status, rows, misses, skipped, hw_lost, rt);
+    fflush(stdout);
+    return 0;
+}

@@ -1,0 +1,231 @@
+"""``gimbal rt``: a scenario's exported controller in a real-time loop beside the hardware.
+
+:func:`run_rt` runs the scenario in ``discrete`` timing (the simulation the run is judged
+against), writes and builds the C export of its controller and the hardware simulator of its
+plant, feeds each process its side of the inputs (the controller the reference, the hardware
+the base motion and the sensor noise), runs both, and writes into the output folder:
+
+- ``<controller>.h5``: the run's signals (:class:`adaptive.signal_file.SignalWriter`, as
+  ``gimbal run``): the plant stepped again under the torques the hardware applied (the same
+  step function as the hardware process), with the encoder readings checked against the
+  hardware's;
+- ``rt.json``: timing statistics (wake jitter, exchange latency, step time, in us),
+  deadline misses and late samples, the watchdogs' records, the MTE of the run and of the
+  simulation, and how far the samples the controller read and the commands it wrote are
+  from the simulation's.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from adaptive.embedded.controller_c import build_export, write_sources
+from adaptive.embedded.sil import run_sil
+from adaptive.realtime.build import build_controller, build_hardware
+from adaptive.realtime.launch import CTRL_FIXED, ProcessOutcome, RtOptions, RtProcesses
+from adaptive.realtime.plant_c import write_plant_sources
+from adaptive.signal_file import SignalWriter
+from analysis.streaming import MetricsAccumulator, fan_out
+from codegen.validation import ParameterError
+
+from .export import DOUBLE_TOLERANCE, EXPORTABLE, discrete_scenario, record_run
+from .runner import make_controller, setup_scenario
+from .scenario import Scenario
+
+__all__ = ["MISS_POLICY", "run_rt", "percentiles_us"]
+
+log = logging.getLogger(__name__)
+
+#: What happens on a missed deadline (rt.json ``miss_policy``).
+MISS_POLICY = ("hardware: a tick whose command has not arrived holds the last torque applied "
+               "(a late sample); controller: woken late, it steps on the newest sample and "
+               "counts the skipped ones as missed deadlines")
+#: Relative tolerance of "equal to the simulation" (the C step against the simulation's
+#: compiled step: both double, no fused multiply-add; rounding only).
+EQUAL_RTOL = 1e-9
+
+
+def percentiles_us(values_ns: NDArray[np.float64]) -> dict[str, float]:
+    """``{p50, p99, max}`` of ``|values_ns|`` in microseconds (NaN for no values)."""
+    if values_ns.size == 0:
+        return {"p50": float("nan"), "p99": float("nan"), "max": float("nan")}
+    v = np.abs(np.asarray(values_ns, dtype=float)) / 1e3
+    return {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)),
+            "max": float(v.max())}
+
+
+class _AppliedTorques:
+    """The torques the hardware applied, as a controller for :func:`run_sil`: the loop
+    delays what call ``k`` returns by ``delay`` steps, so call ``k`` returns the torque
+    applied at ``k + delay``."""
+
+    n_in = 4
+
+    def __init__(self, applied: NDArray[np.float64], delay: int) -> None:
+        self._next = np.vstack([applied[delay:], np.zeros((delay, 2))])
+        self._k = 0
+
+    def init(self, first: NDArray[np.float64]) -> None:
+        self._k = 0
+
+    def step(self, inputs: NDArray[np.float64]) -> NDArray[np.float64]:
+        out = self._next[self._k]
+        self._k += 1
+        return out
+
+
+def _equality(ctrl: NDArray[np.float64], rec_in: NDArray[np.float64],
+              rec_out: NDArray[np.float64], n_in: int) -> dict[str, Any]:
+    """Samples the controller read and commands it wrote against the simulation's, over the
+    ticks before the first missed deadline (after one the loops differ by design)."""
+    ticks = ctrl[:, 0].astype(int)
+    missed = np.flatnonzero((ctrl[:, 4] > 0) | (np.diff(ticks, prepend=-1) != 1))
+    upto = int(missed[0]) if missed.size else ctrl.shape[0]
+    upto = min(upto, rec_in.shape[0])
+    got_in = ctrl[:upto, CTRL_FIXED:CTRL_FIXED + n_in]
+    got_out = ctrl[:upto, CTRL_FIXED + n_in:]
+    scale_in = np.maximum(np.abs(rec_in[:upto]).max(axis=0, initial=0.0), 1e-300)
+    scale_out = np.maximum(np.abs(rec_out[:upto]).max(axis=0, initial=0.0), 1e-300)
+    err_in = float((np.abs(got_in - rec_in[:upto]) / scale_in).max(initial=0.0))
+    err_out = float((np.abs(got_out - rec_out[:upto]) / scale_out).max(initial=0.0))
+    return {"ticks_compared": upto, "inputs_max_rel_err": err_in,
+            "outputs_max_rel_err": err_out, "rtol": EQUAL_RTOL,
+            "equal": bool(upto > 0 and err_in <= EQUAL_RTOL and err_out <= EQUAL_RTOL)}
+
+
+def _write_inputs(folder: Path, *arrays: NDArray[np.float64]) -> None:
+    np.concatenate([np.ascontiguousarray(a, dtype=np.float64).ravel() for a in arrays])\
+        .tofile(folder)
+
+
+def run_rt(scenario: Scenario, name: str, out: Path, weights: str | Path | None = None,
+           options: RtOptions | None = None, kill: Any = None) -> dict[str, Any]:
+    """Run controller ``name`` on ``scenario`` in real time against the hardware simulator.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Run in ``discrete`` timing (its ``dt_s``, ``delay_steps`` and duration).
+    name : str
+        One of :data:`scenarios.export.EXPORTABLE`.
+    out : Path
+        Output folder (created).
+    weights : str or Path, optional
+        The net of ``nn_adrc`` (default as ``gimbal run``).
+    options : RtOptions, optional
+        How the processes run (default: real time, futex waits, pinned, SCHED_FIFO 50).
+    kill : callable, optional
+        ``kill(processes)`` called once both processes are started (the kill tests: it may
+        wait for ticks and signal a process).
+
+    Returns
+    -------
+    dict
+        ``rt.json``'s content.
+    """
+    if name not in EXPORTABLE:
+        raise ParameterError(f"--controller {name!r}; allowed: {list(EXPORTABLE)}")
+    options = options or RtOptions()
+    setup = setup_scenario(discrete_scenario(scenario))
+    if setup.hold_encoder:
+        raise ParameterError(f"{scenario.path.name}: gimbal rt does not run a stuck-encoder "
+                             "fault (the hardware simulator's encoders do not stick)")
+    controller = make_controller(name, setup, weights)
+    step, rec, sim_mte = record_run(setup, controller)
+    out.mkdir(parents=True, exist_ok=True)
+    build = out / "build"
+    init = np.asarray(rec.meta["init_inputs"])
+    write_sources(step, build / "controller", "double", init,
+                  f"{setup.scenario.name}, {name}", DOUBLE_TOLERANCE)
+    build_export(build / "controller", "libgimbal_ctrl.a")
+    write_plant_sources(setup.plant, setup.loop_config, build / "hardware")
+    hw_exe = build_hardware(build / "hardware")
+    ctrl_exe = build_controller(build / "controller")
+    n, d, plant = setup.n, setup.loop_config.delay_steps, setup.plant
+    ref, base, noise = setup.inputs(0, n)
+    x0 = setup.loop(controller).initial_state(ref[0])[:plant.n_states]
+    _write_inputs(out / "hardware_inputs.bin", base, noise, x0)
+    _write_inputs(out / "controller_inputs.bin", init, ref[:n])
+    procs = RtProcesses(hw_exe, ctrl_exe, out, n, d, noise.shape[1], options)
+    if kill is not None:
+        kill(procs)
+    hw, ctrl = procs.wait(timeout=60.0 + 5 * n * setup.loop_config.dt)
+    report = _report(setup.scenario.name, name, options, hw, ctrl, sim_mte, rec, len(
+        step.input_names))
+    report["mte_deg"] = _replay(out / f"{name}.h5", setup, hw, ref, base, noise, x0,
+                                report)
+    (out / "rt.json").write_text(json.dumps(report, indent=1) + "\n")
+    return report
+
+
+def _report(scenario: str, name: str, options: RtOptions, hw: ProcessOutcome,
+            ctrl: ProcessOutcome, sim_mte: dict[str, float], rec: Any, n_in: int
+            ) -> dict[str, Any]:
+    c = ctrl.rows if ctrl.rows.size else np.zeros((0, CTRL_FIXED))
+    return {
+        "scenario": scenario, "controller": name, "lockstep": options.lockstep,
+        "wait": options.wait, "ticks": int(hw.rows.shape[0]),
+        "controller_steps": int(c.shape[0]),
+        # lockstep: no periodic wake-up, so no jitter to report
+        "period_jitter_us": None if options.lockstep else percentiles_us(c[:, 1]),
+        "hardware_jitter_us": None if options.lockstep else percentiles_us(hw.rows[:, 0]),
+        "deadline_misses": int(ctrl.report.get("deadline_misses", np.sum(c[:, 4] > 0))),
+        "late_samples": int(hw.report.get("late_samples", -1)),
+        "exchange_latency_us": percentiles_us(c[:, 2]),
+        "controller_step_us": percentiles_us(c[:, 3]),
+        "miss_policy": MISS_POLICY,
+        "watchdogs": {
+            "hardware_lost_tick": ctrl.report.get("hardware_lost_tick"),
+            "controller_lost_tick": hw.report.get("controller_lost_tick"),
+            "controller_timeout_ticks": options.timeout_ticks,
+            "hardware_timeout_ticks": 2},
+        "hardware": {"returncode": hw.returncode, **hw.report,
+                     **({"stderr": hw.stderr.strip()} if hw.stderr.strip() else {})},
+        "controller_process": {"returncode": ctrl.returncode, **ctrl.report,
+                               **({"stderr": ctrl.stderr.strip()} if ctrl.stderr.strip()
+                                  else {})},
+        "sim_mte_deg": dict(sim_mte),
+        "equal_to_simulation": _equality(c, rec.inputs, rec.outputs, n_in) if c.size else
+        {"ticks_compared": 0, "equal": False},
+    }
+
+
+def _replay(path: Path, setup: Any, hw: ProcessOutcome, ref: NDArray[np.float64],
+            base: NDArray[np.float64], noise: NDArray[np.float64], x0: NDArray[np.float64],
+            report: dict[str, Any]) -> dict[str, float]:
+    """Signals of the ticks the hardware ran into ``path``; the run's MTE [deg]."""
+    rows = hw.rows
+    m = rows.shape[0]
+    if m == 0:
+        return {}
+    config = setup.loop_config
+    loop_inputs = (ref[:m + 1], base[:m + 1], noise[:m])
+    acc = MetricsAccumulator(config.dt)
+    writer = None
+    collected: dict[str, list[NDArray[np.float64]]] = {}
+
+    def keep(start: int, signals: dict[str, NDArray[np.float64]]) -> None:
+        nonlocal writer
+        if writer is None:
+            writer = SignalWriter(path, tuple(signals), config.dt,
+                                  {"scenario": setup.scenario.name, "mode": "rt"},
+                                  compression="none")
+        writer(start, signals)
+        collected.setdefault("y", []).append(signals["y"])
+
+    plant = setup.plant
+    done = run_sil(_AppliedTorques(rows[:, 4:6], config.delay_steps),  # type: ignore[arg-type]
+                   plant, config, *loop_inputs, plant.p(),
+                   setup.nominal.to_vector(), plant.k_dist(), x0[:2], fan_out(keep, acc))
+    y = np.vstack(collected["y"]) if collected else np.zeros((0, 2))
+    report["replay"] = {"ticks": done, "encoder_max_abs_diff_rad": float(
+        np.abs(y - rows[:done, 2:4]).max(initial=0.0))}
+    if writer is not None:
+        writer.close("ok" if done == m else "diverged", "", [], acc.result() if acc.n else {})
+    return dict(acc.result()["mte_deg"]) if acc.n else {}
