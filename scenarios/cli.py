@@ -40,6 +40,7 @@ _KEPT_ON_INTERRUPT = {
     "list": "nothing was written",
     "export-controller": "the export folder is incomplete: run it again",
     "export-plant": "no FMU was written (an unfinished one is never left in place)",
+    "rt": "the processes' logs in --out hold every tick they finished; no rt.json",
 }
 #: Nesting of :func:`main` (``gimbal reproduce`` calls it for each step).
 _DEPTH = 0
@@ -439,6 +440,12 @@ def _export_controller(args: argparse.Namespace) -> int:
           f"{report['replay_max_rel_err']:.3g} (tolerance {report['replay_tolerance']:.3g}); "
           f"MTE simulation / C in the loop [deg]: {mte}")
     return 0
+
+
+def _rt(args: argparse.Namespace) -> int:
+    from .rt import rt_command
+
+    return rt_command(args, args.outputs.folder(Path(args.out), "--out"))
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -920,6 +927,24 @@ def build_parser() -> argparse.ArgumentParser:
     plant.add_argument("scenario", help="scenario name (see `gimbal list`) or .toml path")
     plant.add_argument("--out", required=True, help="FMU file to write (FILE.fmu)")
     plant.set_defaults(func=_export_plant)
+    rt = sub.add_parser("rt", help="the exported controller in a real-time loop beside the "
+                        "hardware simulator (two processes, shared memory)")
+    rt.add_argument("scenario", help="scenario name (see `gimbal list`) or .toml path")
+    rt.add_argument("--controller", required=True, choices=["adrc", "nn_adrc", "ctm_adrc"])
+    rt.add_argument("--weights", help="nn_adrc network file (default: the last `gimbal train`)")
+    rt.add_argument("--duration", type=float, help="override the duration [s]")
+    rt.add_argument("--out", required=True, help="output folder (signals, rt.json, logs)")
+    rt.add_argument("--lockstep", action="store_true",
+                    help="no real time: each side waits for the other every tick")
+    rt.add_argument("--wait", choices=["futex", "spin"], default="futex",
+                    help="how a process waits for the other's sample or command")
+    rt.add_argument("--priority", type=int, default=50,
+                    help="SCHED_FIFO priority, 0: normal scheduling (default 50)")
+    rt.add_argument("--timeout-ticks", type=int, default=5, help="ticks without a command "
+                    "after which the hardware commands zero torque (default 5)")
+    rt.add_argument("--hardware-timeout-ticks", type=int, default=2, help="ticks without a "
+                    "sample after which the controller commands zero torque (default 2)")
+    rt.set_defaults(func=_rt)
     lst = sub.add_parser("list", help="list the shipped scenarios, campaigns and controllers")
     lst.set_defaults(func=_list)
     for command in sub.choices.values():  # -v after the sub-command too: `gimbal run x -v`

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import logging
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -184,7 +185,7 @@ def _report(scenario: str, name: str, options: RtOptions, hw: ProcessOutcome,
             "hardware_lost_tick": ctrl.report.get("hardware_lost_tick"),
             "controller_lost_tick": hw.report.get("controller_lost_tick"),
             "controller_timeout_ticks": options.timeout_ticks,
-            "hardware_timeout_ticks": 2},
+            "hardware_timeout_ticks": options.hardware_timeout_ticks},
         "hardware": {"returncode": hw.returncode, **hw.report,
                      **({"stderr": hw.stderr.strip()} if hw.stderr.strip() else {})},
         "controller_process": {"returncode": ctrl.returncode, **ctrl.report,
@@ -229,3 +230,45 @@ def _replay(path: Path, setup: Any, hw: ProcessOutcome, ref: NDArray[np.float64]
     if writer is not None:
         writer.close("ok" if done == m else "diverged", "", [], acc.result() if acc.n else {})
     return dict(acc.result()["mte_deg"]) if acc.n else {}
+
+
+def rt_command(args: Any, out: Path) -> int:
+    """``gimbal rt`` (:mod:`scenarios.cli`): run, print a summary; exit code 1 when a process
+    failed or a watchdog fired."""
+    from .scenario import load_scenario
+
+    from codegen import validation as check
+
+    options = RtOptions(
+        lockstep=args.lockstep, wait=args.wait,
+        priority=check.integer(args.priority, "--priority", 0, 99),
+        timeout_ticks=check.integer(args.timeout_ticks, "--timeout-ticks", 1, 10_000),
+        hardware_timeout_ticks=check.integer(args.hardware_timeout_ticks,
+                                             "--hardware-timeout-ticks", 1, 10_000))
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        scenario = scenario.with_duration(args.duration, "--duration")
+    try:
+        r = run_rt(scenario, args.controller, out, args.weights, options)
+    except RuntimeError as exc:            # a build failure
+        print(f"gimbal rt: {exc}", file=sys.stderr)
+        return 1
+    jitter = r["period_jitter_us"]
+    timing = ("lockstep" if jitter is None else
+              f"jitter p99 {jitter['p99']:.1f} us, {r['deadline_misses']} deadline misses, "
+              f"{r['late_samples']} late samples")
+    mte = ", ".join(f"{a} {r['mte_deg'].get(a, float('nan')):.6g} / {v:.6g}"
+                    for a, v in r["sim_mte_deg"].items())
+    eq = r["equal_to_simulation"]
+    print(f"{out}: {args.controller}, {r['ticks']} ticks, {timing}; equal to the simulation "
+          f"over {eq['ticks_compared']} ticks: {eq['equal']}; MTE rt / simulation [deg]: {mte}")
+    for side in ("hardware", "controller_process"):
+        info = r[side]
+        if info.get("sched_fifo") not in (None, "\"not asked\"") and not isinstance(
+                info.get("sched_fifo"), int):
+            print(f"note: {side}: no SCHED_FIFO ({info['sched_fifo']}); ran on the normal "
+                  "scheduler", file=sys.stderr)
+    failed = (r["hardware"]["returncode"] != 0 or r["controller_process"]["returncode"] != 0
+              or r["watchdogs"]["hardware_lost_tick"] not in (None, -1)
+              or r["watchdogs"]["controller_lost_tick"] not in (None, -1))
+    return 1 if failed else 0

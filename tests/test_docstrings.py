@@ -9,7 +9,7 @@ import pkgutil
 import pytest
 
 PACKAGES = ("codegen", "adaptive", "adaptive.controllers", "adaptive.embedded", "adaptive.nn",
-            "analysis", "scenarios")
+            "adaptive.realtime", "analysis", "scenarios")
 
 
 def modules() -> list[str]:

@@ -48,14 +48,18 @@ class RtOptions:
     """SCHED_FIFO priority of both processes (0: the normal scheduler)."""
     timeout_ticks: int = 5
     """Ticks without a fresh command after which the hardware commands zero torque."""
+    hardware_timeout_ticks: int = 2
+    """Ticks the controller waits for a sample (from its wake-up) before it declares the
+    hardware lost and commands zero torque."""
 
     def __post_init__(self) -> None:
         if self.wait not in WAIT_MODES:
             raise ValueError(f"wait = {self.wait!r}; allowed: {sorted(WAIT_MODES)}")
         if not 0 <= self.priority <= 99:
             raise ValueError(f"priority = {self.priority}; allowed: 0 .. 99")
-        if not 1 <= self.timeout_ticks <= 10_000:
-            raise ValueError(f"timeout_ticks = {self.timeout_ticks}; allowed: 1 .. 10000")
+        for name in ("timeout_ticks", "hardware_timeout_ticks"):
+            if not 1 <= getattr(self, name) <= 10_000:
+                raise ValueError(f"{name} = {getattr(self, name)}; allowed: 1 .. 10000")
 
 
 def read_log(path: Path) -> NDArray[np.float64]:
@@ -108,7 +112,8 @@ class RtProcesses:
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.controller = subprocess.Popen(
             [str(controller), self.shm, str(n), *common, str(ctrl_cpu),
-             str(options.priority), str(folder / "controller_inputs.bin"),
+             str(options.priority), str(options.hardware_timeout_ticks),
+             str(folder / "controller_inputs.bin"),
              str(folder / "controller_log.bin")],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 

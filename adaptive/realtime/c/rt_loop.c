@@ -5,11 +5,12 @@
  * the hardware applies it at tick k + delay, the discrete mode's computation delay). A
  * command published after t0 + (k + 1) dt missed its deadline. Woken late with newer
  * samples waiting, the loop takes the newest and counts the skipped ones as missed (policy
- * "newest sample"; the hardware holds its last torque meanwhile). No sample k by
- * t0 + (k + 2) dt: the hardware is lost; a zero-torque command flagged SAFE is published and
- * the loop stops. Lockstep mode: no sleeping, each sample waited for (at most one second).
+ * "newest sample"; the hardware holds its last torque meanwhile). No sample k within
+ * HW_TIMEOUT ticks of waking for it (default 2): the hardware is lost; a zero-torque command
+ * flagged SAFE is published and the loop stops (the fault is latched: the controller's
+ * state is stale once samples were missed, so it does not resume by itself). Lockstep mode: no sleeping, each sample waited for (at most one second).
  *
- * usage: rt_loop SHM N LOCKSTEP WAIT CPU PRIORITY INPUTS LOG
+ * usage: rt_loop SHM N LOCKSTEP WAIT CPU PRIORITY HW_TIMEOUT INPUTS LOG
  * INPUTS: float64 init[GIMBAL_N_IN] (the inputs gimbal_ctrl_init starts from), ref[N][2].
  * LOG columns: see CTRL_COLUMNS. Prints one JSON line at the end. */
 #define _GNU_SOURCE
@@ -36,30 +37,32 @@ int main(int argc, char **argv)
     char rt[256];
     const char *status = "ok";
     long n, k, rows = 0, misses = 0, skipped = 0, hw_lost = -1;
-    int lockstep, i;
+    int lockstep, hw_timeout, i;
     gimbal_hw_wait how;
     gimbal_hw_shm *shm;
     rt_log log;
     FILE *f;
     int64_t t0, dt_ns;
 
-    if (argc != 9) {
-        fprintf(stderr, "usage: rt_loop SHM N LOCKSTEP WAIT CPU PRIORITY INPUTS LOG\n");
+    if (argc != 10) {
+        fprintf(stderr, "usage: rt_loop SHM N LOCKSTEP WAIT CPU PRIORITY HW_TIMEOUT INPUTS "
+                        "LOG\n");
         return 2;
     }
     n = atol(argv[2]);
     lockstep = atoi(argv[3]);
     how = (gimbal_hw_wait)atoi(argv[4]);
+    hw_timeout = atoi(argv[7]);
     ref = malloc((size_t)n * 2 * sizeof(double));
-    f = fopen(argv[7], "rb");
+    f = fopen(argv[8], "rb");
     if (ref == NULL || f == NULL || fread(init, sizeof(double), GIMBAL_N_IN, f) != GIMBAL_N_IN
         || fread(ref, sizeof(double), (size_t)n * 2, f) != (size_t)n * 2) {
-        fprintf(stderr, "rt_loop: cannot read the inputs %s\n", argv[7]);
+        fprintf(stderr, "rt_loop: cannot read the inputs %s\n", argv[8]);
         return 2;
     }
     fclose(f);
-    if (rt_log_open(&log, argv[8], n, CTRL_COLUMNS) != 0) {
-        fprintf(stderr, "rt_loop: cannot create %s: %s\n", argv[8], strerror(errno));
+    if (rt_log_open(&log, argv[9], n, CTRL_COLUMNS) != 0) {
+        fprintf(stderr, "rt_loop: cannot create %s: %s\n", argv[9], strerror(errno));
         return 2;
     }
     for (k = 0; (shm = gimbal_hw_open(argv[1])) == NULL; ++k) {
@@ -87,7 +90,7 @@ int main(int argc, char **argv)
         if (!lockstep)
             gimbal_hw_sleep_until(due);
         wake = gimbal_hw_now_ns();
-        deadline = lockstep ? wake + 1000000000LL : due + 2 * dt_ns;
+        deadline = wake + (lockstep ? 1000000000LL : hw_timeout * dt_ns);
         if (gimbal_hw_wait_sample(shm, k, deadline, how, &s) != 0) {
             hw_lost = k;                       /* the safe state: zero torque, flagged */
             memset(&c, 0, sizeof c);
