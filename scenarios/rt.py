@@ -33,6 +33,7 @@ from adaptive.realtime.launch import CTRL_FIXED, ProcessOutcome, RtOptions, RtPr
 from adaptive.realtime.plant_c import write_plant_sources
 from adaptive.signal_file import SignalWriter
 from analysis.streaming import MetricsAccumulator, fan_out
+from codegen import validation as check
 from codegen.validation import ParameterError
 
 from .export import DOUBLE_TOLERANCE, EXPORTABLE, discrete_scenario, record_run
@@ -236,8 +237,6 @@ def rt_command(args: Any, out: Path) -> int:
     """``gimbal rt`` (:mod:`scenarios.cli`): run, print a summary; exit code 1 when a process
     failed or a watchdog fired."""
     from .scenario import load_scenario
-
-    from codegen import validation as check
 
     options = RtOptions(
         lockstep=args.lockstep, wait=args.wait,
