@@ -936,8 +936,9 @@ def build_parser() -> argparse.ArgumentParser:
     rt.add_argument("--out", required=True, help="output folder (signals, rt.json, logs)")
     rt.add_argument("--lockstep", action="store_true",
                     help="no real time: each side waits for the other every tick")
-    rt.add_argument("--wait", choices=["futex", "spin"], default="futex",
-                    help="how a process waits for the other's sample or command")
+    rt.add_argument("--wait", choices=["spin", "futex"], default="spin",
+                    help="how a process waits for the other's sample or command (default "
+                    "spin: the lower latency measured)")
     rt.add_argument("--priority", type=int, default=50,
                     help="SCHED_FIFO priority, 0: normal scheduling (default 50)")
     rt.add_argument("--timeout-ticks", type=int, default=5, help="ticks without a command "

@@ -121,7 +121,7 @@ def run_rt(scenario: Scenario, name: str, out: Path, weights: str | Path | None 
     weights : str or Path, optional
         The net of ``nn_adrc`` (default as ``gimbal run``).
     options : RtOptions, optional
-        How the processes run (default: real time, futex waits, pinned, SCHED_FIFO 50).
+        How the processes run (default: real time, spin waits, pinned, SCHED_FIFO 50).
     kill : callable, optional
         ``kill(processes)`` called once both processes are started (the kill tests: it may
         wait for ticks and signal a process).

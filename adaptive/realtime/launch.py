@@ -40,7 +40,7 @@ class RtOptions:
 
     lockstep: bool = False
     """No real time: each side waits for the other's write of every tick (replays, tests)."""
-    wait: str = "futex"
+    wait: str = "spin"
     """How a side waits for the other's write (:data:`WAIT_MODES`)."""
     cpus: tuple[int, int] = (0, 1)
     """CPUs the hardware and the controller are pinned to (-1: not pinned)."""

@@ -142,7 +142,11 @@ def test_controller_killed_hardware_commands_zero(tmp_path):
     assert hw.shape[0] == 1000                       # the hardware ran to the end
     lost = r["watchdogs"]["controller_lost_tick"]
     last_fresh = int(np.flatnonzero(hw[:, 6] == 1)[-1])
-    assert lost == last_fresh + timeout + 1 and lost > seen["at"]
+    # the first tick served on time after `timeout` ticks without a fresh command
+    due = last_fresh + timeout + 1
+    dt_ns = 1e6
+    assert lost >= due and lost > seen["at"] and hw[lost, 0] < dt_ns
+    assert np.all(hw[due:lost, 0] >= dt_ns)
     np.testing.assert_array_equal(hw[lost:, 4:6], 0.0)      # zero torque from then on
     assert np.all(hw[lost:, 7] == 1) and np.all(hw[:lost, 7] == 0)
     assert r["hardware"]["status"] == "controller lost"

@@ -5,8 +5,9 @@
  * the sample, then step the plant (Eq. 1, motors, Eq. 7, end stops: loop_step, C generated
  * by CasADi from the simulation's own step) over the tick under the torque due at k: the
  * command computed from sample k - delay. A tick whose command is missing holds the last
- * torque applied (a late sample). No fresh command for `timeout` ticks: the controller is
- * lost and the drives get zero torque for the rest of the run (the safe state).
+ * torque applied (a late sample). No fresh command for more than `timeout` ticks, seen at a
+ * tick served on time: the controller is lost and the drives get zero torque for the rest
+ * of the run (the safe state, latched).
  *
  * Lockstep mode (tests, replays): no sleeping; tick k waits for the command of sample
  * k - 1 (at most one second) before it is taken.
@@ -134,7 +135,10 @@ int main(int argc, char **argv)
                 ++late;                         /* hold the last torque applied */
             }
         }
-        if (controller_lost < 0 && k - (last_fresh < 0 ? 0 : last_fresh) > timeout) {
+        /* counted only on ticks served on time: ticks this process runs late, back to
+         * back, to catch up after it was itself held up leave the controller no time */
+        if (controller_lost < 0 && k - (last_fresh < 0 ? 0 : last_fresh) > timeout
+            && (lockstep || wake - due < dt_ns)) {
             controller_lost = k;
             status = "controller lost";
         }

@@ -132,7 +132,7 @@ int main(int argc, char **argv)
         row[1] = (double)(wake - due);
         row[2] = (double)(seen - s.t_ns);
         row[3] = (double)(done - seen);
-        row[4] = (double)(done - (due + dt_ns));
+        row[4] = lockstep ? 0.0 : (double)(done - (due + dt_ns));   /* lockstep: no deadline */
         for (i = 0; i < GIMBAL_N_IN; ++i)
             row[CTRL_FIXED + i] = in[i];
         for (i = 0; i < GIMBAL_N_OUT; ++i)
