@@ -945,6 +945,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "after which the hardware commands zero torque (default 5)")
     rt.add_argument("--hardware-timeout-ticks", type=int, default=2, help="ticks without a "
                     "sample after which the controller commands zero torque (default 2)")
+    rt.add_argument("--mavlink", metavar="URL", help="take the reference from MAVLink "
+                    "GIMBAL_DEVICE_SET_ATTITUDE and send the attitude status: udpin:HOST:PORT "
+                    "or udpout:HOST:PORT")
+    rt.add_argument("--status-hz", type=float, default=50.0,
+                    help="GIMBAL_DEVICE_ATTITUDE_STATUS rate with --mavlink (default 50)")
     rt.set_defaults(func=_rt)
     lst = sub.add_parser("list", help="list the shipped scenarios, campaigns and controllers")
     lst.set_defaults(func=_list)

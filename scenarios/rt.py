@@ -19,7 +19,10 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -107,7 +110,8 @@ def _write_inputs(folder: Path, *arrays: NDArray[np.float64]) -> None:
 
 
 def run_rt(scenario: Scenario, name: str, out: Path, weights: str | Path | None = None,
-           options: RtOptions | None = None, kill: Any = None) -> dict[str, Any]:
+           options: RtOptions | None = None, kill: Any = None, mavlink: str | None = None,
+           status_hz: float = 50.0) -> dict[str, Any]:
     """Run controller ``name`` on ``scenario`` in real time against the hardware simulator.
 
     Parameters
@@ -125,6 +129,14 @@ def run_rt(scenario: Scenario, name: str, out: Path, weights: str | Path | None 
     kill : callable, optional
         ``kill(processes)`` called once both processes are started (the kill tests: it may
         wait for ticks and signal a process).
+    mavlink : str, optional
+        A pymavlink connection string (``udpin:HOST:PORT``, ``udpout:HOST:PORT``): the
+        reference comes from ``GIMBAL_DEVICE_SET_ATTITUDE`` through the bridge
+        (:mod:`adaptive.realtime.mavlink`), which sends the attitude status at ``status_hz``;
+        the run is then not compared with a simulation (its reference is not the
+        scenario's).
+    status_hz : float
+        Rate of ``GIMBAL_DEVICE_ATTITUDE_STATUS`` [Hz].
 
     Returns
     -------
@@ -154,16 +166,53 @@ def run_rt(scenario: Scenario, name: str, out: Path, weights: str | Path | None 
     x0 = setup.loop(controller).initial_state(ref[0])[:plant.n_states]
     _write_inputs(out / "hardware_inputs.bin", base, noise, x0)
     _write_inputs(out / "controller_inputs.bin", init, ref[:n])
+    if mavlink is not None:
+        options = replace(options, live_reference=True)
     procs = RtProcesses(hw_exe, ctrl_exe, out, n, d, noise.shape[1], options)
+    bridge = None if mavlink is None else _start_bridge(
+        procs.shm, mavlink, status_hz, n * setup.loop_config.dt, plant.params.for_limits,
+        out / "mavlink_log.jsonl")
     if kill is not None:
         kill(procs)
     hw, ctrl = procs.wait(timeout=60.0 + 5 * n * setup.loop_config.dt)
     report = _report(setup.scenario.name, name, options, hw, ctrl, sim_mte, rec, len(
         step.input_names))
+    if bridge is not None:
+        _, err = bridge.communicate(timeout=30)
+        report["mavlink"] = {"url": mavlink, "status_hz": status_hz,
+                             "returncode": bridge.returncode,
+                             **({"stderr": err.strip()[-2000:]} if err.strip() else {})}
+        report["sim_mte_deg"] = report["equal_to_simulation"] = None
+        ref = _used_reference(ctrl.rows, n, init[2:4])
     report["mte_deg"] = _replay(out / f"{name}.h5", setup, hw, ref, base, noise, x0,
                                 report)
     (out / "rt.json").write_text(json.dumps(report, indent=1) + "\n")
     return report
+
+
+def _start_bridge(shm: str, url: str, status_hz: float, duration: float,
+                  limits: NDArray[np.float64], log_path: Path) -> subprocess.Popen[str]:
+    """The MAVLink bridge process (this checkout's package first on its path)."""
+    root = str(Path(__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [root, *filter(None, [os.environ.get("PYTHONPATH")])])}
+    return subprocess.Popen(
+        [sys.executable, "-m", "adaptive.realtime.mavlink", shm, url, repr(status_hz),
+         repr(duration), *(repr(float(v)) for v in limits), str(log_path)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def _used_reference(ctrl: NDArray[np.float64], n: int, start: NDArray[np.float64]
+                    ) -> NDArray[np.float64]:
+    """The reference the controller tracked per tick, shape (n + 1, 2) (held over ticks it
+    skipped or did not reach)."""
+    ref = np.full((n + 1, 2), np.nan)
+    ref[0] = start
+    ref[ctrl[:, 0].astype(int)] = ctrl[:, CTRL_FIXED + 2:CTRL_FIXED + 4]
+    for k in range(1, n + 1):
+        if np.isnan(ref[k, 0]):
+            ref[k] = ref[k - 1]
+    return ref
 
 
 def _report(scenario: str, name: str, options: RtOptions, hw: ProcessOutcome,
@@ -247,8 +296,13 @@ def rt_command(args: Any, out: Path) -> int:
     scenario = load_scenario(args.scenario)
     if args.duration is not None:
         scenario = scenario.with_duration(args.duration, "--duration")
+    if args.mavlink is not None and not args.mavlink.startswith(("udpin:", "udpout:")):
+        raise ParameterError(f"--mavlink {args.mavlink!r}: give udpin:HOST:PORT or "
+                             "udpout:HOST:PORT")
+    status_hz = check.number(args.status_hz, "--status-hz", 0.1, 1000.0)
     try:
-        r = run_rt(scenario, args.controller, out, args.weights, options)
+        r = run_rt(scenario, args.controller, out, args.weights, options,
+                   mavlink=args.mavlink, status_hz=status_hz)
     except RuntimeError as exc:            # a build failure
         print(f"gimbal rt: {exc}", file=sys.stderr)
         return 1
@@ -257,10 +311,16 @@ def rt_command(args: Any, out: Path) -> int:
               f"jitter p99 {jitter['p99']:.1f} us, {r['deadline_misses']} deadline misses, "
               f"{r['late_samples']} late samples")
     mte = ", ".join(f"{a} {r['mte_deg'].get(a, float('nan')):.6g} / {v:.6g}"
-                    for a, v in r["sim_mte_deg"].items())
+                    for a, v in (r["sim_mte_deg"] or {}).items())
     eq = r["equal_to_simulation"]
-    print(f"{out}: {args.controller}, {r['ticks']} ticks, {timing}; equal to the simulation "
-          f"over {eq['ticks_compared']} ticks: {eq['equal']}; MTE rt / simulation [deg]: {mte}")
+    if eq is None:
+        mte = ", ".join(f"{a} {v:.6g}" for a, v in r["mte_deg"].items())
+        print(f"{out}: {args.controller}, {r['ticks']} ticks, {timing}; reference from "
+              f"MAVLink; MTE [deg]: {mte}")
+    else:
+        print(f"{out}: {args.controller}, {r['ticks']} ticks, {timing}; equal to the "
+              f"simulation over {eq['ticks_compared']} ticks: {eq['equal']}; MTE rt / "
+              f"simulation [deg]: {mte}")
     for side in ("hardware", "controller_process"):
         info = r[side]
         if info.get("sched_fifo") not in (None, "\"not asked\"") and not isinstance(

@@ -46,6 +46,9 @@ class RtOptions:
     """CPUs the hardware and the controller are pinned to (-1: not pinned)."""
     priority: int = 50
     """SCHED_FIFO priority of both processes (0: the normal scheduler)."""
+    live_reference: bool = False
+    """The controller tracks the newest reference in the shared slot (a bridge writes it)
+    instead of the scenario's."""
     timeout_ticks: int = 5
     """Ticks without a fresh command after which the hardware commands zero torque."""
     hardware_timeout_ticks: int = 2
@@ -113,7 +116,7 @@ class RtProcesses:
         self.controller = subprocess.Popen(
             [str(controller), self.shm, str(n), *common, str(ctrl_cpu),
              str(options.priority), str(options.hardware_timeout_ticks),
-             str(folder / "controller_inputs.bin"),
+             str(int(options.live_reference)), str(folder / "controller_inputs.bin"),
              str(folder / "controller_log.bin")],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 

@@ -126,6 +126,16 @@ void gimbal_hw_read_command(gimbal_hw_shm *shm, gimbal_hw_command *c)
     (void)seq_read(&shm->command.seq, &shm->command.value, c, sizeof *c);
 }
 
+void gimbal_hw_publish_reference(gimbal_hw_shm *shm, const gimbal_hw_reference *r)
+{
+    seq_write(&shm->reference.seq, &shm->reference.value, r, sizeof *r);
+}
+
+void gimbal_hw_read_reference(gimbal_hw_shm *shm, gimbal_hw_reference *r)
+{
+    (void)seq_read(&shm->reference.seq, &shm->reference.value, r, sizeof *r);
+}
+
 /* Wait on one slot until its tick (the first int64 of the value) reaches min_tick. */
 static int wait_slot(_Atomic uint32_t *seq, const void *src, void *dst, size_t size,
                      int64_t min_tick, int64_t deadline_ns, gimbal_hw_wait how)

@@ -8,6 +8,9 @@
  *
  *   hardware -> controller  gimbal_hw_sample:  tick, timestamp, encoder angles, IMU
  *   controller -> hardware  gimbal_hw_command: tick of the sample it answers, torques
+ *   a reference source -> controller  gimbal_hw_reference: the angles to track (written
+ *                           by a bridge such as the MAVLink one, when the run takes a live
+ *                           reference; the controller reads the newest without waiting)
  *
  * Times are CLOCK_MONOTONIC nanoseconds; angles rad, rates rad/s, accelerations rad/s^2 and
  * m/s^2, torques N m (SI). Tick k is due at t0_ns + k * dt_ns (t0 set by the hardware side).
@@ -39,6 +42,12 @@ typedef struct {
 } gimbal_hw_command;
 
 typedef struct {
+    int64_t count;                /* references written so far (1, 2, ...) */
+    int64_t t_ns;                 /* when it was written */
+    double ref[2];                /* psi_a, theta_m to track [rad] */
+} gimbal_hw_reference;
+
+typedef struct {
     _Atomic uint32_t seq;         /* seqlock counter, also the futex word */
     uint32_t pad;
     gimbal_hw_sample value;
@@ -58,6 +67,11 @@ typedef struct {
     _Atomic int32_t hardware_done;
     gimbal_hw_sample_slot sample;
     gimbal_hw_command_slot command;
+    struct {
+        _Atomic uint32_t seq;
+        uint32_t pad;
+        gimbal_hw_reference value;
+    } reference;
 } gimbal_hw_shm;
 
 /* How a reader waits for the other side's next write. */
@@ -75,6 +89,8 @@ void gimbal_hw_publish_command(gimbal_hw_shm *shm, const gimbal_hw_command *c);
 /* The latest sample / command (a consistent copy). */
 void gimbal_hw_read_sample(gimbal_hw_shm *shm, gimbal_hw_sample *s);
 void gimbal_hw_read_command(gimbal_hw_shm *shm, gimbal_hw_command *c);
+void gimbal_hw_publish_reference(gimbal_hw_shm *shm, const gimbal_hw_reference *r);
+void gimbal_hw_read_reference(gimbal_hw_shm *shm, gimbal_hw_reference *r);
 /* Wait until the latest sample's / command's tick is >= min_tick, at most until
  * deadline_ns; 0 with *s / *c filled, -1 on timeout (*s / *c then the latest, maybe old). */
 int gimbal_hw_wait_sample(gimbal_hw_shm *shm, int64_t min_tick, int64_t deadline_ns,

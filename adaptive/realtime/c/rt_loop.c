@@ -10,8 +10,10 @@
  * flagged SAFE is published and the loop stops (the fault is latched: the controller's
  * state is stale once samples were missed, so it does not resume by itself). Lockstep mode: no sleeping, each sample waited for (at most one second).
  *
- * usage: rt_loop SHM N LOCKSTEP WAIT CPU PRIORITY HW_TIMEOUT INPUTS LOG
+ * usage: rt_loop SHM N LOCKSTEP WAIT CPU PRIORITY HW_TIMEOUT LIVE_REF INPUTS LOG
  * INPUTS: float64 init[GIMBAL_N_IN] (the inputs gimbal_ctrl_init starts from), ref[N][2].
+ * LIVE_REF 1: the reference is the newest in the shared reference slot instead of ref[k];
+ * the loop starts once the reference source has written its first.
  * LOG columns: see CTRL_COLUMNS. Prints one JSON line at the end. */
 #define _GNU_SOURCE
 #include <errno.h>
@@ -37,32 +39,33 @@ int main(int argc, char **argv)
     char rt[256];
     const char *status = "ok";
     long n, k, rows = 0, misses = 0, skipped = 0, hw_lost = -1;
-    int lockstep, hw_timeout, i;
+    int lockstep, hw_timeout, live_ref, i;
     gimbal_hw_wait how;
     gimbal_hw_shm *shm;
     rt_log log;
     FILE *f;
     int64_t t0, dt_ns;
 
-    if (argc != 10) {
-        fprintf(stderr, "usage: rt_loop SHM N LOCKSTEP WAIT CPU PRIORITY HW_TIMEOUT INPUTS "
-                        "LOG\n");
+    if (argc != 11) {
+        fprintf(stderr, "usage: rt_loop SHM N LOCKSTEP WAIT CPU PRIORITY HW_TIMEOUT LIVE_REF "
+                        "INPUTS LOG\n");
         return 2;
     }
     n = atol(argv[2]);
     lockstep = atoi(argv[3]);
     how = (gimbal_hw_wait)atoi(argv[4]);
     hw_timeout = atoi(argv[7]);
+    live_ref = atoi(argv[8]);
     ref = malloc((size_t)n * 2 * sizeof(double));
-    f = fopen(argv[8], "rb");
+    f = fopen(argv[9], "rb");
     if (ref == NULL || f == NULL || fread(init, sizeof(double), GIMBAL_N_IN, f) != GIMBAL_N_IN
         || fread(ref, sizeof(double), (size_t)n * 2, f) != (size_t)n * 2) {
-        fprintf(stderr, "rt_loop: cannot read the inputs %s\n", argv[8]);
+        fprintf(stderr, "rt_loop: cannot read the inputs %s\n", argv[9]);
         return 2;
     }
     fclose(f);
-    if (rt_log_open(&log, argv[9], n, CTRL_COLUMNS) != 0) {
-        fprintf(stderr, "rt_loop: cannot create %s: %s\n", argv[9], strerror(errno));
+    if (rt_log_open(&log, argv[10], n, CTRL_COLUMNS) != 0) {
+        fprintf(stderr, "rt_loop: cannot create %s: %s\n", argv[10], strerror(errno));
         return 2;
     }
     for (k = 0; (shm = gimbal_hw_open(argv[1])) == NULL; ++k) {
@@ -77,6 +80,17 @@ int main(int argc, char **argv)
     for (i = 0; i < GIMBAL_N_IN; ++i)
         in[i] = (gimbal_real)init[i];
     gimbal_ctrl_init(&state, &params, (const gimbal_ctrl_inputs *)in);
+    for (k = 0; live_ref; ++k) {            /* the reference source writes its first */
+        gimbal_hw_reference r;
+        gimbal_hw_read_reference(shm, &r);
+        if (r.count > 0)
+            break;
+        if (k > 10000) {
+            fprintf(stderr, "rt_loop: no reference source wrote a reference within 10 s\n");
+            return 3;
+        }
+        gimbal_hw_sleep_until(gimbal_hw_now_ns() + 1000000);
+    }
     gimbal_hw_realtime(atoi(argv[5]), atoi(argv[6]), rt, sizeof rt);
     atomic_store(&shm->controller_ready, 1);
     while ((t0 = atomic_load(&shm->t0_ns)) == 0)
@@ -112,8 +126,15 @@ int main(int argc, char **argv)
         }
         in[0] = (gimbal_real)s.enc[0];
         in[1] = (gimbal_real)s.enc[1];
-        in[2] = (gimbal_real)ref[2 * k];
-        in[3] = (gimbal_real)ref[2 * k + 1];
+        if (live_ref) {
+            gimbal_hw_reference r;
+            gimbal_hw_read_reference(shm, &r);
+            in[2] = (gimbal_real)r.ref[0];
+            in[3] = (gimbal_real)r.ref[1];
+        } else {
+            in[2] = (gimbal_real)ref[2 * k];
+            in[3] = (gimbal_real)ref[2 * k + 1];
+        }
         for (i = 4; i < GIMBAL_N_IN; ++i)
             in[i] = (gimbal_real)s.imu[i - 4];
         gimbal_ctrl_step(&state, &params, (const gimbal_ctrl_inputs *)in,
