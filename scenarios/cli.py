@@ -941,6 +941,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "spin: the lower latency measured)")
     rt.add_argument("--priority", type=int, default=50,
                     help="SCHED_FIFO priority, 0: normal scheduling (default 50)")
+    rt.add_argument("--keep-awake", action="store_true", help="a SCHED_IDLE busy loop on "
+                    "each pinned CPU during the run: no idle vCPU (fewer late wake-ups on a VM)")
     rt.add_argument("--timeout-ticks", type=int, default=5, help="ticks without a command "
                     "after which the hardware commands zero torque (default 5)")
     rt.add_argument("--hardware-timeout-ticks", type=int, default=2, help="ticks without a "

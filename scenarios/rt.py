@@ -12,7 +12,7 @@ the base motion and the sensor noise), runs both, and writes into the output fol
 - ``rt.json``: timing statistics (wake jitter, exchange latency, step time, in us),
   deadline misses and late samples, the watchdogs' records, the MTE of the run and of the
   simulation, and how far the samples the controller read and the commands it wrote are
-  from the simulation's.
+  from the simulation's (over the ticks before the first late or skipped sample).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from adaptive.embedded.controller_c import build_export, write_sources
 from adaptive.embedded.sil import run_sil
-from adaptive.realtime.build import build_controller, build_hardware
+from adaptive.realtime.build import build_controller, build_hardware, build_keep_awake
 from adaptive.realtime.launch import CTRL_FIXED, ProcessOutcome, RtOptions, RtProcesses
 from adaptive.realtime.plant_c import write_plant_sources
 from adaptive.signal_file import SignalWriter
@@ -85,22 +85,30 @@ class _AppliedTorques:
         return out
 
 
-def _equality(ctrl: NDArray[np.float64], rec_in: NDArray[np.float64],
-              rec_out: NDArray[np.float64], n_in: int) -> dict[str, Any]:
-    """Samples the controller read and commands it wrote against the simulation's, over the
-    ticks before the first missed deadline (after one the loops differ by design)."""
+def _equality(ctrl: NDArray[np.float64], hw: NDArray[np.float64], rec_in: NDArray[np.float64],
+              rec_out: NDArray[np.float64], n_in: int, delay: int) -> dict[str, Any]:
+    """Samples the controller read and commands it wrote against the simulation's.
+
+    The run is the simulation as long as every torque the hardware applied was the fresh
+    command of its tick and the controller stepped on every sample: compared are the ticks
+    before the first late sample (hardware) or skipped sample (controller); after it the
+    two loops differ by design.
+    """
     ticks = ctrl[:, 0].astype(int)
-    missed = np.flatnonzero((ctrl[:, 4] > 0) | (np.diff(ticks, prepend=-1) != 1))
-    upto = int(missed[0]) if missed.size else ctrl.shape[0]
-    upto = min(upto, rec_in.shape[0])
+    late = np.flatnonzero(hw[delay:, 6] != 1) + delay
+    first_late = int(late[0]) if late.size else hw.shape[0]
+    skipped = np.flatnonzero(np.diff(ticks, prepend=-1) != 1)
+    upto = min(int(np.searchsorted(ticks, first_late)), rec_in.shape[0],
+               int(skipped[0]) if skipped.size else ctrl.shape[0])
     got_in = ctrl[:upto, CTRL_FIXED:CTRL_FIXED + n_in]
     got_out = ctrl[:upto, CTRL_FIXED + n_in:]
     scale_in = np.maximum(np.abs(rec_in[:upto]).max(axis=0, initial=0.0), 1e-300)
     scale_out = np.maximum(np.abs(rec_out[:upto]).max(axis=0, initial=0.0), 1e-300)
     err_in = float((np.abs(got_in - rec_in[:upto]) / scale_in).max(initial=0.0))
     err_out = float((np.abs(got_out - rec_out[:upto]) / scale_out).max(initial=0.0))
-    return {"ticks_compared": upto, "inputs_max_rel_err": err_in,
-            "outputs_max_rel_err": err_out, "rtol": EQUAL_RTOL,
+    return {"ticks_compared": upto, "first_late_tick": first_late if late.size else None,
+            "inputs_max_rel_err": err_in, "outputs_max_rel_err": err_out,
+            "rtol": EQUAL_RTOL,
             "equal": bool(upto > 0 and err_in <= EQUAL_RTOL and err_out <= EQUAL_RTOL)}
 
 
@@ -146,6 +154,10 @@ def run_rt(scenario: Scenario, name: str, out: Path, weights: str | Path | None 
     if name not in EXPORTABLE:
         raise ParameterError(f"--controller {name!r}; allowed: {list(EXPORTABLE)}")
     options = options or RtOptions()
+    if scenario.switch or scenario.roles:
+        raise ParameterError(f"{scenario.path.name}: gimbal rt needs a scenario without a "
+                             "plant switch or [learning] roles (the hardware simulator's "
+                             "plant and the controller's weights are fixed for the run)")
     setup = setup_scenario(discrete_scenario(scenario))
     if setup.hold_encoder:
         raise ParameterError(f"{scenario.path.name}: gimbal rt does not run a stuck-encoder "
@@ -168,15 +180,16 @@ def run_rt(scenario: Scenario, name: str, out: Path, weights: str | Path | None 
     _write_inputs(out / "controller_inputs.bin", init, ref[:n])
     if mavlink is not None:
         options = replace(options, live_reference=True)
-    procs = RtProcesses(hw_exe, ctrl_exe, out, n, d, noise.shape[1], options)
+    procs = RtProcesses(hw_exe, ctrl_exe, out, n, d, noise.shape[1], options,
+                        build_keep_awake() if options.keep_awake else None)
     bridge = None if mavlink is None else _start_bridge(
         procs.shm, mavlink, status_hz, n * setup.loop_config.dt, plant.params.for_limits,
         out / "mavlink_log.jsonl")
     if kill is not None:
         kill(procs)
     hw, ctrl = procs.wait(timeout=60.0 + 5 * n * setup.loop_config.dt)
-    report = _report(setup.scenario.name, name, options, hw, ctrl, sim_mte, rec, len(
-        step.input_names))
+    report = _report(setup.scenario.name, name, options, hw, ctrl, sim_mte, rec,
+                     len(step.input_names), d)
     if bridge is not None:
         _, err = bridge.communicate(timeout=30)
         report["mavlink"] = {"url": mavlink, "status_hz": status_hz,
@@ -216,7 +229,7 @@ def _used_reference(ctrl: NDArray[np.float64], n: int, start: NDArray[np.float64
 
 
 def _report(scenario: str, name: str, options: RtOptions, hw: ProcessOutcome,
-            ctrl: ProcessOutcome, sim_mte: dict[str, float], rec: Any, n_in: int
+            ctrl: ProcessOutcome, sim_mte: dict[str, float], rec: Any, n_in: int, delay: int
             ) -> dict[str, Any]:
     c = ctrl.rows if ctrl.rows.size else np.zeros((0, CTRL_FIXED))
     return {
@@ -242,8 +255,8 @@ def _report(scenario: str, name: str, options: RtOptions, hw: ProcessOutcome,
                                **({"stderr": ctrl.stderr.strip()} if ctrl.stderr.strip()
                                   else {})},
         "sim_mte_deg": dict(sim_mte),
-        "equal_to_simulation": _equality(c, rec.inputs, rec.outputs, n_in) if c.size else
-        {"ticks_compared": 0, "equal": False},
+        "equal_to_simulation": _equality(c, hw.rows, rec.inputs, rec.outputs, n_in, delay)
+        if c.size and hw.rows.size else {"ticks_compared": 0, "equal": False},
     }
 
 
@@ -288,7 +301,7 @@ def rt_command(args: Any, out: Path) -> int:
     from .scenario import load_scenario
 
     options = RtOptions(
-        lockstep=args.lockstep, wait=args.wait,
+        lockstep=args.lockstep, wait=args.wait, keep_awake=args.keep_awake,
         priority=check.integer(args.priority, "--priority", 0, 99),
         timeout_ticks=check.integer(args.timeout_ticks, "--timeout-ticks", 1, 10_000),
         hardware_timeout_ticks=check.integer(args.hardware_timeout_ticks,
@@ -323,7 +336,7 @@ def rt_command(args: Any, out: Path) -> int:
               f"simulation [deg]: {mte}")
     for side in ("hardware", "controller_process"):
         info = r[side]
-        if info.get("sched_fifo") not in (None, "\"not asked\"") and not isinstance(
+        if info.get("sched_fifo") not in (None, "not asked") and not isinstance(
                 info.get("sched_fifo"), int):
             print(f"note: {side}: no SCHED_FIFO ({info['sched_fifo']}); ran on the normal "
                   "scheduler", file=sys.stderr)

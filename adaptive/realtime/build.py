@@ -17,7 +17,7 @@ from pathlib import Path
 
 from codegen import cache_root
 
-__all__ = ["C_SOURCES", "CFLAGS", "build_hardware", "build_controller"]
+__all__ = ["C_SOURCES", "CFLAGS", "build_hardware", "build_controller", "build_keep_awake"]
 
 #: The hardware interface's sources (``gimbal_hw.h``: README "Real time").
 C_SOURCES = Path(__file__).resolve().parent / "c"
@@ -61,3 +61,8 @@ def build_controller(export_folder: Path) -> Path:
     built there)."""
     return _compile("rt_loop", [C_SOURCES / "rt_loop.c", *(C_SOURCES / s for s in _COMMON)],
                     [C_SOURCES, export_folder], [export_folder / "libgimbal_ctrl.a"])
+
+
+def build_keep_awake() -> Path:
+    """The idle-time busy loop that keeps a CPU out of its idle state (``c/keep_awake.c``)."""
+    return _compile("keep_awake", [C_SOURCES / "keep_awake.c"], [])

@@ -49,6 +49,8 @@ class RtOptions:
     live_reference: bool = False
     """The controller tracks the newest reference in the shared slot (a bridge writes it)
     instead of the scenario's."""
+    keep_awake: bool = False
+    """A SCHED_IDLE busy loop on each pinned CPU during the run (no idle vCPU)."""
     timeout_ticks: int = 5
     """Ticks without a fresh command after which the hardware commands zero torque."""
     hardware_timeout_ticks: int = 2
@@ -99,12 +101,17 @@ class RtProcesses:
     n_noise : int
         Noise columns of the hardware's inputs (2, or 14 with an IMU).
     options : RtOptions
+    keep_awake : Path, optional
+        The keep-awake program, started on each pinned CPU with ``options.keep_awake``.
     """
 
     def __init__(self, hardware: Path, controller: Path, folder: Path, n: int, delay: int,
-                 n_noise: int, options: RtOptions) -> None:
+                 n_noise: int, options: RtOptions, keep_awake: Path | None = None) -> None:
         self.shm = f"/gimbal_rt_{os.getpid()}_{time.monotonic_ns()}"
         self.folder = folder
+        self.keepers = [subprocess.Popen([str(keep_awake), str(cpu)])
+                        for cpu in options.cpus
+                        if options.keep_awake and keep_awake is not None and cpu >= 0]
         wait = str(WAIT_MODES[options.wait])
         common = [str(int(options.lockstep)), wait]
         hw_cpu, ctrl_cpu = options.cpus
@@ -146,6 +153,9 @@ class RtProcesses:
                 outcomes.append(ProcessOutcome(proc.returncode,
                                                json.loads(line[-1]) if line else {}, err, rows))
         finally:
+            for keeper in self.keepers:
+                keeper.kill()
+                keeper.wait()
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(f"/dev/shm{self.shm}")
         return outcomes[0], outcomes[1]

@@ -10,9 +10,9 @@ angles, not an attitude in the world), retract, angles outside the field of rega
 message with neither a quaternion nor rates. A NaN quaternion with finite rates is rate
 control: the reference moves at ``angular_velocity_z`` (yaw) and ``_y`` (pitch), integrated
 here; ``NEUTRAL`` is the reference 0, as is the reference until the first setpoint
-(written when the bridge attaches: the loop starts then). The status carries the encoder angles of the newest
-sample (its ``time_boot_ms``: the sample's tick times the period, in ms from tick 0),
-rates NaN (not measured).
+(written when the bridge attaches: the loop starts then). The status carries the encoder
+angles of the newest sample (its ``time_boot_ms``: the sample's tick times the period, in
+ms from tick 0), rates NaN (not measured).
 
 Run as ``python -m adaptive.realtime.mavlink SHM URL STATUS_HZ DURATION AZ_LIMIT EL_LIMIT
 LOG`` (started by ``gimbal rt --mavlink URL``).

@@ -82,8 +82,11 @@ def test_nn_adrc_with_imu_channels_equals_the_simulation(net_file, tmp_path):
 
 
 def test_real_time_exchange_delivers_what_each_side_wrote(tmp_path):
-    options = RtOptions(hardware_timeout_ticks=200, timeout_ticks=200)
-    r = run_rt(_scenario("example1", 0.3), "adrc", tmp_path, options=options)
+    options = RtOptions(hardware_timeout_ticks=200, timeout_ticks=200, keep_awake=True)
+    started: list = []
+    r = run_rt(_scenario("example1", 0.3), "adrc", tmp_path, options=options,
+               kill=lambda procs: started.extend(procs.keepers))
+    assert len(started) == 2 and all(k.returncode is not None for k in started)
     hw = read_log(tmp_path / "hardware_log.bin")
     ctrl = read_log(tmp_path / "controller_log.bin")
     assert hw.shape[0] == 300 and r["watchdogs"]["controller_lost_tick"] == -1
@@ -99,6 +102,10 @@ def test_real_time_exchange_delivers_what_each_side_wrote(tmp_path):
     assert r["late_samples"] == 299 - fresh.size     # ticks 1..299 without a fresh command
     eq = r["equal_to_simulation"]
     assert eq["ticks_compared"] == 0 or eq["equal"]
+    if r["late_samples"] == 0 and np.all(np.diff(ticks) == 1):   # nothing missed: all equal
+        assert eq["ticks_compared"] == 299
+        for axis, sim in r["sim_mte_deg"].items():
+            assert r["mte_deg"][axis] == pytest.approx(sim, rel=1e-9)
     for key in ("period_jitter_us", "exchange_latency_us", "controller_step_us"):
         assert set(r[key]) == {"p50", "p99", "max"}
         assert 0 <= r[key]["p50"] <= r[key]["p99"] <= r[key]["max"]
@@ -161,3 +168,9 @@ def test_cli_rt_writes_rt_json_and_checks_options(tmp_path, capsys):
     assert main(["rt", "example1", "--controller", "adrc", "--priority", "120",
                  "--out", str(tmp_path / "bad")]) == 2
     assert "--priority" in capsys.readouterr().err
+    assert main(["rt", "example2_switch", "--controller", "adrc", "--out",
+                 str(tmp_path / "switch")]) == 2
+    assert "plant switch" in capsys.readouterr().err
+    assert main(["rt", "example1", "--controller", "adrc", "--mavlink", "tcp:1.2.3.4:5",
+                 "--out", str(tmp_path / "url")]) == 2
+    assert "--mavlink" in capsys.readouterr().err
