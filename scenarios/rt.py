@@ -246,6 +246,8 @@ def _report(scenario: str, name: str, options: RtOptions, hw: ProcessOutcome,
         "miss_policy": MISS_POLICY,
         "watchdogs": {
             "hardware_lost_tick": ctrl.report.get("hardware_lost_tick"),
+            # time from the last sample the hardware wrote to the controller's safe command
+            "hardware_silent_us": ctrl.report.get("hardware_silent_us"),
             "controller_lost_tick": hw.report.get("controller_lost_tick"),
             "controller_timeout_ticks": options.timeout_ticks,
             "hardware_timeout_ticks": options.hardware_timeout_ticks},

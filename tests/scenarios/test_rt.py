@@ -122,9 +122,11 @@ def _kill_after(side: str, ticks: int, seen: dict):
     return kill
 
 
-def test_hardware_killed_controller_goes_safe(tmp_path):
+@pytest.mark.parametrize("options", [LOCKSTEP, RtOptions(hardware_timeout_ticks=100)],
+                         ids=["lockstep", "real_time"])
+def test_hardware_killed_controller_goes_safe(options, tmp_path):
     seen: dict = {}
-    r = run_rt(_scenario("example1", 2.0), "adrc", tmp_path, options=LOCKSTEP,
+    r = run_rt(_scenario("example1", 2.0), "adrc", tmp_path, options=options,
                kill=_kill_after("hardware", 100, seen))
     hw = read_log(tmp_path / "hardware_log.bin")
     ctrl = read_log(tmp_path / "controller_log.bin")
@@ -136,6 +138,7 @@ def test_hardware_killed_controller_goes_safe(tmp_path):
     lost = r["watchdogs"]["hardware_lost_tick"]
     assert lost == ctrl.shape[0] and lost - hw.shape[0] in (0, 1)
     assert 100 <= hw.shape[0] < 2000
+    assert r["watchdogs"]["hardware_silent_us"] > 0
 
 
 def test_controller_killed_hardware_commands_zero(tmp_path):

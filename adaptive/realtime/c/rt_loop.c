@@ -44,7 +44,7 @@ int main(int argc, char **argv)
     gimbal_hw_shm *shm;
     rt_log log;
     FILE *f;
-    int64_t t0, dt_ns;
+    int64_t t0, dt_ns, silent_ns = -1;
 
     if (argc != 11) {
         fprintf(stderr, "usage: rt_loop SHM N LOCKSTEP WAIT CPU PRIORITY HW_TIMEOUT LIVE_REF "
@@ -107,6 +107,7 @@ int main(int argc, char **argv)
         deadline = wake + (lockstep ? 1000000000LL : hw_timeout * dt_ns);
         if (gimbal_hw_wait_sample(shm, k, deadline, how, &s) != 0) {
             hw_lost = k;                       /* the safe state: zero torque, flagged */
+            silent_ns = gimbal_hw_now_ns() - s.t_ns;   /* since the last sample written */
             memset(&c, 0, sizeof c);
             c.tick = k;
             c.t_ns = gimbal_hw_now_ns();
@@ -163,7 +164,8 @@ int main(int argc, char **argv)
     }
     printf("{\"side\": \"controller\", \"status\": \"%s\", \"steps\": %ld, "
            "\"deadline_misses\": %ld, \"skipped_samples\": %ld, \"hardware_lost_tick\": %ld, "
-           "%s}\n", status, rows, misses, skipped, hw_lost, rt);
+           "\"hardware_silent_us\": %.1f, %s}\n", status, rows, misses, skipped, hw_lost,
+           silent_ns < 0 ? -1.0 : silent_ns / 1e3, rt);
     fflush(stdout);
     return 0;
 }
