@@ -118,7 +118,7 @@ def _write_inputs(folder: Path, *arrays: NDArray[np.float64]) -> None:
 
 
 def run_rt(scenario: Scenario, name: str, out: Path, weights: str | Path | None = None,
-           options: RtOptions | None = None, kill: Any = None, mavlink: str | None = None,
+           options: RtOptions | None = None, on_start: Any = None, mavlink: str | None = None,
            status_hz: float = 50.0) -> dict[str, Any]:
     """Run controller ``name`` on ``scenario`` in real time against the hardware simulator.
 
@@ -134,9 +134,9 @@ def run_rt(scenario: Scenario, name: str, out: Path, weights: str | Path | None 
         The net of ``nn_adrc`` (default as ``gimbal run``).
     options : RtOptions, optional
         How the processes run (default: real time, spin waits, pinned, SCHED_FIFO 50).
-    kill : callable, optional
-        ``kill(processes)`` called once both processes are started (the kill tests: it may
-        wait for ticks and signal a process).
+    on_start : callable, optional
+        ``on_start(processes)`` called once both processes are started (the kill tests wait
+        for ticks in it and signal a process; a MAVLink client is started in it).
     mavlink : str, optional
         A pymavlink connection string (``udpin:HOST:PORT``, ``udpout:HOST:PORT``): the
         reference comes from ``GIMBAL_DEVICE_SET_ATTITUDE`` through the bridge
@@ -185,9 +185,15 @@ def run_rt(scenario: Scenario, name: str, out: Path, weights: str | Path | None 
     bridge = None if mavlink is None else _start_bridge(
         procs.shm, mavlink, status_hz, n * setup.loop_config.dt, plant.params.for_limits,
         out / "mavlink_log.jsonl")
-    if kill is not None:
-        kill(procs)
-    hw, ctrl = procs.wait(timeout=60.0 + 5 * n * setup.loop_config.dt)
+    try:
+        if on_start is not None:
+            on_start(procs)
+        hw, ctrl = procs.wait(timeout=60.0 + 5 * n * setup.loop_config.dt)
+    except BaseException:
+        procs.stop()
+        if bridge is not None:
+            bridge.kill()
+        raise
     report = _report(setup.scenario.name, name, options, hw, ctrl, sim_mte, rec,
                      len(step.input_names), d)
     if bridge is not None:

@@ -152,10 +152,23 @@ class RtProcesses:
                 rows = read_log(path) if path.is_file() else np.zeros((0, 0))
                 outcomes.append(ProcessOutcome(proc.returncode,
                                                json.loads(line[-1]) if line else {}, err, rows))
+        except BaseException:           # Ctrl-C or an error here: no process is left running
+            self.stop()
+            raise
         finally:
-            for keeper in self.keepers:
-                keeper.kill()
-                keeper.wait()
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(f"/dev/shm{self.shm}")
+            self._end_keepers()
         return outcomes[0], outcomes[1]
+
+    def _end_keepers(self) -> None:
+        for keeper in self.keepers:
+            keeper.kill()
+            keeper.wait()
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(f"/dev/shm{self.shm}")
+
+    def stop(self) -> None:
+        """Kill every process of the run and remove the shared object (after an error)."""
+        for proc in (self.hardware, self.controller):
+            proc.kill()
+            proc.wait()
+        self._end_keepers()

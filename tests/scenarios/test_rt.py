@@ -85,7 +85,7 @@ def test_real_time_exchange_delivers_what_each_side_wrote(tmp_path):
     options = RtOptions(hardware_timeout_ticks=200, timeout_ticks=200, keep_awake=True)
     started: list = []
     r = run_rt(_scenario("example1", 0.3), "adrc", tmp_path, options=options,
-               kill=lambda procs: started.extend(procs.keepers))
+               on_start=lambda procs: started.extend(procs.keepers))
     assert len(started) == 2 and all(k.returncode is not None for k in started)
     hw = read_log(tmp_path / "hardware_log.bin")
     ctrl = read_log(tmp_path / "controller_log.bin")
@@ -127,7 +127,7 @@ def _kill_after(side: str, ticks: int, seen: dict):
 def test_hardware_killed_controller_goes_safe(options, tmp_path):
     seen: dict = {}
     r = run_rt(_scenario("example1", 2.0), "adrc", tmp_path, options=options,
-               kill=_kill_after("hardware", 100, seen))
+               on_start=_kill_after("hardware", 100, seen))
     hw = read_log(tmp_path / "hardware_log.bin")
     ctrl = read_log(tmp_path / "controller_log.bin")
     assert r["hardware"]["returncode"] == -signal.SIGKILL
@@ -136,7 +136,7 @@ def test_hardware_killed_controller_goes_safe(options, tmp_path):
     # the hardware logs a tick after publishing its sample, so a kill in between leaves
     # one published sample unlogged
     lost = r["watchdogs"]["hardware_lost_tick"]
-    assert lost == ctrl.shape[0] and lost - hw.shape[0] in (0, 1)
+    assert lost == ctrl[-1, 0] + 1 and lost - hw.shape[0] in (0, 1)
     assert 100 <= hw.shape[0] < 2000
     assert r["watchdogs"]["hardware_silent_us"] > 0
 
@@ -146,7 +146,7 @@ def test_controller_killed_hardware_commands_zero(tmp_path):
     timeout = 20
     r = run_rt(_scenario("example1", 1.0), "adrc", tmp_path,
                options=RtOptions(timeout_ticks=timeout, hardware_timeout_ticks=500),
-               kill=_kill_after("controller", 200, seen))
+               on_start=_kill_after("controller", 200, seen))
     hw = read_log(tmp_path / "hardware_log.bin")
     assert r["controller_process"]["returncode"] == -signal.SIGKILL
     assert hw.shape[0] == 1000                       # the hardware ran to the end

@@ -114,7 +114,7 @@ def test_client_streams_example1_and_reads_the_recorded_angles(tmp_path):
     r = run_rt(scenario, "adrc", tmp_path, options=RtOptions(
         priority=0, cpus=(-1, -1), timeout_ticks=500, hardware_timeout_ticks=500),
         mavlink=f"udpin:127.0.0.1:{port}", status_hz=50.0,
-        kill=lambda procs: thread.start())
+        on_start=lambda procs: thread.start())
     time.sleep(0.1)
     stop.set()
     thread.join()
