@@ -59,7 +59,8 @@ def build_hardware(plant_folder: Path) -> Path:
 def build_controller(export_folder: Path) -> Path:
     """The controller loop around the export in ``export_folder`` (``libgimbal_ctrl.a``
     built there)."""
-    return _compile("rt_loop", [C_SOURCES / "rt_loop.c", *(C_SOURCES / s for s in _COMMON)],
+    return _compile("rt_loop", [C_SOURCES / "rt_loop.c", C_SOURCES / "rt_params.c",
+                                *(C_SOURCES / s for s in _COMMON)],
                     [C_SOURCES, export_folder], [export_folder / "libgimbal_ctrl.a"])
 
 

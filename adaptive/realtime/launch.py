@@ -30,8 +30,8 @@ WAIT_MODES = {"futex": 0, "spin": 1}
 HW_COLUMNS = 12
 #: Fixed columns of the controller log (rt_loop.c) before its inputs and outputs: tick of
 #: the sample, wake lateness, exchange latency, step time, command time after the deadline
-#: [ns].
-CTRL_FIXED = 5
+#: [ns], count of the parameter vector in effect (0: the export's).
+CTRL_FIXED = 6
 
 
 @dataclass(frozen=True)
@@ -163,8 +163,9 @@ class RtProcesses:
         for keeper in self.keepers:
             keeper.kill()
             keeper.wait()
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(f"/dev/shm{self.shm}")
+        for name in (self.shm, f"{self.shm}_params"):
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(f"/dev/shm{name}")
 
     def stop(self) -> None:
         """Kill every process of the run and remove the shared object (after an error)."""

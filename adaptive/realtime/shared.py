@@ -1,7 +1,8 @@
 """The hardware interface's shared memory from Python (``c/gimbal_hw.h`` mirrored by ctypes).
 
 For processes beside the loop that are not real-time themselves: a reference source (the
-MAVLink bridge writes the angles to track) or a monitor reading the samples. Reads and
+MAVLink bridge writes the angles to track), a monitor reading the samples, a writer of new
+controller parameters (:class:`ParamsShm`). Reads and
 writes follow the seqlock protocol of ``gimbal_hw.c`` (on x86-64, whose stores are not
 reordered with each other, ctypes' plain copies keep its order).
 """
@@ -16,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["HardwareShm", "Sample", "Shm"]
+__all__ = ["HardwareShm", "ParamsShm", "Sample", "Shm"]
 
 MAGIC = 0x4742484D
 VERSION = 1
@@ -119,4 +120,60 @@ class HardwareShm:
     def close(self) -> None:
         """Unmap (the object stays until the launcher removes it)."""
         del self.shm
+        self._map.close()
+
+
+class ParamsShm:
+    """The controller's parameter slot (``c/rt_params.h``, object ``<shm name>_params``): a
+    writer (an online trainer) hands it new vectors; the controller takes the newest at a
+    tick boundary and never waits.
+
+    Parameters
+    ----------
+    name : str
+        The run's shared-object name (the slot is ``name + "_params"``).
+    timeout : float
+        Seconds to wait for the controller to create it.
+    """
+
+    _MAGIC = 0x47425052
+    _HEADER = 32           # magic, seq (uint32 each), n, count, heartbeat_ns (int64 each)
+
+    def __init__(self, name: str, timeout: float = 10.0) -> None:
+        path = Path("/dev/shm") / (name.lstrip("/") + "_params")
+        end = time.monotonic() + timeout
+        while not (path.is_file() and path.stat().st_size >= self._HEADER
+                   and int(np.fromfile(path, np.uint32, 1)[0]) == self._MAGIC):
+            if time.monotonic() > end:
+                raise TimeoutError(f"no parameter slot at {path} within {timeout} s")
+            time.sleep(0.002)
+        with path.open("r+b") as f:
+            self._map = mmap.mmap(f.fileno(), 0)
+        self._seq = ctypes.c_uint32.from_buffer(self._map, 4)
+        self.n = int(ctypes.c_int64.from_buffer(self._map, 8).value)
+        self._count = ctypes.c_int64.from_buffer(self._map, 16)
+        self._beat = ctypes.c_int64.from_buffer(self._map, 24)
+        self._p = (ctypes.c_double * self.n).from_buffer(self._map, self._HEADER)
+
+    def write(self, p: NDArray[np.float64]) -> int:
+        """Hand over the vector ``p`` (``n`` values, ``gimbal_ctrl.h`` order); its count."""
+        p = np.ascontiguousarray(p, dtype=np.float64)
+        if p.shape != (self.n,):
+            raise ValueError(f"parameter vector of shape {p.shape}; the controller has "
+                             f"{self.n}")
+        s = self._seq.value
+        self._seq.value = s + 1
+        ctypes.memmove(self._p, p.ctypes.data, p.nbytes)
+        self._count.value += 1
+        self._seq.value = s + 2
+        self.beat()
+        return int(self._count.value)
+
+    def beat(self) -> None:
+        """The writer's sign of life."""
+        self._beat.value = time.monotonic_ns()
+
+    def close(self) -> None:
+        """Unmap."""
+        del self._seq, self._count, self._beat, self._p
         self._map.close()

@@ -24,16 +24,24 @@
 #include "gimbal_ctrl.h"
 #include "gimbal_hw.h"
 #include "rt_log.h"
+#include "rt_params.h"
 
 /* tick of the sample used, wake lateness, exchange latency, step time, command time after
- * its deadline (> 0: missed), then the inputs and the outputs of the step */
-#define CTRL_FIXED 5
+ * its deadline (> 0: missed), count of the parameter vector in effect (0: the export's),
+ * then the inputs and the outputs of the step */
+#define CTRL_FIXED 6
 #define CTRL_COLUMNS (CTRL_FIXED + GIMBAL_N_IN + GIMBAL_N_OUT)
 
 int main(int argc, char **argv)
 {
     static gimbal_ctrl_state state;
     static gimbal_ctrl_params params;
+    static double p_shared[GIMBAL_N_PARAMS];
+    static gimbal_real p_new[GIMBAL_N_PARAMS];
+    char p_name[256];
+    rt_params_shm *pshm;
+    long p_updates = 0;
+    int64_t p_count = 0, got;
     gimbal_real in[GIMBAL_N_IN], out[GIMBAL_N_OUT];
     double init[GIMBAL_N_IN], *ref;
     char rt[256];
@@ -76,6 +84,12 @@ int main(int argc, char **argv)
         gimbal_hw_sleep_until(gimbal_hw_now_ns() + 1000000);
     }
     dt_ns = shm->dt_ns;
+    snprintf(p_name, sizeof p_name, "%s_params", argv[1]);
+    pshm = rt_params_create(p_name, GIMBAL_N_PARAMS);
+    if (pshm == NULL) {
+        fprintf(stderr, "rt_loop: shm_open %s: %s\n", p_name, strerror(errno));
+        return 2;
+    }
     gimbal_ctrl_params_default(&params);
     for (i = 0; i < GIMBAL_N_IN; ++i)
         in[i] = (gimbal_real)init[i];
@@ -138,6 +152,14 @@ int main(int argc, char **argv)
         }
         for (i = 4; i < GIMBAL_N_IN; ++i)
             in[i] = (gimbal_real)s.imu[i - 4];
+        if ((got = rt_params_take(pshm, p_count, p_shared)) > 0) {   /* tick boundary */
+            for (i = 0; i < GIMBAL_N_PARAMS; ++i)
+                p_new[i] = (gimbal_real)p_shared[i];
+            if (gimbal_ctrl_set_params(&params, p_new, GIMBAL_N_PARAMS) == 0) {
+                p_count = got;
+                ++p_updates;
+            }
+        }
         gimbal_ctrl_step(&state, &params, (const gimbal_ctrl_inputs *)in,
                          (gimbal_ctrl_outputs *)out);
         c.tick = k;
@@ -155,6 +177,7 @@ int main(int argc, char **argv)
         row[2] = (double)(seen - s.t_ns);
         row[3] = (double)(done - seen);
         row[4] = lockstep ? 0.0 : (double)(done - (due + dt_ns));   /* lockstep: no deadline */
+        row[5] = (double)p_count;
         for (i = 0; i < GIMBAL_N_IN; ++i)
             row[CTRL_FIXED + i] = in[i];
         for (i = 0; i < GIMBAL_N_OUT; ++i)
@@ -164,8 +187,9 @@ int main(int argc, char **argv)
     }
     printf("{\"side\": \"controller\", \"status\": \"%s\", \"steps\": %ld, "
            "\"deadline_misses\": %ld, \"skipped_samples\": %ld, \"hardware_lost_tick\": %ld, "
-           "\"hardware_silent_us\": %.1f, %s}\n", status, rows, misses, skipped, hw_lost,
-           silent_ns < 0 ? -1.0 : silent_ns / 1e3, rt);
+           "\"hardware_silent_us\": %.1f, \"params_updates\": %ld, \"params_count\": %lld, "
+           "%s}\n", status, rows, misses, skipped, hw_lost,
+           silent_ns < 0 ? -1.0 : silent_ns / 1e3, p_updates, (long long)p_count, rt);
     fflush(stdout);
     return 0;
 }
