@@ -36,8 +36,9 @@ import sys, time
 import numpy as np
 from adaptive.realtime.launch import read_log
 from adaptive.realtime.shared import ParamsShm
-shm, log, after, values = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
+shm, log, wait, values = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
 slot = ParamsShm(shm)
+after = read_log(log).shape[0] + wait          # `wait` ticks from now
 while read_log(log).shape[0] < after:
     slot.beat()
     time.sleep(0.001)
@@ -48,16 +49,16 @@ while sys.argv[5] == "stay":
 """
 
 
-def _writer(procs, after: int, p, stay: bool) -> subprocess.Popen:
+def _writer(procs, wait: int, p, stay: bool) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     return subprocess.Popen([sys.executable, "-c", _WRITER, procs.shm,
-                             str(procs.folder / "controller_log.bin"), str(after),
+                             str(procs.folder / "controller_log.bin"), str(wait),
                              ",".join(repr(float(v)) for v in p), "stay" if stay else "go"],
                             env=env)
 
 
 def test_writer_killed_and_restarted_while_the_loop_runs(tmp_path):
-    scenario = load_scenario("example1").with_duration(1.5, "test")
+    scenario = load_scenario("example1").with_duration(4.0, "test")
     setup = setup_scenario(discrete_scenario(scenario))
     controller = make_controller("adrc", setup)
     step = controller_step(controller, setup.nominal.to_vector(), setup.loop_config)
@@ -69,7 +70,7 @@ def test_writer_killed_and_restarted_while_the_loop_runs(tmp_path):
     writers: dict = {}
 
     def on_start(procs):
-        writers["first"] = _writer(procs, 300, p1, stay=True)
+        writers["first"] = _writer(procs, 100, p1, stay=True)
         end = time.monotonic() + 20
         log = procs.folder / "controller_log.bin"
         while time.monotonic() < end and not (log.is_file() and read_log(log).shape[0]
@@ -77,7 +78,7 @@ def test_writer_killed_and_restarted_while_the_loop_runs(tmp_path):
             time.sleep(0.002)
         writers["first"].send_signal(signal.SIGKILL)     # mid-run, after its one vector
         writers["first"].wait()
-        writers["second"] = _writer(procs, 900, p2, stay=False)
+        writers["second"] = _writer(procs, 100, p2, stay=False)
 
     r = run_rt(scenario, "adrc", tmp_path, options=RtOptions(
         priority=0, cpus=(-1, -1), timeout_ticks=500, hardware_timeout_ticks=500),
@@ -85,7 +86,7 @@ def test_writer_killed_and_restarted_while_the_loop_runs(tmp_path):
     writers["second"].wait(timeout=30)
     ctrl = read_log(tmp_path / "controller_log.bin")
     counts = ctrl[:, 5].astype(int)
-    assert r["hardware"]["ticks"] == 1500 and ctrl[-1, 0] == 1499   # the loop went on
+    assert r["hardware"]["ticks"] == 4000 and ctrl[-1, 0] == 3999   # the loop went on
     assert set(np.unique(counts)) == {0, 1, 2} and np.all(np.diff(counts) >= 0)
     assert writers["first"].returncode == -signal.SIGKILL
     info = json.loads((tmp_path / "rt.json").read_text())["controller_process"]
