@@ -111,14 +111,22 @@ def test_real_time_exchange_delivers_what_each_side_wrote(tmp_path):
         assert 0 <= r[key]["p50"] <= r[key]["p99"] <= r[key]["max"]
 
 
-def _kill_after(side: str, ticks: int, seen: dict):
+def _kill_after(side: str, ticks: int, seen: dict, hold_other: bool = False):
+    """Kill ``side`` once it logged ``ticks``; ``hold_other``: stop the other process
+    around the kill (a lockstep run is too fast to be caught otherwise: the hardware then
+    waits for the stopped controller's command, well within its one-second limit)."""
     def kill(procs):
-        proc = procs.hardware if side == "hardware" else procs.controller
+        proc, other = ((procs.hardware, procs.controller) if side == "hardware"
+                       else (procs.controller, procs.hardware))
         end = time.monotonic() + 30
         while procs.ticks_done(side) < ticks and time.monotonic() < end:
-            time.sleep(0.005)
+            time.sleep(0.001)
+        if hold_other:
+            os.kill(other.pid, signal.SIGSTOP)
         os.kill(proc.pid, signal.SIGKILL)
         seen["at"] = procs.ticks_done(side)
+        if hold_other:
+            os.kill(other.pid, signal.SIGCONT)
     return kill
 
 
@@ -127,7 +135,7 @@ def _kill_after(side: str, ticks: int, seen: dict):
 def test_hardware_killed_controller_goes_safe(options, tmp_path):
     seen: dict = {}
     r = run_rt(_scenario("example1", 2.0), "adrc", tmp_path, options=options,
-               on_start=_kill_after("hardware", 100, seen))
+               on_start=_kill_after("hardware", 100, seen, hold_other=options.lockstep))
     hw = read_log(tmp_path / "hardware_log.bin")
     ctrl = read_log(tmp_path / "controller_log.bin")
     assert r["hardware"]["returncode"] == -signal.SIGKILL
