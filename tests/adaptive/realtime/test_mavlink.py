@@ -91,7 +91,8 @@ def test_client_streams_example1_and_reads_the_recorded_angles(tmp_path):
         while not stop.is_set():
             now = time.monotonic()
             if now >= next_send:
-                if not roll_sent and now - t_start > 0.3:   # one the gimbal must refuse
+                # one the gimbal must refuse, once the bridge is surely up (it answers)
+                if not roll_sent and len(got["status"]) >= 5:
                     q = [math.cos(0.05), math.sin(0.05), 0.0, 0.0]
                     roll_sent = True
                 else:
