@@ -36,6 +36,7 @@ from codegen.validation import ParameterError
 
 from .runner import ScenarioSetup, make_controller, setup_scenario, simulate
 from .scenario import Scenario
+from .schedule import InputSchedule
 
 __all__ = ["EXPORTABLE", "DOUBLE_TOLERANCE", "BENCH_STEPS", "discrete_scenario",
            "export_controller", "float32_storage_replay", "record_run",
@@ -64,9 +65,14 @@ def discrete_scenario(scenario: Scenario) -> Scenario:
     return scenario.with_changes(timing={"mode": "discrete"})
 
 
-def record_run(setup: ScenarioSetup, controller: Controller
+def record_run(setup: ScenarioSetup, controller: Controller,
+               schedule: InputSchedule | None = None
                ) -> tuple[ControllerStep, Recording, dict[str, float]]:
     """Run ``controller`` (built for ``setup``, discrete) on ``setup`` and record it.
+
+    ``schedule`` (optional) changes the weights during the run (new nets installed at given
+    samples, :mod:`scenarios.schedule`); the step's configuration is the run's start, and
+    the recording's ``changes`` list what the schedule applied, as ``[sample, label]``.
 
     Returns
     -------
@@ -86,7 +92,7 @@ def record_run(setup: ScenarioSetup, controller: Controller
                              "replay a stuck-encoder fault")
     loop = setup.loop(controller)
     acc = MetricsAccumulator(setup.loop_config.dt)
-    result = simulate(loop, setup, sink=acc)
+    result = simulate(loop, setup, sink=acc, schedule=schedule)
     if result.status != "ok":
         raise RuntimeError(f"{setup.scenario.name} / {controller.name}: {result.message}")
     p_nom = setup.nominal.to_vector()
@@ -101,6 +107,7 @@ def record_run(setup: ScenarioSetup, controller: Controller
     init = np.r_[x0[:2], ref[0], seen[0] if step.reads_base else np.zeros(0)]
     meta = {"scenario": setup.scenario.name, "controller": controller.name,
             "delay_steps": d, "init_inputs": init.tolist(),
+            "changes": [list(c) for c in (schedule.applied if schedule is not None else [])],
             "note": "inputs at sample k, outputs: the command computed at k (it acts from "
                     "k + delay_steps) and the monitor's record at k"}
     rec = Recording(inputs, outputs, step.input_names, step.output_names,
@@ -116,10 +123,10 @@ def float32_storage_replay(step: ControllerStep, rec: Recording) -> NDArray[np.f
 
     init = np.asarray(rec.meta["init_inputs"])
     x = f32(step.init(init))
-    p = f32(step.defaults)
+    params = [f32(v) for v in step.parameter_inputs()]
     out = np.empty_like(rec.outputs)
     for k in range(rec.inputs.shape[0]):
-        x_next, y = step.step(x, f32(rec.inputs[k]), p)
+        x_next, y = step.step(x, f32(rec.inputs[k]), *params)
         out[k] = np.asarray(y).ravel()
         x = f32(x_next)
     return out

@@ -62,7 +62,8 @@ MCU_FLAGS = ["-target", "thumb-freestanding-eabihf", "-mcpu=cortex_m4+vfp4d16sp"
              "-fdata-sections", "-fno-unwind-tables", "-fno-asynchronous-unwind-tables"]
 
 #: Symbols the linker keeps (``--gc-sections`` drops what they do not reach).
-_DRIVER_ROOTS = "mcu_init mcu_step mcu_set_params mcu_sizes"
+_DRIVER_ROOTS = ("mcu_init mcu_step mcu_set_params mcu_install_weights "
+                 "mcu_restore_weights mcu_sizes")
 
 
 def toolchain_missing() -> str | None:

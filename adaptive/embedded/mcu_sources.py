@@ -224,9 +224,27 @@ void mcu_init(void) {
 
 void mcu_step(void) { gimbal_ctrl_step(&mcu_state, &mcu_params, &mcu_in, &mcu_out); }
 
-/* Linked so that flash counts the parameter update a trainer would call. */
+/* Linked so that flash counts the parameter and weight updates a trainer would call. */
 int mcu_set_params(const gimbal_real *p) {
   return gimbal_ctrl_set_params(&mcu_params, p, GIMBAL_N_PARAMS);
+}
+
+int mcu_install_weights(const gimbal_real *theta, int revertible) {
+#if GIMBAL_N_THETA > 0
+  return gimbal_ctrl_install_weights(&mcu_params, &mcu_state, theta, GIMBAL_N_THETA,
+                                     revertible);
+#else
+  (void)theta; (void)revertible;
+  return -1;                           /* no net */
+#endif
+}
+
+int mcu_restore_weights(void) {
+#if GIMBAL_N_THETA > 0
+  return gimbal_ctrl_restore_weights(&mcu_params);
+#else
+  return -1;
+#endif
 }
 """
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .controller_c import ControllerStep, input_units, output_units
+from .controller_c import ControllerStep, input_units, nominal_names, output_units
 
 __all__ = ["write_readme"]
 
@@ -12,6 +12,39 @@ __all__ = ["write_readme"]
 def _rows(names: tuple[str, ...], units: tuple[str, ...]) -> str:
     return "\n".join(f"| {k} | `{n}` | {u} |" for k, (n, u) in enumerate(zip(names, units,
                                                                              strict=True)))
+
+
+def _weights_text(step: ControllerStep) -> str:
+    """How to install new weights (a controller with a net), or nothing."""
+    if step.weights is None:
+        return ""
+    n = step.weights.theta.size
+    return f"""
+### New weights (`GIMBAL_N_THETA` = {n})
+
+    gimbal_ctrl_install_weights(&params, &state, theta, GIMBAL_N_THETA, 1);
+    gimbal_ctrl_restore_weights(&params);   /* after a rollback */
+
+The net's two weight sets, the acting `theta` and the previous `theta_prev` the monitor's
+blend needs, are two slots of `params` (`params.theta[2]`; `params.slot[b]` names the slot
+of each for parameter buffer `b`), and they are the weights' double buffer: an install
+writes the new net into the slot that is not `theta`'s, then switches the parameter buffer
+to one in which that slot is `theta`, the former `theta` is `theta_prev`, `weights_version`
+is one more and `rta_rollback_s` is the export's ({step.weights.rollback_s:g} s; 0 for
+`revertible = 0`: weights that return after a rollback are never rolled back), exactly as
+`install_weights` in the simulation. From the next step the monitor blends the new net in
+over `rta_blend_s`. An install is refused with `GIMBAL_BUSY_WEIGHTS` (2, nothing written)
+while the step still reads the previous net: while a blend runs (`rta_blend` < 1), before
+the step has seen the last install, while the monitor can still roll the weights back (their
+age below `rta_rollback_s`) and after it did; it returns `GIMBAL_BUSY_STEP` when it
+interrupted a step. When the monitor rolls new weights back (a trip within `rta_rollback_s`
+of their arrival: `rta_gate_blend` drops to 0, the term is `theta_prev`'s),
+`gimbal_ctrl_restore_weights` makes `theta` the previous net again (both name its slot, no
+copy; the version stays), which the simulation's `restore_weights` does; then a new install
+is taken. `weights_version` is counted by the installs only: `gimbal_ctrl_set_params` with
+another value returns `GIMBAL_ERR_VERSION` (-2). Call the set, install and restore
+functions from one context (not from each other's interrupts).
+"""
 
 
 def write_readme(folder: Path, step: ControllerStep, precision: str, description: str,
@@ -53,11 +86,11 @@ Call `gimbal_ctrl_step` once per sample, {step.dt:g} s apart, right after readin
 sensors. In the simulation its command reached the drives {step.delay_steps} sample(s)
 later (the computation delay); the controller's own model of that delay is in its state.
 `gimbal_ctrl_set_params` writes the buffer the step does not read and then switches, so a
-step (in an interrupt or not) never sees half a vector; it returns 1 when a step that it
-interrupted reads the buffer it would write (call it again). New weights of `nn_adrc`: copy
-the active buffer, replace the `theta*` entries (the `theta_prev*` entries keep the acting
-net, and add 1 to `weights_version`: the monitor then blends the new net in).
-
+step (in an interrupt or not) never sees half a vector; it returns `GIMBAL_BUSY_STEP` (1)
+when a step that it interrupted reads the buffer it would write (call it again). It sets the
+controller's tunable numbers (gains, monitor bounds); the nominal model `p_nom` is a
+constant table of the library (`gimbal_nominal`, fixed on a gimbal).
+{_weights_text(step)}
 ## Inputs (`gimbal_ctrl_inputs`, {n_in} values)
 
 Encoders: the joint angles as read [rad]; reference: the commanded angles [rad]. {imu}
@@ -87,8 +120,9 @@ for the rate, the input's unit for the envelope).
 
 {", ".join(f"`{n}`" for n in step.param_names)}
 
-`p_nom*` are the nominal model's parameters (the CTM's), in the project's parameter-vector
-order. `layout.json` lists all names and units for tools.
+The nominal model's parameters (the CTM's, constants of the library, the project's
+parameter-vector order): {", ".join(f"`{n}`" for n in nominal_names(step))}.
+`layout.json` lists all names and units for tools.
 """
     path = folder / "README.md"
     path.write_text(text)

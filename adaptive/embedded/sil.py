@@ -37,7 +37,8 @@ class CController:
         self.layout = layout
         real = _CTYPES[layout["precision"]]
         self.dtype = np.float64 if layout["precision"] == "double" else np.float32
-        n_x, n_p = len(layout["state"]), len(layout["params"])
+        n_x, n_p, n_theta = len(layout["state"]), len(layout["params"]), layout["n_theta"]
+        self.n_theta = n_theta
         self.n_in, self.n_out = len(layout["inputs"]), len(layout["outputs"])
         sz = {k: max(1, v) for k, v in layout["work"].items()}
 
@@ -49,7 +50,9 @@ class CController:
 
         class Params(ctypes.Structure):
             _fields_ = [("p", (real * n_p) * 2), ("active", ctypes.c_int),
-                        ("reading", ctypes.c_int)]
+                        ("reading", ctypes.c_int),
+                        *([("theta", (real * n_theta) * 2), ("slot", (ctypes.c_int * 2) * 2)]
+                          if n_theta else [])]
 
         self._lib = ctypes.CDLL(str(folder / "libgimbal_ctrl.so"))
         self.state, self.params = State(), Params()
@@ -75,6 +78,24 @@ class CController:
         arr = np.ascontiguousarray(p, dtype=self.dtype)
         return int(self._lib.gimbal_ctrl_set_params(
             ctypes.byref(self.params), arr.ctypes.data_as(ctypes.c_void_p), arr.size))
+
+    def install_weights(self, theta: NDArray[np.float64], revertible: bool = True) -> int:
+        """``gimbal_ctrl_install_weights`` (0: taken, blended in from the next step; 2: the
+        previous net is still in use)."""
+        arr = np.ascontiguousarray(theta, dtype=self.dtype)
+        return int(self._lib.gimbal_ctrl_install_weights(
+            ctypes.byref(self.params), ctypes.byref(self.state),
+            arr.ctypes.data_as(ctypes.c_void_p), arr.size, int(revertible)))
+
+    def restore_weights(self) -> int:
+        """``gimbal_ctrl_restore_weights`` (0: taken, from the next step)."""
+        return int(self._lib.gimbal_ctrl_restore_weights(ctypes.byref(self.params)))
+
+    def acting_weights(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``theta`` and ``theta_prev`` of the active buffer (copies of their slots)."""
+        slot = self.params.slot[self.params.active]
+        return (np.array(self.params.theta[slot[0]][:]),
+                np.array(self.params.theta[slot[1]][:]))
 
 
 class HeldCommand:

@@ -37,6 +37,7 @@ from scenarios.export import (
     single_precision_bound,
 )
 from scenarios.runner import make_controller, setup_scenario
+from scenarios.schedule import InputChange, InputSchedule
 
 pytestmark = pytest.mark.skipif(shutil.which("make") is None or shutil.which("cc") is None,
                                 reason="needs make and a C compiler")
@@ -51,18 +52,22 @@ def setup():
     return setup_scenario(discrete_scenario(scenario))
 
 
+def _random_net(layout, seed, y_std=2.0):
+    """Flat parameters of a random net of about ``y_std`` rad/s^2 (seeded)."""
+    theta = 0.3 * np.random.default_rng(seed).standard_normal(layout.size)
+    theta[layout.block("x_mean")] = 0.0
+    theta[layout.block("x_std")] = [0.1, 0.1, 0.5, 0.5, 20.0, 20.0]
+    theta[layout.block("y_mean")] = 0.0
+    theta[layout.block("y_std")] = y_std
+    return theta
+
+
 def _controller(setup, name):
     ctrl = make_controller(name, setup, untrained=True)
     if name != "adrc":
         ctrl.monitor_config = MonitorConfig.from_dict({}, "test monitor")
-    if name == "nn_adrc":               # a random net of a few rad/s^2 (seeded)
-        layout = ctrl.layout
-        theta = 0.3 * np.random.default_rng(3).standard_normal(layout.size)
-        theta[layout.block("x_mean")] = 0.0
-        theta[layout.block("x_std")] = [0.1, 0.1, 0.5, 0.5, 20.0, 20.0]
-        theta[layout.block("y_mean")] = 0.0
-        theta[layout.block("y_std")] = 2.0
-        ctrl.set_compensator(MlpCompensator.from_flat(layout, theta))
+    if name == "nn_adrc":
+        ctrl.set_compensator(MlpCompensator.from_flat(ctrl.layout, _random_net(ctrl.layout, 3)))
     return ctrl
 
 
@@ -252,3 +257,144 @@ def test_constant_powers_become_roots():
     assert np.all(np.abs(a - b) <= 4 * np.finfo(float).eps * np.abs(a))
     neg = np.asarray(g([-1.0, -1.0, -1.0])).ravel()
     assert neg[0] == 1.0 and np.isnan(neg[1]) and np.isnan(neg[3])  # as pow of x < 0
+
+
+# -- new weights through the C API ---------------------------------------------------------
+INSTALL_AT = 300            # armed (0.1 s dwell) and blended in (0.05 s) long before
+
+
+def _scheduled_run(setup, changes):
+    """nn_adrc's recording with ``changes`` installed by the simulation's schedule."""
+    ctrl = _controller(setup, "nn_adrc")
+    schedule = InputSchedule(changes, install=ctrl.install_weights,
+                             restore=ctrl.restore_weights)
+    step, rec, _ = record_run(setup, ctrl, schedule)
+    return ctrl, step, rec
+
+
+def _library(step, rec, folder):
+    write_sources(step, folder, "double", np.asarray(rec.meta["init_inputs"]), "test", 1e-12)
+    build_export(folder, "libgimbal_ctrl.so")
+    c = CController(folder)
+    c.init(np.asarray(rec.meta["init_inputs"]))
+    return c
+
+
+def _replay(c, rec, actions):
+    """Outputs of the C controller over the recording; ``actions[k](c)`` runs before step k."""
+    out = np.empty_like(rec.outputs)
+    for k in range(rec.inputs.shape[0]):
+        if k in actions:
+            actions[k](c)
+        out[k] = c.step(rec.inputs[k])
+    return out
+
+
+def _slots(c):
+    return c.params.active, [list(r) for r in c.params.slot]
+
+
+def test_p_nom_is_a_constant_and_the_weights_two_slots(recorded):
+    """p holds the tunable numbers only: p_ctrl without theta and theta_prev; the nominal
+    model and the net are inputs of their own."""
+    step, _ = recorded["nn_adrc"]
+    n = step.weights.theta.size
+    assert step.step.name_in() == ["x", "u", "p", "p_nom", "theta", "theta_prev"]
+    assert step.step.size1_in(4) == step.step.size1_in(5) == n == 618  # 6-20-20-2 + scales
+    assert len(step.param_names) == 18 + 1 + 1 + 11 + 2 * 6     # gains, share, version, rta
+    assert not any(m.startswith("theta") or m.startswith("p_nom") for m in step.param_names)
+    assert step.nominal.size == 27
+    assert step.param_names[step.weights.version_param] == "weights_version"
+    assert step.weights.rollback_s == MonitorConfig().rollback_s
+    adrc, _ = recorded["adrc"]
+    assert adrc.weights is None and adrc.step.name_in() == ["x", "u", "p", "p_nom"]
+
+
+def test_install_through_the_c_api_equals_the_simulations_install(setup, recorded, tmp_path):
+    """New weights installed before sample INSTALL_AT by gimbal_ctrl_install_weights give the
+    outputs of the simulation whose schedule installs them at that sample (1e-12); installs
+    while the previous net is still read (blend, rollback window) are refused untouched."""
+    layout = _controller(setup, "nn_adrc").layout
+    new = _random_net(layout, 11, y_std=3.0)
+    ctrl, step, rec = _scheduled_run(setup, [InputChange(INSTALL_AT, "new net", theta=new)])
+    assert rec.meta["changes"] == [[INSTALL_AT, "new net"]]
+    blend = rec.outputs[:, step.output_names.index("rta_gate_blend")]
+    # the blend: dt / blend_s = 1/50 at the install, complete 50 samples on, no rollback
+    assert blend[INSTALL_AT - 1] == 1.0 and blend[INSTALL_AT] == pytest.approx(0.02, rel=1e-12)
+    assert blend[INSTALL_AT + 49] == 1.0 and blend.min() > 0.0
+    # the new net changes the command (against the run without the install)
+    _, plain = recorded["nn_adrc"]
+    tau = slice(0, 2)
+    assert np.abs(rec.outputs[INSTALL_AT:, tau] - plain.outputs[INSTALL_AT:, tau]).max() > (
+        1e-3 * np.abs(plain.outputs[:, tau]).max())
+    assert np.array_equal(rec.outputs[:INSTALL_AT], plain.outputs[:INSTALL_AT])
+
+    c = _library(step, rec, tmp_path)
+    old = step.weights.theta
+    seen = {}
+
+    def install(c):
+        assert c.install_weights(new[:-1]) == -1                   # wrong length
+        assert c.install_weights(new) == 0
+        seen["after"] = _slots(c)
+
+    def refused(c):
+        before, weights = _slots(c), c.acting_weights()
+        assert c.install_weights(old) == 2                           # blend, rollback window
+        assert _slots(c) == before
+        assert all(np.array_equal(a, b) for a, b in zip(c.acting_weights(), weights,
+                                                     strict=True))
+
+    def set_version(c):
+        p = np.array(c.params.p[c.params.active][:])
+        p[step.weights.version_param] += 1.0
+        assert c.set_params(p) == -2                                 # only installs count it
+
+    out = _replay(c, rec, {INSTALL_AT: install, INSTALL_AT + 10: refused,
+                           INSTALL_AT + 120: refused, INSTALL_AT + 121: set_version})
+    err, where = replay_error(out, rec.outputs, step.output_names)
+    assert err <= DOUBLE_TOLERANCE, where
+    # slot 1 took the new net and is theta, slot 0 (the exported net) theta_prev
+    assert seen["after"] == (1, [[0, 0], [1, 0]])
+    theta, previous = c.acting_weights()
+    assert np.array_equal(theta, new) and np.array_equal(previous, old)
+    version = step.weights.version_param
+    assert c.params.p[1][version] == c.params.p[0][version] + 1.0 == 1.0
+    # new gains keep the weights' slots
+    p = np.array(c.params.p[1][:])
+    p[step.param_names.index("b0_a")] *= 2.0
+    assert c.set_params(p) == 0 and _slots(c) == (0, [[1, 0], [1, 0]])
+
+
+def test_rollback_then_restore_flips_back(setup, tmp_path):
+    """A net that trips the monitor within rollback_s is rolled back in the loop; the
+    simulation restores theta at the next piece (RESTORE_AT), the C API at the same sample
+    by pointing theta at theta_prev's slot: equal outputs, and the exported net acts in both
+    slots' names again."""
+    layout = _controller(setup, "nn_adrc").layout
+    wild = _random_net(layout, 11, y_std=400.0)                # trips within its blend
+    restore_at = INSTALL_AT + 150
+    ctrl, step, rec = _scheduled_run(setup, [InputChange(INSTALL_AT, "wild net", theta=wild),
+                                             InputChange(restore_at, "boundary")])
+    blend = rec.outputs[:, step.output_names.index("rta_gate_blend")]
+    rolled = int(np.flatnonzero(blend == 0.0)[0])
+    assert INSTALL_AT <= rolled < INSTALL_AT + 50                  # during its blend
+    assert [k for k, label in rec.meta["changes"] if label.startswith("rollback")] == [rolled]
+    assert (blend[rolled:] == 0.0).all()         # rolled back, the exported net's term
+
+    c = _library(step, rec, tmp_path)
+    old = step.weights.theta
+
+    def restore(c):
+        assert c.install_weights(old) == 2       # rolled back: refused before a restore
+        assert c.restore_weights() == 0
+
+    out = _replay(c, rec, {INSTALL_AT: lambda c: c.install_weights(wild),
+                           restore_at: restore})
+    err, where = replay_error(out, rec.outputs, step.output_names)
+    assert err <= DOUBLE_TOLERANCE, where
+    active, slot = _slots(c)
+    assert slot[active] == [0, 0]                # theta and theta_prev: the exported net
+    assert all(np.array_equal(w, old) for w in c.acting_weights())
+    # the next install is taken (the free slot 1 holds the wild net, read by nobody)
+    assert c.install_weights(wild) == 0 and _slots(c)[1][c.params.active] == [1, 0]
