@@ -36,9 +36,12 @@ is one more and `rta_rollback_s` is the export's ({step.weights.rollback_s:g} s;
 over `rta_blend_s`. An install is refused with `GIMBAL_BUSY_WEIGHTS` (2, nothing written)
 while the step still reads the previous net: while a blend runs (`rta_blend` < 1), before
 the step has seen the last install, while the monitor can still roll the weights back (their
-age below `rta_rollback_s`) and after it did; it returns `GIMBAL_BUSY_STEP` when it
-interrupted a step. When the monitor rolls new weights back (a trip within `rta_rollback_s`
-of their arrival: `rta_gate_blend` drops to 0, the term is `theta_prev`'s),
+age below `rta_rollback_s`: the rolled-back term is the previous net's) and after it did;
+it returns `GIMBAL_BUSY_STEP` when it interrupted a step. The simulation takes an install at
+any time; here one comes at most every `rta_rollback_s` after a revertible install (a
+non-revertible one: every `rta_blend_s`). When the monitor rolls new weights back (a trip
+within `rta_rollback_s` of their arrival: `rta_gate_blend` drops to 0, the term is
+`theta_prev`'s),
 `gimbal_ctrl_restore_weights` makes `theta` the previous net again (both name its slot, no
 copy; the version stays), which the simulation's `restore_weights` does; then a new install
 is taken. `weights_version` is counted by the installs only: `gimbal_ctrl_set_params` with
