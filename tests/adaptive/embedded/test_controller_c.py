@@ -241,6 +241,9 @@ def test_state_struct_matches_ctypes_mirror(recorded, tmp_path):
     probe.unlink()
     c = CController(tmp_path)
     assert [int(s) for s in sizes] == [ctypes.sizeof(c.state), ctypes.sizeof(c.params)]
+    # parameters in RAM: two buffers of the 43 tunable floats, two slots of the 618 weights,
+    # active, reading and the four slot indices (the nominal model is in flash)
+    assert int(sizes[1]) == 4 * (2 * 43 + 2 * 618) + 4 * (2 + 4) == 5312
     assert replay_error(rec.outputs, rec.outputs)[0] == 0.0
 
 
