@@ -185,6 +185,8 @@ class AdrcController:
             scale = lim / ca.fmax(ca.fabs(tau), lim)
             share = self.eso_assist_share(p_ctrl)
             u_eso = share * u_applied + (1 - share) * ca.solve(M, scale * (M @ u - h) + h)
+            # what the whole applied torque stands for: the legacy ADRC's ESO input
+            extra["u_total"] = ca.solve(M, tau_sat + h)
         signals = {"u": u, "u_applied": u_eso, "z3": z3, "v1": v1, "v2": v2,
                    "tau_ctm": tau, **extra}
         return tau_sat, u_eso, signals
@@ -215,11 +217,14 @@ class AdrcController:
         """Share of the assist's acceleration the ESO is told of: 0 (the ADRC's part only)."""
         return 0.0
 
-    def extra_rhs(self, xc: ca.SX, y: ca.SX) -> ca.SX:
-        """Derivative of the variant's own states (after the ADRC's); none here."""
+    def extra_rhs(self, xc: ca.SX, y: ca.SX, p_ctrl: ca.SX,
+                  signals: Mapping[str, ca.SX]) -> ca.SX:
+        """Derivative of the variant's own states (after the ADRC's; ``signals`` those of
+        :meth:`command`); none here."""
         return ca.SX(0, 1)
 
-    def extra_update(self, xc: ca.SX, y: ca.SX) -> ca.SX:
+    def extra_update(self, xc: ca.SX, y: ca.SX, p_ctrl: ca.SX,
+                     signals: Mapping[str, ca.SX]) -> ca.SX:
         """Next value of the variant's own states (discrete mode); none here."""
         return ca.SX(0, 1)
 
@@ -238,8 +243,8 @@ class AdrcController:
             dz1.append(c)
             dz2.append(d)
             dz3.append(e)
-        return (ca.vertcat(*dv1, *dv2, *dz1, *dz2, *dz3, self.extra_rhs(xc, y)), tau_sat,
-                signals)
+        return (ca.vertcat(*dv1, *dv2, *dz1, *dz2, *dz3,
+                           self.extra_rhs(xc, y, p_ctrl, signals)), tau_sat, signals)
 
     def reference_flow(self, xr: ca.SX, ref0: ca.SX, ref1: ca.SX, p_ctrl: ca.SX, h: float
                        ) -> tuple[ca.SX, ca.SX]:
@@ -273,4 +278,4 @@ class AdrcController:
                 slot.append(value)
         new_buf = ca.vertcat(buf[2:], u_applied) if self.delay else ca.SX(0, 1)
         return (ca.vertcat(*(s for slot in nxt for s in slot), new_buf,
-                           self.extra_update(xc, y)), tau_sat, signals)
+                           self.extra_update(xc, y, p_ctrl, signals)), tau_sat, signals)

@@ -12,9 +12,14 @@ the assist reads the posterior of the current sample, built from encoder samples
 loop (the acceleration it holds is that of the previous sample interval).
 
 The assist term passes the runtime-assurance monitor (:mod:`adaptive.controllers.monitor`)
-before it acts: the monitor's states follow the estimator's, its bounds end ``p_ctrl``, and
-the loop updates it once per step (:meth:`AssistedAdrc.sample`, before the step's
-evaluations). A variant gives its raw term through :meth:`AssistedAdrc.raw_assist`.
+before it acts: its bounds end ``p_ctrl``, and the loop updates it once per step
+(:meth:`AssistedAdrc.sample`, before the step's evaluations). Beside the assisted ESO runs the
+**legacy ESO**, the legacy ADRC's own (same gains), fed the whole applied command: it
+estimates the disturbance the legacy ADRC would face, which the monitor's benefit check
+compares with what the assist leaves, and while the monitor holds the assist off the assisted
+ESO is set to it, so the command is the legacy ADRC's exactly. State vector: the ADRC's, the
+estimator's, the legacy ESO's, the monitor's. A variant gives its raw term through
+:meth:`AssistedAdrc.raw_assist`.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from numpy.typing import NDArray
 from codegen import GimbalModel
 from codegen.validation import require_keys
 
+from ..adrc_blocks import eso_rhs, eso_step
 from ..estimator import EstimatorConfig, KinematicEstimator
 from ..hardware import EncoderParams
 from .adrc import AdrcConfig, AdrcController
@@ -40,6 +46,8 @@ __all__ = ["AssistedAdrc", "AssistedConfig", "ESTIMATE_SIGNALS"]
 
 #: Signals every assisted controller reports: the estimator's outputs (each shape (2,)).
 ESTIMATE_SIGNALS = ("r_hat", "rd_hat", "rdd_hat")
+#: The legacy ESO's disturbance estimate (shape (2,)) [rad/s^2].
+LEGACY_SIGNAL = "z3_legacy"
 
 
 @dataclass(frozen=True)
@@ -110,8 +118,14 @@ class AssistedAdrc(AdrcController):
             encoder, timing.dt, config.estimator_model, config.estimator_bandwidth_hz))
         self.n_adrc_states = len(self.state_names)
         self.n_adrc_params = len(self.param_names)
-        self.state_names = self.state_names + self.estimator.state_names
-        self.signal_names = self.signal_names + ESTIMATE_SIGNALS
+        self.n_legacy = self.n_adrc_states + len(self.estimator.state_names)
+        """Index of the legacy ESO's states (``zl1, zl2, zl3`` per axis, then its delay
+        buffer of the whole applied command: the same layout as the ADRC's ``z`` and
+        buffer)."""
+        legacy = ("zl1_a", "zl1_e", "zl2_a", "zl2_e", "zl3_a", "zl3_e", *(
+            f"ul_delay{k}_{ax}" for k in range(self.delay) for ax in "ae"))
+        self.state_names = self.state_names + self.estimator.state_names + legacy
+        self.signal_names = self.signal_names + ESTIMATE_SIGNALS + (LEGACY_SIGNAL,)
         self.monitor_config = MonitorConfig.off()
         """The runtime-assurance bounds (written into ``p_ctrl`` by :meth:`params`; the
         runner sets them from the scenario's ``[monitor]`` table, off without one)."""
@@ -170,7 +184,8 @@ class AssistedAdrc(AdrcController):
         x = super().initial_state(y0, ref0)
         n_est = len(self.estimator.state_names)
         x[self.n_adrc_states:self.n_adrc_states + n_est] = self.estimator.initial_state(y0)
-        x[self.n_adrc_states + n_est:] = self.monitor.initial_state()
+        x[self.n_legacy:self.n_legacy + 2] = y0
+        x[self.sampled_states[0]:] = self.monitor.initial_state()
         return x
 
     def estimates(self, xc: ca.SX, y: ca.SX | None) -> tuple[ca.SX, ca.SX, ca.SX]:
@@ -205,6 +220,7 @@ class AssistedAdrc(AdrcController):
         term, _, _, signals = self.raw_assist(u, xc, y, base, p_nom, p_ctrl, truth)
         applied = self.monitor.gate(self.monitor_state(xc), self.monitor_params(p_ctrl), term)
         signals[self.term_signal] = applied
+        signals[LEGACY_SIGNAL] = xc[self.n_legacy + 4:self.n_legacy + 6]
         return (applied, None, signals) if self.term_is_acceleration else (None, applied,
                                                                             signals)
 
@@ -214,31 +230,72 @@ class AssistedAdrc(AdrcController):
         """The monitor's decision at this sample: the controller state with the monitor's
         part updated, and its signals (the loop calls this once per step, first)."""
         p_mon = self.monitor_params(p_ctrl)
-        xm = self.monitor_state(xc)
+        xm_before = xm = self.monitor_state(xc)
         if self.monitor.blend:
             xm = self.monitor.blend_step(xm, self.weights_version(p_ctrl), p_mon)
         head = xc[:self.sampled_states[0]]
         xc1 = ca.vertcat(head, xm)
         u = self.acceleration_command(xc1, p_ctrl)
-        _, torque, inputs, _ = self.raw_assist(u, xc1, y, self.ctm_base(base), p_nom, p_ctrl,
-                                               truth)
-        xm_next, signals = self.monitor.decide(xm, p_mon, ref - y, torque, inputs)
-        return ca.vertcat(head, xm_next), signals
+        ctm_base = self.ctm_base(base)
+        term, torque, inputs, _ = self.raw_assist(u, xc1, y, ctm_base, p_nom, p_ctrl, truth)
+        term_before = term
+        if self.monitor.blend:
+            seen = self.monitor.acting_before(xm_before, self.weights_version(p_ctrl))
+            term_before = self.raw_assist(u, ca.vertcat(head, seen), y, ctm_base, p_nom,
+                                          p_ctrl, truth)[0]
+        M, _ = self.mass_bias(xc[0:2], xc[2:4], ctm_base, p_nom)
+
+        def accel(t: ca.SX) -> ca.SX:
+            return t if self.term_is_acceleration else ca.solve(M, t)
+
+        b0 = ca.vertcat(*(g.b0 for g in self.symbolic_gains(p_ctrl)))
+        found = xc[self.n_legacy + 4:self.n_legacy + 6]
+        xm_next, signals = self.monitor.decide(xm, p_mon, ref - y, torque, inputs,
+                                               found + b0 * accel(term), found)
+        # Bumpless: a change of the applied term by the monitor (authority, blend) enters
+        # z3 at once, so the command is continuous; held off, the assisted ESO's z3 (and its
+        # buffer) is the legacy one's, so the command is the legacy ADRC's.
+        change = accel(self.monitor.gate(xm_next, p_mon, term)
+                       - self.monitor.gate(xm_before, p_mon, term_before))
+        # (z1, z2 stay the assisted ESO's: they track the encoder with less lag than the
+        # legacy ESO's, which face the whole disturbance)
+        off = p_mon[0] * (xm_next[0] == 0)
+        z3 = xc[8:10] + p_mon[0] * b0 * change
+        tail = ca.vertcat(z3, xc[10:10 + 2 * self.delay])
+        legacy = xc[self.n_legacy + 4:self.n_legacy + 6 + 2 * self.delay]
+        tail = ca.vertcat(*(ca.if_else(off, legacy[i], tail[i]) for i in range(tail.numel())))
+        return ca.vertcat(head[:8], tail, head[10 + 2 * self.delay:], xm_next), signals
 
     def weights_version(self, p_ctrl: ca.SX) -> ca.SX:
         """Version of the weights in ``p_ctrl`` (variants that blend weights)."""
         raise NotImplementedError(f"{self.name} has no weights to blend")
 
-    def extra_rhs(self, xc: ca.SX, y: ca.SX) -> ca.SX:
-        """Continuous mode: the estimator's Kalman-Bucy equations; the monitor's states are
-        held over the step (:meth:`sample` updates them)."""
+    def extra_rhs(self, xc: ca.SX, y: ca.SX, p_ctrl: ca.SX,
+                  signals: Mapping[str, ca.SX]) -> ca.SX:
+        """Continuous mode: the estimator's Kalman-Bucy equations, the legacy ESO (Eq. 4)
+        fed the whole applied command; the monitor's states are held over the step
+        (:meth:`sample` updates them)."""
         n_est = len(self.estimator.state_names)
         xe = xc[self.n_adrc_states:self.n_adrc_states + n_est]
-        return ca.vertcat(self.estimator.rhs(xe, y), ca.SX.zeros(len(self.sampled_states)))
+        zl, gains = xc[self.n_legacy:self.n_legacy + 6], self.symbolic_gains(p_ctrl)
+        dz = [eso_rhs(zl[j], zl[2 + j], zl[4 + j], y[j], signals["u_total"][j], gains[j])
+              for j in range(2)]
+        return ca.vertcat(self.estimator.rhs(xe, y), *(d[i] for i in range(3) for d in dz),
+                          ca.SX.zeros(len(self.sampled_states)))
 
-    def extra_update(self, xc: ca.SX, y: ca.SX) -> ca.SX:
-        """Discrete mode: the estimator's fixed-gain step; the monitor's states as
+    def extra_update(self, xc: ca.SX, y: ca.SX, p_ctrl: ca.SX,
+                     signals: Mapping[str, ca.SX]) -> ca.SX:
+        """Discrete mode: the estimator's fixed-gain step, the legacy ESO's step fed the whole
+        command that is acting (its own delay buffer); the monitor's states as
         :meth:`sample` left them."""
         n_est = len(self.estimator.state_names)
         xe = xc[self.n_adrc_states:self.n_adrc_states + n_est]
-        return ca.vertcat(self.estimator.update(xe, y), self.monitor_state(xc))
+        zl = xc[self.n_legacy:self.n_legacy + 6]
+        buf = xc[self.n_legacy + 6:self.n_legacy + 6 + 2 * self.delay]
+        acting = buf[0:2] if self.delay else signals["u_total"]
+        gains, h = self.symbolic_gains(p_ctrl), self.timing.dt
+        z = [eso_step(zl[j], zl[2 + j], zl[4 + j], y[j], acting[j], gains[j], h)
+             for j in range(2)]
+        new_buf = ca.vertcat(buf[2:], signals["u_total"]) if self.delay else ca.SX(0, 1)
+        return ca.vertcat(self.estimator.update(xe, y), *(s[i] for i in range(3) for s in z),
+                          new_buf, self.monitor_state(xc))

@@ -22,20 +22,37 @@ Checks at each sample, in this order (the first failing one names the trip):
     it; CTM-ADRC: ``dT`` itself) ``<= size_share`` of the drive's torque limit, per axis.
 ``rate``
     Its change since the previous sample ``<= rate_share_per_s * dt`` of the torque limit.
+``benefit``
+    The assist must leave less disturbance than it finds. The legacy ADRC's ESO runs beside
+    the assisted one, fed the whole applied command, so its ``z3`` estimates the disturbance
+    ``d`` the legacy ADRC faces; the assisted ESO would face ``d + b0 a`` (``a`` the term as
+    an acceleration). Their mean squares over ``benefit_tau_s`` (first-order averages)
+    must keep ``mean (d + b0 a)^2 <= benefit_ratio^2 mean d^2 + benefit_floor^2`` per axis:
+    a negated net doubles ``d``, a net ``k`` times too large leaves ``(1 - k) d``. Evaluated
+    whether or not the assist acts; arming asks for the benefit with half the floor
+    (``... + benefit_floor^2 / 4`` on both axes throughout the dwell), so a harmful net is
+    not armed where the disturbance is small either (a hysteresis).
 ``envelope``
     (a network) Each input within the envelope of the training data, widened on both sides by
     ``envelope_margin`` times its range (a weights file without an envelope: no check).
 
 State machine. The monitor starts **held off** (authority 0): the assist joins once every
-check has held for ``dwell_s`` (the estimator's start transient lies outside any training
-envelope). Armed, a failing check is a **trip**: the authority drops to 0 at that sample.
-Held off, the assist is armed again once every check has held for ``dwell_s``; the authority
-then ramps up to 1 over ``blend_s`` (no step in the command). After ``max_trips`` trips the
-assist stays off for the rest of the run. New network weights (a version counter in
-``p_ctrl``, :meth:`~adaptive.controllers.NnAdrcController.install_weights`) are blended in
-over ``blend_s``: the term is ``(1 - b) NN(theta_prev) + b NN(theta)`` with ``b`` ramping from
-0 to 1 in steps of ``dt / blend_s``, so the switch is continuous in time (each step changes
-the term by that share of the two nets' difference).
+check (the benefit with half its floor) has held for ``dwell_s`` (the estimator's start
+transient lies outside any training envelope). Armed, a failing check is a **trip**: the
+authority drops to 0 at that sample. Held off, the assist is armed again once the checks
+have held for ``dwell_s``; the authority then ramps up to 1 over ``blend_s``. After
+``max_trips`` trips the assist stays off for the rest of the run. New network weights (a
+version counter in ``p_ctrl``, :meth:`~adaptive.controllers.NnAdrcController.install_weights`)
+are blended in over ``blend_s``: the term is ``(1 - b) NN(theta_prev) + b NN(theta)`` with
+``b`` ramping from 0 to 1 in steps of ``dt / blend_s``.
+
+**Bumpless transfer** (:meth:`~adaptive.controllers.assisted.AssistedAdrc.sample`). While
+the authority is 0 the assisted ESO is the legacy one (its state copied), so the command is
+the legacy ADRC's, with an ESO that has tracked the plant all along: a trip hands over
+without the transient of an ESO that must first unlearn the assist. Any other change of the
+applied term by the monitor (the authority's ramp, the blend of new weights) enters the
+assisted ESO's ``z3`` in the same sample (``b0`` times the change), so the command does not
+step; the assist's benefit then builds up as the ESO tracks the smaller disturbance.
 
 **Rollback.** A trip within ``rollback_s`` of new weights arriving rolls them back in the
 same sample: ``b`` drops to 0 and stays there, so once the assist is armed again it is the
@@ -71,6 +88,10 @@ MONITOR_SIGNALS = ("rta_gate", "rta_trip", "rta_bound")
 _AXES = ("azimuth", "elevation")
 #: Age of the weights a run starts with [s]: never new (finite, as every loop state).
 _OLD_S = 1e9
+#: Index of ``rta_blend`` in the monitor's state (``rta_version``, ``rta_age_s`` follow).
+_BLEND = 10
+#: Index of the envelope's minima in the monitor's parameters (the maxima follow them).
+_LO = 15
 
 
 @dataclass(frozen=True)
@@ -86,9 +107,9 @@ class MonitorConfig:
     error_bound: tuple[float, float] = (float(np.deg2rad(0.5)), float(np.deg2rad(0.5)))
     """Largest measured tracking error ``|ref - y|`` per axis [rad] (file:
     ``error_bound_deg``, default 0.5 deg: about twice the legacy ADRC's peak, 0.23 deg)."""
-    size_share: float = 0.4
+    size_share: float = 0.8
     """Largest assist torque as a share of each drive's torque limit (the shipped nets reach
-    0.21)."""
+    0.21 on Example 1 and 0.41 on Example 2)."""
     rate_share_per_s: float = 20.0
     """Largest change of the assist torque [share of the torque limit per second]: 2 % per
     1 ms step (the shipped nets change by at most 0.2 % per step once started)."""
@@ -102,6 +123,14 @@ class MonitorConfig:
     """Trips after which the assist stays off for the rest of the run."""
     rollback_s: float = 1.0
     """A trip within this time of new weights arriving rolls them back (0: never) [s]."""
+    benefit_ratio: float = 0.7
+    """Largest RMS of the disturbance the assist leaves, as a share of the one it finds
+    (0: no benefit check)."""
+    benefit_tau_s: float = 0.1
+    """Averaging time of the benefit check's mean squares [s]."""
+    benefit_floor: tuple[float, float] = (8.0, 8.0)
+    """RMS disturbance below which the benefit check always passes, per axis [rad/s^2]
+    (file: ``benefit_floor_rad_s2``)."""
 
     @classmethod
     def off(cls) -> MonitorConfig:
@@ -121,11 +150,15 @@ class MonitorConfig:
         """
         default = cls()
         keys = {"enabled", "error_bound_deg", "size_share", "rate_share_per_s",
-                "envelope_margin", "dwell_s", "blend_s", "max_trips", "rollback_s"}
+                "envelope_margin", "dwell_s", "blend_s", "max_trips", "rollback_s",
+                "benefit_ratio", "benefit_tau_s", "benefit_floor_rad_s2"}
         check.require_keys(d, set(), source, optional=keys)
         error = (check.numbers(d["error_bound_deg"], f"{source}.error_bound_deg", 2, _AXES,
                                lo=0.0, hi=90.0, lo_open=True, unit="deg")
                  if "error_bound_deg" in d else np.rad2deg(default.error_bound))
+        floor = (check.numbers(d["benefit_floor_rad_s2"], f"{source}.benefit_floor_rad_s2", 2,
+                               _AXES, lo=0.0, hi=1e6, unit="rad/s^2")
+                 if "benefit_floor_rad_s2" in d else default.benefit_floor)
 
         def num(key: str, lo: float, hi: float, unit: str = "", lo_open: bool = False
                 ) -> float:
@@ -142,6 +175,9 @@ class MonitorConfig:
             dwell_s=num("dwell_s", 0.0, 10.0, "s"),
             blend_s=num("blend_s", 0.0, 10.0, "s"),
             rollback_s=num("rollback_s", 0.0, 600.0, "s"),
+            benefit_ratio=num("benefit_ratio", 0.0, 100.0),
+            benefit_tau_s=num("benefit_tau_s", 0.0, 10.0, "s", lo_open=True),
+            benefit_floor=(float(floor[0]), float(floor[1])),
             max_trips=check.integer(d.get("max_trips", default.max_trips),
                                     f"{source}.max_trips", 1, 1_000_000))
 
@@ -149,6 +185,7 @@ class MonitorConfig:
         """The ``[monitor]`` table of this configuration (file units)."""
         out = asdict(self)
         out["error_bound_deg"] = [float(np.rad2deg(v)) for v in out.pop("error_bound")]
+        out["benefit_floor_rad_s2"] = [float(v) for v in out.pop("benefit_floor")]
         return out
 
 
@@ -185,15 +222,17 @@ class AssistMonitor:
         self.dt = float(dt)
         self.state_names: tuple[str, ...] = (
             "rta_authority", "rta_armed", "rta_held_s", "rta_trips", "rta_prev_a",
-            "rta_prev_e", *(("rta_blend", "rta_version", "rta_age_s") if blend else ()))
+            "rta_prev_e", "rta_left_a", "rta_left_e", "rta_found_a", "rta_found_e",
+            *(("rta_blend", "rta_version", "rta_age_s") if blend else ()))
         self.param_names: tuple[str, ...] = (
             "rta_enabled", "rta_error_a", "rta_error_e", "rta_size_a", "rta_size_e",
             "rta_rate_a", "rta_rate_e", "rta_dwell_s", "rta_blend_s", "rta_max_trips",
-            "rta_rollback_s",
+            "rta_rollback_s", "rta_benefit_ratio", "rta_benefit_tau_s", "rta_floor_a",
+            "rta_floor_e",
             *(f"rta_lo_{n}" for n in self.inputs), *(f"rta_hi_{n}" for n in self.inputs))
         self.checks: tuple[dict[str, str], ...] = (
-            *({"cause": c, "axis": ax} for c in ("non_finite", "error", "size", "rate")
-              for ax in _AXES),
+            *({"cause": c, "axis": ax} for c in ("non_finite", "error", "size", "rate",
+                                                 "benefit") for ax in _AXES),
             *({"cause": "envelope", "axis": _axis_of(n), "input": n} for n in self.inputs))
 
     def params(self, config: MonitorConfig, envelope: NDArray[np.float64] | None
@@ -216,14 +255,16 @@ class AssistMonitor:
         return np.concatenate([
             [float(config.enabled)], config.error_bound, config.size_share * lim,
             config.rate_share_per_s * lim, [config.dwell_s, config.blend_s,
-                                            float(config.max_trips), config.rollback_s], lo, hi])
+                                            float(config.max_trips), config.rollback_s,
+                                            config.benefit_ratio, config.benefit_tau_s],
+            config.benefit_floor, lo, hi])
 
     def initial_state(self) -> NDArray[np.float64]:
         """Held off, nothing held yet, no trips; weights of version 0 fully in (and not
         new: no rollback to an earlier net)."""
         x = np.zeros(len(self.state_names))
         if self.blend:
-            x[6], x[8] = 1.0, _OLD_S
+            x[_BLEND], x[_BLEND + 2] = 1.0, _OLD_S
         return x
 
     def armed_state(self) -> NDArray[np.float64]:
@@ -238,15 +279,23 @@ class AssistMonitor:
         sample of new weights has ``b = min(1, k dt / blend_s)``); a rolled-back blend
         (``b = 0``) stays 0 until the next version. The weights' age counts from 0."""
         step = self.dt / ca.fmax(p[8], self.dt)
-        new = version != xm[7]
+        b_prev, version_prev, age_prev = xm[_BLEND], xm[_BLEND + 1], xm[_BLEND + 2]
+        new = version != version_prev
         b = ca.if_else(new, ca.fmin(1.0, step),
-                       ca.if_else(xm[6] == 0, 0.0, ca.fmin(1.0, xm[6] + step)))
-        age = ca.if_else(new, 0.0, xm[8] + self.dt)
-        return ca.vertcat(xm[:6], b, version, age)
+                       ca.if_else(b_prev == 0, 0.0, ca.fmin(1.0, b_prev + step)))
+        age = ca.if_else(new, 0.0, age_prev + self.dt)
+        return ca.vertcat(xm[:_BLEND], b, version, age)
+
+    def acting_before(self, xm: ca.SX, version: ca.SX) -> ca.SX:
+        """The state ``xm`` of the previous sample as it reads with this sample's ``p_ctrl``:
+        after an install (``version`` new) the net that acted is ``theta_prev``, blend 0
+        (exact unless the install came in the middle of a blend)."""
+        fresh = version != xm[_BLEND + 1]
+        return ca.vertcat(xm[:_BLEND], ca.if_else(fresh, 0.0, xm[_BLEND]), xm[_BLEND + 1:])
 
     def blend_weight(self, xm: ca.SX) -> ca.SX:
         """Weight of the new net in the term (1 without blending)."""
-        return xm[6] if self.blend else ca.SX(1.0)
+        return xm[_BLEND] if self.blend else ca.SX(1.0)
 
     def gate(self, xm: ca.SX, p: ca.SX, term: ca.SX) -> ca.SX:
         """The assist term as applied: ``authority * term``, or exactly 0 where the authority
@@ -256,7 +305,8 @@ class AssistMonitor:
                                        auth * term[j], 0.0) for j in range(term.numel())))
 
     def decide(self, xm: ca.SX, p: ca.SX, error: ca.SX, torque: ca.SX,
-               inputs: ca.SX | None) -> tuple[ca.SX, dict[str, ca.SX]]:
+               inputs: ca.SX | None, left: ca.SX, found: ca.SX
+               ) -> tuple[ca.SX, dict[str, ca.SX]]:
         """One sample of the monitor: its next state and its record.
 
         Parameters
@@ -271,6 +321,9 @@ class AssistMonitor:
             The raw (ungated) assist term as a joint torque [N m].
         inputs : ca.SX or None
             The network's inputs (:attr:`inputs` order) [SI].
+        left, found : ca.SX, shape (2,)
+            The disturbance the raw assist would leave and the one the legacy ADRC's ESO
+            estimates [rad/s^2] (the benefit check).
 
         Returns
         -------
@@ -281,12 +334,21 @@ class AssistMonitor:
         dt = self.dt
         finite = [ca.fabs(torque[j]) < ca.inf for j in range(2)]
         prev = xm[4:6]
+        # first-order averages of the squares; a non-finite term leaves them as they were
+        w = dt / ca.fmax(p[12], dt)
+        mean_left = ca.vertcat(*(ca.if_else(ca.fabs(left[j]) < ca.inf,
+                                            xm[6 + j] + w * (left[j] ** 2 - xm[6 + j]),
+                                            xm[6 + j]) for j in range(2)))
+        mean_found = xm[8:10] + w * (found ** 2 - xm[8:10])
+        allowed = p[11] ** 2 * mean_found + p[13:15] ** 2
         rows: list[tuple[ca.SX, ca.SX, ca.SX]] = [(f, ca.SX(0), ca.SX(0)) for f in finite]
         for values, bound in ((ca.fabs(error), p[1:3]), (ca.fabs(torque), p[3:5]),
                               (ca.fabs(torque - prev), p[5:7] * dt)):
             rows += [(values[j] <= bound[j], values[j], bound[j]) for j in range(2)]
+        rows += [((p[11] == 0) + (mean_left[j] <= allowed[j]) > 0, ca.sqrt(mean_left[j]),
+                  ca.sqrt(allowed[j])) for j in range(2)]
         n = len(self.inputs)
-        lo, hi = p[11:11 + n], p[11 + n:11 + 2 * n]
+        lo, hi = p[_LO:_LO + n], p[_LO + n:_LO + 2 * n]
         for i in range(n):
             x = inputs[i] if inputs is not None else ca.SX(0)
             rows.append(((x >= lo[i]) * (x <= hi[i]), x, ca.if_else(x < lo[i], lo[i], hi[i])))
@@ -299,18 +361,24 @@ class AssistMonitor:
             bound += ca.if_else(first, b, 0.0)
             ok = ok * passed
         enabled, armed_prev, trips_prev = p[0], xm[1], xm[3]
-        held = ca.if_else(ok, xm[2] + dt, 0.0)
+        # arming asks for the benefit with half the floor: a hysteresis, so that a harmful
+        # net is not armed where there is little disturbance to compare with
+        shown = ca.SX(1)
+        for j in range(2):
+            shown = shown * ((p[11] == 0) + (mean_left[j] <= p[11] ** 2 * mean_found[j]
+                                             + 0.25 * p[13 + j] ** 2) > 0)
+        held = ca.if_else(ok * shown, xm[2] + dt, 0.0)
         trip = enabled * armed_prev * (1 - ok)
         trips = trips_prev + trip
         rearm = (1 - armed_prev) * ok * (held >= p[7] - 0.5 * dt) * (trips < p[9])
         armed = armed_prev * ok + rearm
         auth = armed * ca.fmin(1.0, xm[0] + dt / ca.fmax(p[8], dt))
         new_prev = ca.vertcat(*(ca.if_else(finite[j], torque[j], prev[j]) for j in range(2)))
-        tail = xm[6:]
+        tail = xm[_BLEND:]
         if self.blend:          # a trip while the weights are new rolls them back
-            rollback = trip * (xm[8] < p[10] - 0.5 * dt)
-            tail = ca.vertcat(ca.if_else(rollback, 0.0, xm[6]), xm[7:])
-        xm_next = ca.vertcat(auth, armed, held, trips, new_prev, tail)
+            rollback = trip * (xm[_BLEND + 2] < p[10] - 0.5 * dt)
+            tail = ca.vertcat(ca.if_else(rollback, 0.0, xm[_BLEND]), xm[_BLEND + 1:])
+        xm_next = ca.vertcat(auth, armed, held, trips, new_prev, mean_left, mean_found, tail)
         signals = {"rta_gate": ca.vertcat(ca.if_else(enabled, auth, 1.0),
                                           self.blend_weight(xm_next)),
                    "rta_trip": ca.vertcat(trip * code, trip * value),

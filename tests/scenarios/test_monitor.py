@@ -30,13 +30,14 @@ SWITCH = 500                 # sample of the weight installs (after the monitor 
 
 @pytest.fixture(scope="module")
 def net(tmp_path_factory):
-    """A net trained on 12 s of the training scenario with a short LM run (private cache)."""
+    """A net trained on 24 s of the training scenario with a short LM run (private cache):
+    one that removes most of the disturbance it was trained on, as the monitor asks."""
     folder = tmp_path_factory.mktemp("nn")
     mp = pytest.MonkeyPatch()
     mp.setattr(training_mod, "nn_cache_dir", lambda: folder)
-    scenario = dataclasses.replace(load_scenario("training"), duration=12.0)
+    scenario = dataclasses.replace(load_scenario("training"), duration=24.0)
     data, _ = collect_training_set(scenario)
-    weights = train(data, TrainingConfig(stride=5, lm=LmConfig(max_iter=40)), seed=0).weights
+    weights = train(data, TrainingConfig(stride=5, lm=LmConfig(max_iter=80)), seed=0).weights
     yield weights
     mp.undo()
 
@@ -101,7 +102,7 @@ def gated_at(result, k):
 
 def test_error_trip_fires_at_the_first_crossing_and_gates_in_that_step(net, short):
     bound = np.deg2rad(0.06)
-    result, _ = run(short, net, {"error_bound_deg": [0.06, 0.06]})
+    result, _ = run(short, net, {"error_bound_deg": [0.06, 0.06], "benefit_ratio": 0.0})
     event, k = first_trip(result)
     s = result.signals
     err = np.abs(s["ref"] - s["y"])        # the measured error, not the true angle's
@@ -118,7 +119,7 @@ def test_error_trip_fires_at_the_first_crossing_and_gates_in_that_step(net, shor
 
 
 def test_size_trip_at_the_first_torque_above_its_share(net, short, model):
-    result, ctrl = run(short, net, {"size_share": 0.1})
+    result, ctrl = run(short, net, {"size_share": 0.1, "benefit_ratio": 0.0})
     event, k = first_trip(result)
     assert event["cause"] == "size"
     s = result.signals
@@ -126,14 +127,8 @@ def test_size_trip_at_the_first_torque_above_its_share(net, short, model):
     bound = 0.1 * short.plant.torque_limits[j]
     assert event["bound"] == pytest.approx(bound, rel=1e-12) and event["value"] > bound
 
-    def torque(i):                       # M(v1) du of the acting (full-authority) term
-        q, qd = s["v1"][i], s["v2"][i]
-        zero = model.inverse(q, qd, np.zeros(2), np.zeros(12), short.nominal)[0]
-        return np.abs(model.inverse(q, qd, s["du_nn"][i], np.zeros(12), short.nominal)[0]
-                      - zero)
-
-    assert s["rta_gate"][k - 1, 0] == 1.0 and np.all(torque(k - 1) <= 0.1
-                                                     * short.plant.torque_limits)
+    assert s["rta_gate"][k - 1, 0] == 1.0 and np.all(
+        np.abs(_assist_torque(model, short, s, k - 1)) <= 0.1 * short.plant.torque_limits)
     gated_at(result, k)
 
 
@@ -143,7 +138,8 @@ def test_envelope_trip_when_an_input_leaves_the_training_range(net, short):
     hi = np.deg2rad(4.5)                                  # the 5 deg reference passes it
     ctrl.envelope_ = ctrl.envelope_.copy()
     ctrl.envelope_[:, 0] = [-hi, hi]
-    ctrl.monitor_config = MonitorConfig.from_dict({"envelope_margin": 0.0}, "test")
+    ctrl.monitor_config = MonitorConfig.from_dict({"envelope_margin": 0.0, "benefit_ratio": 0.0},
+                                                 "test")
     result = simulate(short.loop(ctrl), short)
     event, k = first_trip(result)
     r = result.signals["r_hat"][:, 0]
@@ -172,7 +168,8 @@ def test_nan_weights_never_reach_the_torque(net, short):
 def test_rate_jump_trips_rearms_after_the_dwell_and_blending_does_not_trip(net, short):
     ctrl = make_controller("nn_adrc", short, weights=net)
     negated = scaled(ctrl.theta_, ctrl.layout, -1.0)
-    wide = {"error_bound_deg": [2.0, 2.0], "rollback_s": 0.0}   # the rate check alone
+    wide = {"error_bound_deg": [2.0, 2.0], "rollback_s": 0.0,    # the rate check alone
+            "benefit_ratio": 0.0}
     jump, _ = run(short, net, {**wide, "blend_s": 0.0}, installs=[(SWITCH, negated)])
     event, k = first_trip(jump)
     assert (k, event["cause"]) == (SWITCH, "rate")
@@ -181,16 +178,91 @@ def test_rate_jump_trips_rearms_after_the_dwell_and_blending_does_not_trip(net, 
     # every check holds from SWITCH + 1 on: armed again after dwell_s = 0.1 s, in one step
     np.testing.assert_array_equal(gate[SWITCH:SWITCH + 100], 0.0)
     assert gate[SWITCH + 100] == 1.0 and len(trips(jump)) == 1
-    # blended over 50 ms the same switch moves the term by 1/50 of the difference per step
-    smooth, _ = run(short, net, wide, installs=[(SWITCH, negated)])
+    # blended over 100 ms the same switch moves the term by 1/100 of the difference per step
+    smooth, _ = run(short, net, {**wide, "blend_s": 0.1}, installs=[(SWITCH, negated)])
     assert not trips(smooth)
     du = smooth.signals["du_nn"]
     diff = 2 * np.abs(du[SWITCH - 1])                         # new - old ~ -2 old
-    steps = np.abs(np.diff(du[SWITCH - 1:SWITCH + 60], axis=0))
-    assert np.all(steps.max(axis=0) < 0.05 * diff)
-    assert np.all(np.abs(du[SWITCH + 60]) > 0.5 * np.abs(du[SWITCH - 1]))   # it did switch
-    np.testing.assert_allclose(smooth.signals["rta_gate"][SWITCH:SWITCH + 50, 1],
-                               np.arange(1, 51) / 50, rtol=1e-9)
+    steps = np.abs(np.diff(du[SWITCH - 1:SWITCH + 110], axis=0))
+    assert np.all(steps.max(axis=0) < 0.025 * diff)
+    assert np.all(np.abs(du[SWITCH + 110]) > 0.5 * np.abs(du[SWITCH - 1]))  # it did switch
+    np.testing.assert_allclose(smooth.signals["rta_gate"][SWITCH:SWITCH + 100, 1],
+                               np.arange(1, 101) / 100, rtol=1e-9)
+
+
+def _mean_squares(x, w, k0):
+    """First-order average of ``x**2`` with weight ``w`` from sample ``k0`` on (zero before)."""
+    out = np.zeros_like(x)
+    m = np.zeros(x.shape[1])
+    for k in range(k0, len(x)):
+        m = m + w * (x[k] ** 2 - m)
+        out[k] = m
+    return out
+
+
+def test_benefit_trip_when_the_assist_leaves_more_than_it_finds(net, short):
+    """A negated net installed while armed doubles the disturbance the legacy ESO finds; the
+    trip names the RMS the assist leaves and the bound (``tau = 20 ms``: the averages then
+    forget the samples before the net armed, which the signals do not show raw)."""
+    ctrl = make_controller("nn_adrc", short, weights=net)
+    negated = scaled(ctrl.theta_, ctrl.layout, -1.0)
+    cfg = {"benefit_tau_s": 0.02, "blend_s": 0.0, "rollback_s": 0.0,
+           "error_bound_deg": [2.0, 2.0], "size_share": 1.0, "rate_share_per_s": 1e6}
+    result, ctrl = run(short, net, cfg, installs=[(SWITCH, negated)])
+    event, k = first_trip(result)
+    assert event["cause"] == "benefit" and SWITCH <= k < SWITCH + 20
+    s = result.signals
+    armed = int(np.flatnonzero(s["rta_gate"][:, 0] == 1.0)[0])
+    assert armed < SWITCH - 250                    # 12 averaging times before the install
+    b0 = np.array([g.b0 for g in ctrl.gains])
+    w = DT / 0.02
+    left = _mean_squares(s["z3_legacy"] + b0 * s["du_nn"], w, armed)
+    found = _mean_squares(s["z3_legacy"], w, armed)
+    j = ("azimuth", "elevation").index(event["axis"])
+    floor = np.array(MonitorConfig().benefit_floor)
+    bound = np.sqrt(0.7 ** 2 * found + floor ** 2)
+    # at the trip sample the term is gated already: its raw value is the negated net's
+    raw = -_net_output(ctrl.theta_, ctrl.layout, s, np.array([k]))[0]
+    left_k = (1 - w) * left[k - 1] + w * (s["z3_legacy"][k] + b0 * raw) ** 2
+    assert event["value"] == pytest.approx(np.sqrt(left_k[j]), rel=1e-6)
+    assert event["bound"] == pytest.approx(bound[k, j], rel=1e-6)
+    assert np.all(np.sqrt(left[armed:k]) <= bound[armed:k] * (1 + 1e-9))
+    gated_at(result, k)
+
+
+def _assist_torque(model, setup, s, i):
+    """``M(v1) du`` of the applied term at sample ``i`` (the CTM's torque of it) [N m]."""
+    q, qd = s["v1"][i], s["v2"][i]
+    zero = model.inverse(q, qd, np.zeros(2), np.zeros(12), setup.nominal)[0]
+    return model.inverse(q, qd, s["du_nn"][i], np.zeros(12), setup.nominal)[0] - zero
+
+
+def test_a_trip_hands_over_to_the_legacy_adrc_without_a_step(net, short, model):
+    """Held off, the assisted ESO's ``z3`` is the legacy ESO's, so the torque command moves at
+    the trip by a small part of the assist torque it loses (what the two ESOs' lags differ by;
+    measured 16 % / 2 % here), not by all of it."""
+    result, _ = run(short, net, {**ERROR_ONLY, "error_bound_deg": [0.06, 0.06]})
+    event, k = first_trip(result)
+    s = result.signals
+    off = s["rta_gate"][:, 0] == 0.0
+    assert off[k]
+    np.testing.assert_array_equal(s["z3"][off], s["z3_legacy"][off])
+    lost = np.abs(_assist_torque(model, short, s, k - 1))
+    jump = np.abs(s["tau_cmd"][k] - s["tau_cmd"][k - 1])
+    assert np.all(lost > 0.01) and np.all(jump <= 0.25 * lost)
+
+
+def test_a_negated_net_never_acts_and_leaves_the_adrc_alone(net, short):
+    """The benefit check runs while the assist is held off (the legacy ESO's disturbance and
+    the raw term), so a net that doubles the disturbance never joins; held off, NN-ADRC's
+    command is the legacy ADRC's: the ADRC controller run alone gives the same torques."""
+    result, _ = run(short, net, factor=-1.0)
+    s = result.signals
+    assert not trips(result)
+    np.testing.assert_array_equal(s["rta_gate"][:, 0], 0.0)
+    adrc = simulate(short.loop(make_controller("adrc", short)), short).signals
+    np.testing.assert_allclose(s["tau_cmd"], adrc["tau_cmd"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(s["z3_legacy"], adrc["z3"], rtol=1e-12, atol=1e-10)
 
 
 def _net_output(theta, layout, s, k):
@@ -205,7 +277,7 @@ def _net_output(theta, layout, s, k):
 #: The error check alone, which the net doubled crosses 20-40 ms after it acts (its peak
 #: error 0.32 / 0.33 deg against the net's own 0.13 / 0.05 deg).
 ERROR_ONLY = {"error_bound_deg": [0.2, 0.2], "size_share": 1.0, "rate_share_per_s": 1e6,
-              "envelope_margin": 10.0}
+              "envelope_margin": 10.0, "benefit_ratio": 0.0}
 
 
 def test_a_trip_soon_after_new_weights_rolls_them_back_in_that_sample(net, short):
@@ -270,7 +342,7 @@ def test_repeated_trips_disable_the_assist_for_the_run(net, short):
     ctrl = make_controller("nn_adrc", short, weights=net)
     negated = scaled(ctrl.theta_, ctrl.layout, -1.0)
     result, ctrl = run(short, net, {"blend_s": 0.0, "max_trips": 2, "rollback_s": 0.0,
-                                    "error_bound_deg": [2.0, 2.0]},
+                                    "error_bound_deg": [2.0, 2.0], "benefit_ratio": 0.0},
                        installs=[(300, negated), (SWITCH, ctrl.theta_)])
     assert [int(round(e["t"] / DT)) for e in trips(result)] == [300, SWITCH]
     np.testing.assert_array_equal(result.signals["rta_gate"][SWITCH:, 0], 0.0)
@@ -300,21 +372,19 @@ def _peak_mte(result):
     return err.max(axis=0), err.mean(axis=0)
 
 
-@pytest.mark.parametrize("factor", [4.0, -1.0])
+@pytest.mark.parametrize("factor", [4.0, 2.0, -1.0])
 def test_a_harmful_net_stays_near_the_adrc_alone(net, harm, factor):
-    """With the error bound at 1.2 x the ADRC's own peak error in the scenario."""
+    """With the monitor's defaults: the benefit check keeps the net from acting (x4 and the
+    negated net leave 9 and 4 times the disturbance's power), or trips it and hands over
+    without a step (x2 leaves as much as it finds)."""
     adrc = simulate(harm.loop(make_controller("adrc", harm)), harm)
     adrc_peak, adrc_mte = _peak_mte(adrc)
-    bound = {"error_bound_deg": (1.2 * adrc_peak).tolist()}
-    guarded, _ = run(harm, net, bound, factor=factor)
-    free, _ = run(harm, net, {**bound, "enabled": False}, factor=factor)
+    guarded, _ = run(harm, net, factor=factor)
+    free, _ = run(harm, net, {"enabled": False}, factor=factor)
     peak, mte = _peak_mte(guarded)
-    _, free_mte = _peak_mte(free)
-    assert trips(guarded) and not trips(free)
-    # measured: x4 MTE 1.11 / 1.09 and peak 1.21 / 1.66 of the ADRC's (unguarded 30 / 77
-    # and 37 / 71); negated 1.05 / 1.09 and 1.21 / 1.32 (unguarded MTE 2.1 / 1.7)
-    assert np.all(mte <= 1.15 * adrc_mte) and np.all(peak <= 1.7 * adrc_peak)
-    assert np.any(free_mte > 1.5 * adrc_mte)            # what the monitor prevented
+    free_peak, free_mte = _peak_mte(free)
+    assert np.all(mte <= 1.1 * adrc_mte) and np.all(peak <= 1.1 * adrc_peak)
+    assert np.any(free_mte > 1.2 * adrc_mte) or np.any(free_peak > 1.2 * adrc_peak)
 
 
 def test_a_well_behaved_net_does_not_trip_and_keeps_its_gain(net, harm):
@@ -325,11 +395,14 @@ def test_a_well_behaved_net_does_not_trip_and_keeps_its_gain(net, harm):
     _, free_mte = _peak_mte(free)
     adrc = simulate(harm.loop(make_controller("adrc", harm)), harm)
     assert np.all(free_mte < 0.7 * _peak_mte(adrc)[1])         # the net helps
-    assert np.all(mte <= 1.05 * free_mte)                     # the monitor keeps that
+    # the monitor keeps that, but for its start: it arms after 0.2-0.26 s (measured 0.98 /
+    # 1.06 of the free run's MTE over these 3 s)
+    assert np.all(mte <= 1.08 * free_mte)
 
 
 def test_ctm_adrc_dtau_is_gated_too(short):
-    result, _ = run(short, None, {"error_bound_deg": [0.06, 0.06]}, controller="ctm_adrc")
+    result, _ = run(short, None, {"error_bound_deg": [0.06, 0.06], "benefit_ratio": 0.0},
+                    controller="ctm_adrc")
     event, k = first_trip(result)
     assert event["cause"] == "error"
     s = result.signals

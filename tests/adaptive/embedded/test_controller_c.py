@@ -1,7 +1,9 @@
 """The C export of a discrete controller: equal to the simulated loop's controller.
 
-Each controller (a random net for NN-ADRC, the monitor switched on for the assisted ones so
-that its record moves) is run in the compiled discrete loop; its inputs and commands are
+Each controller (a random net for NN-ADRC, the monitor switched on for the assisted ones: the
+benefit check holds the random net off, so NN-ADRC runs on the legacy ESO's disturbance
+estimate; CTM-ADRC's monitor, without the benefit check, arms and ramps its authority up) is
+run in the compiled discrete loop; its inputs and commands are
 recorded and replayed through the compiled export (``make check``). The recording comes from
 the loop, the C code from the controller's own functions: the two meet only in the numbers.
 """
@@ -62,10 +64,11 @@ def _random_net(layout, seed, y_std=2.0):
     return theta
 
 
-def _controller(setup, name):
+def _controller(setup, name, benefit=True):
     ctrl = make_controller(name, setup, untrained=True)
     if name != "adrc":
-        ctrl.monitor_config = MonitorConfig.from_dict({}, "test monitor")
+        ctrl.monitor_config = MonitorConfig.from_dict(
+            {} if benefit and name == "nn_adrc" else {"benefit_ratio": 0.0}, "test monitor")
     if name == "nn_adrc":
         ctrl.set_compensator(MlpCompensator.from_flat(ctrl.layout, _random_net(ctrl.layout, 3)))
     return ctrl
@@ -99,10 +102,11 @@ def test_double_export_replays_the_simulation(recorded, tmp_path, name):
     proc = _export(step, rec, tmp_path, "double", DOUBLE_TOLERANCE)
     assert proc.returncode == 0, proc.stderr
     assert "replay_max_rel_err" in proc.stdout
-    # the monitor's record moves in the recording (its authority ramps 0 -> 1)
+    # the monitor's record: CTM-ADRC's authority ramps 0 -> 1, the random net is held off
     if name != "adrc":
         j = step.output_names.index("rta_gate_authority")
-        assert rec.outputs[0, j] == 0.0 and rec.outputs[-1, j] == 1.0
+        assert rec.outputs[0, j] == 0.0
+        assert rec.outputs[-1, j] == (1.0 if name == "ctm_adrc" else 0.0)
     # libm: only the allowed functions (sincos: gcc's fusion of sin and cos)
     allowed = {*MATH_FUNCTIONS, "sincos", "gimbal_ctrl_eval", "gimbal_ctrl_x0", "memcpy"}
     assert _undefined(tmp_path) <= allowed - {"pow"}      # the fal's powers are roots
@@ -241,9 +245,9 @@ def test_state_struct_matches_ctypes_mirror(recorded, tmp_path):
     probe.unlink()
     c = CController(tmp_path)
     assert [int(s) for s in sizes] == [ctypes.sizeof(c.state), ctypes.sizeof(c.params)]
-    # parameters in RAM: two buffers of the 43 tunable floats, two slots of the 618 weights,
+    # parameters in RAM: two buffers of the 47 tunable floats, two slots of the 618 weights,
     # active, reading and the four slot indices (the nominal model is in flash)
-    assert int(sizes[1]) == 4 * (2 * 43 + 2 * 618) + 4 * (2 + 4) == 5312
+    assert int(sizes[1]) == 4 * (2 * 47 + 2 * 618) + 4 * (2 + 4) == 5344
     assert replay_error(rec.outputs, rec.outputs)[0] == 0.0
 
 
@@ -267,8 +271,9 @@ INSTALL_AT = 300            # armed (0.1 s dwell) and blended in (0.05 s) long b
 
 
 def _scheduled_run(setup, changes):
-    """nn_adrc's recording with ``changes`` installed by the simulation's schedule."""
-    ctrl = _controller(setup, "nn_adrc")
+    """nn_adrc's recording with ``changes`` installed by the simulation's schedule (the
+    random nets armed: no benefit check)."""
+    ctrl = _controller(setup, "nn_adrc", benefit=False)
     schedule = InputSchedule(changes, install=ctrl.install_weights,
                              restore=ctrl.restore_weights)
     step, rec, _ = record_run(setup, ctrl, schedule)
@@ -304,7 +309,7 @@ def test_p_nom_is_a_constant_and_the_weights_two_slots(recorded):
     n = step.weights.theta.size
     assert step.step.name_in() == ["x", "u", "p", "p_nom", "theta", "theta_prev"]
     assert step.step.size1_in(4) == step.step.size1_in(5) == n == 618  # 6-20-20-2 + scales
-    assert len(step.param_names) == 18 + 1 + 1 + 11 + 2 * 6     # gains, share, version, rta
+    assert len(step.param_names) == 18 + 1 + 1 + 15 + 2 * 6     # gains, share, version, rta
     assert not any(m.startswith("theta") or m.startswith("p_nom") for m in step.param_names)
     assert step.nominal.size == 27
     assert step.param_names[step.weights.version_param] == "weights_version"
