@@ -97,7 +97,8 @@ def test_writer_killed_and_restarted_while_the_loop_runs(tmp_path):
     x = np.asarray(step.init(init)).ravel()
     by_count = {0: p0, 1: p1, 2: p2}
     for row, count in zip(ctrl, counts, strict=True):
-        x_next, out = step.step(x, row[CTRL_FIXED:CTRL_FIXED + n_in], by_count[count])
+        x_next, out = step.step(x, row[CTRL_FIXED:CTRL_FIXED + n_in],
+                                *step.parameter_inputs(by_count[count]))
         np.testing.assert_allclose(np.asarray(out).ravel(), row[CTRL_FIXED + n_in:],
                                    rtol=1e-12, atol=1e-300)
         x = np.asarray(x_next).ravel()
