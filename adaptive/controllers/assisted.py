@@ -238,11 +238,11 @@ class AssistedAdrc(AdrcController):
         u = self.acceleration_command(xc1, p_ctrl)
         ctm_base = self.ctm_base(base)
         term, torque, inputs, _ = self.raw_assist(u, xc1, y, ctm_base, p_nom, p_ctrl, truth)
-        term_before = term
+        term_before, torque_before = term, torque
         if self.monitor.blend:
             seen = self.monitor.acting_before(xm_before, self.weights_version(p_ctrl))
-            term_before = self.raw_assist(u, ca.vertcat(head, seen), y, ctm_base, p_nom,
-                                          p_ctrl, truth)[0]
+            term_before, torque_before, _, _ = self.raw_assist(
+                u, ca.vertcat(head, seen), y, ctm_base, p_nom, p_ctrl, truth)
         M, _ = self.mass_bias(xc[0:2], xc[2:4], ctm_base, p_nom)
 
         def accel(t: ca.SX) -> ca.SX:
@@ -251,7 +251,7 @@ class AssistedAdrc(AdrcController):
         b0 = ca.vertcat(*(g.b0 for g in self.symbolic_gains(p_ctrl)))
         found = xc[self.n_legacy + 4:self.n_legacy + 6]
         xm_next, signals = self.monitor.decide(xm, p_mon, ref - y, torque, inputs,
-                                               found + b0 * accel(term), found)
+                                               found + b0 * accel(term), found, torque_before)
         # Bumpless: a change of the applied term by the monitor (authority, blend) enters
         # z3 at once, so the command is continuous; held off, the assisted ESO's z3 (and its
         # buffer) is the legacy one's, so the command is the legacy ADRC's.

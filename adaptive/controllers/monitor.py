@@ -21,17 +21,21 @@ Checks at each sample, in this order (the first failing one names the trip):
     The assist term as a joint torque (NN-ADRC: ``M(v1) du``, the torque the CTM makes of
     it; CTM-ADRC: ``dT`` itself) ``<= size_share`` of the drive's torque limit, per axis.
 ``rate``
-    Its change since the previous sample ``<= rate_share_per_s * dt`` of the torque limit.
+    Its change since the previous sample ``<= rate_share_per_s * dt`` of the torque limit
+    (the net's own motion: a blend's steps are not counted, they enter bumplessly).
 ``benefit``
     The assist must leave less disturbance than it finds. The legacy ADRC's ESO runs beside
     the assisted one, fed the whole applied command, so its ``z3`` estimates the disturbance
     ``d`` the legacy ADRC faces; the assisted ESO would face ``d + b0 a`` (``a`` the term as
-    an acceleration). Their mean squares over ``benefit_tau_s`` (first-order averages)
-    must keep ``mean (d + b0 a)^2 <= benefit_ratio^2 mean d^2 + benefit_floor^2`` per axis:
-    a negated net doubles ``d``, a net ``k`` times too large leaves ``(1 - k) d``. Evaluated
-    whether or not the assist acts; arming asks for the benefit with half the floor
-    (``... + benefit_floor^2 / 4`` on both axes throughout the dwell), so a harmful net is
-    not armed where the disturbance is small either (a hysteresis).
+    an acceleration). Their mean squares over ``benefit_tau_s`` (first-order averages) must
+    keep ``mean (d + b0 a)^2 <= benefit_ratio^2 mean d^2 + benefit_floor^2`` per axis: a
+    negated net doubles ``d``, a net ``k`` times too large leaves ``(1 - k) d``. Evaluated
+    whether or not the assist acts; gross harm trips at once (``harm_ratio`` over
+    ``arm_tau_s``). Arming asks for a clear benefit, soon: the same
+    comparison over ``arm_tau_s`` with ``arm_ratio`` and half the floor, on both axes
+    throughout the dwell (a hysteresis: a harmful net is not armed where the disturbance is
+    small, nor a net that leaves as much as it finds; an armed net is dropped only when it
+    does harm).
 ``envelope``
     (a network) Each input within the envelope of the training data, widened on both sides by
     ``envelope_margin`` times its range (a weights file without an envelope: no check).
@@ -89,9 +93,9 @@ _AXES = ("azimuth", "elevation")
 #: Age of the weights a run starts with [s]: never new (finite, as every loop state).
 _OLD_S = 1e9
 #: Index of ``rta_blend`` in the monitor's state (``rta_version``, ``rta_age_s`` follow).
-_BLEND = 10
+_BLEND = 14
 #: Index of the envelope's minima in the monitor's parameters (the maxima follow them).
-_LO = 15
+_LO = 18
 
 
 @dataclass(frozen=True)
@@ -110,9 +114,10 @@ class MonitorConfig:
     size_share: float = 0.8
     """Largest assist torque as a share of each drive's torque limit (the shipped nets reach
     0.21 on Example 1 and 0.41 on Example 2)."""
-    rate_share_per_s: float = 20.0
-    """Largest change of the assist torque [share of the torque limit per second]: 2 % per
-    1 ms step (the shipped nets change by at most 0.2 % per step once started)."""
+    rate_share_per_s: float = 40.0
+    """Largest change of the assist torque [share of the torque limit per second]: 4 % per
+    1 ms step (the shipped nets change by at most 0.2 % per step once started, Example 2's
+    online nets without the base feed by up to 2 %)."""
     envelope_margin: float = 0.25
     """How far an input may leave its training envelope, as a share of its range."""
     dwell_s: float = 0.1
@@ -123,11 +128,20 @@ class MonitorConfig:
     """Trips after which the assist stays off for the rest of the run."""
     rollback_s: float = 1.0
     """A trip within this time of new weights arriving rolls them back (0: never) [s]."""
-    benefit_ratio: float = 0.7
-    """Largest RMS of the disturbance the assist leaves, as a share of the one it finds
-    (0: no benefit check)."""
-    benefit_tau_s: float = 0.1
+    benefit_ratio: float = 1.0
+    """Largest RMS of the disturbance the assist leaves, as a share of the one it finds, over
+    ``benefit_tau_s`` (0: no benefit check)."""
+    benefit_tau_s: float = 0.5
     """Averaging time of the benefit check's mean squares [s]."""
+    arm_ratio: float = 0.7
+    """The benefit arming asks for: the RMS the assist leaves over ``arm_tau_s`` at most this
+    share of the one it finds."""
+    arm_tau_s: float = 0.1
+    """Averaging time of the arming's benefit and of the gross-harm trip [s]."""
+    harm_ratio: float = 1.0
+    """An armed assist that leaves more than this share of what it finds over ``arm_tau_s``
+    trips at once (a negated net leaves 2; new weights forced in negated then act for a few
+    samples only)."""
     benefit_floor: tuple[float, float] = (8.0, 8.0)
     """RMS disturbance below which the benefit check always passes, per axis [rad/s^2]
     (file: ``benefit_floor_rad_s2``)."""
@@ -151,7 +165,8 @@ class MonitorConfig:
         default = cls()
         keys = {"enabled", "error_bound_deg", "size_share", "rate_share_per_s",
                 "envelope_margin", "dwell_s", "blend_s", "max_trips", "rollback_s",
-                "benefit_ratio", "benefit_tau_s", "benefit_floor_rad_s2"}
+                "benefit_ratio", "benefit_tau_s", "benefit_floor_rad_s2", "arm_ratio",
+                "arm_tau_s", "harm_ratio"}
         check.require_keys(d, set(), source, optional=keys)
         error = (check.numbers(d["error_bound_deg"], f"{source}.error_bound_deg", 2, _AXES,
                                lo=0.0, hi=90.0, lo_open=True, unit="deg")
@@ -178,6 +193,9 @@ class MonitorConfig:
             benefit_ratio=num("benefit_ratio", 0.0, 100.0),
             benefit_tau_s=num("benefit_tau_s", 0.0, 10.0, "s", lo_open=True),
             benefit_floor=(float(floor[0]), float(floor[1])),
+            arm_ratio=num("arm_ratio", 0.0, 100.0),
+            arm_tau_s=num("arm_tau_s", 0.0, 10.0, "s", lo_open=True),
+            harm_ratio=num("harm_ratio", 0.0, 100.0),
             max_trips=check.integer(d.get("max_trips", default.max_trips),
                                     f"{source}.max_trips", 1, 1_000_000))
 
@@ -223,12 +241,13 @@ class AssistMonitor:
         self.state_names: tuple[str, ...] = (
             "rta_authority", "rta_armed", "rta_held_s", "rta_trips", "rta_prev_a",
             "rta_prev_e", "rta_left_a", "rta_left_e", "rta_found_a", "rta_found_e",
+            "rta_left_fast_a", "rta_left_fast_e", "rta_found_fast_a", "rta_found_fast_e",
             *(("rta_blend", "rta_version", "rta_age_s") if blend else ()))
         self.param_names: tuple[str, ...] = (
             "rta_enabled", "rta_error_a", "rta_error_e", "rta_size_a", "rta_size_e",
             "rta_rate_a", "rta_rate_e", "rta_dwell_s", "rta_blend_s", "rta_max_trips",
             "rta_rollback_s", "rta_benefit_ratio", "rta_benefit_tau_s", "rta_floor_a",
-            "rta_floor_e",
+            "rta_floor_e", "rta_arm_ratio", "rta_arm_tau_s", "rta_harm_ratio",
             *(f"rta_lo_{n}" for n in self.inputs), *(f"rta_hi_{n}" for n in self.inputs))
         self.checks: tuple[dict[str, str], ...] = (
             *({"cause": c, "axis": ax} for c in ("non_finite", "error", "size", "rate",
@@ -257,7 +276,8 @@ class AssistMonitor:
             config.rate_share_per_s * lim, [config.dwell_s, config.blend_s,
                                             float(config.max_trips), config.rollback_s,
                                             config.benefit_ratio, config.benefit_tau_s],
-            config.benefit_floor, lo, hi])
+            config.benefit_floor, [config.arm_ratio, config.arm_tau_s, config.harm_ratio],
+            lo, hi])
 
     def initial_state(self) -> NDArray[np.float64]:
         """Held off, nothing held yet, no trips; weights of version 0 fully in (and not
@@ -305,8 +325,8 @@ class AssistMonitor:
                                        auth * term[j], 0.0) for j in range(term.numel())))
 
     def decide(self, xm: ca.SX, p: ca.SX, error: ca.SX, torque: ca.SX,
-               inputs: ca.SX | None, left: ca.SX, found: ca.SX
-               ) -> tuple[ca.SX, dict[str, ca.SX]]:
+               inputs: ca.SX | None, left: ca.SX, found: ca.SX,
+               torque_before: ca.SX | None = None) -> tuple[ca.SX, dict[str, ca.SX]]:
         """One sample of the monitor: its next state and its record.
 
         Parameters
@@ -324,6 +344,10 @@ class AssistMonitor:
         left, found : ca.SX, shape (2,)
             The disturbance the raw assist would leave and the one the legacy ADRC's ESO
             estimates [rad/s^2] (the benefit check).
+        torque_before : ca.SX, optional
+            The raw term's torque at this sample under the previous sample's blend (default
+            ``torque``): the rate check bounds how fast the net's output moves along the
+            trajectory, not the steps of a blend, which enter the command bumplessly.
 
         Returns
         -------
@@ -334,19 +358,33 @@ class AssistMonitor:
         dt = self.dt
         finite = [ca.fabs(torque[j]) < ca.inf for j in range(2)]
         prev = xm[4:6]
-        # first-order averages of the squares; a non-finite term leaves them as they were
-        w = dt / ca.fmax(p[12], dt)
-        mean_left = ca.vertcat(*(ca.if_else(ca.fabs(left[j]) < ca.inf,
-                                            xm[6 + j] + w * (left[j] ** 2 - xm[6 + j]),
-                                            xm[6 + j]) for j in range(2)))
-        mean_found = xm[8:10] + w * (found ** 2 - xm[8:10])
+        # first-order averages of the squares over benefit_tau_s (the trip) and arm_tau_s
+        # (arming); a non-finite term leaves them as they were
+        def average(mean: ca.SX, x: ca.SX, tau: ca.SX) -> ca.SX:
+            w = dt / ca.fmax(tau, dt)
+            return ca.vertcat(*(ca.if_else(ca.fabs(x[j]) < ca.inf,
+                                           mean[j] + w * (x[j] ** 2 - mean[j]), mean[j])
+                                for j in range(2)))
+
+        mean_left, mean_found = average(xm[6:8], left, p[12]), average(xm[8:10], found, p[12])
+        fast_left, fast_found = (average(xm[10:12], left, p[16]),
+                                 average(xm[12:14], found, p[16]))
         allowed = p[11] ** 2 * mean_found + p[13:15] ** 2
         rows: list[tuple[ca.SX, ca.SX, ca.SX]] = [(f, ca.SX(0), ca.SX(0)) for f in finite]
+        before = torque if torque_before is None else ca.vertcat(*(
+            ca.if_else(ca.fabs(torque_before[j]) < ca.inf, torque_before[j], torque[j])
+            for j in range(2)))            # (a non-finite previous net: the term's own step)
+        moved = before - prev
         for values, bound in ((ca.fabs(error), p[1:3]), (ca.fabs(torque), p[3:5]),
-                              (ca.fabs(torque - prev), p[5:7] * dt)):
+                              (ca.fabs(moved), p[5:7] * dt)):
             rows += [(values[j] <= bound[j], values[j], bound[j]) for j in range(2)]
-        rows += [((p[11] == 0) + (mean_left[j] <= allowed[j]) > 0, ca.sqrt(mean_left[j]),
-                  ca.sqrt(allowed[j])) for j in range(2)]
+        # harm: sustained over benefit_tau_s, or gross over arm_tau_s (harm_ratio)
+        fast_allowed = p[17] ** 2 * fast_found + p[13:15] ** 2
+        for j in range(2):
+            slow_ok, fast_ok = mean_left[j] <= allowed[j], fast_left[j] <= fast_allowed[j]
+            rows.append(((p[11] == 0) + slow_ok * fast_ok > 0,
+                         ca.if_else(fast_ok, ca.sqrt(mean_left[j]), ca.sqrt(fast_left[j])),
+                         ca.if_else(fast_ok, ca.sqrt(allowed[j]), ca.sqrt(fast_allowed[j]))))
         n = len(self.inputs)
         lo, hi = p[_LO:_LO + n], p[_LO + n:_LO + 2 * n]
         for i in range(n):
@@ -361,11 +399,11 @@ class AssistMonitor:
             bound += ca.if_else(first, b, 0.0)
             ok = ok * passed
         enabled, armed_prev, trips_prev = p[0], xm[1], xm[3]
-        # arming asks for the benefit with half the floor: a hysteresis, so that a harmful
-        # net is not armed where there is little disturbance to compare with
+        # arming asks for a clear benefit, soon: arm_ratio over arm_tau_s with half the
+        # floor (the module docstring's hysteresis)
         shown = ca.SX(1)
         for j in range(2):
-            shown = shown * ((p[11] == 0) + (mean_left[j] <= p[11] ** 2 * mean_found[j]
+            shown = shown * ((p[11] == 0) + (fast_left[j] <= p[15] ** 2 * fast_found[j]
                                              + 0.25 * p[13 + j] ** 2) > 0)
         held = ca.if_else(ok * shown, xm[2] + dt, 0.0)
         trip = enabled * armed_prev * (1 - ok)
@@ -378,11 +416,12 @@ class AssistMonitor:
         if self.blend:          # a trip while the weights are new rolls them back
             rollback = trip * (xm[_BLEND + 2] < p[10] - 0.5 * dt)
             tail = ca.vertcat(ca.if_else(rollback, 0.0, xm[_BLEND]), xm[_BLEND + 1:])
-        xm_next = ca.vertcat(auth, armed, held, trips, new_prev, mean_left, mean_found, tail)
+        xm_next = ca.vertcat(auth, armed, held, trips, new_prev, mean_left, mean_found,
+                             fast_left, fast_found, tail)
         signals = {"rta_gate": ca.vertcat(ca.if_else(enabled, auth, 1.0),
                                           self.blend_weight(xm_next)),
-                   "rta_trip": ca.vertcat(trip * code, trip * value),
-                   "rta_bound": ca.vertcat(trip * bound, trips)}
+                   "rta_trip": ca.vertcat(trip * code, ca.if_else(trip, value, 0.0)),
+                   "rta_bound": ca.vertcat(ca.if_else(trip, bound, 0.0), trips)}
         return xm_next, signals
 
     def decode(self, signals: Mapping[str, NDArray[np.float64]], start: int, dt: float

@@ -165,20 +165,40 @@ def test_nan_weights_never_reach_the_torque(net, short):
     assert len(trips(result)) == 1
 
 
-def test_rate_jump_trips_rearms_after_the_dwell_and_blending_does_not_trip(net, short):
+def test_rate_trip_when_an_encoder_spike_kicks_the_net(net, model):
+    """The rate check bounds the net's own motion: a 0.2 deg encoder spike kicks the
+    estimator's acceleration, and the net's term with it, in the spike's sample."""
+    spike = 500
+    scenario = dataclasses.replace(load_scenario("example1"), duration=0.7)
+    setup = setup_scenario(dataclasses.replace(scenario, faults={
+        "encoder_spike": {"t_s": spike * DT, "deg": 0.2, "axis": "both"}}))
+    result, _ = run(setup, net, {"error_bound_deg": [2.0, 2.0], "size_share": 1.0})
+    event, k = first_trip(result)
+    assert event["cause"] == "rate" and spike <= k <= spike + 1
+    s = result.signals
+    armed = int(np.flatnonzero(s["rta_gate"][:, 0] == 1.0)[0])
+    torque = np.array([_assist_torque(model, setup, s, i) for i in range(armed, k)])
+    bound = MonitorConfig().rate_share_per_s * DT * setup.plant.torque_limits
+    assert np.all(np.abs(np.diff(torque, axis=0)) <= bound * (1 + 1e-9))
+    j = ("azimuth", "elevation").index(event["axis"])
+    assert event["bound"] == pytest.approx(bound[j], rel=1e-12) and event["value"] > bound[j]
+    gated_at(result, k)
+
+
+def test_a_weight_switch_is_bumpless_and_not_a_rate_trip(net, short):
+    """New weights at once (blend_s = 0) or blended: the command does not step (the change
+    enters z3), and the rate check, which bounds the net's own motion, does not trip."""
     ctrl = make_controller("nn_adrc", short, weights=net)
     negated = scaled(ctrl.theta_, ctrl.layout, -1.0)
-    wide = {"error_bound_deg": [2.0, 2.0], "rollback_s": 0.0,    # the rate check alone
-            "benefit_ratio": 0.0}
+    wide = {"error_bound_deg": [2.0, 2.0], "rollback_s": 0.0, "benefit_ratio": 0.0}
     jump, _ = run(short, net, {**wide, "blend_s": 0.0}, installs=[(SWITCH, negated)])
-    event, k = first_trip(jump)
-    assert (k, event["cause"]) == (SWITCH, "rate")
-    gated_at(jump, k)
-    gate = jump.signals["rta_gate"][:, 0]
-    # every check holds from SWITCH + 1 on: armed again after dwell_s = 0.1 s, in one step
-    np.testing.assert_array_equal(gate[SWITCH:SWITCH + 100], 0.0)
-    assert gate[SWITCH + 100] == 1.0 and len(trips(jump)) == 1
-    # blended over 100 ms the same switch moves the term by 1/100 of the difference per step
+    assert not trips(jump)
+    tau = jump.signals["tau_cmd"]
+    typical = np.median(np.abs(np.diff(tau[SWITCH - 100:SWITCH], axis=0)), axis=0)
+    assert np.all(np.abs(tau[SWITCH] - tau[SWITCH - 1]) <= 5 * typical)
+    du = jump.signals["du_nn"]
+    assert np.all(np.abs(du[SWITCH] + du[SWITCH - 1]) < 0.1 * np.abs(du[SWITCH - 1]))
+    # blended over 100 ms the switch moves the term by 1/100 of the difference per step
     smooth, _ = run(short, net, {**wide, "blend_s": 0.1}, installs=[(SWITCH, negated)])
     assert not trips(smooth)
     du = smooth.signals["du_nn"]
@@ -208,19 +228,21 @@ def test_benefit_trip_when_the_assist_leaves_more_than_it_finds(net, short):
     negated = scaled(ctrl.theta_, ctrl.layout, -1.0)
     cfg = {"benefit_tau_s": 0.02, "blend_s": 0.0, "rollback_s": 0.0,
            "error_bound_deg": [2.0, 2.0], "size_share": 1.0, "rate_share_per_s": 1e6}
-    result, ctrl = run(short, net, cfg, installs=[(SWITCH, negated)])
+    late = 700
+    result, ctrl = run(short, net, cfg, installs=[(late, negated)])
     event, k = first_trip(result)
-    assert event["cause"] == "benefit" and SWITCH <= k < SWITCH + 20
+    assert event["cause"] == "benefit" and late <= k < late + 20
     s = result.signals
     armed = int(np.flatnonzero(s["rta_gate"][:, 0] == 1.0)[0])
-    assert armed < SWITCH - 250                    # 12 averaging times before the install
+    assert armed < late - 340                      # 17 averaging times before the install
     b0 = np.array([g.b0 for g in ctrl.gains])
     w = DT / 0.02
     left = _mean_squares(s["z3_legacy"] + b0 * s["du_nn"], w, armed)
     found = _mean_squares(s["z3_legacy"], w, armed)
     j = ("azimuth", "elevation").index(event["axis"])
-    floor = np.array(MonitorConfig().benefit_floor)
-    bound = np.sqrt(0.7 ** 2 * found + floor ** 2)
+    default = MonitorConfig()
+    floor = np.array(default.benefit_floor)
+    bound = np.sqrt(default.benefit_ratio ** 2 * found + floor ** 2)
     # at the trip sample the term is gated already: its raw value is the negated net's
     raw = -_net_output(ctrl.theta_, ctrl.layout, s, np.array([k]))[0]
     left_k = (1 - w) * left[k - 1] + w * (s["z3_legacy"][k] + b0 * raw) ** 2
@@ -339,15 +361,20 @@ def test_no_rollback_after_rollback_s_or_for_weights_that_came_back(net, short, 
 
 
 def test_repeated_trips_disable_the_assist_for_the_run(net, short):
+    """NaN weights trip at once; the good net back re-arms after the dwell; the second trip
+    (max_trips = 2) disables the assist for the rest of the run."""
     ctrl = make_controller("nn_adrc", short, weights=net)
-    negated = scaled(ctrl.theta_, ctrl.layout, -1.0)
-    result, ctrl = run(short, net, {"blend_s": 0.0, "max_trips": 2, "rollback_s": 0.0,
-                                    "error_bound_deg": [2.0, 2.0], "benefit_ratio": 0.0},
-                       installs=[(300, negated), (SWITCH, ctrl.theta_)])
-    assert [int(round(e["t"] / DT)) for e in trips(result)] == [300, SWITCH]
-    np.testing.assert_array_equal(result.signals["rta_gate"][SWITCH:, 0], 0.0)
+    good = ctrl.theta_
+    bad = good.copy()
+    bad[ctrl.layout.block(f"b{ctrl.layout.n_layers}")][1] = np.nan
+    result, ctrl = run(short, net, {"blend_s": 0.0, "max_trips": 2, "rollback_s": 0.0},
+                       installs=[(300, bad), (400, good), (700, bad), (800, good)])
+    assert [int(round(e["t"] / DT)) for e in trips(result)] == [300, 700]
+    gate = result.signals["rta_gate"][:, 0]
+    assert np.all(gate[300:500] == 0.0) and gate[650] == 1.0      # re-armed after the dwell
+    np.testing.assert_array_equal(gate[700:], 0.0)
     block = monitor_block(ctrl, result)["monitor"]
-    assert block["disabled_at_s"] == pytest.approx(SWITCH * DT)
+    assert block["disabled_at_s"] == pytest.approx(0.7)
     assert [e["trip"] for e in block["trips"]] == [1, 2]
 
 
@@ -372,18 +399,19 @@ def _peak_mte(result):
     return err.max(axis=0), err.mean(axis=0)
 
 
-@pytest.mark.parametrize("factor", [4.0, 2.0, -1.0])
-def test_a_harmful_net_stays_near_the_adrc_alone(net, harm, factor):
-    """With the monitor's defaults: the benefit check keeps the net from acting (x4 and the
-    negated net leave 9 and 4 times the disturbance's power), or trips it and hands over
-    without a step (x2 leaves as much as it finds)."""
+@pytest.mark.parametrize(("factor", "limit"), [(4.0, 1.1), (-1.0, 1.1), (2.0, 1.2)])
+def test_a_harmful_net_stays_near_the_adrc_alone(net, harm, factor, limit):
+    """With the monitor's defaults the benefit check keeps the net from acting: x4 and the
+    negated net leave 9 and 4 times the disturbance's power. x2 leaves as much as it finds:
+    armed where it passes the arming, it is not tripped (measured on this net: MTE 0.93 /
+    0.96, peak 1.03 / 1.14 of the ADRC's)."""
     adrc = simulate(harm.loop(make_controller("adrc", harm)), harm)
     adrc_peak, adrc_mte = _peak_mte(adrc)
     guarded, _ = run(harm, net, factor=factor)
     free, _ = run(harm, net, {"enabled": False}, factor=factor)
     peak, mte = _peak_mte(guarded)
     free_peak, free_mte = _peak_mte(free)
-    assert np.all(mte <= 1.1 * adrc_mte) and np.all(peak <= 1.1 * adrc_peak)
+    assert np.all(mte <= 1.1 * adrc_mte) and np.all(peak <= limit * adrc_peak)
     assert np.any(free_mte > 1.2 * adrc_mte) or np.any(free_peak > 1.2 * adrc_peak)
 
 
@@ -418,14 +446,15 @@ def test_ctm_adrc_dtau_is_gated_too(short):
     ("dwell_s = -1.0", "monitor.dwell_s"),
 ])
 def test_monitor_table_errors_name_the_file_and_field(tmp_path, entry, message):
-    text = load_scenario("example1").path.read_text() + f"\n[monitor]\n{entry}\n"
+    shipped = load_scenario("example1").path.read_text().replace("[monitor]\nenabled = true\n",
+                                                                  "")
+    text = shipped + f"\n[monitor]\n{entry}\n"
     path = tmp_path / "mine.toml"
     path.write_text(text)
     with pytest.raises(ParameterError, match=f"mine.toml.*{message}"):
         load_scenario(path)
     ok = tmp_path / "ok.toml"
-    ok.write_text(load_scenario("example1").path.read_text()
-                  + "\n[monitor]\nerror_bound_deg = [0.3, 0.2]\n")
+    ok.write_text(shipped + "\n[monitor]\nerror_bound_deg = [0.3, 0.2]\n")
     cfg = MonitorConfig.from_dict(load_scenario(ok).monitor, "ok")
     assert cfg.error_bound == pytest.approx(tuple(np.deg2rad([0.3, 0.2])))
     assert cfg.size_share == MonitorConfig().size_share

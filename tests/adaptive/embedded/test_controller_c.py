@@ -1,9 +1,8 @@
 """The C export of a discrete controller: equal to the simulated loop's controller.
 
-Each controller (a random net for NN-ADRC, the monitor switched on for the assisted ones: the
-benefit check holds the random net off, so NN-ADRC runs on the legacy ESO's disturbance
-estimate; CTM-ADRC's monitor, without the benefit check, arms and ramps its authority up) is
-run in the compiled discrete loop; its inputs and commands are
+Each controller (a small random net for NN-ADRC, the monitor switched on for the assisted
+ones so that its record moves: held off first, then armed; CTM-ADRC without the benefit
+check) is run in the compiled discrete loop; its inputs and commands are
 recorded and replayed through the compiled export (``make check``). The recording comes from
 the loop, the C code from the controller's own functions: the two meet only in the numbers.
 """
@@ -102,11 +101,11 @@ def test_double_export_replays_the_simulation(recorded, tmp_path, name):
     proc = _export(step, rec, tmp_path, "double", DOUBLE_TOLERANCE)
     assert proc.returncode == 0, proc.stderr
     assert "replay_max_rel_err" in proc.stdout
-    # the monitor's record: CTM-ADRC's authority ramps 0 -> 1, the random net is held off
+    # the monitor's record moves in the recording (its authority ramps 0 -> 1; held off
+    # first, NN-ADRC runs on the legacy ESO's z3)
     if name != "adrc":
         j = step.output_names.index("rta_gate_authority")
-        assert rec.outputs[0, j] == 0.0
-        assert rec.outputs[-1, j] == (1.0 if name == "ctm_adrc" else 0.0)
+        assert rec.outputs[0, j] == 0.0 and rec.outputs[-1, j] == 1.0
     # libm: only the allowed functions (sincos: gcc's fusion of sin and cos)
     allowed = {*MATH_FUNCTIONS, "sincos", "gimbal_ctrl_eval", "gimbal_ctrl_x0", "memcpy"}
     assert _undefined(tmp_path) <= allowed - {"pow"}      # the fal's powers are roots
@@ -245,9 +244,9 @@ def test_state_struct_matches_ctypes_mirror(recorded, tmp_path):
     probe.unlink()
     c = CController(tmp_path)
     assert [int(s) for s in sizes] == [ctypes.sizeof(c.state), ctypes.sizeof(c.params)]
-    # parameters in RAM: two buffers of the 47 tunable floats, two slots of the 618 weights,
+    # parameters in RAM: two buffers of the tunable floats, two slots of the 618 weights,
     # active, reading and the four slot indices (the nominal model is in flash)
-    assert int(sizes[1]) == 4 * (2 * 47 + 2 * 618) + 4 * (2 + 4) == 5344
+    assert int(sizes[1]) == 4 * (2 * len(step.param_names) + 2 * 618) + 4 * (2 + 4)
     assert replay_error(rec.outputs, rec.outputs)[0] == 0.0
 
 
@@ -309,7 +308,8 @@ def test_p_nom_is_a_constant_and_the_weights_two_slots(recorded):
     n = step.weights.theta.size
     assert step.step.name_in() == ["x", "u", "p", "p_nom", "theta", "theta_prev"]
     assert step.step.size1_in(4) == step.step.size1_in(5) == n == 618  # 6-20-20-2 + scales
-    assert len(step.param_names) == 18 + 1 + 1 + 15 + 2 * 6     # gains, share, version, rta
+    # gains, share, version, the monitor's 18 numbers, its envelope of the 6 inputs
+    assert len(step.param_names) == 18 + 1 + 1 + 18 + 2 * 6
     assert not any(m.startswith("theta") or m.startswith("p_nom") for m in step.param_names)
     assert step.nominal.size == 27
     assert step.param_names[step.weights.version_param] == "weights_version"
