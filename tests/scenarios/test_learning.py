@@ -47,7 +47,9 @@ def trained(nn_dir):
 
 @pytest.fixture(scope="module")
 def example1():
-    return setup_scenario(dataclasses.replace(load_scenario("example1"), duration=SHORT))
+    # unmonitored (the paper's structure): the shipped file runs with its monitor on
+    return setup_scenario(dataclasses.replace(load_scenario("example1"), duration=SHORT,
+                                              monitor=None))
 
 
 def _run(setup, name, weights=None, p_ctrl=None, untrained=False):
@@ -159,8 +161,8 @@ def test_nn_adrc_beats_adrc_on_both_axes_without_recompiling(trained, example1):
     assert loop.digest() == loop0.digest()                # new weights, same compiled loop
     mte_adrc, mte_nn = _mte(null), _mte(result)
     assert np.all(mte_nn < 0.8 * mte_adrc), (mte_nn, mte_adrc)
-    # the network inside the compiled loop is torch's, to rounding: example1 has no [monitor]
-    # table, so the assist has full authority from the first sample
+    # the network inside the compiled loop is torch's, to rounding: unmonitored, the assist
+    # has full authority from the first sample
     X = np.hstack([result.signals[k] for k in ("r_hat", "rd_hat", "rdd_hat")])
     np.testing.assert_array_equal(result.signals["rta_gate"], 1.0)
     np.testing.assert_allclose(result.signals["du_nn"], net.model.predict(X),
