@@ -1,8 +1,8 @@
 """The C export of a discrete controller: equal to the simulated loop's controller.
 
 Each controller (a small random net for NN-ADRC, the monitor switched on for the assisted
-ones so that its record moves: held off first, then armed; CTM-ADRC without the benefit
-check) is run in the compiled discrete loop; its inputs and commands are
+ones, without the benefit check, so that its record moves: held off first, then armed) is
+run in the compiled discrete loop; its inputs and commands are
 recorded and replayed through the compiled export (``make check``). The recording comes from
 the loop, the C code from the controller's own functions: the two meet only in the numbers.
 """
@@ -63,11 +63,10 @@ def _random_net(layout, seed, y_std=2.0):
     return theta
 
 
-def _controller(setup, name, benefit=True):
+def _controller(setup, name):
     ctrl = make_controller(name, setup, untrained=True)
-    if name != "adrc":
-        ctrl.monitor_config = MonitorConfig.from_dict(
-            {} if benefit and name == "nn_adrc" else {"benefit_ratio": 0.0}, "test monitor")
+    if name != "adrc":      # (the random net is no benefit: the benefit check would drop it)
+        ctrl.monitor_config = MonitorConfig.from_dict({"benefit_ratio": 0.0}, "test monitor")
     if name == "nn_adrc":
         ctrl.set_compensator(MlpCompensator.from_flat(ctrl.layout, _random_net(ctrl.layout, 3)))
     return ctrl
@@ -270,9 +269,8 @@ INSTALL_AT = 300            # armed (0.1 s dwell) and blended in (0.05 s) long b
 
 
 def _scheduled_run(setup, changes):
-    """nn_adrc's recording with ``changes`` installed by the simulation's schedule (the
-    random nets armed: no benefit check)."""
-    ctrl = _controller(setup, "nn_adrc", benefit=False)
+    """nn_adrc's recording with ``changes`` installed by the simulation's schedule."""
+    ctrl = _controller(setup, "nn_adrc")
     schedule = InputSchedule(changes, install=ctrl.install_weights,
                              restore=ctrl.restore_weights)
     step, rec, _ = record_run(setup, ctrl, schedule)
