@@ -7,15 +7,12 @@ import json
 import shutil
 import subprocess
 
-import numpy as np
 import pytest
+from random_nets import random_net_file  # the shared random net file
 
-from adaptive.nn.io import save_compensator
-from adaptive.nn.mlp import MlpCompensator
 from scenarios import load_scenario
 from scenarios.cli import main
 from scenarios.export import DOUBLE_TOLERANCE, export_controller
-from scenarios.runner import make_controller, setup_scenario
 
 pytestmark = pytest.mark.skipif(shutil.which("make") is None or shutil.which("cc") is None,
                                 reason="needs make and a C compiler")
@@ -23,17 +20,8 @@ pytestmark = pytest.mark.skipif(shutil.which("make") is None or shutil.which("cc
 
 @pytest.fixture(scope="module")
 def net_file(tmp_path_factory):
-    """A random net (seeded) of a few rad/s^2, trained 'with the base fed' like the IMU nets."""
-    setup = setup_scenario(load_scenario("example1_imu").with_duration(0.01, "test"))
-    layout = make_controller("nn_adrc", setup, untrained=True).layout
-    theta = 0.3 * np.random.default_rng(5).standard_normal(layout.size)
-    theta[layout.block("x_mean")] = 0.0
-    theta[layout.block("x_std")] = [0.1, 0.1, 0.5, 0.5, 20.0, 20.0]
-    theta[layout.block("y_mean")] = 0.0
-    theta[layout.block("y_std")] = 2.0
-    path = tmp_path_factory.mktemp("net") / "net.safetensors"
-    save_compensator(path, MlpCompensator.from_flat(layout, theta), {"feed_base_motion": True})
-    return path
+    """A random net (seeded) fed the base motion, of a few rad/s^2."""
+    return random_net_file(tmp_path_factory.mktemp("net"), 5)
 
 
 def test_cli_single_nn_adrc_export_checks(net_file, tmp_path, capsys):

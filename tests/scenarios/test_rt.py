@@ -17,15 +17,13 @@ import time
 import h5py
 import numpy as np
 import pytest
+from random_nets import random_net_file  # the shared random net file
 
 from adaptive.base_motion import BASE_NAMES
-from adaptive.nn.io import save_compensator
-from adaptive.nn.mlp import MlpCompensator
 from adaptive.realtime.launch import CTRL_FIXED, RtOptions, read_log
 from scenarios import load_scenario
 from scenarios.cli import main
 from scenarios.rt import run_rt
-from scenarios.runner import make_controller, setup_scenario
 
 pytestmark = pytest.mark.skipif(shutil.which("make") is None or shutil.which("cc") is None
                                 or not os.path.isdir("/dev/shm"),
@@ -37,16 +35,7 @@ LOCKSTEP = RtOptions(lockstep=True, priority=0, cpus=(-1, -1))
 @pytest.fixture(scope="module")
 def net_file(tmp_path_factory):
     """A random net (seeded) fed the base motion, of a few rad/s^2."""
-    setup = setup_scenario(load_scenario("example1_imu").with_duration(0.01, "test"))
-    layout = make_controller("nn_adrc", setup, untrained=True).layout
-    theta = 0.3 * np.random.default_rng(11).standard_normal(layout.size)
-    theta[layout.block("x_mean")] = 0.0
-    theta[layout.block("x_std")] = [0.1, 0.1, 0.5, 0.5, 20.0, 20.0]
-    theta[layout.block("y_mean")] = 0.0
-    theta[layout.block("y_std")] = 2.0
-    path = tmp_path_factory.mktemp("net") / "net.safetensors"
-    save_compensator(path, MlpCompensator.from_flat(layout, theta), {"feed_base_motion": True})
-    return path
+    return random_net_file(tmp_path_factory.mktemp("net"), 11)
 
 
 def _scenario(name: str, duration: float):
