@@ -33,7 +33,7 @@ from ..adrc_blocks import (
 )
 from .base import Timing, ctm_with_saturation
 
-__all__ = ["AdrcConfig", "AdrcController", "gains_from_table"]
+__all__ = ["AdrcConfig", "AdrcController", "eso_flow", "eso_sample", "gains_from_table"]
 
 _BANDWIDTH_KEYS = {"omega_o", "omega_c", "r", "h0", "delta", "b0"}
 
@@ -53,6 +53,26 @@ def gains_from_table(d: Mapping[str, Any], source: str) -> AdrcGains:
         except check.ParameterError as exc:
             raise check.ParameterError(f"{source} (bandwidth form): {exc}") from None
     return AdrcGains.from_dict(d, source)
+
+
+def eso_flow(z: ca.SX, y: ca.SX, u: ca.SX, gains: tuple[SymbolicGains, SymbolicGains]
+             ) -> ca.SX:
+    """Eq. 4 of both axes as differential equations, on ``z = [z1_a, z1_e, z2_a, z2_e, z3_a,
+    z3_e]`` fed ``u`` (shape (2,)): ``z_dot`` in the same order."""
+    d = [eso_rhs(z[j], z[2 + j], z[4 + j], y[j], u[j], gains[j]) for j in range(2)]
+    return ca.vertcat(*(d[j][i] for i in range(3) for j in range(2)))
+
+
+def eso_sample(z: ca.SX, buf: ca.SX, y: ca.SX, u: ca.SX,
+               gains: tuple[SymbolicGains, SymbolicGains], h: float, delay: int
+               ) -> tuple[ca.SX, ca.SX]:
+    """Han's discrete ESO of both axes over one step (``z`` as in :func:`eso_flow`), fed the
+    command that is acting: the oldest of the ``delay`` samples in ``buf`` (``u``, this
+    sample's, without a delay). Returns ``(z_next, buf_next)``, ``u`` entering the buffer."""
+    acting = buf[0:2] if delay else u
+    nxt = [eso_step(z[j], z[2 + j], z[4 + j], y[j], acting[j], gains[j], h) for j in range(2)]
+    new_buf = ca.vertcat(buf[2:], u) if delay else ca.SX(0, 1)
+    return ca.vertcat(*(nxt[j][i] for i in range(3) for j in range(2))), new_buf
 
 
 @dataclass(frozen=True)
@@ -233,17 +253,9 @@ class AdrcController:
         """Continuous mode: Eq. 2 and Eq. 4 as differential equations."""
         gains = self.symbolic_gains(p_ctrl)
         tau_sat, u_applied, signals = self.command(xc, base, p_nom, p_ctrl, y, truth)
-        dv1, dv2, dz1, dz2, dz3 = [], [], [], [], []
-        for j in range(2):
-            g = gains[j]
-            a, b = td_rhs(xc[j], xc[2 + j], ref[j], g)
-            c, d, e = eso_rhs(xc[4 + j], xc[6 + j], xc[8 + j], y[j], u_applied[j], g)
-            dv1.append(a)
-            dv2.append(b)
-            dz1.append(c)
-            dz2.append(d)
-            dz3.append(e)
-        return (ca.vertcat(*dv1, *dv2, *dz1, *dz2, *dz3,
+        dv = [td_rhs(xc[j], xc[2 + j], ref[j], gains[j]) for j in range(2)]
+        return (ca.vertcat(*(dv[j][i] for i in range(2) for j in range(2)),
+                           eso_flow(xc[4:10], y, u_applied, gains),
                            self.extra_rhs(xc, y, p_ctrl, signals)), tau_sat, signals)
 
     def reference_flow(self, xr: ca.SX, ref0: ca.SX, ref1: ca.SX, p_ctrl: ca.SX, h: float
@@ -267,15 +279,8 @@ class AdrcController:
         h = self.timing.dt
         gains = self.symbolic_gains(p_ctrl)
         tau_sat, u_applied, signals = self.command(xc, base, p_nom, p_ctrl, y, truth)
-        buf = xc[10:10 + 2 * self.delay]
-        acting = buf[0:2] if self.delay else u_applied
-        nxt: list[list[ca.SX]] = [[], [], [], [], []]
-        for j in range(2):
-            g = gains[j]
-            v = td_step(xc[j], xc[2 + j], ref[j], g, h)
-            z = eso_step(xc[4 + j], xc[6 + j], xc[8 + j], y[j], acting[j], g, h)
-            for slot, value in zip(nxt, (*v, *z), strict=True):
-                slot.append(value)
-        new_buf = ca.vertcat(buf[2:], u_applied) if self.delay else ca.SX(0, 1)
-        return (ca.vertcat(*(s for slot in nxt for s in slot), new_buf,
+        v = [td_step(xc[j], xc[2 + j], ref[j], gains[j], h) for j in range(2)]
+        z, new_buf = eso_sample(xc[4:10], xc[10:10 + 2 * self.delay], y, u_applied, gains, h,
+                                self.delay)
+        return (ca.vertcat(*(v[j][i] for i in range(2) for j in range(2)), z, new_buf,
                            self.extra_update(xc, y, p_ctrl, signals)), tau_sat, signals)

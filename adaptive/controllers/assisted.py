@@ -35,10 +35,9 @@ from numpy.typing import NDArray
 from codegen import GimbalModel
 from codegen.validation import require_keys
 
-from ..adrc_blocks import eso_rhs, eso_step
 from ..estimator import EstimatorConfig, KinematicEstimator
 from ..hardware import EncoderParams
-from .adrc import AdrcConfig, AdrcController
+from .adrc import AdrcConfig, AdrcController, eso_flow, eso_sample
 from .base import Timing
 from .monitor import MONITOR_SIGNALS, AssistMonitor, MonitorConfig
 
@@ -277,10 +276,9 @@ class AssistedAdrc(AdrcController):
         (:meth:`sample` updates them)."""
         n_est = len(self.estimator.state_names)
         xe = xc[self.n_adrc_states:self.n_adrc_states + n_est]
-        zl, gains = xc[self.n_legacy:self.n_legacy + 6], self.symbolic_gains(p_ctrl)
-        dz = [eso_rhs(zl[j], zl[2 + j], zl[4 + j], y[j], signals["u_total"][j], gains[j])
-              for j in range(2)]
-        return ca.vertcat(self.estimator.rhs(xe, y), *(d[i] for i in range(3) for d in dz),
+        zl = xc[self.n_legacy:self.n_legacy + 6]
+        return ca.vertcat(self.estimator.rhs(xe, y),
+                          eso_flow(zl, y, signals["u_total"], self.symbolic_gains(p_ctrl)),
                           ca.SX.zeros(len(self.sampled_states)))
 
     def extra_update(self, xc: ca.SX, y: ca.SX, p_ctrl: ca.SX,
@@ -290,12 +288,8 @@ class AssistedAdrc(AdrcController):
         :meth:`sample` left them."""
         n_est = len(self.estimator.state_names)
         xe = xc[self.n_adrc_states:self.n_adrc_states + n_est]
-        zl = xc[self.n_legacy:self.n_legacy + 6]
-        buf = xc[self.n_legacy + 6:self.n_legacy + 6 + 2 * self.delay]
-        acting = buf[0:2] if self.delay else signals["u_total"]
-        gains, h = self.symbolic_gains(p_ctrl), self.timing.dt
-        z = [eso_step(zl[j], zl[2 + j], zl[4 + j], y[j], acting[j], gains[j], h)
-             for j in range(2)]
-        new_buf = ca.vertcat(buf[2:], signals["u_total"]) if self.delay else ca.SX(0, 1)
-        return ca.vertcat(self.estimator.update(xe, y), *(s[i] for i in range(3) for s in z),
-                          new_buf, self.monitor_state(xc))
+        z, new_buf = eso_sample(xc[self.n_legacy:self.n_legacy + 6],
+                                xc[self.n_legacy + 6:self.n_legacy + 6 + 2 * self.delay], y,
+                                signals["u_total"], self.symbolic_gains(p_ctrl),
+                                self.timing.dt, self.delay)
+        return ca.vertcat(self.estimator.update(xe, y), z, new_buf, self.monitor_state(xc))
